@@ -1,0 +1,429 @@
+"""DYNAMIXEL Protocol 2.0 codec for MicroPython: instruction encoder, status/instruction decoder.
+
+Both work in buffers allocated once, at construction, and allocate nothing afterwards (the tests run them
+under `micropython.heap_lock()`). Encoders return the packet length `n`; the bytes are `enc.buf[:n]`, and
+`enc.view(n)` is a pre-sliced memoryview of them for the UART. Byte stuffing follows the e-Manual: after
+every FF FF FD in the instruction..parameters region an extra FD is sent; LENGTH and the CRC cover the
+stuffed bytes. Fast Sync/Bulk Read replies (status with ID 0xFE) are never stuffed.
+
+    enc = InstructionEncoder()
+    n = enc.sync_write(ADDR_GOAL_VELOCITY, 4, ids, goals, 2)
+    port.send(enc.view(n))
+    rx = Dxl2Receiver()
+    rx.feed(chunk, k)
+    if rx.poll_packet():
+        rx.id, rx.error, rx.param_i32(0)
+"""
+
+from firmware_py.framing import FrameReceiver, crc16
+from firmware_py.gen.dxl_consts import (
+    BACKUP_KEY,
+    BROADCAST_ID,
+    CLEAR_KEY,
+    INST_ACTION,
+    INST_BULK_READ,
+    INST_BULK_WRITE,
+    INST_CLEAR,
+    INST_CONTROL_TABLE_BACKUP,
+    INST_FACTORY_RESET,
+    INST_FAST_BULK_READ,
+    INST_FAST_SYNC_READ,
+    INST_PING,
+    INST_READ,
+    INST_REBOOT,
+    INST_REG_WRITE,
+    INST_STATUS,
+    INST_SYNC_READ,
+    INST_SYNC_WRITE,
+    INST_WRITE,
+    MAX_ID,
+)
+
+_PATTERN = b"\xff\xff\xfd"
+_SYNC = b"\xff\xff\xfd\x00"
+
+
+def u16(b, i):
+    return b[i] | (b[i + 1] << 8)
+
+
+def i16(b, i):
+    v = b[i] | (b[i + 1] << 8)
+    return v - 65536 if v & 32768 else v
+
+
+def u32(b, i):
+    return b[i] | (b[i + 1] << 8) | (b[i + 2] << 16) | (b[i + 3] << 24)
+
+
+def i32(b, i):
+    top = b[i + 3]
+    if top & 128:
+        top -= 256
+    return (top << 24) | b[i] | (b[i + 1] << 8) | (b[i + 2] << 16)
+
+
+def _check_int(value, lo, hi, name):
+    if not isinstance(value, int) or value < lo or value > hi:
+        raise ValueError(name)
+
+
+def stuff_in_place(buf, start, end, capacity):
+    """Insert FD after each FF FF FD in buf[start:end]; return the new end. ValueError if it overflows."""
+    i = buf.find(_PATTERN, start, end)
+    while i >= 0:
+        if end >= capacity:
+            raise ValueError("packet: stuffed length exceeds the buffer")
+        j = end
+        while j > i + 3:
+            buf[j] = buf[j - 1]
+            j -= 1
+        buf[i + 3] = 0xFD
+        end += 1
+        i = buf.find(_PATTERN, i + 4, end)
+    return end
+
+
+def unstuff_copy(src, start, end, dst, dst_start):
+    """Copy src[start:end] to dst[dst_start:], dropping the FD after each FF FF FD; return bytes written."""
+    d = dst_start
+    i = start
+    while i < end:
+        byte = src[i]
+        dst[d] = byte
+        d += 1
+        if byte == 0xFD and i - 2 >= start and src[i - 1] == 0xFF and src[i - 2] == 0xFF:
+            # the run FF FF FD ends here: skip the stuffed FD that follows (if present)
+            if i + 1 < end and src[i + 1] == 0xFD:
+                i += 1
+        i += 1
+    return d - dst_start
+
+
+class InstructionEncoder:
+    """Builds instruction (and, for emulators and tests, status) packets into one buffer."""
+
+    def __init__(self, capacity=128):
+        self.capacity = capacity
+        self.buf = bytearray(capacity)
+        mv = memoryview(self.buf)
+        self._views = [mv[:n] for n in range(capacity + 1)]
+
+    def view(self, n):
+        """The first n bytes of the buffer, without allocating."""
+        return self._views[n]
+
+    # -- packet frame -------------------------------------------------------------------------
+    def _begin(self, dxl_id, instruction, broadcast_ok=True):
+        hi = BROADCAST_ID if broadcast_ok else MAX_ID
+        if not isinstance(dxl_id, int) or dxl_id < 0 or dxl_id > hi or dxl_id == 253:
+            raise ValueError("id: must be 0..252 or 254 (broadcast)" if broadcast_ok else "id: must be 0..252")
+        b = self.buf
+        b[0] = 0xFF
+        b[1] = 0xFF
+        b[2] = 0xFD
+        b[3] = 0x00
+        b[4] = dxl_id
+        b[7] = instruction
+        return 8
+
+    def _room(self, end, extra):
+        if end + extra + 2 > self.capacity:
+            raise ValueError("packet: too long for the encoder buffer")
+
+    def _put(self, end, value, size, name):
+        """Write `value` little-endian in `size` bytes (signed or unsigned range accepted)."""
+        if size == 1:
+            _check_int(value, -128, 255, name)
+        elif size == 2:
+            _check_int(value, -32768, 65535, name)
+        elif size == 4:
+            if not isinstance(value, int) or (value >> 16) < -32768 or (value >> 16) > 65535:
+                raise ValueError(name)
+        else:
+            raise ValueError("size: must be 1, 2 or 4")
+        self._room(end, size)
+        b = self.buf
+        b[end] = value & 0xFF
+        if size > 1:
+            b[end + 1] = (value >> 8) & 0xFF
+        if size > 2:
+            b[end + 2] = (value >> 16) & 0xFF
+            b[end + 3] = (value >> 24) & 0xFF
+        return end + size
+
+    def _u16(self, end, value, name):
+        _check_int(value, 0, 65535, name)
+        self._room(end, 2)
+        self.buf[end] = value & 0xFF
+        self.buf[end + 1] = value >> 8
+        return end + 2
+
+    def _finish(self, end, stuff=True):
+        b = self.buf
+        if stuff:
+            end = stuff_in_place(b, 7, end, self.capacity - 2)
+        length = end - 5  # bytes after the length field, CRC included
+        b[5] = length & 0xFF
+        b[6] = length >> 8
+        crc = crc16(b, 0, end)
+        b[end] = crc & 0xFF
+        b[end + 1] = crc >> 8
+        return end + 2
+
+    def _ids(self, end, ids, n, name):
+        if not isinstance(n, int) or n < 1 or n > len(ids):
+            raise ValueError("n: must be 1..len(ids)")
+        self._room(end, n)
+        b = self.buf
+        for k in range(n):
+            _check_int(ids[k], 0, MAX_ID, name)
+            b[end + k] = ids[k]
+        return end + n
+
+    # -- instructions ---------------------------------------------------------------------------
+    def ping(self, dxl_id):
+        return self._finish(self._begin(dxl_id, INST_PING))
+
+    def read(self, dxl_id, address, length):
+        end = self._begin(dxl_id, INST_READ, False)
+        end = self._u16(end, address, "address")
+        end = self._u16(end, length, "length")
+        return self._finish(end)
+
+    def write(self, dxl_id, address, value, size):
+        """WRITE of one integer item of `size` bytes (1, 2 or 4)."""
+        end = self._begin(dxl_id, INST_WRITE)
+        end = self._u16(end, address, "address")
+        return self._finish(self._put(end, value, size, "value"))
+
+    def reg_write(self, dxl_id, address, value, size):
+        end = self._begin(dxl_id, INST_REG_WRITE)
+        end = self._u16(end, address, "address")
+        return self._finish(self._put(end, value, size, "value"))
+
+    def write_bytes(self, dxl_id, address, data, n, instruction=INST_WRITE):
+        """WRITE (or REG_WRITE) of raw bytes data[0:n]."""
+        end = self._begin(dxl_id, instruction)
+        end = self._u16(end, address, "address")
+        if not isinstance(n, int) or n < 0 or n > len(data):
+            raise ValueError("n: must be 0..len(data)")
+        self._room(end, n)
+        b = self.buf
+        for k in range(n):
+            b[end + k] = data[k]
+        return self._finish(end + n)
+
+    def action(self, dxl_id):
+        return self._finish(self._begin(dxl_id, INST_ACTION))
+
+    def reboot(self, dxl_id):
+        return self._finish(self._begin(dxl_id, INST_REBOOT))
+
+    def factory_reset(self, dxl_id, option):
+        if option not in (0x01, 0x02, 0xFF):
+            raise ValueError("option: must be 0x01, 0x02 or 0xFF")
+        end = self._begin(dxl_id, INST_FACTORY_RESET)
+        self.buf[end] = option
+        return self._finish(end + 1)
+
+    def _keyed(self, dxl_id, instruction, option, key):
+        end = self._begin(dxl_id, instruction)
+        b = self.buf
+        b[end] = option
+        for k in range(4):
+            b[end + 1 + k] = key[k]
+        return self._finish(end + 5)
+
+    def clear(self, dxl_id):
+        """CLEAR of the multi-turn count (option 0x01 + fixed key)."""
+        return self._keyed(dxl_id, INST_CLEAR, 0x01, CLEAR_KEY)
+
+    def backup(self, dxl_id, option):
+        """CONTROL_TABLE_BACKUP: option 0x01 store, 0x02 restore."""
+        if option not in (0x01, 0x02):
+            raise ValueError("option: must be 0x01 (store) or 0x02 (restore)")
+        return self._keyed(dxl_id, INST_CONTROL_TABLE_BACKUP, option, BACKUP_KEY)
+
+    def sync_read(self, address, length, ids, n, fast=False):
+        end = self._begin(BROADCAST_ID, INST_FAST_SYNC_READ if fast else INST_SYNC_READ)
+        end = self._u16(end, address, "address")
+        end = self._u16(end, length, "length")
+        return self._finish(self._ids(end, ids, n, "ids"))
+
+    def fast_sync_read(self, address, length, ids, n):
+        return self.sync_read(address, length, ids, n, True)
+
+    def sync_write(self, address, size, ids, values, n):
+        """SYNC_WRITE of one integer item of `size` bytes to ids[0:n] = values[0:n]."""
+        end = self._begin(BROADCAST_ID, INST_SYNC_WRITE)
+        end = self._u16(end, address, "address")
+        end = self._u16(end, size, "length")
+        if not isinstance(n, int) or n < 1 or n > len(ids) or n > len(values):
+            raise ValueError("n: must be 1..len(ids)")
+        b = self.buf
+        for k in range(n):
+            _check_int(ids[k], 0, MAX_ID, "ids")
+            self._room(end, 1)
+            b[end] = ids[k]
+            end = self._put(end + 1, values[k], size, "values")
+        return self._finish(end)
+
+    def bulk_read(self, ids, addresses, lengths, n, fast=False):
+        end = self._begin(BROADCAST_ID, INST_FAST_BULK_READ if fast else INST_BULK_READ)
+        if not isinstance(n, int) or n < 1 or n > len(ids) or n > len(addresses) or n > len(lengths):
+            raise ValueError("n: must be 1..len(ids)")
+        b = self.buf
+        for k in range(n):
+            _check_int(ids[k], 0, MAX_ID, "ids")
+            self._room(end, 5)
+            b[end] = ids[k]
+            end = self._u16(end + 1, addresses[k], "addresses")
+            end = self._u16(end, lengths[k], "lengths")
+        return self._finish(end)
+
+    def fast_bulk_read(self, ids, addresses, lengths, n):
+        return self.bulk_read(ids, addresses, lengths, n, True)
+
+    def bulk_write(self, ids, addresses, sizes, values, n):
+        """BULK_WRITE of one integer item per servo: ids[k] gets values[k] (sizes[k] bytes) at addresses[k]."""
+        end = self._begin(BROADCAST_ID, INST_BULK_WRITE)
+        if not isinstance(n, int) or n < 1 or n > len(ids) or n > len(addresses) or n > len(sizes) or n > len(values):
+            raise ValueError("n: must be 1..len(ids)")
+        b = self.buf
+        for k in range(n):
+            _check_int(ids[k], 0, MAX_ID, "ids")
+            self._room(end, 5)
+            b[end] = ids[k]
+            end = self._u16(end + 1, addresses[k], "addresses")
+            end = self._u16(end, sizes[k], "sizes")
+            end = self._put(end, values[k], sizes[k], "values")
+        return self._finish(end)
+
+    def status(self, dxl_id, error, data, n):
+        """A status packet (what a servo sends): error byte and data[0:n]."""
+        end = self._begin(dxl_id, INST_STATUS, False)
+        _check_int(error, 0, 255, "error")
+        if not isinstance(n, int) or n < 0 or n > len(data):
+            raise ValueError("n: must be 0..len(data)")
+        self._room(end, n + 1)
+        b = self.buf
+        b[end] = error
+        for k in range(n):
+            b[end + 1 + k] = data[k]
+        return self._finish(end + 1 + n)
+
+
+class Dxl2Receiver(FrameReceiver):
+    """Streaming receiver for Protocol 2.0 packets (status or instruction), resyncing on garbage/bad CRC.
+
+    After `poll_packet()` returns a length, the unstuffed packet is in `packet` (header included, CRC
+    excluded) and `id`, `instruction`, `error` (-1 for instructions), `params_start` and `params_len`
+    describe it. `malformed` counts CRC-valid packets that make no sense (a status without error byte).
+    """
+
+    SYNC = _SYNC
+    HEADER_LEN = 7
+
+    def __init__(self, capacity=256):
+        FrameReceiver.__init__(self, capacity)
+        self.packet = bytearray(capacity)
+        self.max_length = capacity - 7
+        self.id = -1
+        self.instruction = -1
+        self.error = -1
+        self.params_start = 0
+        self.params_len = 0
+        self.malformed = 0
+
+    def frame_length(self, i):
+        b = self.buf
+        dxl_id = b[i + 4]
+        if dxl_id > MAX_ID and dxl_id != BROADCAST_ID:
+            return -1
+        length = b[i + 5] | (b[i + 6] << 8)
+        if length < 3 or length > self.max_length:
+            return -1
+        return 7 + length
+
+    def frame_ok(self, i, n):
+        b = self.buf
+        crc = crc16(b, i, i + n - 2)
+        return (crc & 0xFF) == b[i + n - 2] and (crc >> 8) == b[i + n - 1]
+
+    def poll_packet(self, idle=False):
+        """Return the unstuffed packet length (without CRC) of the next valid packet, or 0."""
+        while True:
+            n = self.poll(idle)
+            if n == 0:
+                return 0
+            i = self.frame_start
+            src = self.buf
+            dst = self.packet
+            for k in range(7):
+                dst[k] = src[i + k]
+            instruction = src[i + 7]
+            dxl_id = src[i + 4]
+            if instruction == INST_STATUS and dxl_id == BROADCAST_ID:
+                # fast read reply: not stuffed
+                for k in range(7, n - 2):
+                    dst[k] = src[i + k]
+                m = n - 2
+            else:
+                m = 7 + unstuff_copy(src, i + 7, i + n - 2, dst, 7)
+            if instruction == INST_STATUS:
+                if m < 9:
+                    self.malformed += 1
+                    continue
+                self.error = dst[8]
+                self.params_start = 9
+            else:
+                self.error = -1
+                self.params_start = 8
+            self.id = dxl_id
+            self.instruction = instruction
+            self.params_len = m - self.params_start
+            return m
+
+    # -- parameters of the last packet ----------------------------------------------------------
+    def param_u8(self, k):
+        return self.packet[self.params_start + k]
+
+    def param_u16(self, k):
+        return u16(self.packet, self.params_start + k)
+
+    def param_i16(self, k):
+        return i16(self.packet, self.params_start + k)
+
+    def param_u32(self, k):
+        return u32(self.packet, self.params_start + k)
+
+    def param_i32(self, k):
+        return i32(self.packet, self.params_start + k)
+
+    def fast_block(self, k, data_len):
+        """Offset in `packet` of block k's data in a Fast Sync Read reply where every block has data_len
+        bytes; the block's error byte is at offset - 2 and its ID at offset - 1."""
+        return 8 + k * (data_len + 4) + 2
+
+    def fast_blocks_ok(self, data_lens, n_blocks):
+        """True if the last packet is a fast-read reply with n_blocks blocks of data_lens[k] bytes whose
+        running CRCs all match (the last block's CRC is the packet CRC, already checked)."""
+        if self.instruction != INST_STATUS or self.id != BROADCAST_ID:
+            return False
+        total = 8 - 2
+        for k in range(n_blocks):
+            total += data_lens[k] + 4
+        if total != self.params_start + self.params_len:
+            return False
+        p = self.packet
+        off = 8
+        crc = crc16(p, 0, off)
+        for k in range(n_blocks - 1):
+            end = off + 2 + data_lens[k]
+            crc = crc16(p, off, end, crc)
+            if p[end] != (crc & 0xFF) or p[end + 1] != (crc >> 8):
+                return False
+            crc = crc16(p, end, end + 2, crc)
+            off = end + 2
+        return True
