@@ -206,13 +206,21 @@ class InstructionEncoder:
         """WRITE (or REG_WRITE) of raw bytes data[0:n]."""
         end = self._begin(dxl_id, instruction)
         end = self._u16(end, address, "address")
+        return self._finish(self._copy(end, data, n))
+
+    def raw(self, dxl_id, instruction, params, n):
+        """Any instruction with raw parameters params[0:n] (framed, stuffed and CRC'd)."""
+        _check_int(instruction, 0, 255, "instruction")
+        return self._finish(self._copy(self._begin(dxl_id, instruction), params, n))
+
+    def _copy(self, end, data, n):
         if not isinstance(n, int) or n < 0 or n > len(data):
             raise ValueError("n: must be 0..len(data)")
         self._room(end, n)
         b = self.buf
         for k in range(n):
             b[end + k] = data[k]
-        return self._finish(end + n)
+        return end + n
 
     def action(self, dxl_id):
         return self._finish(self._begin(dxl_id, INST_ACTION))
@@ -304,14 +312,9 @@ class InstructionEncoder:
         """A status packet (what a servo sends): error byte and data[0:n]."""
         end = self._begin(dxl_id, INST_STATUS, False)
         _check_int(error, 0, 255, "error")
-        if not isinstance(n, int) or n < 0 or n > len(data):
-            raise ValueError("n: must be 0..len(data)")
-        self._room(end, n + 1)
-        b = self.buf
-        b[end] = error
-        for k in range(n):
-            b[end + 1 + k] = data[k]
-        return self._finish(end + 1 + n)
+        self._room(end, 1)
+        self.buf[end] = error
+        return self._finish(self._copy(end + 1, data, n))
 
 
 class Dxl2Receiver(FrameReceiver):

@@ -84,16 +84,16 @@ class FrameReceiver:
         """Number of bytes held but not yet resolved into frames or garbage."""
         return self.w - self.r
 
-    def feed(self, data, n=-1):
-        """Append data[0:n] (all of it by default). A frame returned by poll() is invalid afterwards."""
+    def feed(self, data, n=-1, start=0):
+        """Append data[start:start + n] (to the end by default). A frame returned by poll() is invalid
+        afterwards. When the buffer is full the oldest bytes are dropped and counted in `overflows`."""
         if n < 0:
-            n = len(data)
+            n = len(data) - start
         buf = self.buf
         if self.w + n > self.capacity:
             self._compact()
             room = self.capacity - self.w
             if n > room:
-                # keep the newest bytes: drop from the front of what is held, then from the input
                 drop = n - room
                 held = self.w - self.r
                 if drop <= held:
@@ -101,16 +101,15 @@ class FrameReceiver:
                     self.overflows += drop
                     self._compact()
                 else:
-                    self.overflows += held + (drop - held)
+                    # more than the whole buffer arrives: keep only its newest bytes
+                    self.overflows += drop
                     self.r = 0
                     self.w = 0
-                    for i in range(drop - held, n):
-                        buf[self.w] = data[i]
-                        self.w += 1
-                    return
+                    start += drop - held
+                    n -= drop - held
         w = self.w
         for i in range(n):
-            buf[w + i] = data[i]
+            buf[w + i] = data[start + i]
         self.w = w + n
 
     def _compact(self):

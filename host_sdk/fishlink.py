@@ -1,0 +1,235 @@
+"""fishlink on the host: one `construct` structure per message, built from `protocol/fishlink.json`.
+
+    frame = encode("COMMAND", seq=3, token=7, command="SWIM", freq_mhz=1000)
+    stream = LinkStream()
+    for msg in stream.feed(frame):
+        msg.name, msg.seq, msg.freq_mhz
+
+Frame: A5 5A LEN SEQ MSGID PAYLOAD CRC_L CRC_H. The CRC-16/BUYPASS (crcmod) covers LEN..PAYLOAD and then
+the message's CRC_EXTRA byte, which is not sent: a peer built from a different message definition fails
+the CRC. Enum fields take and give names (`mode="HEADING"`) as well as numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import construct as cs
+import crcmod.predefined
+
+import protocol
+from host_sdk.framing import DecoderCounters, StreamDecoder
+
+SPEC = protocol.fishlink()
+SYNC = bytes(SPEC["framing"]["sync"])
+OVERHEAD: int = SPEC["framing"]["overhead"]
+SPEC_HASH: int = SPEC["spec_hash"]
+VERSION: tuple[int, int] = tuple(SPEC["version"])  # type: ignore[assignment]
+ENUMS: dict[str, dict[str, int]] = SPEC["enums"]
+MESSAGES: dict[str, dict[str, Any]] = SPEC["by_name"]
+MESSAGES_BY_ID: dict[int, dict[str, Any]] = SPEC["by_id"]
+
+crc16 = crcmod.predefined.mkPredefinedCrcFun(SPEC["framing"]["crc"]["crcmod_name"])
+
+_TYPES = {"u8": cs.Int8ul, "i8": cs.Int8sl, "u16": cs.Int16ul, "i16": cs.Int16sl, "u32": cs.Int32ul, "i32": cs.Int32sl}
+
+
+def _payload_struct(message: dict[str, Any]) -> cs.Construct:
+    subcons = []
+    for f in message["field_list"]:
+        if f["base"] == "char":
+            subcons.append(f["name"] / cs.PaddedString(f["size"], "ascii"))
+        else:
+            subcons.append(f["name"] / _TYPES[f["base"]])
+    return cs.Struct(*subcons)
+
+
+PAYLOADS: dict[str, cs.Construct] = {name: _payload_struct(m) for name, m in MESSAGES.items()}
+"""The declarative payload structure of each message."""
+_COMPILED = {name: s.compile() for name, s in PAYLOADS.items()}
+
+FRAME = cs.Struct(
+    "sync" / cs.Const(SYNC),
+    "length" / cs.Int8ul,
+    "seq" / cs.Int8ul,
+    "msg_id" / cs.Int8ul,
+    "payload" / cs.Bytes(cs.this.length),
+    "crc" / cs.Int16ul,
+)
+"""One frame as on the wire."""
+
+
+@dataclass(frozen=True)
+class Message:
+    """A decoded message: its name, its fields (char fields as str) and the frame's sequence number."""
+
+    name: str
+    fields: Mapping[str, Any]
+    seq: int = 0
+
+    @property
+    def msg_id(self) -> int:
+        return MESSAGES[self.name]["id"]
+
+    def __getattr__(self, item: str) -> Any:
+        try:
+            return self.fields[item]
+        except KeyError:
+            raise AttributeError(f"{self.name} has no field {item!r}") from None
+
+    def enum_name(self, field_name: str) -> str:
+        """The enum member name of an enum-typed field (e.g. msg.enum_name('mode') -> 'HEADING')."""
+        unit = _field_spec(self.name, field_name)["unit"]
+        return enum_member(unit, self.fields[field_name])
+
+
+def enum_member(enum: str, value: int) -> str:
+    for key, v in ENUMS[enum].items():
+        if v == value:
+            return key
+    return str(value)
+
+
+def _field_spec(name: str, field_name: str) -> dict[str, Any]:
+    for f in MESSAGES[name]["field_list"]:
+        if f["name"] == field_name:
+            return f
+    raise ValueError(f"{name}.{field_name}: unknown field")
+
+
+def _message(name: str | int) -> dict[str, Any]:
+    if isinstance(name, int):
+        if name not in MESSAGES_BY_ID:
+            raise ValueError(f"msg_id: unknown message id {name}")
+        return MESSAGES_BY_ID[name]
+    if name not in MESSAGES:
+        raise ValueError(f"message: unknown message {name!r}")
+    return MESSAGES[name]
+
+
+def crc_of(body: bytes, crc_extra: int) -> int:
+    """The frame CRC of LEN..PAYLOAD followed by CRC_EXTRA."""
+    return crc16(bytes((crc_extra,)), crc16(body))
+
+
+def _check_fields(message: dict[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
+    name = message["name"]
+    known = {f["name"]: f for f in message["field_list"]}
+    for key in values:
+        if key not in known:
+            raise ValueError(f"{name}.{key}: unknown field")
+    out: dict[str, Any] = {}
+    for fname, f in known.items():
+        value = values.get(fname, "" if f["base"] == "char" else 0)
+        if f["base"] == "char":
+            if not isinstance(value, str):
+                raise ValueError(f"{name}.{fname}: expected str, got {type(value).__name__}")
+            try:
+                encoded = value.encode("ascii")
+            except UnicodeEncodeError:
+                raise ValueError(f"{name}.{fname}: not ASCII") from None
+            if len(encoded) > f["size"] or "\0" in value:
+                raise ValueError(f"{name}.{fname}: longer than {f['size']} characters or contains NUL")
+        else:
+            if isinstance(value, str) and f["unit"] in ENUMS:
+                if value not in ENUMS[f["unit"]]:
+                    raise ValueError(f"{name}.{fname}: {value!r} is not a {f['unit']} member")
+                value = ENUMS[f["unit"]][value]
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name}.{fname}: expected int, got {type(value).__name__}")
+            size, signed, _ = protocol.FIELD_TYPES[f["base"]]
+            lo, hi = (-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1) if signed else (0, (1 << (8 * size)) - 1)
+            if not lo <= value <= hi:
+                raise ValueError(f"{name}.{fname}: {value} is outside [{lo}, {hi}]")
+        out[fname] = value
+    return out
+
+
+def encode(name: str | int, seq: int = 0, **values: Any) -> bytes:
+    """One frame of message `name`; missing fields are 0 (or ""). ValueError names a bad field."""
+    message = _message(name)
+    if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 255:
+        raise ValueError(f"seq: {seq!r} is not 0..255")
+    payload = PAYLOADS[message["name"]].build(_check_fields(message, values))
+    body = bytes((len(payload), seq, message["id"])) + payload
+    crc = crc_of(body, message["crc_extra"])
+    return SYNC + body + bytes((crc & 0xFF, crc >> 8))
+
+
+def decode_frame(frame: bytes | bytearray | memoryview) -> Message:
+    """One complete frame to a Message; ValueError if it is not a valid frame of a known message."""
+    frame = bytes(frame)
+    if len(frame) < OVERHEAD or frame[:2] != SYNC:
+        raise ValueError("frame: no sync, or too short")
+    length, seq, msg_id = frame[2], frame[3], frame[4]
+    if len(frame) != OVERHEAD + length:
+        raise ValueError(f"frame: LEN says {OVERHEAD + length} bytes, got {len(frame)}")
+    message = _message(msg_id)
+    if length != message["payload_size"]:
+        raise ValueError(f"frame: {message['name']} has {message['payload_size']} payload bytes, LEN is {length}")
+    if crc_of(frame[2:-2], message["crc_extra"]) != frame[-2] | (frame[-1] << 8):
+        raise ValueError("frame: bad CRC")
+    fields = _COMPILED[message["name"]].parse(frame[5:-2])
+    return Message(message["name"], {k: v for k, v in fields.items() if k != "_io"}, seq)
+
+
+def parse_frame(frame: bytes) -> Message:
+    """decode_frame() through the declarative FRAME and uncompiled payload structures (cross-check)."""
+    c = FRAME.parse(bytes(frame))
+    message = _message(c.msg_id)
+    if crc_of(bytes(frame)[2:-2], message["crc_extra"]) != c.crc:
+        raise ValueError("frame: bad CRC")
+    fields = PAYLOADS[message["name"]].parse(c.payload)
+    return Message(message["name"], {k: v for k, v in fields.items() if k != "_io"}, c.seq)
+
+
+class FishlinkFramer:
+    """fishlink framing for StreamDecoder."""
+
+    sync = SYNC
+    header_len = 5
+    max_frame_len = OVERHEAD + 255
+
+    def frame_length(self, buf: bytearray, i: int) -> int:
+        message = MESSAGES_BY_ID.get(buf[i + 4])
+        if message is None or message["payload_size"] != buf[i + 2]:
+            return -1
+        return OVERHEAD + buf[i + 2]
+
+    def frame_ok(self, frame: bytes) -> bool:
+        extra = MESSAGES_BY_ID[frame[4]]["crc_extra"]
+        return crc_of(frame[2:-2], extra) == frame[-2] | (frame[-1] << 8)
+
+    def decode(self, frame: bytes) -> Message:
+        message = MESSAGES_BY_ID[frame[4]]
+        fields = _COMPILED[message["name"]].parse(frame[5:-2])
+        fields.pop("_io", None)
+        return Message(message["name"], fields, frame[3])
+
+
+@dataclass
+class LinkStream:
+    """Bytes in, Messages out, with counters: frames, crc_errors, garbage_bytes, lost_frames (sequence gaps)."""
+
+    decoder: StreamDecoder[Message] = field(default_factory=lambda: StreamDecoder(FishlinkFramer()))
+    lost_frames: int = 0
+    _last_seq: int | None = None
+
+    @property
+    def counters(self) -> DecoderCounters:
+        return self.decoder.counters
+
+    def feed(self, data: bytes | bytearray | memoryview) -> list[Message]:
+        return self._account(self.decoder.feed(data))
+
+    def flush(self) -> list[Message]:
+        return self._account(self.decoder.flush())
+
+    def _account(self, messages: list[Message]) -> list[Message]:
+        for msg in messages:
+            if self._last_seq is not None:
+                self.lost_frames += (msg.seq - self._last_seq - 1) & 0xFF
+            self._last_seq = msg.seq
+        return messages

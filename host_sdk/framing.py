@@ -1,0 +1,128 @@
+"""A streaming frame decoder shared by the host's DYNAMIXEL and fishlink codecs (pymodbus-style framers).
+
+A framer knows one wire format and does no I/O; `StreamDecoder` owns the buffer: bytes in, frames out,
+with counters. After a bad CRC it rescans from the byte after the false start, so a valid frame that a
+corrupt header swallowed is still found.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
+
+T = TypeVar("T")
+T_co = TypeVar("T_co", covariant=True)
+
+
+class Framer(Protocol[T_co]):
+    """One wire format: how a frame starts, how long it is, whether it is intact, what it means."""
+
+    sync: bytes
+    header_len: int
+    max_frame_len: int
+
+    def frame_length(self, buf: bytearray, i: int) -> int:
+        """Total length of the frame whose header starts at buf[i] (header_len bytes present), -1 if impossible."""
+        ...
+
+    def frame_ok(self, frame: bytes) -> bool:
+        """True if the frame's CRC matches."""
+        ...
+
+    def decode(self, frame: bytes) -> T_co:
+        """The frame's meaning; raise ValueError for a CRC-valid frame that makes no sense."""
+        ...
+
+
+@dataclass
+class DecoderCounters:
+    """What a stream decoder saw: frames, bad CRCs, bytes that were not part of any frame, and
+    CRC-valid frames the framer could not make sense of."""
+
+    frames: int = 0
+    crc_errors: int = 0
+    garbage_bytes: int = 0
+    malformed: int = 0
+
+
+class StreamDecoder(Generic[T]):
+    """Feed bytes, get decoded frames. `flush()` says the line went idle: a pending partial frame is
+    then abandoned and the bytes after its start rescanned."""
+
+    def __init__(self, framer: Framer[T]):
+        self.framer = framer
+        self.counters = DecoderCounters()
+        self._buf = bytearray()
+
+    @property
+    def pending(self) -> int:
+        """Bytes held that are not yet resolved."""
+        return len(self._buf)
+
+    def reset(self) -> None:
+        self._buf.clear()
+
+    def feed(self, data: bytes | bytearray | memoryview) -> list[T]:
+        self._buf += data
+        return list(self._drain(idle=False))
+
+    def flush(self) -> list[T]:
+        return list(self._drain(idle=True))
+
+    def _drain(self, idle: bool) -> Iterator[T]:
+        buf = self._buf
+        framer = self.framer
+        sync = framer.sync
+        counters = self.counters
+        pos = 0
+        end = len(buf)
+        try:
+            while pos < end:
+                i = buf.find(sync, pos)
+                if i < 0:
+                    # keep a partial sync at the end of the buffer
+                    keep = 0
+                    for k in range(min(len(sync) - 1, end - pos), 0, -1):
+                        if buf.endswith(sync[:k]):
+                            keep = k
+                            break
+                    if idle:
+                        keep = 0
+                    counters.garbage_bytes += end - pos - keep
+                    pos = end - keep
+                    return
+                counters.garbage_bytes += i - pos
+                pos = i
+                if end - i < framer.header_len:
+                    if idle:
+                        counters.garbage_bytes += 1
+                        pos = i + 1
+                        continue
+                    return
+                n = framer.frame_length(buf, i)
+                if n < 0:
+                    counters.garbage_bytes += 1
+                    pos = i + 1
+                    continue
+                if end - i < n:
+                    if idle or n > framer.max_frame_len:
+                        counters.garbage_bytes += 1
+                        pos = i + 1
+                        continue
+                    return
+                frame = bytes(buf[i : i + n])
+                if not framer.frame_ok(frame):
+                    counters.crc_errors += 1
+                    pos = i + 1
+                    continue
+                pos = i + n
+                try:
+                    decoded = framer.decode(frame)
+                except ValueError:
+                    counters.malformed += 1
+                    continue
+                counters.frames += 1
+                yield decoded
+        finally:
+            del buf[:pos]

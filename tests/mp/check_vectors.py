@@ -1,0 +1,128 @@
+"""Run every golden vector through the firmware codecs. Runs under MicroPython and CPython alike.
+
+    micropython tests/mp/check_vectors.py protocol/vectors
+Prints one line per failure and a last line 'vectors: N checked, M failed'; exit status 1 on failure.
+"""
+
+import json
+import sys
+
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
+from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_text, set_text
+from firmware_py.framing import crc16
+from firmware_py.gen.fishlink_msgs import MESSAGE_CLASSES
+
+_failures = []
+_checked = [0]
+
+
+def unhex(text):
+    text = text.replace(" ", "")
+    out = bytearray(len(text) // 2)
+    for i in range(len(out)):
+        out[i] = int(text[2 * i : 2 * i + 2], 16)
+    return bytes(out)
+
+
+def check(name, ok, detail=""):
+    _checked[0] += 1
+    if not ok:
+        _failures.append(name + ": " + detail)
+
+
+def load(vector_dir, name):
+    with open(vector_dir + "/" + name + ".json") as f:
+        return json.load(f)
+
+
+def dxl_vectors(vectors):
+    enc = InstructionEncoder(256)
+    rx = Dxl2Receiver(512)
+    for v in vectors:
+        name = v["name"]
+        if v["kind"] == "crc_check":
+            data = unhex(v["hex"])
+            check(name, crc16(data, 0, len(data)) == v["crc"], "CRC check value")
+            continue
+        wire = unhex(v["wire"])
+        e = v["expect"]
+        params = unhex(e["params"])
+        # decode, whole and byte at a time
+        for split in (0, 1):
+            rx.reset()
+            if split:
+                got = 0
+                for i in range(len(wire)):
+                    rx.feed(wire[i : i + 1])
+                    got = got or rx.poll_packet()
+                m = got
+            else:
+                rx.feed(wire)
+                m = rx.poll_packet()
+            ok = m > 0 and rx.id == e["id"] and rx.instruction == e["instruction"]
+            ok = ok and rx.error == (-1 if e["error"] is None else e["error"])
+            ok = ok and bytes(rx.packet[rx.params_start : rx.params_start + rx.params_len]) == params
+            check(name + (" (bytewise)" if split else " (decode)"), ok, "decoded differently")
+        # encode
+        if v["kind"] == "instruction":
+            n = enc.raw(e["id"], e["instruction"], params, len(params))
+        elif v["kind"] == "status":
+            n = enc.status(e["id"], e["error"], params, len(params))
+        else:
+            continue
+        check(name + " (encode)", bytes(enc.buf[:n]) == wire, "encoded " + bytes(enc.buf[:n]).hex())
+
+
+def fishlink_vectors(vectors):
+    enc = LinkEncoder()
+    rx = LinkReceiver()
+    by_id = {}
+    for cls in MESSAGE_CLASSES:
+        by_id[cls.MSG_ID] = cls
+    for v in vectors:
+        name = v["name"]
+        wire = unhex(v["wire"])
+        cls = None
+        for c in MESSAGE_CLASSES:
+            if c.NAME == v["message"]:
+                cls = c
+        # decode
+        rx.reset()
+        rx.feed(wire)
+        mid = rx.poll_message()
+        ok = mid == cls.MSG_ID and rx.seq == v["seq"]
+        if ok:
+            msg = rx.decode_into(cls())
+            for key in v["fields"]:
+                value = getattr(msg, key)
+                if isinstance(value, bytearray):
+                    value = get_text(value)
+                if value != v["fields"][key]:
+                    ok = False
+                    _failures.append(name + ": field " + key + " = " + str(value))
+        check(name + " (decode)", ok, "decoded differently")
+        # encode
+        msg = cls()
+        for key in v["fields"]:
+            current = getattr(msg, key)
+            if isinstance(current, bytearray):
+                set_text(current, v["fields"][key])
+            else:
+                setattr(msg, key, v["fields"][key])
+        enc.seq = v["seq"]
+        frame = bytes(enc.encode(msg))
+        check(name + " (encode)", frame == wire, "encoded " + frame.hex())
+
+
+def main(vector_dir):
+    for name in ("dxl_emanual", "dxl_stuffing", "dxl_xc430"):
+        dxl_vectors(load(vector_dir, name))
+    fishlink_vectors(load(vector_dir, "fishlink"))
+    for line in _failures:
+        print("FAIL", line)
+    print("vectors:", _checked[0], "checked,", len(_failures), "failed")
+    return 1 if _failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))

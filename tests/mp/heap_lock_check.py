@@ -1,0 +1,110 @@
+"""Run the firmware's encode/decode paths under micropython.heap_lock(): any allocation raises.
+
+    micropython tests/mp/heap_lock_check.py
+Prints 'heap_lock: N operations, 0 allocations' on success; a MemoryError fails it (exit 1).
+"""
+
+import sys
+
+import micropython
+
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i32
+from firmware_py.fishlink import LinkEncoder, LinkReceiver, set_text
+from firmware_py.gen.dxl_consts import ADDR_GOAL_VELOCITY, ADDR_PRESENT_LOAD, ADDR_PRESENT_VELOCITY
+from firmware_py.gen.fishlink_msgs import Command, HeadingSample, StatusText, Telemetry
+
+
+class Rig:
+    """Every buffer and object the checks use, made before the heap is locked."""
+
+    def __init__(self):
+        self.enc = InstructionEncoder()
+        self.status_enc = InstructionEncoder()
+        self.rx = Dxl2Receiver()
+        self.ids = bytearray((1, 2))
+        self.goals = [100, -100]
+        self.addrs = [ADDR_PRESENT_VELOCITY, ADDR_PRESENT_LOAD]
+        self.lens = [4, 2]
+        self.data = bytearray(b"\xff\xff\xfd\xff\xff\xff")  # needs stuffing
+        # the xc430_fast_sync_read_reply vector: ID 1 velocity +100, ID 2 velocity -100
+        self.fast = bytes.fromhex("fffffd00fe19005500016400000000080000970400029cffffff00f0ffff1b80")
+        self.fast_lens = [8, 8]
+        self.garbage = bytearray(b"\x00\xff\xff\xfd\x00\x01\x30\x00\x55\x13\x37")
+        self.link = LinkEncoder()
+        self.link_rx = LinkReceiver()
+        self.tel = Telemetry()
+        self.cmd = Command()
+        self.cmd_in = Command()
+        self.sample = HeadingSample()
+        self.text = StatusText()
+        set_text(self.text.text, "failsafe: link lost")
+        self.cmd.token = 7
+        self.cmd.command = 2
+        self.cmd.freq_mhz = 1000
+        self.ops = 0
+
+
+def run(rig, rounds):
+    enc = rig.enc
+    rx = rig.rx
+    total = 0
+    for k in range(rounds):
+        # DYNAMIXEL instructions
+        n = enc.sync_write(ADDR_GOAL_VELOCITY, 4, rig.ids, rig.goals, 2)
+        n += enc.sync_read(ADDR_PRESENT_VELOCITY, 8, rig.ids, 2)
+        n += enc.fast_sync_read(ADDR_PRESENT_VELOCITY, 8, rig.ids, 2)
+        n += enc.bulk_read(rig.ids, rig.addrs, rig.lens, 2)
+        n += enc.write(1, 64, 1, 1)
+        n += enc.read(1, 146, 1)
+        n += enc.ping(254)
+        view = enc.view(n & 63)
+        # a stuffed status, fed one byte at a time
+        m = rig.status_enc.status(1, 0, rig.data, 6)
+        buf = rig.status_enc.buf
+        got = 0
+        for i in range(m):
+            rx.feed(buf, 1, i)
+            got += rx.poll_packet()
+        if got == 0 or rx.param_i16(0) != -1:
+            raise SystemExit("status decode failed")
+        # garbage, then a fast sync read reply
+        rx.feed(rig.garbage)
+        rx.poll_packet(True)
+        rx.feed(rig.fast)
+        if rx.poll_packet() == 0 or not rx.fast_blocks_ok(rig.fast_lens, 2):
+            raise SystemExit("fast reply decode failed")
+        off = rx.fast_block(1, 8)
+        if i32(rx.packet, off) != -100:
+            raise SystemExit("fast reply data wrong")
+        # fishlink
+        rig.tel.cycle = k
+        rig.tel.theta1_mrad = -k
+        frame = rig.link.encode(rig.tel)
+        rig.link.encode(rig.sample)
+        rig.link.encode(rig.text)
+        cmd_frame = rig.link.encode(rig.cmd)
+        rig.link_rx.feed(cmd_frame)
+        if rig.link_rx.poll_message() != 1:
+            raise SystemExit("command decode failed")
+        rig.link_rx.decode_into(rig.cmd_in)
+        total += len(view) + len(frame) + rig.cmd_in.freq_mhz
+    return total
+
+
+def main():
+    rig = Rig()
+    run(rig, 2)  # warm up: first calls may allocate caches (e.g. method lookups)
+    micropython.heap_lock()
+    try:
+        run(rig, 200)
+    except MemoryError:
+        micropython.heap_unlock()
+        print("heap_lock: allocation in the framing path")
+        raise
+    micropython.heap_unlock()
+    print("heap_lock: 200 rounds of 17 codec operations, 0 allocations")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
