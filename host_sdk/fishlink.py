@@ -147,9 +147,10 @@ def _check_fields(message: dict[str, Any], values: Mapping[str, Any]) -> dict[st
     return out
 
 
-def encode(name: str | int, seq: int = 0, **values: Any) -> bytes:
-    """One frame of message `name`; missing fields are 0 (or ""). ValueError names a bad field."""
-    message = _message(name)
+def encode(message_name: str | int, /, *, seq: int = 0, **values: Any) -> bytes:
+    """One frame of message `message_name` (name or id); missing fields are 0 (or "").
+    ValueError names a bad field."""
+    message = _message(message_name)
     if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 255:
         raise ValueError(f"seq: {seq!r} is not 0..255")
     payload = PAYLOADS[message["name"]].build(_check_fields(message, values))

@@ -1,6 +1,6 @@
 """Run the firmware's encode/decode paths under micropython.heap_lock(): any allocation raises.
 
-    micropython tests/mp/heap_lock_check.py
+    micropython -m firmware_py.selftest_heap
 Prints 'heap_lock: N operations, 0 allocations' on success; a MemoryError fails it (exit 1).
 """
 

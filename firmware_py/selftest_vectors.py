@@ -1,6 +1,6 @@
 """Run every golden vector through the firmware codecs. Runs under MicroPython and CPython alike.
 
-    micropython tests/mp/check_vectors.py protocol/vectors
+    micropython -m firmware_py.selftest_vectors protocol/vectors
 Prints one line per failure and a last line 'vectors: N checked, M failed'; exit status 1 on failure.
 """
 

@@ -1,0 +1,110 @@
+"""The specs in protocol/ are consistent, and the generated firmware tables are up to date."""
+
+from __future__ import annotations
+
+import random
+
+import crcmod.predefined
+
+import protocol
+from firmware_py import framing
+from firmware_py.gen import dxl_consts, fishlink_msgs
+from protocol import codegen
+
+
+def test_generated_files_are_up_to_date():
+    for path, text in codegen.outputs().items():
+        assert path.read_text(encoding="utf-8") == text, f"{path.name} is stale: run python -m protocol.codegen"
+
+
+def test_codegen_check_mode_detects_a_stale_file(tmp_path, monkeypatch):
+    monkeypatch.setattr(codegen, "GEN_DIR", tmp_path)
+    assert codegen.main(["--check"]) == 1  # nothing generated there yet
+    assert codegen.main([]) == 0
+    assert codegen.main(["--check"]) == 0
+    (tmp_path / "dxl_consts.py").write_text("# edited by hand\n")
+    assert codegen.main(["--check"]) == 1
+
+
+def test_crc_check_value_in_every_implementation():
+    check = protocol.dynamixel2()["crc"]["check_123456789"]
+    data = b"123456789"
+    assert check == 0xFEE8
+    assert protocol.crc16_buypass(data) == check
+    assert crcmod.predefined.mkPredefinedCrcFun("crc-16-buypass")(data) == check
+    assert framing.crc16(bytearray(data), 0, len(data)) == check
+
+
+def test_firmware_crc_table_matches_crcmod_on_random_data():
+    crc = crcmod.predefined.mkPredefinedCrcFun("crc-16-buypass")
+    rng = random.Random(1)
+    for _ in range(200):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 64)))
+        assert framing.crc16(data, 0, len(data)) == crc(data) == protocol.crc16_buypass(data)
+
+
+def test_control_table_items_are_consistent():
+    spec = protocol.dynamixel2()
+    items = sorted(spec["control_table"], key=lambda i: i["address"])
+    end = 0
+    for item in items:
+        assert item["size"] in (1, 2, 4), item["name"]
+        assert item["address"] >= end, f"{item['name']} overlaps the previous item"
+        end = item["address"] + item["size"]
+        assert item["access"] in ("R", "RW")
+        assert item["area"] == ("EEPROM" if item["address"] < 64 else "RAM")
+        if "min" in item and "max" in item:
+            assert item["min"] <= item["default"] <= item["max"] or "limit" in item, item["name"]
+        assert getattr(dxl_consts, f"ADDR_{item['name']}") == item["address"]
+        assert getattr(dxl_consts, f"SIZE_{item['name']}") == item["size"]
+    assert spec["items"]["MODEL_NUMBER"]["default"] == 1070 == dxl_consts.MODEL_NUMBER
+    assert spec["items"]["PRESENT_LOAD"]["address"] == 126  # the XC430 has no Present Current
+
+
+def test_instruction_and_error_codes_are_generated():
+    spec = protocol.dynamixel2()
+    for ins in spec["instructions"]:
+        assert getattr(dxl_consts, f"INST_{ins['name']}") == ins["code"]
+    for err in spec["errors"]:
+        assert getattr(dxl_consts, f"ERR_{err['name']}") == err["code"]
+        assert dxl_consts.ERROR_NAMES[err["code"]] == err["name"]
+
+
+def test_fishlink_messages_and_hash():
+    spec = protocol.fishlink()
+    assert fishlink_msgs.SPEC_HASH == spec["spec_hash"]
+    assert (fishlink_msgs.VERSION_MAJOR, fishlink_msgs.VERSION_MINOR) == tuple(spec["version"])
+    ids = [m["id"] for m in spec["messages"]]
+    assert len(ids) == len(set(ids))
+    for cls in fishlink_msgs.MESSAGE_CLASSES:
+        m = spec["by_id"][cls.MSG_ID]
+        assert cls.NAME == m["name"]
+        assert cls.PAYLOAD_LEN == m["payload_size"] == fishlink_msgs.PAYLOAD_LEN[cls.MSG_ID]
+        assert cls.CRC_EXTRA == m["crc_extra"] == fishlink_msgs.CRC_EXTRA[cls.MSG_ID]
+        assert cls.FIELDS == tuple(f["name"] for f in m["field_list"])
+        for f in m["field_list"]:
+            # units are in the names of physical quantities
+            if f["unit"] in ("mrad", "mrad/s", "mHz", "ms", "us", "mV"):
+                suffix = {"mrad": "_mrad", "mrad/s": "_mradps", "mHz": "_mhz", "ms": "_ms", "us": "_us", "mV": "_mv"}
+                assert f["name"].endswith(suffix[f["unit"]]), f"{m['name']}.{f['name']} lacks its unit"
+            if f["unit"].isupper():
+                assert f["unit"] in spec["enums"], f"{m['name']}.{f['name']} names an unknown enum"
+
+
+def test_spec_hash_changes_when_a_message_changes(monkeypatch):
+    import json
+
+    original = protocol.fishlink()["spec_hash"]
+    text = protocol.spec_text("fishlink.json")
+    edited = json.loads(text)
+    edited["messages"][1]["fields"][2][1] = "u32"  # COMMAND.freq_mhz widened
+    monkeypatch.setattr(protocol, "spec_text", lambda name: json.dumps(edited))
+    protocol.fishlink.cache_clear()
+    try:
+        changed = protocol.fishlink()
+        assert changed["spec_hash"] != original
+        assert changed["by_name"]["COMMAND"]["crc_extra"] != 158
+    finally:
+        monkeypatch.undo()
+        protocol.fishlink.cache_clear()
+    assert protocol.fishlink()["spec_hash"] == original

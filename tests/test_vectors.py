@@ -1,0 +1,216 @@
+"""Every golden vector through every implementation: host (construct + crcmod), firmware on CPython,
+and firmware under the real MicroPython unix port."""
+
+from __future__ import annotations
+
+import pytest
+
+import protocol
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
+from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_text, set_fields
+from firmware_py.gen import fishlink_msgs
+from host_sdk import dxl, fishlink
+
+from .helpers import VECTOR_DIR, run_cpython, run_micropython
+
+DXL_VECTORS = [v for name in ("dxl_emanual", "dxl_stuffing", "dxl_xc430") for v in protocol.vectors(name)
+               if v["kind"] != "crc_check"]
+LINK_VECTORS = protocol.vectors("fishlink")
+CLASSES = {cls.NAME: cls for cls in fishlink_msgs.MESSAGE_CLASSES}
+
+
+def _expected(v):
+    e = v["expect"]
+    return e["id"], e["instruction"], e["error"], bytes.fromhex(e["params"])
+
+
+def test_vector_files_cover_what_the_issue_asks_for():
+    names = {v["name"] for v in DXL_VECTORS}
+    assert len([v for v in DXL_VECTORS if v["source"].startswith("ROBOTIS")]) == 26  # every e-Manual packet
+    assert {"backup_id1_restore", "fast_bulk_read_ids_3_7_4"} <= names  # the two errata, corrected
+    assert {v["message"] for v in LINK_VECTORS} == set(CLASSES)  # one frame per fishlink message
+
+
+@pytest.mark.parametrize("v", DXL_VECTORS, ids=lambda v: v["name"])
+def test_dxl_vector_host_decode(v):
+    wire = bytes.fromhex(v["wire"])
+    for decode in (dxl.decode_packet, dxl.parse_packet):
+        p = decode(wire)
+        assert (p.id, p.instruction, p.error, p.params) == _expected(v)
+
+
+@pytest.mark.parametrize("v", DXL_VECTORS, ids=lambda v: v["name"])
+def test_dxl_vector_host_encode(v):
+    dxl_id, inst, error, params = _expected(v)
+    wire = bytes.fromhex(v["wire"])
+    if v["kind"] == "instruction":
+        assert dxl.encode_raw(dxl_id, inst, params) == wire
+    elif v["kind"] == "status":
+        assert dxl.encode_status(dxl_id, error, params) == wire
+    else:
+        lens = {"fast_sync_read_status": [4, 4, 4], "fast_bulk_read_status": [4, 2, 1],
+                "xc430_fast_sync_read_reply": [8, 8]}[v["name"]]
+        blocks = dxl.split_fast_status(dxl.decode_packet(wire), lens)
+        assert dxl.encode_fast_status(blocks) == wire
+
+
+@pytest.mark.parametrize("v", DXL_VECTORS, ids=lambda v: v["name"])
+def test_dxl_vector_firmware_on_cpython(v):
+    dxl_id, inst, error, params = _expected(v)
+    wire = bytes.fromhex(v["wire"])
+    rx = Dxl2Receiver()
+    for chunk in (len(wire), 1, 3):
+        rx.reset()
+        found = 0
+        for i in range(0, len(wire), chunk):
+            rx.feed(wire[i : i + chunk])
+            found = found or rx.poll_packet()
+        assert found
+        assert (rx.id, rx.instruction, rx.error) == (dxl_id, inst, -1 if error is None else error)
+        assert bytes(rx.packet[rx.params_start : rx.params_start + rx.params_len]) == params
+    enc = InstructionEncoder(256)
+    if v["kind"] == "instruction":
+        assert bytes(enc.view(enc.raw(dxl_id, inst, params, len(params)))) == wire
+    elif v["kind"] == "status":
+        assert bytes(enc.view(enc.status(dxl_id, error, params, len(params)))) == wire
+
+
+EMANUAL_BUILDS = [
+    ("ping_id1", lambda e: e.ping(1), lambda: dxl.encode_ping(1)),
+    ("ping_broadcast", lambda e: e.ping(254), lambda: dxl.build_instruction("PING", 254)),
+    ("read_id1_present_position", lambda e: e.read(1, 132, 4), lambda: dxl.encode_read(1, 132, 4)),
+    ("write_id1_goal_position_512", lambda e: e.write(1, 116, 512, 4), lambda: dxl.encode_write(1, 116, 512, 4)),
+    ("reg_write_id1_goal_velocity_200", lambda e: e.reg_write(1, 104, 200, 4),
+     lambda: dxl.build_instruction("REG_WRITE", 1, address=104, data=(200).to_bytes(4, "little"))),
+    ("action_id1", lambda e: e.action(1), lambda: dxl.build_instruction("ACTION", 1)),
+    ("reboot_id1", lambda e: e.reboot(1), lambda: dxl.build_instruction("REBOOT", 1)),
+    ("factory_reset_id1_except_id", lambda e: e.factory_reset(1, 1),
+     lambda: dxl.build_instruction("FACTORY_RESET", 1, option=1)),
+    ("clear_id1_multiturn", lambda e: e.clear(1),
+     lambda: dxl.build_instruction("CLEAR", 1, option=1, key=bytes(protocol.dynamixel2()["clear_key"]))),
+    ("backup_id1_store", lambda e: e.backup(1, 1),
+     lambda: dxl.build_instruction("CONTROL_TABLE_BACKUP", 1, option=1, key=b"CTRL")),
+    ("backup_id1_restore", lambda e: e.backup(1, 2),
+     lambda: dxl.build_instruction("CONTROL_TABLE_BACKUP", 1, option=2, key=b"CTRL")),
+    ("sync_read_ids_1_2_present_position", lambda e: e.sync_read(132, 4, [1, 2], 2),
+     lambda: dxl.encode_sync_read(132, 4, [1, 2])),
+    ("sync_write_goal_position_1_150_2_170", lambda e: e.sync_write(116, 4, [1, 2], [150, 170], 2),
+     lambda: dxl.encode_sync_write(116, 4, {1: 150, 2: 170})),
+    ("fast_sync_read_ids_3_7_4", lambda e: e.fast_sync_read(132, 4, [3, 7, 4], 3),
+     lambda: dxl.build_instruction("FAST_SYNC_READ", 254, address=132, length=4, ids=[3, 7, 4])),
+    ("bulk_read_id1_voltage_id2_temp", lambda e: e.bulk_read([1, 2], [144, 146], [2, 1], 2),
+     lambda: dxl.build_instruction("BULK_READ", 254, items=[{"id": 1, "address": 144, "length": 2},
+                                                           {"id": 2, "address": 146, "length": 1}])),
+    ("bulk_write_id1_maxvolt_id2_templimit", lambda e: e.bulk_write([1, 2], [32, 31], [2, 1], [160, 80], 2),
+     lambda: dxl.build_instruction("BULK_WRITE", 254, items=[{"id": 1, "address": 32, "length": 2, "data": b"\xa0\0"},
+                                                            {"id": 2, "address": 31, "length": 1, "data": b"\x50"}])),
+    ("fast_bulk_read_ids_3_7_4", lambda e: e.fast_bulk_read([3, 7, 4], [132, 124, 146], [4, 2, 1], 3),
+     lambda: dxl.build_instruction("FAST_BULK_READ", 254, items=[{"id": 3, "address": 132, "length": 4},
+                                                                {"id": 7, "address": 124, "length": 2},
+                                                                {"id": 4, "address": 146, "length": 1}])),
+]
+
+
+@pytest.mark.parametrize("name,firmware_build,host_build", EMANUAL_BUILDS, ids=[b[0] for b in EMANUAL_BUILDS])
+def test_emanual_packets_from_the_instruction_builders(name, firmware_build, host_build):
+    wire = bytes.fromhex(next(v["wire"] for v in DXL_VECTORS if v["name"] == name))
+    enc = InstructionEncoder()
+    assert bytes(enc.view(firmware_build(enc))) == wire
+    assert host_build() == wire
+
+
+def test_emanual_status_meanings():
+    by_name = {v["name"]: bytes.fromhex(v["wire"]) for v in DXL_VECTORS}
+    ping = dxl.decode_packet(by_name["ping_id1_status"])
+    assert int.from_bytes(ping.params[:2], "little") == 1030 and ping.params[2] == 38
+    bulk = dxl.decode_packet(by_name["bulk_read_id1_status"])
+    assert int.from_bytes(bulk.params, "little") == 119  # 11.9 V
+    fast = dxl.split_fast_status(dxl.decode_packet(by_name["fast_sync_read_status"]), [4, 4, 4])
+    assert [(i, int.from_bytes(d, "little")) for _, i, d in fast] == [(3, 166), (7, 2079), (4, 1023)]
+    rx = Dxl2Receiver()
+    rx.feed(by_name["fast_bulk_read_status"])
+    assert rx.poll_packet() and rx.fast_blocks_ok([4, 2, 1], 3)
+    assert not rx.fast_blocks_ok([4, 4, 4], 3)
+
+
+@pytest.mark.parametrize("name", ["backup_id1_restore", "fast_bulk_read_ids_3_7_4"])
+def test_emanual_errata_printed_crc_is_rejected(name):
+    v = next(v for v in DXL_VECTORS if v["name"] == name)
+    printed = bytes.fromhex(v["hex"])
+    assert printed != bytes.fromhex(v["wire"])
+    with pytest.raises(dxl.CrcError):
+        dxl.decode_packet(printed)
+    rx = Dxl2Receiver()
+    rx.feed(printed)
+    assert rx.poll_packet(idle=True) == 0 and rx.crc_errors == 1
+    stream = dxl.stream_decoder()
+    assert stream.feed(printed) + stream.flush() == [] and stream.counters.crc_errors == 1
+
+
+@pytest.mark.parametrize("v", LINK_VECTORS, ids=lambda v: v["name"])
+def test_fishlink_vector_host(v):
+    wire = bytes.fromhex(v["wire"])
+    assert fishlink.encode(v["message"], seq=v["seq"], **v["fields"]) == wire
+    for decode in (fishlink.decode_frame, fishlink.parse_frame):
+        msg = decode(wire)
+        assert (msg.name, msg.seq, dict(msg.fields)) == (v["message"], v["seq"], v["fields"])
+
+
+@pytest.mark.parametrize("v", LINK_VECTORS, ids=lambda v: v["name"])
+def test_fishlink_vector_firmware_on_cpython(v):
+    wire = bytes.fromhex(v["wire"])
+    cls = CLASSES[v["message"]]
+    rx = LinkReceiver()
+    for i in range(len(wire)):
+        rx.feed(wire, 1, i)
+        mid = rx.poll_message()
+    assert mid == cls.MSG_ID and rx.seq == v["seq"]
+    msg = rx.decode_into(cls())
+    for key, value in v["fields"].items():
+        got = getattr(msg, key)
+        assert (get_text(got) if isinstance(got, bytearray) else got) == value, key
+    enc = LinkEncoder()
+    enc.seq = v["seq"]
+    assert bytes(enc.encode(set_fields(cls(), **v["fields"]))) == wire
+
+
+def test_every_vector_under_the_micropython_unix_port():
+    proc = run_micropython("-m", "firmware_py.selftest_vectors", str(VECTOR_DIR))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.strip().splitlines()[-1].endswith(" checked, 0 failed")
+    checked = int(proc.stdout.split("vectors:")[1].split()[0])
+    assert checked >= 140
+
+
+def test_selftest_script_also_runs_on_cpython():
+    proc = run_cpython("-m", "firmware_py.selftest_vectors", str(VECTOR_DIR))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_framing_allocates_nothing_under_heap_lock():
+    proc = run_micropython("-m", "firmware_py.selftest_heap", heapsize="256K")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "0 allocations" in proc.stdout
+
+
+def test_heap_lock_check_detects_an_allocation(tmp_path):
+    """The heap_lock check can fail: the same harness with an allocating call in the loop raises."""
+    script = tmp_path / "alloc.py"
+    script.write_text(
+        "import micropython\n"
+        "from firmware_py.dxl2 import InstructionEncoder\n"
+        "def run(enc):\n"
+        "    n = enc.ping(1)\n"
+        "    return bytes(enc.buf[:n])\n"  # a slice and a bytes object: allocations
+        "enc = InstructionEncoder()\n"
+        "run(enc)\n"
+        "micropython.heap_lock()\n"
+        "try:\n"
+        "    run(enc)\n"
+        "    print('no allocation seen')\n"
+        "except MemoryError:\n"
+        "    print('MemoryError')\n"
+        "micropython.heap_unlock()\n"
+    )
+    proc = run_micropython(str(script))
+    assert "MemoryError" in proc.stdout, proc.stdout + proc.stderr
