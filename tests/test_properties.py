@@ -1,0 +1,299 @@
+"""Property tests: the two implementations agree, streams survive any split, garbage never breaks them."""
+
+from __future__ import annotations
+
+import hypothesis.strategies as st
+from hypothesis import HealthCheck, assume, given, settings
+
+import protocol
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
+from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_text, set_fields
+from firmware_py.gen import fishlink_msgs
+from host_sdk import dxl, fishlink
+
+SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+CLASSES = {cls.NAME: cls for cls in fishlink_msgs.MESSAGE_CLASSES}
+LINK = protocol.fishlink()
+
+# bytes rich in the stuffing pattern
+_chunks = st.sampled_from([b"\xff", b"\xfd", b"\xff\xff\xfd", b"\xff\xff\xfd\xfd", b"\x00", b"\x55"])
+stuffy_bytes = st.lists(st.one_of(_chunks, st.binary(max_size=4)), max_size=20).map(b"".join).filter(
+    lambda b: len(b) <= 80
+)
+dxl_ids = st.one_of(st.integers(0, 252), st.just(254))
+
+
+# -- DYNAMIXEL --------------------------------------------------------------------------------------
+def _firmware_decode(data: bytes, chunk: int = 0) -> list[tuple]:
+    rx = Dxl2Receiver(512)
+    out = []
+    step = chunk or max(1, len(data))
+    for i in range(0, len(data), step):
+        rx.feed(data[i : i + step])
+        while (m := rx.poll_packet()) > 0:
+            out.append(_fw_tuple(rx, m))
+    while (m := rx.poll_packet(idle=True)) > 0:
+        out.append(_fw_tuple(rx, m))
+    return out
+
+
+def _fw_tuple(rx: Dxl2Receiver, m: int) -> tuple:
+    error = None if rx.error < 0 else rx.error
+    return rx.id, rx.instruction, error, bytes(rx.packet[rx.params_start : m])
+
+
+def _host_decode(data: bytes, chunk: int = 0) -> list[tuple]:
+    stream = dxl.stream_decoder(512)
+    out = []
+    step = chunk or max(1, len(data))
+    for i in range(0, len(data), step):
+        out += stream.feed(data[i : i + step])
+    out += stream.flush()
+    return [(p.id, p.instruction, p.error, p.params) for p in out]
+
+
+@SETTINGS
+@given(dxl_id=dxl_ids, instruction=st.integers(0, 255).filter(lambda i: i != 0x55), params=stuffy_bytes)
+def test_dxl_instructions_agree_both_ways(dxl_id, instruction, params):
+    host = dxl.encode_raw(dxl_id, instruction, params)
+    enc = InstructionEncoder(256)
+    firmware = bytes(enc.view(enc.raw(dxl_id, instruction, params, len(params))))
+    assert firmware == host
+    assert dxl.decode_packet(firmware).params == params
+    assert _firmware_decode(host) == [(dxl_id, instruction, None, params)]
+
+
+@SETTINGS
+@given(dxl_id=st.integers(0, 252), error=st.integers(0, 255), data=stuffy_bytes)
+def test_dxl_statuses_agree_both_ways(dxl_id, error, data):
+    host = dxl.encode_status(dxl_id, error, data)
+    enc = InstructionEncoder(256)
+    assert bytes(enc.view(enc.status(dxl_id, error, data, len(data)))) == host
+    p = dxl.decode_packet(host)
+    assert (p.id, p.error, p.params) == (dxl_id, error, data)
+    assert _firmware_decode(host) == [(dxl_id, 0x55, error, data)]
+
+
+@SETTINGS
+@given(blocks=st.lists(st.tuples(st.integers(0, 255), st.integers(0, 252), stuffy_bytes), min_size=1, max_size=4))
+def test_fast_read_replies_are_not_stuffed_and_decode_in_both(blocks):
+    wire = dxl.encode_fast_status(blocks)
+    lens = [len(d) for _, _, d in blocks]
+    assert dxl.split_fast_status(dxl.decode_packet(wire), lens) == [(e, i, bytes(d)) for e, i, d in blocks]
+    rx = Dxl2Receiver(512)
+    rx.feed(wire)
+    assert rx.poll_packet() and rx.fast_blocks_ok(lens, len(lens))
+    for k, (error, dxl_id, data) in enumerate(blocks):
+        off = 8 + sum(n + 4 for n in lens[:k]) + 2
+        assert (rx.packet[off - 2], rx.packet[off - 1], bytes(rx.packet[off : off + len(data)])) == (error, dxl_id, data)
+
+
+@SETTINGS
+@given(values=st.dictionaries(st.integers(0, 252), st.integers(-(2**31), 2**32 - 1), min_size=1, max_size=6),
+       address=st.integers(0, 65535))
+def test_sync_write_fast_path_equals_the_declarative_build(values, address):
+    items = [{"id": i, "data": (v & 0xFFFFFFFF).to_bytes(4, "little")} for i, v in values.items()]
+    declarative = dxl.build_instruction("SYNC_WRITE", 254, address=address, length=4, items=items)
+    assert dxl.encode_sync_write(address, 4, values) == declarative
+    enc = InstructionEncoder(256)
+    assert bytes(enc.view(enc.sync_write(address, 4, list(values), list(values.values()), len(values)))) == declarative
+    assert dxl.parse_packet(declarative) == dxl.decode_packet(declarative)
+    assert [(c.id, c.data) for c in dxl.decode_packet(declarative).fields()["items"]] == [(i["id"], i["data"]) for i in items]
+
+
+# -- fishlink -----------------------------------------------------------------------------------------
+def _field_strategy(f):
+    if f["base"] == "char":
+        return st.text(st.characters(min_codepoint=1, max_codepoint=127), max_size=f["size"])
+    size, signed, _ = protocol.FIELD_TYPES[f["base"]]
+    if signed:
+        return st.integers(-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1)
+    return st.integers(0, (1 << (8 * size)) - 1)
+
+
+@st.composite
+def link_messages(draw):
+    message = draw(st.sampled_from(LINK["messages"]))
+    fields = {f["name"]: draw(_field_strategy(f)) for f in message["field_list"]}
+    return message["name"], draw(st.integers(0, 255)), fields
+
+
+def _firmware_frame(name, seq, fields):
+    enc = LinkEncoder()
+    enc.seq = seq
+    return bytes(enc.encode(set_fields(CLASSES[name](), **fields)))
+
+
+def _firmware_link_decode(data: bytes, chunk: int = 0) -> list[tuple]:
+    rx = LinkReceiver()
+    out = []
+    step = chunk or max(1, len(data))
+
+    def drain(idle):
+        while (mid := rx.poll_message(idle)) >= 0:
+            cls = fishlink_msgs.MESSAGE_CLASSES[mid]
+            msg = rx.decode_into(cls())
+            values = {}
+            for key in cls.FIELDS:
+                v = getattr(msg, key)
+                values[key] = get_text(v) if isinstance(v, bytearray) else v
+            out.append((cls.NAME, rx.seq, values))
+
+    for i in range(0, len(data), step):
+        rx.feed(data[i : i + step])
+        drain(False)
+    drain(True)
+    return out
+
+
+def _host_link_decode(data: bytes, chunk: int = 0) -> list[tuple]:
+    stream = fishlink.LinkStream()
+    out = []
+    step = chunk or max(1, len(data))
+    for i in range(0, len(data), step):
+        out += stream.feed(data[i : i + step])
+    out += stream.flush()
+    return [(m.name, m.seq, dict(m.fields)) for m in out]
+
+
+@SETTINGS
+@given(link_messages())
+def test_fishlink_messages_agree_both_ways(message):
+    name, seq, fields = message
+    host = fishlink.encode(name, seq=seq, **fields)
+    assert _firmware_frame(name, seq, fields) == host
+    assert _firmware_link_decode(host) == [(name, seq, fields)]
+    decoded = fishlink.decode_frame(host)
+    assert (decoded.name, decoded.seq, dict(decoded.fields)) == (name, seq, fields)
+
+
+@SETTINGS
+@given(st.lists(link_messages(), min_size=1, max_size=6), st.data())
+def test_fishlink_any_split_gives_the_same_frames(messages, data):
+    stream = b"".join(fishlink.encode(n, seq=s, **f) for n, s, f in messages)
+    chunk = data.draw(st.integers(1, len(stream)))
+    expected = [(n, s, f) for n, s, f in messages]
+    assert _host_link_decode(stream, chunk) == expected
+    assert _firmware_link_decode(stream, chunk) == expected
+    assert _firmware_link_decode(stream, 1) == expected
+
+
+@SETTINGS
+@given(st.lists(st.tuples(dxl_ids, st.integers(0, 255).filter(lambda i: i != 0x55), stuffy_bytes), min_size=1,
+                max_size=5), st.data())
+def test_dxl_any_split_gives_the_same_packets(packets, data):
+    stream = b"".join(dxl.encode_raw(i, inst, p) for i, inst, p in packets)
+    chunk = data.draw(st.integers(1, len(stream)))
+    expected = [(i, inst, None, p) for i, inst, p in packets]
+    assert _host_decode(stream, chunk) == expected
+    assert _firmware_decode(stream, chunk) == expected
+    assert _firmware_decode(stream, 1) == expected
+
+
+# -- garbage, truncation, bit flips -----------------------------------------------------------------------
+def _reencode_dxl(t) -> bytes:
+    dxl_id, inst, error, params = t
+    if error is None:
+        return dxl.encode_raw(dxl_id, inst, params)
+    if dxl_id == 254:
+        return b""  # fast reply: checked by its own CRC below
+    return dxl.encode_status(dxl_id, error, params)
+
+
+@SETTINGS
+@given(st.binary(max_size=600), st.integers(1, 64))
+def test_random_bytes_never_break_the_decoders(data, chunk):
+    host_dxl = _host_decode(data, chunk)
+    fw_dxl = _firmware_decode(data, chunk)
+    assert host_dxl == fw_dxl
+    host_link = _host_link_decode(data, chunk)
+    assert host_link == _firmware_link_decode(data, chunk)
+
+
+def _frames(draw_messages):
+    return b"".join(fishlink.encode(n, seq=s, **f) for n, s, f in draw_messages)
+
+
+@SETTINGS
+@given(st.lists(link_messages(), min_size=1, max_size=4), st.data())
+def test_bit_flips_and_truncation_never_yield_a_bad_frame(messages, data):
+    stream = bytearray(_frames(messages))
+    for _ in range(data.draw(st.integers(1, 6))):
+        bit = data.draw(st.integers(0, 8 * len(stream) - 1))
+        stream[bit // 8] ^= 1 << (bit % 8)
+    cut = data.draw(st.integers(0, len(stream)))
+    stream = bytes(stream[:cut])
+    decoded = _host_link_decode(stream)
+    assert decoded == _firmware_link_decode(stream)
+    for name, seq, fields in decoded:
+        # whatever came out is a frame whose CRC is right (re-encoding gives bytes present in the input)
+        assert fishlink.encode(name, seq=seq, **fields) in stream
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.integers(0, 252), st.integers(0, 255), stuffy_bytes), min_size=1, max_size=3), st.data())
+def test_dxl_bit_flips_never_yield_a_bad_packet(statuses, data):
+    stream = bytearray(b"".join(dxl.encode_status(*s) for s in statuses))
+    for _ in range(data.draw(st.integers(1, 6))):
+        bit = data.draw(st.integers(0, 8 * len(stream) - 1))
+        stream[bit // 8] ^= 1 << (bit % 8)
+    stream = bytes(stream)
+    decoded = _host_decode(stream)
+    assert decoded == _firmware_decode(stream)
+    for t in decoded:
+        # a packet that came out is one whose CRC-valid bytes were in the input (our stuffing is canonical)
+        wire = _reencode_dxl(t)
+        assert wire in stream
+
+
+@SETTINGS
+@given(link_messages(), st.binary(max_size=300), st.binary(max_size=300))
+def test_a_valid_fishlink_frame_in_garbage_is_always_recovered(message, before, after):
+    name, seq, fields = message
+    frame = fishlink.encode(name, seq=seq, **fields)
+    stream = before + frame + after
+    # the (astronomically rare) case where garbage holds another CRC-valid frame overlapping ours
+    assume(frame not in before[1:] + frame[:-1])
+    assert (name, seq, fields) in _host_link_decode(stream)
+    assert (name, seq, fields) in _firmware_link_decode(stream)
+    assert (name, seq, fields) in _firmware_link_decode(stream, 7)
+
+
+@SETTINGS
+@given(st.integers(0, 252), st.integers(0, 255), stuffy_bytes, st.binary(max_size=300), st.binary(max_size=300))
+def test_a_valid_dxl_packet_in_garbage_is_always_recovered(dxl_id, error, data, before, after):
+    packet = dxl.encode_status(dxl_id, error, data)
+    stream = before + packet + after
+    expected = (dxl_id, 0x55, error, data)
+    assert expected in _host_decode(stream)
+    assert expected in _firmware_decode(stream)
+    assert expected in _firmware_decode(stream, 5)
+
+
+def test_counters_account_for_garbage_and_bad_crcs():
+    frame = fishlink.encode("HEARTBEAT", seq=1, mode="IDLE")
+    bad = bytearray(fishlink.encode("HEARTBEAT", seq=2))
+    bad[-1] ^= 0xFF
+    lost = fishlink.encode("HEARTBEAT", seq=5)
+    stream = fishlink.LinkStream()
+    out = stream.feed(b"\x00\x01\x02" + frame + bytes(bad) + lost)
+    assert [m.seq for m in out] == [1, 5]
+    assert stream.counters.crc_errors == 1
+    assert stream.counters.garbage_bytes == 3 + len(bad) - 1  # the bad frame's other bytes are garbage
+    assert stream.lost_frames == 3  # 2, 3 and 4 never arrived
+    rx = LinkReceiver()
+    rx.feed(b"\x00\x01\x02" + frame + bytes(bad) + lost)
+    seqs = []
+    while rx.poll_message() >= 0:
+        seqs.append(rx.seq)
+    assert seqs == [1, 5] and rx.crc_errors == 1 and rx.lost_frames == 3
+    assert rx.garbage_bytes == stream.counters.garbage_bytes
+
+
+def test_firmware_receiver_overflow_keeps_the_newest_bytes():
+    rx = Dxl2Receiver(64)
+    rx.feed(b"\x00" * 200)
+    assert rx.overflows == 136 and rx.pending() == 64
+    ping = dxl.encode_ping(3)
+    rx.feed(ping)
+    assert rx.poll_packet() and rx.id == 3
