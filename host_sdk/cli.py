@@ -44,8 +44,10 @@ def protocol_info(as_json: bool) -> None:
         "fishlink_version": spec["version_text"],
         "fishlink_spec_hash": f"0x{spec['spec_hash']:08X}",
         "dynamixel2_spec_version": protocol.dynamixel2()["version"],
-        "messages": {m["name"]: {"id": m["id"], "payload_bytes": m["payload_size"], "crc_extra": m["crc_extra"]}
-                     for m in spec["messages"]},
+        "messages": {
+            m["name"]: {"id": m["id"], "payload_bytes": m["payload_size"], "crc_extra": m["crc_extra"]}
+            for m in spec["messages"]
+        },
     }
     if as_json:
         click.echo(json.dumps(info, indent=1))
@@ -133,7 +135,12 @@ def host_vector_check() -> tuple[int, int]:
             wire = bytes.fromhex(v["wire"])
             e = v["expect"]
             p = dxl.decode_packet(wire)
-            if (p.id, p.instruction, p.error, p.params.hex(" ").upper()) != (e["id"], e["instruction"], e["error"], e["params"]):
+            if (p.id, p.instruction, p.error, p.params.hex(" ").upper()) != (
+                e["id"],
+                e["instruction"],
+                e["error"],
+                e["params"],
+            ):
                 failed += 1
     for v in protocol.vectors("fishlink"):
         checked += 1
@@ -165,8 +172,10 @@ def demo() -> None:
     implementation, firmware under the real MicroPython unix port). The SIL swim/turn/heading demo
     lands with the end-to-end issue."""
     spec = protocol.fishlink()
-    click.echo(f"crankfish demo: fishlink {spec['version_text']} (spec hash 0x{spec['spec_hash']:08X}), "
-               f"DYNAMIXEL 2.0 spec {protocol.dynamixel2()['version']}")
+    click.echo(
+        f"crankfish demo: fishlink {spec['version_text']} (spec hash 0x{spec['spec_hash']:08X}), "
+        f"DYNAMIXEL 2.0 spec {protocol.dynamixel2()['version']}"
+    )
     ctx = click.get_current_context()
     ctx.invoke(protocol_check)
     click.echo("The SIL experiments (forward, turn, heading) are not built yet: see the open issues.")
@@ -197,8 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: one line, and the traceback on request
         if os.environ.get("CRANKFISH_DEBUG"):
             raise
-        click.echo(f"crankfish: internal error: {type(exc).__name__}: {exc} (CRANKFISH_DEBUG=1 shows the traceback)",
-                   err=True)
+        click.echo(
+            f"crankfish: internal error: {type(exc).__name__}: {exc} (CRANKFISH_DEBUG=1 shows the traceback)", err=True
+        )
         return 1
     return 0
 

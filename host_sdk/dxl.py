@@ -307,7 +307,7 @@ def encode_fast_status(blocks: Sequence[tuple[int, int, bytes]]) -> bytes:
         raise ValueError("blocks: at least one block")
     length = 1 + sum(4 + len(data) for _, _, data in blocks)  # 0x55 + blocks; the last CRC is the packet CRC
     packet = bytearray(_HDR.pack(HEADER, BROADCAST_ID, length, INST_STATUS))
-    for k, (error, dxl_id, data) in enumerate(blocks):
+    for error, dxl_id, data in blocks:
         _check_id(dxl_id, broadcast_ok=False)
         packet += bytes((error, dxl_id)) + bytes(data)
         crc = crc16(bytes(packet))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import re
 import zlib
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from typing import Any
 
@@ -64,7 +64,7 @@ def spec_text(name: str) -> str:
     return resources.files(__package__).joinpath(name).read_text(encoding="utf-8")
 
 
-@lru_cache(maxsize=None)
+@cache
 def dynamixel2() -> dict[str, Any]:
     """The DYNAMIXEL 2.0 spec, with `instruction_codes`, `error_codes` and `items` (name -> item) added."""
     spec = json.loads(spec_text("dynamixel2.json"))
@@ -86,7 +86,7 @@ def _message_crc_extra(message: dict[str, Any]) -> int:
     return (crc & 0xFF) ^ (crc >> 8)
 
 
-@lru_cache(maxsize=None)
+@cache
 def fishlink() -> dict[str, Any]:
     """The fishlink spec with derived values: per message `crc_extra`, `payload_size`, `struct_format`,
     `field_list` (dicts), plus `by_id`, `by_name`, `spec_hash` and `version_text`."""

@@ -23,12 +23,7 @@ _BANNER = (
 )
 
 _CONST_IMPORT = (
-    "try:\n"
-    "    from micropython import const\n"
-    "except ImportError:  # CPython\n"
-    "\n"
-    "    def const(x):\n"
-    "        return x\n"
+    "try:\n    from micropython import const\nexcept ImportError:  # CPython\n\n    def const(x):\n        return x\n"
 )
 
 
@@ -53,7 +48,11 @@ def _tuple_literal(values: list[int], per_line: int = 8) -> str:
 
 def gen_dxl() -> str:
     spec = dynamixel2()
-    out = [_BANNER.format(src="dynamixel2.json"), '"""DYNAMIXEL 2.0 constants and the XC430-T150BB-T control table."""\n', _CONST_IMPORT]
+    out = [
+        _BANNER.format(src="dynamixel2.json"),
+        '"""DYNAMIXEL 2.0 constants and the XC430-T150BB-T control table."""\n',
+        _CONST_IMPORT,
+    ]
     pkt = spec["packet"]
     out.append("\n# packet layout")
     out.append(f"SPEC_VERSION = {spec['version']!r}")
@@ -72,7 +71,11 @@ def gen_dxl() -> str:
     out.append("\n# status error numbers (bits 6-0 of the error byte)")
     for err in spec["errors"]:
         out.append(f"ERR_{err['name']} = const({err['code']})")
-    out.append("ERROR_NAMES = (" + ", ".join(["'OK'"] + [repr(e["name"]) for e in sorted(spec["errors"], key=lambda e: e["code"])]) + ")")
+    out.append(
+        "ERROR_NAMES = ("
+        + ", ".join(["'OK'"] + [repr(e["name"]) for e in sorted(spec["errors"], key=lambda e: e["code"])])
+        + ")"
+    )
     out.append("\n# Hardware Error Status bits")
     for bit in spec["hardware_error_bits"]:
         out.append(f"HW_ERR_{bit['name']} = const({1 << bit['bit']})")
@@ -154,7 +157,11 @@ def gen_fishlink() -> str:
     spec = fishlink()
     framing = spec["framing"]
     major, minor = spec["version"]
-    out = [_BANNER.format(src="fishlink.json"), '"""fishlink constants and message classes (allocation-free pack/unpack)."""\n', _CONST_IMPORT]
+    out = [
+        _BANNER.format(src="fishlink.json"),
+        '"""fishlink constants and message classes (allocation-free pack/unpack)."""\n',
+        _CONST_IMPORT,
+    ]
     out.append("\n# framing")
     out.append(f"VERSION_MAJOR = const({major})")
     out.append(f"VERSION_MINOR = const({minor})")

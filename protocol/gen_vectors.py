@@ -127,11 +127,35 @@ def stuffing_vectors() -> list[dict[str, Any]]:
         )
 
     goal = struct.pack("<H", 116)
-    add("stuff_write_FFFFFD00", "WRITE ID 1 GOAL_POSITION = 0x00FDFFFF (data FF FF FD 00)", 3, 1, goal + bytes.fromhex("FFFFFD00"))
+    add(
+        "stuff_write_FFFFFD00",
+        "WRITE ID 1 GOAL_POSITION = 0x00FDFFFF (data FF FF FD 00)",
+        3,
+        1,
+        goal + bytes.fromhex("FFFFFD00"),
+    )
     add("stuff_write_FFFFFDFF", "WRITE ID 1 GOAL_POSITION data FF FF FD FF", 3, 1, goal + bytes.fromhex("FFFFFDFF"))
-    add("stuff_write_FFFFFDFD", "WRITE ID 1 GOAL_POSITION data FF FF FD FD (goes out as FF FF FD FD FD)", 3, 1, goal + bytes.fromhex("FFFFFDFD"))
-    add("stuff_write_FFFFFFFD", "WRITE ID 1 GOAL_POSITION data FF FF FF FD (one pattern, after a third FF)", 3, 1, goal + bytes.fromhex("FFFFFFFD"))
-    add("stuff_write_two_patterns", "WRITE ID 1 address 116, 8 bytes with two patterns", 3, 1, goal + bytes.fromhex("FFFFFD00FFFFFD00"))
+    add(
+        "stuff_write_FFFFFDFD",
+        "WRITE ID 1 GOAL_POSITION data FF FF FD FD (goes out as FF FF FD FD FD)",
+        3,
+        1,
+        goal + bytes.fromhex("FFFFFDFD"),
+    )
+    add(
+        "stuff_write_FFFFFFFD",
+        "WRITE ID 1 GOAL_POSITION data FF FF FF FD (one pattern, after a third FF)",
+        3,
+        1,
+        goal + bytes.fromhex("FFFFFFFD"),
+    )
+    add(
+        "stuff_write_two_patterns",
+        "WRITE ID 1 address 116, 8 bytes with two patterns",
+        3,
+        1,
+        goal + bytes.fromhex("FFFFFD00FFFFFD00"),
+    )
     add(
         "stuff_sync_write_goal_position",
         "SYNC_WRITE GOAL_POSITION 4 bytes, ID 1 and ID 2 = 0x00FDFFFF",
@@ -147,7 +171,11 @@ def stuffing_vectors() -> list[dict[str, Any]]:
         goal + bytes.fromhex("FFFFFDFFFDFD"),
     )
     for name, meaning, data in [
-        ("stuff_status_load_m1_velocity_m3", "status ID 1 for READ 126 len 6: Present Load -1 (FF FF), Present Velocity -3 (FD FF FF FF)", "FFFFFDFFFFFF"),
+        (
+            "stuff_status_load_m1_velocity_m3",
+            "status ID 1 for READ 126 len 6: Present Load -1 (FF FF), Present Velocity -3 (FD FF FF FF)",
+            "FFFFFDFFFFFF",
+        ),
         ("stuff_status_position_FFFFFDFD", "status ID 2 for READ 132 len 4: data FF FF FD FD", "FFFFFDFD"),
     ]:
         dxl_id = 1 if "load" in name else 2
@@ -159,7 +187,7 @@ def stuffing_vectors() -> list[dict[str, Any]]:
                 "kind": "status",
                 "wire": _hex(wire),
                 "expect": {"id": dxl_id, "instruction": 0x55, "error": 0, "params": _hex(bytes.fromhex(data))},
-                "source": "built plainly in protocol/gen_vectors.py (stuff, bitwise CRC); accepted by the SDK read path",
+                "source": "built plainly in protocol/gen_vectors.py (stuff, bitwise CRC)",
             }
         )
     return out
@@ -172,19 +200,37 @@ def xc430_vectors() -> list[dict[str, Any]]:
     out = []
     port = _CapturePort()
     ph.write1ByteTxOnly(port, 1, 11, 1)
-    out.append({"name": "xc430_id1_velocity_mode", "meaning": "WRITE ID 1 OPERATING_MODE (11) = 1 (velocity)", "wire": port.written})
+    out.append(
+        {
+            "name": "xc430_id1_velocity_mode",
+            "meaning": "WRITE ID 1 OPERATING_MODE (11) = 1 (velocity)",
+            "wire": port.written,
+        }
+    )
     ph.write1ByteTxOnly(port, 1, 64, 1)
     out.append({"name": "xc430_id1_torque_on", "meaning": "WRITE ID 1 TORQUE_ENABLE (64) = 1", "wire": port.written})
     sw = GroupSyncWrite(port, ph, 104, 4)
     sw.addParam(1, list(struct.pack("<i", 100)))
     sw.addParam(2, list(struct.pack("<i", -100)))
     sw.txPacket()
-    out.append({"name": "xc430_sync_write_goal_velocity_pm100", "meaning": "SYNC_WRITE GOAL_VELOCITY (104): ID 1 = +100, ID 2 = -100 (x 0.229 rpm)", "wire": port.written})
+    out.append(
+        {
+            "name": "xc430_sync_write_goal_velocity_pm100",
+            "meaning": "SYNC_WRITE GOAL_VELOCITY (104): ID 1 = +100, ID 2 = -100 (x 0.229 rpm)",
+            "wire": port.written,
+        }
+    )
     sr = GroupSyncRead(port, ph, 128, 8)
     sr.addParam(1)
     sr.addParam(2)
     sr.fastSyncReadTxPacket()
-    out.append({"name": "xc430_fast_sync_read_velocity_position", "meaning": "FAST_SYNC_READ 128 len 8 (Present Velocity + Position) from IDs 1, 2", "wire": port.written})
+    out.append(
+        {
+            "name": "xc430_fast_sync_read_velocity_position",
+            "meaning": "FAST_SYNC_READ 128 len 8 (Present Velocity + Position) from IDs 1, 2",
+            "wire": port.written,
+        }
+    )
     for v in out:
         v["kind"] = "instruction"
         v["source"] = "DynamixelSDK 4.1.0 through a capture port"
@@ -224,22 +270,75 @@ def xc430_vectors() -> list[dict[str, Any]]:
 
 # -- fishlink -------------------------------------------------------------------------------------
 SAMPLE_FIELDS: dict[str, dict[str, Any]] = {
-    "HEARTBEAT": {"spec_version_major": 1, "spec_version_minor": 0, "spec_hash": "SPEC_HASH", "uptime_ms": 123456, "mode": 3, "fault_flags": 0, "sender": 2},
+    "HEARTBEAT": {
+        "spec_version_major": 1,
+        "spec_version_minor": 0,
+        "spec_hash": "SPEC_HASH",
+        "uptime_ms": 123456,
+        "mode": 3,
+        "fault_flags": 0,
+        "sender": 2,
+    },
     "COMMAND": {"token": 513, "command": 4, "freq_mhz": 1000, "theta2_mrad": 0, "target_mrad": -1710},
-    "COMMAND_ACK": {"token": 513, "request_msg_id": 1, "command": 3, "result": 1, "reason": 1, "detail": "IDLE -> TURN needs SWIM first"},
+    "COMMAND_ACK": {
+        "token": 513,
+        "request_msg_id": 1,
+        "command": 3,
+        "result": 1,
+        "reason": 1,
+        "detail": "IDLE -> TURN needs SWIM first",
+    },
     "PARAM_GET": {"token": 7, "index": -1, "name": "HDG_KP"},
     "PARAM_SET": {"token": 8, "index": -1, "name": "HDG_KP", "value_milli": 2000},
     "PARAM_LIST": {"token": 9},
     "PARAM_STORE": {"token": 10, "action": 1},
-    "PARAM_VALUE": {"token": 7, "index": 3, "count": 20, "name": "HDG_KP", "type": 2, "value_milli": 2000, "min_milli": 0, "max_milli": 20000, "default_milli": 2000, "unit": "rad/rad"},
-    "TELEMETRY": {
-        "time_ms": 4000000000, "cycle": 400000, "mode": 2, "fault_flags": 17, "theta1_mrad": -3141, "theta2_mrad": -1571,
-        "omega1_mradps": 6283, "omega2_mradps": -1, "load1_permille": 575, "load2_permille": -319, "voltage_mv": 11870,
-        "heading_mrad": 3141, "yaw_rate_mradps": -2240, "sample_heading_mrad": -1560, "theta2_cmd_mrad": -1571,
-        "freq_mhz": 1000, "phase_error_mrad": -28, "dxl_errors": 65535, "imu_errors": 2, "link_errors": 3,
-        "loop_overruns": 4, "cycle_us": 85, "hw_error1": 32, "hw_error2": 0,
+    "PARAM_VALUE": {
+        "token": 7,
+        "index": 3,
+        "count": 20,
+        "name": "HDG_KP",
+        "type": 2,
+        "value_milli": 2000,
+        "min_milli": 0,
+        "max_milli": 20000,
+        "default_milli": 2000,
+        "unit": "rad/rad",
     },
-    "HEADING_SAMPLE": {"time_ms": 8300, "sample_count": 8, "heading_mrad": -1560, "heading_avg_mrad": -1702, "target_mrad": -1710, "theta2_cmd_mrad": -300, "error_mrad": -150},
+    "TELEMETRY": {
+        "time_ms": 4000000000,
+        "cycle": 400000,
+        "mode": 2,
+        "fault_flags": 17,
+        "theta1_mrad": -3141,
+        "theta2_mrad": -1571,
+        "omega1_mradps": 6283,
+        "omega2_mradps": -1,
+        "load1_permille": 575,
+        "load2_permille": -319,
+        "voltage_mv": 11870,
+        "heading_mrad": 3141,
+        "yaw_rate_mradps": -2240,
+        "sample_heading_mrad": -1560,
+        "theta2_cmd_mrad": -1571,
+        "freq_mhz": 1000,
+        "phase_error_mrad": -28,
+        "dxl_errors": 65535,
+        "imu_errors": 2,
+        "link_errors": 3,
+        "loop_overruns": 4,
+        "cycle_us": 85,
+        "hw_error1": 32,
+        "hw_error2": 0,
+    },
+    "HEADING_SAMPLE": {
+        "time_ms": 8300,
+        "sample_count": 8,
+        "heading_mrad": -1560,
+        "heading_avg_mrad": -1702,
+        "target_mrad": -1710,
+        "theta2_cmd_mrad": -300,
+        "error_mrad": -150,
+    },
     "STATUS_TEXT": {"severity": 4, "text": "failsafe: host link silent for 1000 ms"},
 }
 
@@ -278,7 +377,9 @@ def fishlink_vectors() -> list[dict[str, Any]]:
 def main() -> int:
     VECTOR_DIR.mkdir(exist_ok=True)
     files = {
-        "dxl_emanual": emanual_vectors() if EMANUAL_SOURCE.exists() else json.loads((VECTOR_DIR / "dxl_emanual.json").read_text()),
+        "dxl_emanual": emanual_vectors()
+        if EMANUAL_SOURCE.exists()
+        else json.loads((VECTOR_DIR / "dxl_emanual.json").read_text()),
         "dxl_stuffing": stuffing_vectors(),
         "dxl_xc430": xc430_vectors(),
         "fishlink": fishlink_vectors(),

@@ -35,4 +35,6 @@ def run_micropython(*args: str, timeout: float = 120, heapsize: str | None = Non
 
 def run_cpython(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, timeout=timeout, cwd=str(ROOT))
+    return subprocess.run(
+        [sys.executable, *args], capture_output=True, text=True, env=env, timeout=timeout, cwd=str(ROOT)
+    )

@@ -17,8 +17,8 @@ LINK = protocol.fishlink()
 
 # bytes rich in the stuffing pattern
 _chunks = st.sampled_from([b"\xff", b"\xfd", b"\xff\xff\xfd", b"\xff\xff\xfd\xfd", b"\x00", b"\x55"])
-stuffy_bytes = st.lists(st.one_of(_chunks, st.binary(max_size=4)), max_size=20).map(b"".join).filter(
-    lambda b: len(b) <= 80
+stuffy_bytes = (
+    st.lists(st.one_of(_chunks, st.binary(max_size=4)), max_size=20).map(b"".join).filter(lambda b: len(b) <= 80)
 )
 dxl_ids = st.one_of(st.integers(0, 252), st.just(254))
 
@@ -85,12 +85,18 @@ def test_fast_read_replies_are_not_stuffed_and_decode_in_both(blocks):
     assert rx.poll_packet() and rx.fast_blocks_ok(lens, len(lens))
     for k, (error, dxl_id, data) in enumerate(blocks):
         off = 8 + sum(n + 4 for n in lens[:k]) + 2
-        assert (rx.packet[off - 2], rx.packet[off - 1], bytes(rx.packet[off : off + len(data)])) == (error, dxl_id, data)
+        assert (rx.packet[off - 2], rx.packet[off - 1], bytes(rx.packet[off : off + len(data)])) == (
+            error,
+            dxl_id,
+            data,
+        )
 
 
 @SETTINGS
-@given(values=st.dictionaries(st.integers(0, 252), st.integers(-(2**31), 2**32 - 1), min_size=1, max_size=6),
-       address=st.integers(0, 65535))
+@given(
+    values=st.dictionaries(st.integers(0, 252), st.integers(-(2**31), 2**32 - 1), min_size=1, max_size=6),
+    address=st.integers(0, 65535),
+)
 def test_sync_write_fast_path_equals_the_declarative_build(values, address):
     items = [{"id": i, "data": (v & 0xFFFFFFFF).to_bytes(4, "little")} for i, v in values.items()]
     declarative = dxl.build_instruction("SYNC_WRITE", 254, address=address, length=4, items=items)
@@ -98,7 +104,9 @@ def test_sync_write_fast_path_equals_the_declarative_build(values, address):
     enc = InstructionEncoder(256)
     assert bytes(enc.view(enc.sync_write(address, 4, list(values), list(values.values()), len(values)))) == declarative
     assert dxl.parse_packet(declarative) == dxl.decode_packet(declarative)
-    assert [(c.id, c.data) for c in dxl.decode_packet(declarative).fields()["items"]] == [(i["id"], i["data"]) for i in items]
+    assert [(c.id, c.data) for c in dxl.decode_packet(declarative).fields()["items"]] == [
+        (i["id"], i["data"]) for i in items
+    ]
 
 
 # -- fishlink -----------------------------------------------------------------------------------------
@@ -179,8 +187,10 @@ def test_fishlink_any_split_gives_the_same_frames(messages, data):
 
 
 @SETTINGS
-@given(st.lists(st.tuples(dxl_ids, st.integers(0, 255).filter(lambda i: i != 0x55), stuffy_bytes), min_size=1,
-                max_size=5), st.data())
+@given(
+    st.lists(st.tuples(dxl_ids, st.integers(0, 255).filter(lambda i: i != 0x55), stuffy_bytes), min_size=1, max_size=5),
+    st.data(),
+)
 def test_dxl_any_split_gives_the_same_packets(packets, data):
     stream = b"".join(dxl.encode_raw(i, inst, p) for i, inst, p in packets)
     chunk = data.draw(st.integers(1, len(stream)))

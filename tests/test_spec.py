@@ -108,3 +108,19 @@ def test_spec_hash_changes_when_a_message_changes(monkeypatch):
         monkeypatch.undo()
         protocol.fishlink.cache_clear()
     assert protocol.fishlink()["spec_hash"] == original
+
+
+def test_protocol_readme_message_table_matches_the_spec():
+    """The wire document is for people writing another implementation: its table must not drift."""
+    import re
+    from pathlib import Path
+
+    text = (Path(protocol.__file__).parent / "README.md").read_text()
+    rows = re.findall(r"^\| (\d+) \| ([A-Z_]+) \| (\w+) \| (\d+) \| (.+) \|$", text, re.M)
+    spec = protocol.fishlink()
+    assert len(rows) == len(spec["messages"])
+    for mid, name, sender, size, fields in rows:
+        m = spec["by_id"][int(mid)]
+        assert (m["name"], m["from"], m["payload_size"]) == (name, sender, int(size))
+        listed = [f.split()[0] for f in fields.split(", ")]
+        assert listed == [f["name"] for f in m["field_list"]], name

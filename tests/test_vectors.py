@@ -13,8 +13,12 @@ from host_sdk import dxl, fishlink
 
 from .helpers import VECTOR_DIR, run_cpython, run_micropython
 
-DXL_VECTORS = [v for name in ("dxl_emanual", "dxl_stuffing", "dxl_xc430") for v in protocol.vectors(name)
-               if v["kind"] != "crc_check"]
+DXL_VECTORS = [
+    v
+    for name in ("dxl_emanual", "dxl_stuffing", "dxl_xc430")
+    for v in protocol.vectors(name)
+    if v["kind"] != "crc_check"
+]
 LINK_VECTORS = protocol.vectors("fishlink")
 CLASSES = {cls.NAME: cls for cls in fishlink_msgs.MESSAGE_CLASSES}
 
@@ -48,8 +52,11 @@ def test_dxl_vector_host_encode(v):
     elif v["kind"] == "status":
         assert dxl.encode_status(dxl_id, error, params) == wire
     else:
-        lens = {"fast_sync_read_status": [4, 4, 4], "fast_bulk_read_status": [4, 2, 1],
-                "xc430_fast_sync_read_reply": [8, 8]}[v["name"]]
+        lens = {
+            "fast_sync_read_status": [4, 4, 4],
+            "fast_bulk_read_status": [4, 2, 1],
+            "xc430_fast_sync_read_reply": [8, 8],
+        }[v["name"]]
         blocks = dxl.split_fast_status(dxl.decode_packet(wire), lens)
         assert dxl.encode_fast_status(blocks) == wire
 
@@ -80,34 +87,80 @@ EMANUAL_BUILDS = [
     ("ping_broadcast", lambda e: e.ping(254), lambda: dxl.build_instruction("PING", 254)),
     ("read_id1_present_position", lambda e: e.read(1, 132, 4), lambda: dxl.encode_read(1, 132, 4)),
     ("write_id1_goal_position_512", lambda e: e.write(1, 116, 512, 4), lambda: dxl.encode_write(1, 116, 512, 4)),
-    ("reg_write_id1_goal_velocity_200", lambda e: e.reg_write(1, 104, 200, 4),
-     lambda: dxl.build_instruction("REG_WRITE", 1, address=104, data=(200).to_bytes(4, "little"))),
+    (
+        "reg_write_id1_goal_velocity_200",
+        lambda e: e.reg_write(1, 104, 200, 4),
+        lambda: dxl.build_instruction("REG_WRITE", 1, address=104, data=(200).to_bytes(4, "little")),
+    ),
     ("action_id1", lambda e: e.action(1), lambda: dxl.build_instruction("ACTION", 1)),
     ("reboot_id1", lambda e: e.reboot(1), lambda: dxl.build_instruction("REBOOT", 1)),
-    ("factory_reset_id1_except_id", lambda e: e.factory_reset(1, 1),
-     lambda: dxl.build_instruction("FACTORY_RESET", 1, option=1)),
-    ("clear_id1_multiturn", lambda e: e.clear(1),
-     lambda: dxl.build_instruction("CLEAR", 1, option=1, key=bytes(protocol.dynamixel2()["clear_key"]))),
-    ("backup_id1_store", lambda e: e.backup(1, 1),
-     lambda: dxl.build_instruction("CONTROL_TABLE_BACKUP", 1, option=1, key=b"CTRL")),
-    ("backup_id1_restore", lambda e: e.backup(1, 2),
-     lambda: dxl.build_instruction("CONTROL_TABLE_BACKUP", 1, option=2, key=b"CTRL")),
-    ("sync_read_ids_1_2_present_position", lambda e: e.sync_read(132, 4, [1, 2], 2),
-     lambda: dxl.encode_sync_read(132, 4, [1, 2])),
-    ("sync_write_goal_position_1_150_2_170", lambda e: e.sync_write(116, 4, [1, 2], [150, 170], 2),
-     lambda: dxl.encode_sync_write(116, 4, {1: 150, 2: 170})),
-    ("fast_sync_read_ids_3_7_4", lambda e: e.fast_sync_read(132, 4, [3, 7, 4], 3),
-     lambda: dxl.build_instruction("FAST_SYNC_READ", 254, address=132, length=4, ids=[3, 7, 4])),
-    ("bulk_read_id1_voltage_id2_temp", lambda e: e.bulk_read([1, 2], [144, 146], [2, 1], 2),
-     lambda: dxl.build_instruction("BULK_READ", 254, items=[{"id": 1, "address": 144, "length": 2},
-                                                           {"id": 2, "address": 146, "length": 1}])),
-    ("bulk_write_id1_maxvolt_id2_templimit", lambda e: e.bulk_write([1, 2], [32, 31], [2, 1], [160, 80], 2),
-     lambda: dxl.build_instruction("BULK_WRITE", 254, items=[{"id": 1, "address": 32, "length": 2, "data": b"\xa0\0"},
-                                                            {"id": 2, "address": 31, "length": 1, "data": b"\x50"}])),
-    ("fast_bulk_read_ids_3_7_4", lambda e: e.fast_bulk_read([3, 7, 4], [132, 124, 146], [4, 2, 1], 3),
-     lambda: dxl.build_instruction("FAST_BULK_READ", 254, items=[{"id": 3, "address": 132, "length": 4},
-                                                                {"id": 7, "address": 124, "length": 2},
-                                                                {"id": 4, "address": 146, "length": 1}])),
+    (
+        "factory_reset_id1_except_id",
+        lambda e: e.factory_reset(1, 1),
+        lambda: dxl.build_instruction("FACTORY_RESET", 1, option=1),
+    ),
+    (
+        "clear_id1_multiturn",
+        lambda e: e.clear(1),
+        lambda: dxl.build_instruction("CLEAR", 1, option=1, key=bytes(protocol.dynamixel2()["clear_key"])),
+    ),
+    (
+        "backup_id1_store",
+        lambda e: e.backup(1, 1),
+        lambda: dxl.build_instruction("CONTROL_TABLE_BACKUP", 1, option=1, key=b"CTRL"),
+    ),
+    (
+        "backup_id1_restore",
+        lambda e: e.backup(1, 2),
+        lambda: dxl.build_instruction("CONTROL_TABLE_BACKUP", 1, option=2, key=b"CTRL"),
+    ),
+    (
+        "sync_read_ids_1_2_present_position",
+        lambda e: e.sync_read(132, 4, [1, 2], 2),
+        lambda: dxl.encode_sync_read(132, 4, [1, 2]),
+    ),
+    (
+        "sync_write_goal_position_1_150_2_170",
+        lambda e: e.sync_write(116, 4, [1, 2], [150, 170], 2),
+        lambda: dxl.encode_sync_write(116, 4, {1: 150, 2: 170}),
+    ),
+    (
+        "fast_sync_read_ids_3_7_4",
+        lambda e: e.fast_sync_read(132, 4, [3, 7, 4], 3),
+        lambda: dxl.build_instruction("FAST_SYNC_READ", 254, address=132, length=4, ids=[3, 7, 4]),
+    ),
+    (
+        "bulk_read_id1_voltage_id2_temp",
+        lambda e: e.bulk_read([1, 2], [144, 146], [2, 1], 2),
+        lambda: dxl.build_instruction(
+            "BULK_READ", 254, items=[{"id": 1, "address": 144, "length": 2}, {"id": 2, "address": 146, "length": 1}]
+        ),
+    ),
+    (
+        "bulk_write_id1_maxvolt_id2_templimit",
+        lambda e: e.bulk_write([1, 2], [32, 31], [2, 1], [160, 80], 2),
+        lambda: dxl.build_instruction(
+            "BULK_WRITE",
+            254,
+            items=[
+                {"id": 1, "address": 32, "length": 2, "data": b"\xa0\0"},
+                {"id": 2, "address": 31, "length": 1, "data": b"\x50"},
+            ],
+        ),
+    ),
+    (
+        "fast_bulk_read_ids_3_7_4",
+        lambda e: e.fast_bulk_read([3, 7, 4], [132, 124, 146], [4, 2, 1], 3),
+        lambda: dxl.build_instruction(
+            "FAST_BULK_READ",
+            254,
+            items=[
+                {"id": 3, "address": 132, "length": 4},
+                {"id": 7, "address": 124, "length": 2},
+                {"id": 4, "address": 146, "length": 1},
+            ],
+        ),
+    ),
 ]
 
 

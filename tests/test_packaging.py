@@ -1,0 +1,91 @@
+"""The package ships what it needs (specs, vectors, generated tables), the firmware stays MicroPython
+code, and the CPython code passes ruff."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from .helpers import ROOT
+
+FIRMWARE_FILES = sorted((ROOT / "firmware_py").rglob("*.py"))
+
+
+def test_wheel_contains_specs_vectors_and_generated_tables(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    wheel = next(tmp_path.glob("crankfish-*.whl"))
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for needed in [
+        "protocol/dynamixel2.json",
+        "protocol/fishlink.json",
+        "protocol/README.md",
+        "protocol/vectors/dxl_emanual.json",
+        "protocol/vectors/fishlink.json",
+        "firmware_py/gen/dxl_consts.py",
+        "firmware_py/gen/fishlink_msgs.py",
+        "firmware_py/selftest_vectors.py",
+        "host_sdk/cli.py",
+        "hil_sim/__init__.py",
+    ]:
+        assert needed in names, needed
+    entry_points = next(n for n in names if n.endswith("entry_points.txt"))
+    assert "crankfish = host_sdk.cli:main" in zipfile.ZipFile(wheel).read(entry_points).decode()
+
+
+def _mpy_cross() -> str:
+    here = Path(sys.executable).parent / "mpy-cross"
+    exe = str(here) if here.exists() else shutil.which("mpy-cross")
+    if exe is None:
+        pytest.fail("mpy-cross is missing: pip install '.[test]'")
+    return exe
+
+
+@pytest.mark.parametrize("path", FIRMWARE_FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_firmware_compiles_with_mpy_cross(path, tmp_path):
+    proc = subprocess.run(
+        [_mpy_cross(), "-o", str(tmp_path / "out.mpy"), str(path)], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+
+
+_FORBIDDEN = [
+    (re.compile(r"^\s*(import|from)\s+(time|machine)\b"), "time/machine outside hal/"),
+    (
+        re.compile(r"^\s*(from\s+(typing|dataclasses|__future__|enum)\s+import|import\s+(typing|dataclasses|enum)\b)"),
+        "a module MicroPython lacks",
+    ),
+    (re.compile(r"^\s*match\s+\S.*:\s*$"), "match statement"),
+    (re.compile(r"\{\*\*"), "dict unpacking"),
+    (re.compile(r"def \w+\([^)]*(,\s*/\s*[,)])"), "positional-only parameters"),
+]
+
+
+@pytest.mark.parametrize("path", FIRMWARE_FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_firmware_follows_the_micropython_rules(path):
+    in_hal = "hal" in path.relative_to(ROOT).parts
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        for pattern, what in _FORBIDDEN:
+            if what.startswith("time/machine") and in_hal:
+                continue
+            assert not pattern.search(line), f"{path.name}:{number}: {what}: {line.strip()}"
+
+
+def test_ruff_is_clean():
+    ruff = Path(sys.executable).parent / "ruff"
+    exe = str(ruff) if ruff.exists() else shutil.which("ruff")
+    if exe is None:
+        pytest.fail("ruff is missing: pip install '.[test]'")
+    proc = subprocess.run([exe, "check", str(ROOT)], capture_output=True, text=True, timeout=120, cwd=str(ROOT))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
