@@ -17,14 +17,13 @@ from __future__ import annotations
 import re
 import struct
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import construct as cs
 import crcmod.predefined
 
 import protocol
-from host_sdk.framing import StreamDecoder
+from host_sdk.framing import CrcMismatchError, StreamDecoder
 
 SPEC = protocol.dynamixel2()
 HEADER = bytes(SPEC["packet"]["header"])
@@ -160,8 +159,7 @@ def _construct_error_field(exc: Exception, names: Iterable[str]) -> str:
     return "params"
 
 
-@dataclass(frozen=True)
-class Packet:
+class Packet(NamedTuple):
     """A received packet, unstuffed: `error` is None for instructions; `params` excludes the error byte."""
 
     id: int
@@ -198,8 +196,8 @@ class Packet:
         return PARAMS[self.instruction].parse(self.params)
 
 
-class CrcError(ValueError):
-    pass
+class CrcError(CrcMismatchError):
+    """A packet whose CRC does not match."""
 
 
 def decode_packet(raw: bytes | bytearray | memoryview) -> Packet:
@@ -207,20 +205,22 @@ def decode_packet(raw: bytes | bytearray | memoryview) -> Packet:
     raw = bytes(raw)
     if len(raw) < 10 or raw[:4] != HEADER:
         raise ValueError("packet: no header, or shorter than 10 bytes")
-    dxl_id = raw[4]
-    length = raw[5] | (raw[6] << 8)
-    if len(raw) != 7 + length:
-        raise ValueError(f"packet: LENGTH says {7 + length} bytes, got {len(raw)}")
+    if len(raw) != 7 + (raw[5] | (raw[6] << 8)):
+        raise ValueError(f"packet: LENGTH says {7 + (raw[5] | (raw[6] << 8))} bytes, got {len(raw)}")
+    return _checked_packet(raw)
+
+
+def _checked_packet(raw: bytes) -> Packet:
+    """A frame of the right length: check its CRC, unstuff, split."""
     if crc16(raw[:-2]) != raw[-2] | (raw[-1] << 8):
         raise CrcError("packet: bad CRC")
     instruction = raw[7]
-    fast_reply = instruction == INST_STATUS and dxl_id == BROADCAST_ID
-    region = raw[7:-2] if fast_reply else unstuff(raw[7:-2])
     if instruction == INST_STATUS:
+        region = raw[7:-2] if raw[4] == BROADCAST_ID else unstuff(raw[7:-2])
         if len(region) < 2:
             raise ValueError("packet: status without error byte")
-        return Packet(dxl_id, instruction, region[1], region[2:])
-    return Packet(dxl_id, instruction, None, region[1:])
+        return Packet(raw[4], instruction, region[1], region[2:])
+    return Packet(raw[4], instruction, None, unstuff(raw[7:-2])[1:])
 
 
 def parse_packet(raw: bytes | bytearray | memoryview) -> Packet:
@@ -350,11 +350,8 @@ class Dxl2Framer:
             return -1
         return 7 + length
 
-    def frame_ok(self, frame: bytes) -> bool:
-        return crc16(frame[:-2]) == frame[-2] | (frame[-1] << 8)
-
-    def decode(self, frame: bytes) -> Packet:
-        return decode_packet(frame)
+    def check_and_decode(self, frame: bytes) -> Packet:
+        return _checked_packet(frame)
 
 
 def stream_decoder(max_frame_len: int = 1024) -> StreamDecoder[Packet]:

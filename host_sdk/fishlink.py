@@ -12,15 +12,16 @@ the CRC. Enum fields take and give names (`mode="HEADING"`) as well as numbers.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import construct as cs
 import crcmod.predefined
 
 import protocol
-from host_sdk.framing import DecoderCounters, StreamDecoder
+from host_sdk.framing import CrcMismatchError, DecoderCounters, StreamDecoder
 
 SPEC = protocol.fishlink()
 SYNC = bytes(SPEC["framing"]["sync"])
@@ -30,17 +31,34 @@ VERSION: tuple[int, int] = tuple(SPEC["version"])  # type: ignore[assignment]
 ENUMS: dict[str, dict[str, int]] = SPEC["enums"]
 MESSAGES: dict[str, dict[str, Any]] = SPEC["by_name"]
 MESSAGES_BY_ID: dict[int, dict[str, Any]] = SPEC["by_id"]
+for _m in SPEC["messages"]:
+    _m["crc_extra_byte"] = bytes((_m["crc_extra"],))
 
 crc16 = crcmod.predefined.mkPredefinedCrcFun(SPEC["framing"]["crc"]["crcmod_name"])
 
 _TYPES = {"u8": cs.Int8ul, "i8": cs.Int8sl, "u16": cs.Int16ul, "i16": cs.Int16sl, "u32": cs.Int32ul, "i32": cs.Int32sl}
 
 
+class CharField(cs.Adapter):
+    """char[N]: ASCII text NUL-padded to N bytes; on parse, the text ends at the first NUL (as in C and in
+    the firmware's get_text)."""
+
+    def __init__(self, size: int):
+        super().__init__(cs.Bytes(size))
+        self.size = size
+
+    def _decode(self, obj: bytes, context: Any, path: str) -> str:
+        return obj.split(b"\0", 1)[0].decode("ascii")
+
+    def _encode(self, obj: str, context: Any, path: str) -> bytes:
+        return obj.encode("ascii").ljust(self.size, b"\0")
+
+
 def _payload_struct(message: dict[str, Any]) -> cs.Construct:
     subcons = []
     for f in message["field_list"]:
         if f["base"] == "char":
-            subcons.append(f["name"] / cs.PaddedString(f["size"], "ascii"))
+            subcons.append(f["name"] / CharField(f["size"]))
         else:
             subcons.append(f["name"] / _TYPES[f["base"]])
     return cs.Struct(*subcons)
@@ -48,7 +66,27 @@ def _payload_struct(message: dict[str, Any]) -> cs.Construct:
 
 PAYLOADS: dict[str, cs.Construct] = {name: _payload_struct(m) for name, m in MESSAGES.items()}
 """The declarative payload structure of each message."""
-_COMPILED = {name: s.compile() for name, s in PAYLOADS.items()}
+
+
+class _Unpacker:
+    """The payload structure flattened to one `struct` format (the same layout as PAYLOADS[name]; the
+    tests check they agree), for the hot path: construct's own parser costs ~13 us per TELEMETRY."""
+
+    def __init__(self, message: dict[str, Any]):
+        self.struct = struct.Struct(message["struct_format"])
+        self.names = tuple(f["name"] for f in message["field_list"])
+        self.chars = tuple(k for k, f in enumerate(message["field_list"]) if f["base"] == "char")
+
+    def unpack(self, payload: bytes) -> dict[str, Any]:
+        values = self.struct.unpack(payload)
+        if self.chars:
+            values = list(values)
+            for k in self.chars:
+                values[k] = values[k].split(b"\0", 1)[0].decode("ascii")
+        return dict(zip(self.names, values, strict=True))
+
+
+_UNPACKERS = {name: _Unpacker(m) for name, m in MESSAGES.items()}
 
 FRAME = cs.Struct(
     "sync" / cs.Const(SYNC),
@@ -61,9 +99,9 @@ FRAME = cs.Struct(
 """One frame as on the wire."""
 
 
-@dataclass(frozen=True)
-class Message:
-    """A decoded message: its name, its fields (char fields as str) and the frame's sequence number."""
+class Message(NamedTuple):
+    """A decoded message: its name, its fields (char fields as str) and the frame's sequence number.
+    Fields read as attributes too: `msg.freq_mhz`."""
 
     name: str
     fields: Mapping[str, Any]
@@ -164,20 +202,25 @@ def decode_frame(frame: bytes | bytearray | memoryview) -> Message:
     frame = bytes(frame)
     if len(frame) < OVERHEAD or frame[:2] != SYNC:
         raise ValueError("frame: no sync, or too short")
-    length, seq, msg_id = frame[2], frame[3], frame[4]
+    length, msg_id = frame[2], frame[4]
     if len(frame) != OVERHEAD + length:
         raise ValueError(f"frame: LEN says {OVERHEAD + length} bytes, got {len(frame)}")
     message = _message(msg_id)
     if length != message["payload_size"]:
         raise ValueError(f"frame: {message['name']} has {message['payload_size']} payload bytes, LEN is {length}")
-    if crc_of(frame[2:-2], message["crc_extra"]) != frame[-2] | (frame[-1] << 8):
-        raise ValueError("frame: bad CRC")
-    fields = _COMPILED[message["name"]].parse(frame[5:-2])
-    return Message(message["name"], {k: v for k, v in fields.items() if k != "_io"}, seq)
+    return _checked_message(frame)
+
+
+def _checked_message(frame: bytes) -> Message:
+    """A frame of a known message with the right length: check the CRC, unpack."""
+    message = MESSAGES_BY_ID[frame[4]]
+    if crc16(message["crc_extra_byte"], crc16(frame[2:-2])) != frame[-2] | (frame[-1] << 8):
+        raise CrcMismatchError("frame: bad CRC")
+    return Message(message["name"], _UNPACKERS[message["name"]].unpack(frame[5:-2]), frame[3])
 
 
 def parse_frame(frame: bytes) -> Message:
-    """decode_frame() through the declarative FRAME and uncompiled payload structures (cross-check)."""
+    """decode_frame() through the declarative FRAME and payload structures (slower; used to cross-check)."""
     c = FRAME.parse(bytes(frame))
     message = _message(c.msg_id)
     if crc_of(bytes(frame)[2:-2], message["crc_extra"]) != c.crc:
@@ -199,15 +242,8 @@ class FishlinkFramer:
             return -1
         return OVERHEAD + buf[i + 2]
 
-    def frame_ok(self, frame: bytes) -> bool:
-        extra = MESSAGES_BY_ID[frame[4]]["crc_extra"]
-        return crc_of(frame[2:-2], extra) == frame[-2] | (frame[-1] << 8)
-
-    def decode(self, frame: bytes) -> Message:
-        message = MESSAGES_BY_ID[frame[4]]
-        fields = _COMPILED[message["name"]].parse(frame[5:-2])
-        fields.pop("_io", None)
-        return Message(message["name"], fields, frame[3])
+    def check_and_decode(self, frame: bytes) -> Message:
+        return _checked_message(frame)
 
 
 @dataclass

@@ -7,12 +7,15 @@ corrupt header swallowed is still found.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
 T = TypeVar("T")
 T_co = TypeVar("T_co", covariant=True)
+
+
+class CrcMismatchError(ValueError):
+    """A frame's CRC does not match its bytes."""
 
 
 class Framer(Protocol[T_co]):
@@ -26,12 +29,9 @@ class Framer(Protocol[T_co]):
         """Total length of the frame whose header starts at buf[i] (header_len bytes present), -1 if impossible."""
         ...
 
-    def frame_ok(self, frame: bytes) -> bool:
-        """True if the frame's CRC matches."""
-        ...
-
-    def decode(self, frame: bytes) -> T_co:
-        """The frame's meaning; raise ValueError for a CRC-valid frame that makes no sense."""
+    def check_and_decode(self, frame: bytes) -> T_co:
+        """The frame's meaning. Raise CrcMismatchError if its CRC is wrong (the decoder then rescans from the
+        next byte), ValueError if it is CRC-valid but makes no sense (counted as malformed, skipped)."""
         ...
 
 
@@ -65,64 +65,66 @@ class StreamDecoder(Generic[T]):
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[T]:
         self._buf += data
-        return list(self._drain(idle=False))
+        return self._drain(idle=False)
 
     def flush(self) -> list[T]:
-        return list(self._drain(idle=True))
+        return self._drain(idle=True)
 
-    def _drain(self, idle: bool) -> Iterator[T]:
+    def _drain(self, idle: bool) -> list[T]:
         buf = self._buf
         framer = self.framer
         sync = framer.sync
+        header_len = framer.header_len
+        frame_length = framer.frame_length
+        check_and_decode = framer.check_and_decode
         counters = self.counters
+        out: list[T] = []
         pos = 0
         end = len(buf)
-        try:
-            while pos < end:
-                i = buf.find(sync, pos)
-                if i < 0:
-                    # keep a partial sync at the end of the buffer
-                    keep = 0
+        while pos < end:
+            i = buf.find(sync, pos)
+            if i < 0:
+                # keep a partial sync at the end of the buffer, unless the line is idle
+                keep = 0
+                if not idle:
                     for k in range(min(len(sync) - 1, end - pos), 0, -1):
                         if buf.endswith(sync[:k]):
                             keep = k
                             break
-                    if idle:
-                        keep = 0
-                    counters.garbage_bytes += end - pos - keep
-                    pos = end - keep
-                    return
-                counters.garbage_bytes += i - pos
-                pos = i
-                if end - i < framer.header_len:
-                    if idle:
-                        counters.garbage_bytes += 1
-                        pos = i + 1
-                        continue
-                    return
-                n = framer.frame_length(buf, i)
-                if n < 0:
+                counters.garbage_bytes += end - pos - keep
+                pos = end - keep
+                break
+            counters.garbage_bytes += i - pos
+            pos = i
+            if end - i < header_len:
+                if idle:
                     counters.garbage_bytes += 1
                     pos = i + 1
                     continue
-                if end - i < n:
-                    if idle or n > framer.max_frame_len:
-                        counters.garbage_bytes += 1
-                        pos = i + 1
-                        continue
-                    return
-                frame = bytes(buf[i : i + n])
-                if not framer.frame_ok(frame):
-                    counters.crc_errors += 1
+                break
+            n = frame_length(buf, i)
+            if n < 0:
+                counters.garbage_bytes += 1
+                pos = i + 1
+                continue
+            if end - i < n:
+                if idle or n > framer.max_frame_len:
+                    counters.garbage_bytes += 1
                     pos = i + 1
                     continue
+                break
+            try:
+                decoded = check_and_decode(bytes(buf[i : i + n]))
+            except CrcMismatchError:
+                counters.crc_errors += 1
+                pos = i + 1
+                continue
+            except ValueError:
+                counters.malformed += 1
                 pos = i + n
-                try:
-                    decoded = framer.decode(frame)
-                except ValueError:
-                    counters.malformed += 1
-                    continue
-                counters.frames += 1
-                yield decoded
-        finally:
-            del buf[:pos]
+                continue
+            pos = i + n
+            counters.frames += 1
+            out.append(decoded)
+        del buf[:pos]
+        return out

@@ -60,6 +60,7 @@ def test_dxl_instructions_agree_both_ways(dxl_id, instruction, params):
     firmware = bytes(enc.view(enc.raw(dxl_id, instruction, params, len(params))))
     assert firmware == host
     assert dxl.decode_packet(firmware).params == params
+    assert dxl.parse_packet(firmware) == dxl.decode_packet(firmware)
     assert _firmware_decode(host) == [(dxl_id, instruction, None, params)]
 
 
@@ -71,6 +72,7 @@ def test_dxl_statuses_agree_both_ways(dxl_id, error, data):
     assert bytes(enc.view(enc.status(dxl_id, error, data, len(data)))) == host
     p = dxl.decode_packet(host)
     assert (p.id, p.error, p.params) == (dxl_id, error, data)
+    assert dxl.parse_packet(host) == p
     assert _firmware_decode(host) == [(dxl_id, 0x55, error, data)]
 
 
@@ -173,6 +175,7 @@ def test_fishlink_messages_agree_both_ways(message):
     assert _firmware_link_decode(host) == [(name, seq, fields)]
     decoded = fishlink.decode_frame(host)
     assert (decoded.name, decoded.seq, dict(decoded.fields)) == (name, seq, fields)
+    assert fishlink.parse_frame(host) == decoded  # the struct fast path agrees with the construct structure
 
 
 @SETTINGS

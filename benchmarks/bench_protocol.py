@@ -1,0 +1,189 @@
+"""Protocol codec speed: ours against DynamixelSDK 4.1.0 in the same process, fishlink decode rate on the
+host, and µs per operation under the MicroPython unix port. Prints figures; not a pass/fail test.
+
+    python benchmarks/bench_protocol.py [--json FILE]
+
+Each figure is the median of 7 repeats (the machine is shared and noisy); ratios compare runs made
+moments apart in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import struct
+import subprocess
+import sys
+import timeit
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from dynamixel_sdk import GroupSyncRead, GroupSyncWrite, PacketHandler  # noqa: E402
+
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder  # noqa: E402
+from host_sdk import dxl, fishlink  # noqa: E402
+
+REPEATS = 7
+
+
+class NullPort:
+    """A DynamixelSDK port that swallows writes and replays one canned reply."""
+
+    def __init__(self, reply: bytes = b""):
+        self.is_using = False
+        self.baudrate = 1_000_000
+        self.reply = reply
+        self.rx = bytearray()
+
+    def clearPort(self):  # noqa: N802
+        pass
+
+    def writePort(self, packet):  # noqa: N802
+        return len(packet)
+
+    def readPort(self, length):  # noqa: N802
+        out = bytes(self.rx[:length])
+        del self.rx[:length]
+        return out
+
+    def setPacketTimeout(self, n):  # noqa: N802
+        pass
+
+    def setPacketTimeoutMillis(self, ms):  # noqa: N802
+        pass
+
+    def isPacketTimeout(self):  # noqa: N802
+        return not self.rx
+
+
+def per_call_us(fn, number: int) -> float:
+    runs = timeit.repeat(fn, number=number, repeat=REPEATS)
+    return statistics.median(runs) / number * 1e6
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", type=Path, help="also write the figures to this file")
+    args = parser.parse_args()
+    results: dict[str, float] = {}
+    ph = PacketHandler(2.0)
+    goals = {1: 100, 2: -100}
+
+    # -- 2-servo sync write, build ----------------------------------------------------------------
+    port = NullPort()
+    sw = GroupSyncWrite(port, ph, 104, 4)
+    sw.addParam(1, list(struct.pack("<i", 100)))
+    sw.addParam(2, list(struct.pack("<i", -100)))
+    d1, d2 = list(struct.pack("<i", 100)), list(struct.pack("<i", -100))
+
+    def sdk_sync_write():
+        sw.changeParam(1, d1)
+        sw.changeParam(2, d2)
+        sw.txPacket()
+
+    enc = InstructionEncoder()
+    ids, values = bytearray((1, 2)), [100, -100]
+    results["sync_write_build_us_sdk"] = per_call_us(sdk_sync_write, 20000)
+    results["sync_write_build_us_host"] = per_call_us(lambda: dxl.encode_sync_write(104, 4, goals), 20000)
+    results["sync_write_build_us_firmware_cpython"] = per_call_us(lambda: enc.sync_write(104, 4, ids, values, 2), 20000)
+
+    # -- sync read reply (2 statuses), parse to values ----------------------------------------------
+    reply = dxl.encode_status(1, 0, struct.pack("<ii", 100, 2048)) + dxl.encode_status(
+        2, 0, struct.pack("<ii", -100, 4095)
+    )
+    rport = NullPort()
+    sr = GroupSyncRead(rport, ph, 128, 8)
+    sr.addParam(1)
+    sr.addParam(2)
+
+    def sdk_parse():
+        rport.rx[:] = reply
+        sr.rxPacket()
+        return sr.getData(1, 132, 4), sr.getData(2, 132, 4)
+
+    stream = dxl.stream_decoder()
+
+    def host_parse():
+        a, b = stream.feed(reply)
+        return int.from_bytes(a.params[4:8], "little", signed=True), int.from_bytes(
+            b.params[4:8], "little", signed=True
+        )
+
+    def host_parse_direct():
+        n1 = 7 + (reply[5] | reply[6] << 8)
+        a, b = dxl.decode_packet(reply[:n1]), dxl.decode_packet(reply[n1:])
+        return int.from_bytes(a.params[4:8], "little", signed=True), int.from_bytes(
+            b.params[4:8], "little", signed=True
+        )
+
+    rx = Dxl2Receiver()
+
+    def firmware_parse():
+        rx.feed(reply)
+        rx.poll_packet()
+        a = rx.param_i32(4)
+        rx.poll_packet()
+        return a, rx.param_i32(4)
+
+    assert sdk_parse() == (2048, 4095) and host_parse() == (2048, 4095) == firmware_parse() == host_parse_direct()
+    results["sync_read_parse_us_sdk"] = per_call_us(sdk_parse, 5000)
+    results["sync_read_parse_us_host_stream"] = per_call_us(host_parse, 5000)
+    results["sync_read_parse_us_host_decode_packet"] = per_call_us(host_parse_direct, 5000)
+    results["sync_read_parse_us_firmware_cpython"] = per_call_us(firmware_parse, 5000)
+
+    sdk_cycle = results["sync_write_build_us_sdk"] + results["sync_read_parse_us_sdk"]
+    for who, build, parse in [
+        ("host", "sync_write_build_us_host", "sync_read_parse_us_host_stream"),
+        ("firmware_cpython", "sync_write_build_us_firmware_cpython", "sync_read_parse_us_firmware_cpython"),
+    ]:
+        results[f"speedup_vs_sdk_build_plus_parse_{who}"] = sdk_cycle / (results[build] + results[parse])
+    results["speedup_vs_sdk_sync_write_build_host"] = (
+        results["sync_write_build_us_sdk"] / results["sync_write_build_us_host"]
+    )
+    results["speedup_vs_sdk_sync_read_parse_host"] = (
+        results["sync_read_parse_us_sdk"] / results["sync_read_parse_us_host_stream"]
+    )
+
+    # -- declarative construct path, for reference ---------------------------------------------------
+    items = [{"id": 1, "data": struct.pack("<i", 100)}, {"id": 2, "data": struct.pack("<i", -100)}]
+    results["sync_write_build_us_host_construct"] = per_call_us(
+        lambda: dxl.build_instruction("SYNC_WRITE", 254, address=104, length=4, items=items), 2000
+    )
+
+    # -- fishlink telemetry decode on the host --------------------------------------------------------
+    frame = fishlink.encode("TELEMETRY", seq=1, time_ms=1234, mode="HEADING", theta1_mrad=-100, voltage_mv=11900)
+    burst = frame * 1000
+    t = statistics.median(timeit.repeat(lambda: fishlink.LinkStream().feed(burst), number=1, repeat=REPEATS))
+    results["fishlink_telemetry_decode_frames_per_s"] = 1000 / t
+
+    # -- MicroPython unix port -----------------------------------------------------------------------
+    exe = Path(sys.executable).parent / "micropython"
+    proc = subprocess.run(
+        [str(exe if exe.exists() else "micropython"), str(ROOT / "benchmarks" / "mp_bench.py")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=dict(os.environ, MICROPYPATH=str(ROOT)),
+    )
+    if proc.returncode != 0:
+        print(proc.stderr, file=sys.stderr)
+        return 1
+    for line in proc.stdout.split("\n"):
+        if line.strip():
+            key, value = line.split()
+            results[f"micropython_{key}"] = float(value)
+
+    width = max(len(k) for k in results)
+    for key, value in results.items():
+        print(f"{key:<{width}}  {value:12.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
