@@ -26,38 +26,9 @@ from dynamixel_sdk import GroupSyncRead, GroupSyncWrite, PacketHandler  # noqa: 
 
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder  # noqa: E402
 from host_sdk import dxl, fishlink  # noqa: E402
+from tests.helpers import MemoryPort  # noqa: E402
 
 REPEATS = 7
-
-
-class NullPort:
-    """A DynamixelSDK port that swallows writes and replays one canned reply."""
-
-    def __init__(self, reply: bytes = b""):
-        self.is_using = False
-        self.baudrate = 1_000_000
-        self.reply = reply
-        self.rx = bytearray()
-
-    def clearPort(self):  # noqa: N802
-        pass
-
-    def writePort(self, packet):  # noqa: N802
-        return len(packet)
-
-    def readPort(self, length):  # noqa: N802
-        out = bytes(self.rx[:length])
-        del self.rx[:length]
-        return out
-
-    def setPacketTimeout(self, n):  # noqa: N802
-        pass
-
-    def setPacketTimeoutMillis(self, ms):  # noqa: N802
-        pass
-
-    def isPacketTimeout(self):  # noqa: N802
-        return not self.rx
 
 
 def per_call_us(fn, number: int) -> float:
@@ -74,7 +45,8 @@ def main() -> int:
     goals = {1: 100, 2: -100}
 
     # -- 2-servo sync write, build ----------------------------------------------------------------
-    port = NullPort()
+    port = MemoryPort()
+    port.writePort = len  # swallow writes without recording them: the SDK pays nothing extra
     sw = GroupSyncWrite(port, ph, 104, 4)
     sw.addParam(1, list(struct.pack("<i", 100)))
     sw.addParam(2, list(struct.pack("<i", -100)))
@@ -95,7 +67,7 @@ def main() -> int:
     reply = dxl.encode_status(1, 0, struct.pack("<ii", 100, 2048)) + dxl.encode_status(
         2, 0, struct.pack("<ii", -100, 4095)
     )
-    rport = NullPort()
+    rport = MemoryPort()
     sr = GroupSyncRead(rport, ph, 128, 8)
     sr.addParam(1)
     sr.addParam(2)

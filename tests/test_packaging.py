@@ -4,15 +4,13 @@ code, and the CPython code passes ruff."""
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 import sys
 import zipfile
-from pathlib import Path
 
 import pytest
 
-from .helpers import ROOT
+from .helpers import ROOT, tool
 
 FIRMWARE_FILES = sorted((ROOT / "firmware_py").rglob("*.py"))
 
@@ -45,11 +43,7 @@ def test_wheel_contains_specs_vectors_and_generated_tables(tmp_path):
 
 
 def _mpy_cross() -> str:
-    here = Path(sys.executable).parent / "mpy-cross"
-    exe = str(here) if here.exists() else shutil.which("mpy-cross")
-    if exe is None:
-        pytest.fail("mpy-cross is missing: pip install '.[test]'")
-    return exe
+    return tool("mpy-cross", "mpy-cross")
 
 
 @pytest.mark.parametrize("path", FIRMWARE_FILES, ids=lambda p: str(p.relative_to(ROOT)))
@@ -83,9 +77,7 @@ def test_firmware_follows_the_micropython_rules(path):
 
 
 def test_ruff_is_clean():
-    ruff = Path(sys.executable).parent / "ruff"
-    exe = str(ruff) if ruff.exists() else shutil.which("ruff")
-    if exe is None:
-        pytest.fail("ruff is missing: pip install '.[test]'")
-    proc = subprocess.run([exe, "check", str(ROOT)], capture_output=True, text=True, timeout=120, cwd=str(ROOT))
+    proc = subprocess.run(
+        [tool("ruff", "ruff"), "check", str(ROOT)], capture_output=True, text=True, timeout=120, cwd=str(ROOT)
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -24,40 +24,7 @@ import protocol
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
 from host_sdk import dxl
 
-
-class MemoryPort:
-    """Enough of DynamixelSDK's PortHandler: captures what it writes, serves queued replies."""
-
-    def __init__(self, replies: bytes = b""):
-        self.is_using = False
-        self.baudrate = 1_000_000
-        self.written: list[bytes] = []
-        self.rx = bytearray(replies)
-
-    def clearPort(self):  # noqa: N802 - SDK API
-        pass
-
-    def writePort(self, packet):  # noqa: N802
-        self.written.append(bytes(packet))
-        return len(packet)
-
-    def readPort(self, length):  # noqa: N802
-        out = bytes(self.rx[:length])
-        del self.rx[:length]
-        return out
-
-    def getBytesAvailable(self):  # noqa: N802
-        return len(self.rx)
-
-    def setPacketTimeout(self, n):  # noqa: N802
-        pass
-
-    def setPacketTimeoutMillis(self, ms):  # noqa: N802
-        pass
-
-    def isPacketTimeout(self):  # noqa: N802
-        return not self.rx
-
+from .helpers import MemoryPort
 
 PH = PacketHandler(2.0)
 
