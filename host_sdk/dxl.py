@@ -211,16 +211,15 @@ def decode_packet(raw: bytes | bytearray | memoryview) -> Packet:
 
 
 def _checked_packet(raw: bytes) -> Packet:
-    """A frame of the right length: check its CRC, unstuff, split."""
+    """A frame of the right length: check its CRC, unstuff, split (the stream decoder's hot path)."""
     if crc16(raw[:-2]) != raw[-2] | (raw[-1] << 8):
         raise CrcError("packet: bad CRC")
-    instruction = raw[7]
-    if instruction == INST_STATUS:
-        region = raw[7:-2] if raw[4] == BROADCAST_ID else unstuff(raw[7:-2])
+    if raw[7] == INST_STATUS:
+        region = raw[7:-2] if raw[4] == BROADCAST_ID else raw[7:-2].replace(_STUFFED, _PATTERN)
         if len(region) < 2:
             raise ValueError("packet: status without error byte")
-        return Packet(raw[4], instruction, region[1], region[2:])
-    return Packet(raw[4], instruction, None, unstuff(raw[7:-2])[1:])
+        return Packet(raw[4], INST_STATUS, region[1], region[2:])
+    return Packet(raw[4], raw[7], None, raw[7:-2].replace(_STUFFED, _PATTERN)[1:])
 
 
 def parse_packet(raw: bytes | bytearray | memoryview) -> Packet:
@@ -246,6 +245,8 @@ def parse_packet(raw: bytes | bytearray | memoryview) -> Packet:
 
 # -- fast paths ----------------------------------------------------------------------------------
 _SIZES = {1: "B", 2: "H", 4: "I"}
+INST_SYNC_WRITE: int = INSTRUCTIONS["SYNC_WRITE"]
+_SYNC_WRITE_HEAD = HEADER + bytes((BROADCAST_ID,))
 
 
 def _item_bytes(value: int, size: int, name: str) -> bytes:
@@ -258,16 +259,37 @@ def _item_bytes(value: int, size: int, name: str) -> bytes:
     return (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
 
 
+_SYNC_WRITE_STRUCTS: dict[tuple[int, int], struct.Struct] = {}
+
+
 def encode_sync_write(address: int, size: int, values: Mapping[int, int]) -> bytes:
     """SYNC_WRITE of one integer item (`size` bytes, signed or unsigned) to each {id: value}."""
-    if not 0 <= address <= 0xFFFF:
-        raise ValueError(f"address: {address} is not 0..65535")
-    parts = [struct.pack("<HH", address, size)]
+    if isinstance(address, bool) or not isinstance(address, int) or not 0 <= address <= 0xFFFF:
+        raise ValueError(f"address: {address!r} is not 0..65535")
+    key = (len(values), size)
+    layout = _SYNC_WRITE_STRUCTS.get(key)
+    if layout is None:
+        if size not in _SIZES:
+            raise ValueError(f"size: {size!r} is not 1, 2 or 4")
+        if not values:
+            raise ValueError("values: at least one {id: value}")
+        layout = _SYNC_WRITE_STRUCTS[key] = struct.Struct("<BHH" + ("B" + _SIZES[size]) * len(values))
+    bits = 8 * size
+    lo, hi, mask = -(1 << (bits - 1)), (1 << bits) - 1, (1 << bits) - 1
+    args: list[int] = []
     for dxl_id, value in values.items():
-        _check_id(dxl_id, broadcast_ok=False)
-        parts.append(bytes((dxl_id,)))
-        parts.append(_item_bytes(value, size, f"values[{dxl_id}]"))
-    return _frame(BROADCAST_ID, INSTRUCTIONS["SYNC_WRITE"], b"".join(parts))
+        if type(dxl_id) is not int or not 0 <= dxl_id <= MAX_ID:
+            raise ValueError(f"id: {dxl_id!r} is not 0..252")
+        if type(value) is not int or not lo <= value <= hi:
+            raise ValueError(f"values[{dxl_id}]: {value!r} does not fit in {size} bytes")
+        args.append(dxl_id)
+        args.append(value & mask)
+    region = layout.pack(INST_SYNC_WRITE, address, size, *args)
+    if _PATTERN in region:
+        region = region.replace(_PATTERN, _STUFFED)
+    packet = _SYNC_WRITE_HEAD + struct.pack("<H", len(region) + 2) + region
+    crc = crc16(packet)
+    return packet + bytes((crc & 0xFF, crc >> 8))
 
 
 def encode_write(dxl_id: int, address: int, value: int, size: int) -> bytes:
@@ -350,8 +372,7 @@ class Dxl2Framer:
             return -1
         return 7 + length
 
-    def check_and_decode(self, frame: bytes) -> Packet:
-        return _checked_packet(frame)
+    check_and_decode = staticmethod(_checked_packet)
 
 
 def stream_decoder(max_frame_len: int = 1024) -> StreamDecoder[Packet]:
