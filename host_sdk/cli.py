@@ -165,6 +165,92 @@ def protocol_check() -> None:
         raise CliError("golden vectors failed")
 
 
+# -- sim ------------------------------------------------------------------------------------------
+@cli.group("sim")
+def sim_group() -> None:
+    """Simulated hardware: servo bus and IMU emulators on pseudo-terminals."""
+
+
+def _sim_params(faults: tuple[str, ...]):
+    from hil_sim.params import SimParams
+
+    params = SimParams()
+    try:
+        params.update(faults)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--fault") from None
+    return params
+
+
+def _parse_ids(text: str) -> list[int]:
+    try:
+        ids = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a comma-separated list of IDs", param_hint="--ids") from None
+    if not ids or any(not 0 <= i <= 252 for i in ids) or len(set(ids)) != len(ids):
+        raise click.BadParameter(f"{text!r}: IDs must be distinct, 0..252", param_hint="--ids")
+    return ids
+
+
+def _serve_until_signal(server, what: str) -> None:
+    import signal
+    import threading
+
+    done = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    server.start()
+    click.echo(f"{what} on {server.path} ({server.pty.slave_path}); Ctrl-C or SIGTERM to stop", err=True)
+    try:
+        while not done.wait(0.2):
+            if server.error is not None:
+                break
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        server.stop()
+    click.echo(f"{what}: stopped", err=True)
+
+
+_FAULT_HELP = "SIM parameter, e.g. SIM_DXL_DROP=0.1 (repeatable; see `crankfish sim params`)"
+
+
+@sim_group.command("bus")
+@click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink to publish the bus pty at")
+@click.option("--ids", default="1,2", show_default=True, help="servo IDs on the bus")
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=_FAULT_HELP)
+def sim_bus(link: str, ids: str, faults: tuple[str, ...]) -> None:
+    """Emulate XC430-T150BB-T servos (DYNAMIXEL 2.0) on a pty until Ctrl-C."""
+    from hil_sim.server import DeviceServer
+    from hil_sim.servo_bus import ServoBus
+
+    id_list = _parse_ids(ids)
+    bus = ServoBus(id_list, _sim_params(faults))
+    _serve_until_signal(DeviceServer(bus, link, "bus"), f"servo bus (IDs {','.join(map(str, id_list))})")
+
+
+@sim_group.command("imu")
+@click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink to publish the IMU pty at")
+@click.option("--heading-deg", default=0.0, show_default=True, type=click.FloatRange(-360, 360),
+              help="compass heading the IMU reports")
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=_FAULT_HELP)
+def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
+    """Emulate a BNO055 in UART mode on a pty until Ctrl-C."""
+    from hil_sim.bno055 import Bno055
+    from hil_sim.server import DeviceServer
+
+    imu = Bno055(_sim_params(faults), heading_deg=heading_deg)
+    _serve_until_signal(DeviceServer(imu, link, "imu"), f"BNO055 (heading {heading_deg:g} deg)")
+
+
+@sim_group.command("params")
+def sim_params() -> None:
+    """List the SIM_* parameters (faults and simulated hardware)."""
+    from hil_sim.params import PARAMS
+
+    for p in PARAMS:
+        click.echo(f"{p.name:<24} {p.default:>10g} [{p.min:g}, {p.max:g}] {p.unit:<6} {p.doc}")
+
+
 # -- demo ----------------------------------------------------------------------------------------
 @cli.command("demo")
 def demo() -> None:

@@ -8,6 +8,7 @@ corrupt header swallowed is still found.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Generic, Protocol, TypeVar
 
 T = TypeVar("T")
@@ -50,9 +51,10 @@ class StreamDecoder(Generic[T]):
     """Feed bytes, get decoded frames. `flush()` says the line went idle: a pending partial frame is
     then abandoned and the bytes after its start rescanned."""
 
-    def __init__(self, framer: Framer[T]):
+    def __init__(self, framer: Framer[T], on_bad_crc: Callable[[bytes], None] | None = None):
         self.framer = framer
         self.counters = DecoderCounters()
+        self.on_bad_crc = on_bad_crc  # told of each candidate frame whose CRC failed (a servo answers those)
         self._buf = bytearray()
 
     @property
@@ -117,6 +119,8 @@ class StreamDecoder(Generic[T]):
                 decoded = check_and_decode(bytes(buf[i : i + n]))
             except CrcMismatchError:
                 counters.crc_errors += 1
+                if self.on_bad_crc is not None:
+                    self.on_bad_crc(bytes(buf[i : i + n]))
                 pos = i + 1
                 continue
             except ValueError:

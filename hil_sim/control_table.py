@@ -1,0 +1,185 @@
+"""The XC430-T150BB-T control table as a servo keeps it: bytes, items from protocol/dynamixel2.json, and the
+access rules that decide a status packet's error number.
+
+Rules (e-Manual; reference/dynamixel.md §2, §6): EEPROM items (address < 64) only with torque off; read-only
+items, undefined addresses and addresses past the table give Access Error (7); a write that covers part of
+an item gives Data Length Error (5); a value outside the item's range gives Data Range Error (4), outside a
+configured limit (velocity, PWM, position limits) Data Limit Error (6).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import protocol
+
+SPEC = protocol.dynamixel2()
+ERR = SPEC["error_codes"]
+RESULT_FAIL = ERR["RESULT_FAIL"]
+INSTRUCTION_ERROR = ERR["INSTRUCTION_ERROR"]
+CRC_ERROR = ERR["CRC_ERROR"]
+DATA_RANGE_ERROR = ERR["DATA_RANGE_ERROR"]
+DATA_LENGTH_ERROR = ERR["DATA_LENGTH_ERROR"]
+DATA_LIMIT_ERROR = ERR["DATA_LIMIT_ERROR"]
+ACCESS_ERROR = ERR["ACCESS_ERROR"]
+
+INDIRECT_BLOCKS = ((168, 224, 28), (578, 634, 28))  # (first address item, first data item, count)
+TABLE_SIZE = 662
+GOAL_ITEMS = ("GOAL_PWM", "GOAL_VELOCITY", "GOAL_POSITION")
+
+
+def _items() -> list[dict[str, Any]]:
+    items = [dict(item) for item in SPEC["control_table"]]
+    for block, (addr0, data0, count) in enumerate(INDIRECT_BLOCKS):
+        for k in range(count):
+            n = block * 28 + k + 1
+            items.append({"name": f"INDIRECT_ADDRESS_{n}", "address": addr0 + 2 * k, "size": 2, "access": "RW",
+                          "area": "RAM", "default": data0 + k, "min": 64, "max": TABLE_SIZE - 1,
+                          "signed": False, "indirect_data": data0 + k})
+            items.append({"name": f"INDIRECT_DATA_{n}", "address": data0 + k, "size": 1, "access": "RW",
+                          "area": "RAM", "default": 0, "signed": False, "indirect_of": addr0 + 2 * k})
+    return items
+
+
+ITEMS: list[dict[str, Any]] = _items()
+BY_NAME: dict[str, dict[str, Any]] = {item["name"]: item for item in ITEMS}
+OWNER: list[dict[str, Any] | None] = [None] * TABLE_SIZE
+for _item in ITEMS:
+    for _a in range(_item["address"], _item["address"] + _item["size"]):
+        OWNER[_a] = _item
+
+
+class ControlTable:
+    """Bytes plus rules. `write()` returns an error number (0 = accepted) and applies nothing on error.
+
+    `limits` is asked for the dynamic bounds (operating mode, limits) and `on_write(item, old, new)` is called
+    for every item a successful write changed, so the servo can react (mode change, torque, ...).
+    """
+
+    def __init__(self, model_number: int = 1070, firmware_version: int = 52, dxl_id: int = 1):
+        self.mem = bytearray(TABLE_SIZE)
+        self.on_write: Callable[[dict[str, Any], int, int], None] | None = None
+        self.watchdog_tripped = False
+        self.reset(eeprom=True)
+        self.set("MODEL_NUMBER", model_number)
+        self.set("FIRMWARE_VERSION", firmware_version)
+        self.set("ID", dxl_id)
+
+    # -- raw access ------------------------------------------------------------------------------
+    def get(self, name: str) -> int:
+        item = BY_NAME[name]
+        return int.from_bytes(self.mem[item["address"] : item["address"] + item["size"]], "little",
+                              signed=item["signed"])
+
+    def set(self, name: str, value: int) -> None:
+        """Store a value without any rule (the servo's own updates of its read-only items)."""
+        item = BY_NAME[name]
+        size = item["size"]
+        value = int(value)
+        lo, hi = (-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1) if item["signed"] else (0, (1 << (8 * size)) - 1)
+        value = min(max(value, lo), hi)
+        self.mem[item["address"] : item["address"] + size] = value.to_bytes(size, "little", signed=item["signed"])
+
+    def reset(self, eeprom: bool, keep: tuple[str, ...] = ()) -> None:
+        """Defaults for the RAM area, and the EEPROM area too if asked (except the items in `keep`)."""
+        for item in ITEMS:
+            if item["area"] == "EEPROM" and not eeprom:
+                continue
+            if item["name"] in keep or item["name"] in ("MODEL_NUMBER", "FIRMWARE_VERSION", "MODEL_INFORMATION"):
+                continue
+            self.set(item["name"], item.get("default", 0))
+        self.watchdog_tripped = False
+
+    def eeprom_bytes(self) -> bytes:
+        return bytes(self.mem[:64])
+
+    # -- protocol access ---------------------------------------------------------------------------
+    def _resolve(self, address: int) -> int:
+        """An indirect data address resolves to the address its indirect address item points at."""
+        item = OWNER[address]
+        if item is not None and "indirect_of" in item:
+            target = int.from_bytes(self.mem[item["indirect_of"] : item["indirect_of"] + 2], "little")
+            return target
+        return address
+
+    def read(self, address: int, length: int) -> tuple[int, bytes]:
+        """(error, data). Undefined bytes inside a read read as 0; a read past the table is an Access Error."""
+        if length == 0 or address + length > TABLE_SIZE or OWNER[address] is None:
+            return ACCESS_ERROR, b""
+        out = bytearray(length)
+        for k in range(length):
+            a = self._resolve(address + k)
+            out[k] = self.mem[a] if 0 <= a < TABLE_SIZE else 0
+        return 0, bytes(out)
+
+    def write(self, address: int, data: bytes, torque_on: bool, mode: int) -> int:
+        """Check then apply a write; return the error number (0 if applied)."""
+        if not data or address + len(data) > TABLE_SIZE:
+            return ACCESS_ERROR
+        # indirect data: each byte is a write to where its indirect address points
+        if all(OWNER[address + k] is not None and "indirect_of" in OWNER[address + k] for k in range(len(data))):
+            targets = [self._resolve(address + k) for k in range(len(data))]
+            if targets == list(range(targets[0], targets[0] + len(data))):
+                return self.write(targets[0], data, torque_on, mode)
+            for k, target in enumerate(targets):
+                error = self.write(target, data[k : k + 1], torque_on, mode)
+                if error:
+                    return error
+            return 0
+        changes: list[tuple[dict[str, Any], int]] = []
+        a = address
+        end = address + len(data)
+        while a < end:
+            item = OWNER[a]
+            if item is None:
+                return ACCESS_ERROR
+            if item["address"] != a:
+                return DATA_LENGTH_ERROR
+            if item["access"] != "RW":
+                return ACCESS_ERROR
+            if item["area"] == "EEPROM" and torque_on:
+                return ACCESS_ERROR
+            if a + item["size"] > end:
+                return DATA_LENGTH_ERROR
+            value = int.from_bytes(data[a - address : a - address + item["size"]], "little", signed=item["signed"])
+            changes.append((item, value))
+            a += item["size"]
+        pending = {item["name"]: value for item, value in changes}
+        for item, value in changes:
+            error = self._check_value(item, value, pending, mode)
+            if error:
+                return error
+        for item, value in changes:
+            old = self.get(item["name"])
+            self.set(item["name"], value)
+            if self.on_write is not None:
+                self.on_write(item, old, value)
+        return 0
+
+    def _value(self, name: str, pending: dict[str, int]) -> int:
+        return pending[name] if name in pending else self.get(name)
+
+    def _check_value(self, item: dict[str, Any], value: int, pending: dict[str, int], mode: int) -> int:
+        name = item["name"]
+        if "values" in item and value not in item["values"]:
+            return DATA_RANGE_ERROR
+        if "min" in item and not item["min"] <= value <= item["max"]:
+            return DATA_RANGE_ERROR
+        if name in GOAL_ITEMS and self.watchdog_tripped:
+            return DATA_RANGE_ERROR
+        if name == "GOAL_PWM":
+            limit = self._value("PWM_LIMIT", pending)
+            if abs(value) > limit:
+                return DATA_LIMIT_ERROR
+        elif name == "GOAL_VELOCITY":
+            limit = self._value("VELOCITY_LIMIT", pending)
+            if abs(value) > limit:
+                return DATA_LIMIT_ERROR
+        elif name == "GOAL_POSITION" and mode == 3:
+            lo, hi = self._value("MIN_POSITION_LIMIT", pending), self._value("MAX_POSITION_LIMIT", pending)
+            if not lo <= value <= hi:
+                return DATA_LIMIT_ERROR
+        elif name == "MIN_VOLTAGE_LIMIT" and value > self._value("MAX_VOLTAGE_LIMIT", pending):
+            return DATA_RANGE_ERROR
+        return 0

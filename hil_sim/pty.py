@@ -1,0 +1,93 @@
+"""A raw pseudo-terminal pair for one emulated device.
+
+The emulator owns the master side and keeps its own slave fd open for its whole life: otherwise every
+client close (and DynamixelSDK's setBaudRate, which reopens the port) makes the master fail with EIO. The
+slave is made raw at once, so clients that set no termios themselves (MicroPython unix, os.open) do not meet
+ICANON/ECHO/ICRNL. The slave can be published under a stable name as a symlink.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import termios
+import tty
+from pathlib import Path
+
+# termios speed constants -> bit/s (for a device that wants to see the client's baud rate)
+_SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000)
+           if hasattr(termios, f"B{b}")}
+
+
+class PtyLink:
+    """Master/slave pty pair; `read()` and `write()` work on the master side, never block."""
+
+    def __init__(self, link: str | os.PathLike[str] | None = None):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        tty.setraw(self.master)
+        os.set_blocking(self.master, False)
+        self.slave_path = os.ttyname(self.slave)
+        self.link: Path | None = None
+        if link is not None:
+            self.link = Path(link)
+            self.link.parent.mkdir(parents=True, exist_ok=True)
+            if self.link.is_symlink() or self.link.exists():
+                self.link.unlink()
+            self.link.symlink_to(self.slave_path)
+        self.closed = False
+
+    @property
+    def path(self) -> str:
+        """What a client opens: the symlink if one was published, else the slave's /dev/pts path."""
+        return str(self.link) if self.link else self.slave_path
+
+    def client_baud(self) -> int | None:
+        """The bit rate the client set on its side (pty baud rates change nothing; this only reports them)."""
+        try:
+            return _SPEEDS.get(termios.tcgetattr(self.slave)[5])
+        except termios.error:
+            return None
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        ready, _, _ = select.select([self.master], [], [], max(0.0, timeout_s))
+        return bool(ready)
+
+    def read(self, n: int = 4096) -> bytes:
+        try:
+            return os.read(self.master, n)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # no client has the slave open right now
+                return b""
+            raise
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        sent = 0
+        while sent < len(view):
+            try:
+                sent += os.write(self.master, view[sent:])
+            except BlockingIOError:
+                select.select([], [self.master], [], 0.01)
+        return sent
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        if self.link is not None and self.link.is_symlink():
+            self.link.unlink()
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> PtyLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,590 @@
+"""Emulated XC430-T150BB-T servos on one DYNAMIXEL 2.0 bus. No I/O: bytes in with `feed()`, replies out of
+`poll()` when their time has come, physics moved on with `advance()`; `hil_sim.server` puts it on a pty.
+
+Behaves as a real servo where a client can tell (reference/dynamixel.md §1.3-1.6, §4.4, §6): Status Return
+Level and the broadcast rules (never a late or unasked-for status), Return Delay Time, the error byte and
+the alert bit, EEPROM writes only with torque off, REG_WRITE/ACTION, REBOOT/FACTORY_RESET (silent while
+booting), CLEAR, CONTROL_TABLE_BACKUP, (fast) sync and bulk reads with one status per servo in order or one
+combined unstuffed reply, bus watchdog, hardware errors with the Shutdown mask.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+from collections.abc import Callable, Iterable
+from typing import Any, Protocol
+
+from hil_sim import control_table as ct
+from hil_sim.battery import Battery
+from hil_sim.params import SimParams
+from hil_sim.xc430 import (
+    LOOP_DT_S,
+    MODE_EXTENDED_POSITION,
+    MODE_POSITION,
+    MODE_PWM,
+    MODE_VELOCITY,
+    PULSES_PER_REV,
+    RAD_PER_PULSE,
+    RADPS_PER_VEL_LSB,
+    STALL_TORQUE_NM_12V,
+    WINDING_OHM,
+    InertiaLoad,
+    LoopGains,
+    ServoLoops,
+    motor_current,
+    motor_torque,
+)
+from host_sdk import dxl
+
+INST = dxl.INSTRUCTIONS
+HW_INPUT_VOLTAGE = 0x01
+HW_OVERHEATING = 0x04
+HW_OVERLOAD = 0x20
+BAUD_RATES = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+CLEAR_KEY = bytes(dxl.SPEC["clear_key"])
+BACKUP_KEY = bytes(dxl.SPEC["backup_key"])
+
+
+class ShaftLoad(Protocol):
+    inertia_kgm2: float
+
+    def torque(self, pos_rad: float, vel_radps: float, t_s: float) -> float: ...
+
+
+class EmulatedServo:
+    """One servo: control table, loops, and (standalone) the shaft with its load."""
+
+    def __init__(self, dxl_id: int, params: SimParams, battery: Battery, load: ShaftLoad | None = None):
+        self.params = params
+        self.battery = battery
+        self.table = ct.ControlTable(dxl_id=dxl_id)
+        self.table.on_write = self._on_write
+        self.loops = ServoLoops()
+        self.gains = LoopGains()
+        self.load: ShaftLoad = load or InertiaLoad()
+        self.pos_rad = 0.0
+        self.vel_radps = 0.0
+        self.torque_nm = 0.0
+        self.duty = 0.0
+        self.base_pulses = 0  # multiple of 4096 subtracted from the raw count (mode 3 / CLEAR rebase it)
+        self.hw_latched = 0
+        self.overload_s = 0.0
+        self.temperature_c = 30.0
+        self.offline_until = -math.inf
+        self.boot_s = 0.0
+        self.registered: tuple[int, bytes] | None = None
+        self.backup: bytes | None = None
+        self.last_comm_s = 0.0
+        self.stalled = False
+        self._pending_restore = False
+
+    # -- identity and state ------------------------------------------------------------------------
+    @property
+    def id(self) -> int:
+        return self.table.get("ID")
+
+    @property
+    def mode(self) -> int:
+        return self.table.get("OPERATING_MODE")
+
+    @property
+    def torque_on(self) -> bool:
+        return self.table.get("TORQUE_ENABLE") == 1
+
+    def forced_hw_error(self) -> int:
+        name = f"SIM_DXL{self.id}_HWERR"
+        return int(self.params[name]) if name in self.params.as_dict() else 0
+
+    @property
+    def hw_error(self) -> int:
+        voltage = self.battery.voltage_v * 10
+        live = HW_INPUT_VOLTAGE if not (self.table.get("MIN_VOLTAGE_LIMIT") <= voltage
+                                        <= self.table.get("MAX_VOLTAGE_LIMIT")) else 0
+        return self.hw_latched | self.forced_hw_error() | live
+
+    @property
+    def shutdown(self) -> bool:
+        return bool(self.hw_error & self.table.get("SHUTDOWN"))
+
+    def online(self, now: float) -> bool:
+        return now >= self.offline_until
+
+    def raw_pulses(self) -> float:
+        return self.pos_rad / RAD_PER_PULSE
+
+    def present_position(self) -> int:
+        return int(round(self.raw_pulses())) - self.base_pulses + self.table.get("HOMING_OFFSET")
+
+    def present_velocity(self) -> int:
+        return int(round(self.vel_radps / RADPS_PER_VEL_LSB))
+
+    # -- control table side effects ----------------------------------------------------------------
+    def _on_write(self, item: dict[str, Any], old: int, new: int) -> None:
+        name = item["name"]
+        if name.endswith("_GAIN"):
+            attr = {"VELOCITY_I_GAIN": "velocity_i", "VELOCITY_P_GAIN": "velocity_p", "POSITION_D_GAIN": "position_d",
+                    "POSITION_I_GAIN": "position_i", "POSITION_P_GAIN": "position_p",
+                    "FEEDFORWARD_1ST_GAIN": "feedforward_1st", "FEEDFORWARD_2ND_GAIN": "feedforward_2nd"}[name]
+            setattr(self.gains, attr, new)
+        elif name == "OPERATING_MODE" and old != new:
+            self.table.set("PROFILE_VELOCITY", 0)
+            self.table.set("PROFILE_ACCELERATION", 0)
+            self.table.set("GOAL_PWM", self.table.get("PWM_LIMIT"))
+            if new == MODE_POSITION:
+                self._rebase()
+        elif name == "TORQUE_ENABLE" and new == 1 and old == 0:
+            if self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION):
+                self.table.set("GOAL_POSITION", self.present_position())
+            self.loops.reset(self._goal_pulses_of(self.present_position()), self.present_velocity())
+        elif name == "BUS_WATCHDOG" and new == 0:
+            self.table.watchdog_tripped = False
+
+    def _rebase(self) -> None:
+        """Present Position back within one turn (entering position mode, CLEAR)."""
+        raw = int(round(self.raw_pulses())) + self.table.get("HOMING_OFFSET")
+        self.base_pulses = (raw // PULSES_PER_REV) * PULSES_PER_REV
+
+    def _goal_pulses_of(self, register_position: int) -> float:
+        return register_position + self.base_pulses - self.table.get("HOMING_OFFSET")
+
+    def write(self, address: int, data: bytes) -> int:
+        """A protocol write: the table's rules, plus torque-on refused after a shutdown."""
+        torque_item = ct.BY_NAME["TORQUE_ENABLE"]["address"]
+        if address <= torque_item < address + len(data) and data[torque_item - address] == 1 and self.shutdown:
+            return ct.RESULT_FAIL
+        return self.table.write(address, data, self.torque_on, self.mode)
+
+    def refresh(self, now: float) -> None:
+        """Bring the read-only items up to date before a read."""
+        t = self.table
+        t.set("PRESENT_POSITION", self.present_position())
+        t.set("PRESENT_VELOCITY", self.present_velocity())
+        t.set("PRESENT_LOAD", max(-1000, min(1000, round(self.torque_nm / STALL_TORQUE_NM_12V * 1000))))
+        t.set("PRESENT_PWM", round(self.duty * 885))
+        t.set("PRESENT_INPUT_VOLTAGE", round(self.battery.voltage_v * 10))
+        t.set("PRESENT_TEMPERATURE", round(self.temperature_c))
+        t.set("REALTIME_TICK", int((now - self.boot_s) * 1000) % 32768)
+        moving = abs(self.present_velocity()) > t.get("MOVING_THRESHOLD")
+        t.set("MOVING", int(moving))
+        in_position = self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION) and \
+            abs(t.get("GOAL_POSITION") - self.present_position()) <= 20
+        status = int(in_position) | (int(self.loops.profile_active) << 1)
+        profile = 0
+        if t.get("PROFILE_VELOCITY") or t.get("PROFILE_ACCELERATION"):
+            profile = 3 if t.get("PROFILE_VELOCITY") and t.get("PROFILE_ACCELERATION") else 1
+        t.set("MOVING_STATUS", status | (profile << 4))
+        t.set("HARDWARE_ERROR_STATUS", self.hw_error)
+        t.set("REGISTERED_INSTRUCTION", int(self.registered is not None))
+        t.set("VELOCITY_TRAJECTORY", round(self.loops.traj_vel_lsb))
+        traj = self.loops.traj_pos_pulse
+        t.set("POSITION_TRAJECTORY", round(traj - self.base_pulses + t.get("HOMING_OFFSET")) if traj is not None else 0)
+        t.set("BACKUP_READY", int(self.backup is not None))
+
+    # -- life cycle ---------------------------------------------------------------------------------
+    def reboot(self, now: float, eeprom_reset: str | None = None) -> None:
+        """Go silent for SIM_DXL_REBOOT_MS, then come back with RAM defaults (and EEPROM too on a factory reset)."""
+        if eeprom_reset == "all":
+            self.table.reset(eeprom=True)
+        elif eeprom_reset == "keep_id":
+            self.table.reset(eeprom=True, keep=("ID",))
+        elif eeprom_reset == "keep_id_baud":
+            self.table.reset(eeprom=True, keep=("ID", "BAUD_RATE"))
+        elif eeprom_reset == "restore" and self.backup is not None:
+            self.table.mem[:64] = self.backup
+        self.table.reset(eeprom=False)
+        self.gains = LoopGains()
+        self.hw_latched = 0
+        self.overload_s = 0.0
+        self.registered = None
+        self._rebase()
+        self.offline_until = now + self.params["SIM_DXL_REBOOT_MS"] / 1000.0
+        self.boot_s = self.offline_until
+
+    # -- physics ---------------------------------------------------------------------------------------
+    def controller_duty(self) -> float:
+        """The servo's loops for one millisecond: PWM duty in [-1, 1] (0 with torque off)."""
+        if not self.torque_on:
+            self.loops.reset(self.raw_pulses(), self.present_velocity())
+            return 0.0
+        t = self.table
+        mode = self.mode
+        if mode == MODE_PWM:
+            goal = float(t.get("GOAL_PWM"))
+        elif mode == MODE_VELOCITY:
+            goal = float(max(-t.get("VELOCITY_LIMIT"), min(t.get("VELOCITY_LIMIT"), t.get("GOAL_VELOCITY"))))
+        else:
+            goal = self._goal_pulses_of(t.get("GOAL_POSITION"))
+        return self.loops.duty(mode, self.gains, goal, self.raw_pulses(), self.vel_radps / RADPS_PER_VEL_LSB,
+                               t.get("PROFILE_VELOCITY"), t.get("PROFILE_ACCELERATION"), t.get("PWM_LIMIT"))
+
+    def output_torque(self, duty: float) -> float:
+        if not self.torque_on:
+            return 0.0
+        return motor_torque(duty, self.vel_radps, self.battery.voltage_v)
+
+    def step(self, dt: float, now: float) -> None:
+        """Standalone: the loops, the motor, the load, for dt (one loop period)."""
+        self.duty = self.controller_duty()
+        tau = self.output_torque(self.duty)
+        self.torque_nm = tau
+        self.stalled = bool(self.params[f"SIM_DXL{self.id}_STALL"]) if self.id in (1, 2) else False
+        if self.stalled:
+            self.vel_radps = 0.0
+        else:
+            accel = (tau + self.load.torque(self.pos_rad, self.vel_radps, now)) / self.load.inertia_kgm2
+            self.vel_radps += accel * dt
+            self.pos_rad += self.vel_radps * dt
+        self.after_step(dt, now)
+
+    def after_step(self, dt: float, now: float) -> None:
+        """Heat, overload, watchdog and shutdown; also used when the plant moves the shaft."""
+        current = motor_current(self.torque_nm) if self.torque_on else 0.046
+        r_th, tau_th, ambient = 4.0, 120.0, 30.0
+        heat = (current**2) * WINDING_OHM
+        self.temperature_c += (ambient + heat * r_th - self.temperature_c) * dt / tau_th
+        if self.temperature_c > self.table.get("TEMPERATURE_LIMIT"):
+            self.hw_latched |= HW_OVERHEATING
+        stall_now = STALL_TORQUE_NM_12V * self.battery.voltage_v / 12.0
+        if self.torque_on and abs(self.torque_nm) >= 0.9 * stall_now:
+            self.overload_s += dt
+            if self.overload_s >= self.params["SIM_DXL_OVERLOAD_S"]:
+                self.hw_latched |= HW_OVERLOAD
+        else:
+            self.overload_s = 0.0
+        watchdog = self.table.get("BUS_WATCHDOG")
+        if 0 < watchdog <= 127 and now - self.last_comm_s > watchdog * 0.020 and self.torque_on:
+            self.table.watchdog_tripped = True
+            self.table.set("BUS_WATCHDOG", -1 & 0xFF)
+            self.table.set("GOAL_VELOCITY", 0)
+            self.table.set("GOAL_PWM", 0)
+            if self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION):
+                self.table.set("GOAL_POSITION", self.present_position())
+        if self.shutdown and self.torque_on:
+            self.table.set("TORQUE_ENABLE", 0)
+
+    def current_a(self) -> float:
+        return motor_current(self.torque_nm) if self.torque_on else 0.046
+
+
+class ServoBus:
+    """Any number of emulated servos on one bus. Thread-compatible, not thread-safe: one owner calls it."""
+
+    def __init__(self, ids: Iterable[int] = (1, 2), params: SimParams | None = None, battery: Battery | None = None,
+                 loads: dict[int, ShaftLoad] | None = None, clock_start: float = 0.0):
+        self.params = params or SimParams()
+        self.battery = battery or Battery(self.params)
+        self.servos: list[EmulatedServo] = []
+        for dxl_id in ids:
+            servo = EmulatedServo(dxl_id, self.params, self.battery, (loads or {}).get(dxl_id))
+            servo.boot_s = clock_start
+            self.servos.append(servo)
+        self.decoder = dxl.stream_decoder()
+        self.decoder.on_bad_crc = self._bad_crc
+        self._rx_time = clock_start
+        self._queue: list[tuple[float, int, bytes]] = []
+        self._order = 0
+        self._bus_free_at = clock_start
+        self.sim_time = clock_start
+        self.rng = random.Random(int(self.params["SIM_DXL_SEED"]))
+        self.counters = {"packets": 0, "replies": 0, "dropped": 0, "corrupted": 0, "crc_errors": 0}
+        self.physics: Callable[[float, float], None] | None = None  # the plant, when it drives the shafts
+        self.baud_of_client: Callable[[], int | None] | None = None
+
+    def servo(self, dxl_id: int) -> EmulatedServo | None:
+        for servo in self.servos:
+            if servo.id == dxl_id:
+                return servo
+        return None
+
+    # -- time ------------------------------------------------------------------------------------------
+    def advance(self, now: float) -> None:
+        """Move the physics on to `now` in loop periods (1 ms)."""
+        while self.sim_time + LOOP_DT_S <= now + 1e-12:
+            self.sim_time += LOOP_DT_S
+            if self.physics is not None:
+                self.physics(LOOP_DT_S, self.sim_time)
+            else:
+                for servo in self.servos:
+                    servo.step(LOOP_DT_S, self.sim_time)
+            self.battery.step(sum(s.current_a() for s in self.servos), LOOP_DT_S)
+
+    def next_due(self) -> float | None:
+        return self._queue[0][0] if self._queue else None
+
+    def poll(self, now: float) -> bytes:
+        """Every reply due by `now`, in order."""
+        out = bytearray()
+        while self._queue and self._queue[0][0] <= now:
+            out += heapq.heappop(self._queue)[2]
+        return bytes(out)
+
+    # -- input -------------------------------------------------------------------------------------------
+    def feed(self, data: bytes, now: float) -> None:
+        self._rx_time = now
+        for packet in self.decoder.feed(data):
+            self.counters["packets"] += 1
+            self._handle(packet, now)
+
+    def line_idle(self, now: float) -> None:
+        """Called when no byte has come for longer than the 1.5 ms inter-byte timeout: drop a partial packet."""
+        for packet in self.decoder.flush():
+            self._handle(packet, now)
+
+    def _bad_crc(self, frame: bytes) -> None:
+        self.counters["crc_errors"] += 1
+        servo = self.servo(frame[4])
+        if servo is not None and servo.online(self._rx_time) and servo.table.get("STATUS_RETURN_LEVEL") == 2:
+            self._schedule([(servo, ct.CRC_ERROR, b"")], self._rx_time)
+
+    # -- replies -------------------------------------------------------------------------------------------
+    def _wire_s(self, nbytes: int, servo: EmulatedServo) -> float:
+        if not self.params["SIM_DXL_WIRE_TIME"]:
+            return 0.0
+        return nbytes * 10.0 / BAUD_RATES[servo.table.get("BAUD_RATE")]
+
+    def _push(self, due: float, packet: bytes) -> None:
+        if self.rng.random() < self.params["SIM_DXL_DROP"]:
+            self.counters["dropped"] += 1
+            return
+        if self.rng.random() < self.params["SIM_DXL_CORRUPT"]:
+            self.counters["corrupted"] += 1
+            damaged = bytearray(packet)
+            damaged[self.rng.randrange(4, len(damaged))] ^= 1 << self.rng.randrange(8)
+            packet = bytes(damaged)
+        self.counters["replies"] += 1
+        self._order += 1
+        heapq.heappush(self._queue, (due, self._order, packet))
+
+    def _status(self, servo: EmulatedServo, error: int, data: bytes) -> bytes:
+        if servo.hw_error:
+            error |= dxl.ALERT_BIT
+        return dxl.encode_status(servo.id, error, data)
+
+    def _schedule(self, replies: list[tuple[EmulatedServo, int, bytes]], now: float) -> None:
+        """One status per servo, one after another on the half-duplex line, each after its Return Delay Time."""
+        t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
+        for servo, error, data in replies:
+            packet = self._status(servo, error, data)
+            t += servo.table.get("RETURN_DELAY_TIME") * 2e-6 + self._wire_s(len(packet), servo)
+            self._push(t, packet)
+        self._bus_free_at = t
+
+    def _schedule_fast(self, blocks: list[tuple[EmulatedServo, int, bytes]], now: float) -> None:
+        first = blocks[0][0]
+        packet = dxl.encode_fast_status([(e | (dxl.ALERT_BIT if s.hw_error else 0), s.id, d) for s, e, d in blocks])
+        t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
+        t += first.table.get("RETURN_DELAY_TIME") * 2e-6 + self._wire_s(len(packet), first)
+        self._push(t, packet)
+        self._bus_free_at = t
+
+    # -- instructions ------------------------------------------------------------------------------------------
+    def _handle(self, p: dxl.Packet, now: float) -> None:
+        if p.is_status:
+            return  # another device's status on a shared line
+        inst = p.instruction
+        targets = [s for s in self.servos if s.online(now) and (p.id == dxl.BROADCAST_ID or s.id == p.id)]
+        for servo in targets:
+            servo.last_comm_s = now
+            servo.refresh(now)
+        if p.id != dxl.BROADCAST_ID and not targets:
+            return
+        handler = _HANDLERS.get(inst)
+        if handler is None:
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(targets[0], 2, ct.INSTRUCTION_ERROR, b"", now)
+            return
+        handler(self, p, targets, now)
+
+    def _reply_if(self, servo: EmulatedServo, needed_level: int, error: int, data: bytes, now: float) -> None:
+        """Reply to a unicast instruction if the Status Return Level allows (ping: always)."""
+        if servo.table.get("STATUS_RETURN_LEVEL") >= needed_level:
+            self._schedule([(servo, error, data)], now)
+
+    def _ping(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        replies = []
+        for servo in sorted(targets, key=lambda s: s.id):
+            replies.append((servo, 0, servo.table.mem[0:2] + servo.table.mem[6:7]))
+        if replies:
+            self._schedule(replies, now)
+
+    def _read(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        if p.id == dxl.BROADCAST_ID:
+            return
+        if len(p.params) != 4:
+            self._reply_if(targets[0], 1, ct.INSTRUCTION_ERROR, b"", now)
+            return
+        address, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:], "little")
+        error, data = targets[0].table.read(address, length)
+        self._reply_if(targets[0], 1, error, data, now)
+
+    def _write(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        if len(p.params) < 3:
+            for servo in targets if p.id != dxl.BROADCAST_ID else []:
+                self._reply_if(servo, 2, ct.INSTRUCTION_ERROR, b"", now)
+            return
+        address = int.from_bytes(p.params[:2], "little")
+        data = p.params[2:]
+        for servo in targets:
+            if p.instruction == INST["REG_WRITE"]:
+                error = _precheck_write(servo, address, data)
+                if not error:
+                    servo.registered = (address, data)
+            else:
+                error = servo.write(address, data)
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(servo, 2, error, b"", now)
+
+    def _action(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        for servo in targets:
+            if servo.registered is None:
+                error = ct.INSTRUCTION_ERROR
+            else:
+                address, data = servo.registered
+                servo.registered = None
+                error = servo.write(address, data)
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(servo, 2, error, b"", now)
+
+    def _reboot(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        for servo in targets:
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(servo, 2, 0, b"", now)
+            servo.reboot(now + 0.0005)
+
+    def _factory_reset(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        option = p.params[0] if len(p.params) == 1 else -1
+        kinds = {0xFF: "all", 0x01: "keep_id", 0x02: "keep_id_baud"}
+        if option not in kinds or (p.id == dxl.BROADCAST_ID and option == 0xFF):
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(targets[0], 2, ct.DATA_RANGE_ERROR if option != -1 else ct.INSTRUCTION_ERROR, b"", now)
+            return
+        for servo in targets:
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(servo, 2, 0, b"", now)
+            servo.reboot(now + 0.0005, kinds[option])
+
+    def _clear(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        ok = p.params == b"\x01" + CLEAR_KEY
+        for servo in targets:
+            if not ok:
+                error = ct.INSTRUCTION_ERROR
+            elif servo.table.get("MOVING"):
+                error = ct.RESULT_FAIL
+            else:
+                servo._rebase()
+                error = 0
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(servo, 2, error, b"", now)
+
+    def _backup(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        option = p.params[0] if len(p.params) == 5 and p.params[1:] == BACKUP_KEY else -1
+        for servo in targets:
+            if option not in (1, 2):
+                error = ct.INSTRUCTION_ERROR
+            elif servo.torque_on:
+                error = ct.RESULT_FAIL
+            else:
+                error = 0
+            if p.id != dxl.BROADCAST_ID:
+                self._reply_if(servo, 2, error, b"", now)
+            if not error and option == 1:
+                servo.backup = servo.table.eeprom_bytes()
+            elif not error and option == 2:
+                servo.reboot(now + 0.0005, "restore")
+
+    def _sync_read(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        if p.id != dxl.BROADCAST_ID or len(p.params) < 5:
+            return
+        address, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
+        replies = []
+        for dxl_id in p.params[4:]:
+            servo = self.servo(dxl_id)
+            if servo is None or not servo.online(now) or servo.table.get("STATUS_RETURN_LEVEL") < 1:
+                if p.instruction == INST["FAST_SYNC_READ"]:
+                    return  # the combined reply breaks where a device is missing
+                continue
+            error, data = servo.table.read(address, length)
+            replies.append((servo, error, data if not error else bytes(length)))
+        if not replies:
+            return
+        if p.instruction == INST["FAST_SYNC_READ"]:
+            self._schedule_fast(replies, now)
+        else:
+            self._schedule([(s, e, d if not e else b"") for s, e, d in replies], now)
+
+    def _bulk_read(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        if p.id != dxl.BROADCAST_ID or len(p.params) % 5 or not p.params:
+            return
+        replies = []
+        for k in range(0, len(p.params), 5):
+            dxl_id = p.params[k]
+            address = int.from_bytes(p.params[k + 1 : k + 3], "little")
+            length = int.from_bytes(p.params[k + 3 : k + 5], "little")
+            servo = self.servo(dxl_id)
+            if servo is None or not servo.online(now) or servo.table.get("STATUS_RETURN_LEVEL") < 1:
+                if p.instruction == INST["FAST_BULK_READ"]:
+                    return
+                continue
+            error, data = servo.table.read(address, length)
+            replies.append((servo, error, data if not error else bytes(length)))
+        if not replies:
+            return
+        if p.instruction == INST["FAST_BULK_READ"]:
+            self._schedule_fast(replies, now)
+        else:
+            self._schedule([(s, e, d if not e else b"") for s, e, d in replies], now)
+
+    def _sync_write(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        if p.id != dxl.BROADCAST_ID or len(p.params) < 4:
+            return
+        address, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
+        body = p.params[4:]
+        if length == 0 or len(body) % (length + 1):
+            return
+        for k in range(0, len(body), length + 1):
+            servo = self.servo(body[k])
+            if servo is not None and servo.online(now):
+                servo.write(address, body[k + 1 : k + 1 + length])
+
+    def _bulk_write(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
+        if p.id != dxl.BROADCAST_ID:
+            return
+        k = 0
+        body = p.params
+        while k + 5 <= len(body):
+            dxl_id = body[k]
+            address = int.from_bytes(body[k + 1 : k + 3], "little")
+            length = int.from_bytes(body[k + 3 : k + 5], "little")
+            data = body[k + 5 : k + 5 + length]
+            k += 5 + length
+            servo = self.servo(dxl_id)
+            if servo is not None and servo.online(now) and len(data) == length:
+                servo.write(address, data)
+
+
+def _precheck_write(servo: EmulatedServo, address: int, data: bytes) -> int:
+    """REG_WRITE is checked when it is registered: write into a copy of the table."""
+    probe = ct.ControlTable()
+    probe.mem[:] = servo.table.mem
+    return probe.write(address, data, servo.torque_on, servo.mode)
+
+
+_HANDLERS: dict[int, Callable[[ServoBus, dxl.Packet, list[EmulatedServo], float], None]] = {
+    INST["PING"]: ServoBus._ping,
+    INST["READ"]: ServoBus._read,
+    INST["WRITE"]: ServoBus._write,
+    INST["REG_WRITE"]: ServoBus._write,
+    INST["ACTION"]: ServoBus._action,
+    INST["REBOOT"]: ServoBus._reboot,
+    INST["FACTORY_RESET"]: ServoBus._factory_reset,
+    INST["CLEAR"]: ServoBus._clear,
+    INST["CONTROL_TABLE_BACKUP"]: ServoBus._backup,
+    INST["SYNC_READ"]: ServoBus._sync_read,
+    INST["FAST_SYNC_READ"]: ServoBus._sync_read,
+    INST["BULK_READ"]: ServoBus._bulk_read,
+    INST["FAST_BULK_READ"]: ServoBus._bulk_read,
+    INST["SYNC_WRITE"]: ServoBus._sync_write,
+    INST["BULK_WRITE"]: ServoBus._bulk_write,
+}
