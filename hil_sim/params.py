@@ -29,7 +29,7 @@ PARAMS: tuple[SimParam, ...] = (
     SimParam("SIM_DXL_WIRE_TIME", 1, 0, 1, "", "1: replies take their serial time at the servo's baud rate", True),
     SimParam("SIM_DXL_REBOOT_MS", 100.0, 0.0, 5000.0, "ms", "time a servo stays silent after REBOOT/FACTORY_RESET"),
     SimParam("SIM_DXL_OVERLOAD_S", 1.0, 0.01, 60.0, "s", "time at stall torque before the overload error"),
-    SimParam("SIM_DXL1_HWERR", 0, 0, 255, "", "Hardware Error Status bits forced on servo ID 1 (1 voltage, 4 heat, 32 overload)", True),
+    SimParam("SIM_DXL1_HWERR", 0, 0, 255, "", "Hardware Error bits forced on ID 1 (1 voltage, 4 heat, 32 load)", True),
     SimParam("SIM_DXL2_HWERR", 0, 0, 255, "", "Hardware Error Status bits forced on servo ID 2", True),
     SimParam("SIM_DXL1_STALL", 0, 0, 1, "", "1: servo ID 1's shaft is jammed", True),
     SimParam("SIM_DXL2_STALL", 0, 0, 1, "", "1: servo ID 2's shaft is jammed", True),
