@@ -27,20 +27,30 @@ class Battery:
         self.params = params or SimParams()
         self.soc = float(self.params["SIM_BATT_SOC"])
         self.current_a = 0.0
+        self.voltage_v = 0.0  # terminal voltage under the present load, updated by step()
+        self._load()
         self.params.observe(self._changed)
+
+    def _load(self) -> None:
+        p = self.params
+        self.r_ohm = p["SIM_BATT_R_OHM"]
+        self.sag_v = p["SIM_BATT_SAG_V"]
+        self.base_a = p["SIM_BATT_BASE_A"]
+        self.capacity_as = p["SIM_BATT_CAPACITY_MAH"] * 3.6
+        self._update_voltage()
 
     def _changed(self, name: str, value: float) -> None:
         if name == "SIM_BATT_SOC":
             self.soc = float(value)
+        if name.startswith("SIM_BATT_"):
+            self._load()
 
-    @property
-    def voltage_v(self) -> float:
-        """Terminal voltage under the present load."""
-        v = open_circuit_voltage(self.soc) - self.current_a * self.params["SIM_BATT_R_OHM"]
-        return max(0.0, v - self.params["SIM_BATT_SAG_V"])
+    def _update_voltage(self) -> None:
+        v = open_circuit_voltage(self.soc) - self.current_a * self.r_ohm - self.sag_v
+        self.voltage_v = max(0.0, v)
 
     def step(self, load_current_a: float, dt_s: float) -> None:
         """Draw the servos' current plus the electronics' for dt_s."""
-        self.current_a = load_current_a + self.params["SIM_BATT_BASE_A"]
-        capacity_as = self.params["SIM_BATT_CAPACITY_MAH"] * 3.6
-        self.soc = max(0.0, self.soc - self.current_a * dt_s / capacity_as)
+        self.current_a = load_current_a + self.base_a
+        self.soc = max(0.0, self.soc - self.current_a * dt_s / self.capacity_as)
+        self._update_voltage()

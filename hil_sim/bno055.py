@@ -78,7 +78,7 @@ class Bno055:
         self._line_free_at = clock_start
         self.silent_until = -math.inf
         self.mode_ready_at = clock_start
-        self.next_fusion = clock_start
+        self._fusion_tick = -(2**62)
         self.sim_time = clock_start
         self.counters = {"reads": 0, "writes": 0, "errors": 0, "dropped": 0}
         # truth
@@ -169,9 +169,10 @@ class Bno055:
         if now >= self.silent_until and self.silent_until > -math.inf:
             self.silent_until = -math.inf
             self._defaults()
-        while self.next_fusion <= now:
-            self._update_outputs(self.next_fusion)
-            self.next_fusion += FUSION_PERIOD_S
+        tick = math.floor(now / FUSION_PERIOD_S + 1e-9)  # the fusion output changes on a 100 Hz grid
+        if tick > self._fusion_tick:
+            self._fusion_tick = tick
+            self._update_outputs(tick * FUSION_PERIOD_S)
 
     def next_due(self) -> float | None:
         return self._queue[0][0] if self._queue else None

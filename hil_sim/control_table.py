@@ -9,6 +9,7 @@ configured limit (velocity, PWM, position limits) Data Limit Error (6).
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -44,6 +45,12 @@ def _items() -> list[dict[str, Any]]:
 
 ITEMS: list[dict[str, Any]] = _items()
 BY_NAME: dict[str, dict[str, Any]] = {item["name"]: item for item in ITEMS}
+for _item in ITEMS:
+    _size = _item["size"]
+    _item["struct"] = struct.Struct("<" + {1: "b", 2: "h", 4: "i"}[_size] if _item["signed"]
+                                    else "<" + {1: "B", 2: "H", 4: "I"}[_size])
+    _item["lo"] = -(1 << (8 * _size - 1)) if _item["signed"] else 0
+    _item["hi"] = (1 << (8 * _size - 1)) - 1 if _item["signed"] else (1 << (8 * _size)) - 1
 OWNER: list[dict[str, Any] | None] = [None] * TABLE_SIZE
 for _item in ITEMS:
     for _a in range(_item["address"], _item["address"] + _item["size"]):
@@ -59,6 +66,7 @@ class ControlTable:
 
     def __init__(self, model_number: int = 1070, firmware_version: int = 52, dxl_id: int = 1):
         self.mem = bytearray(TABLE_SIZE)
+        self.version = 0  # bumped by every change, so a servo knows when to re-read its settings
         self.on_write: Callable[[dict[str, Any], int, int], None] | None = None
         self.watchdog_tripped = False
         self.reset(eeprom=True)
@@ -69,17 +77,18 @@ class ControlTable:
     # -- raw access ------------------------------------------------------------------------------
     def get(self, name: str) -> int:
         item = BY_NAME[name]
-        return int.from_bytes(self.mem[item["address"] : item["address"] + item["size"]], "little",
-                              signed=item["signed"])
+        return item["struct"].unpack_from(self.mem, item["address"])[0]
 
     def set(self, name: str, value: int) -> None:
-        """Store a value without any rule (the servo's own updates of its read-only items)."""
+        """Store a value without any rule (the servo's own updates of its read-only items), saturating."""
         item = BY_NAME[name]
-        size = item["size"]
         value = int(value)
-        lo, hi = (-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1) if item["signed"] else (0, (1 << (8 * size)) - 1)
-        value = min(max(value, lo), hi)
-        self.mem[item["address"] : item["address"] + size] = value.to_bytes(size, "little", signed=item["signed"])
+        if value < item["lo"]:
+            value = item["lo"]
+        elif value > item["hi"]:
+            value = item["hi"]
+        item["struct"].pack_into(self.mem, item["address"], value)
+        self.version += 1
 
     def reset(self, eeprom: bool, keep: tuple[str, ...] = ()) -> None:
         """Defaults for the RAM area, and the EEPROM area too if asked (except the items in `keep`)."""
@@ -90,6 +99,7 @@ class ControlTable:
                 continue
             self.set(item["name"], item.get("default", 0))
         self.watchdog_tripped = False
+        self.version += 1
 
     def eeprom_bytes(self) -> bytes:
         return bytes(self.mem[:64])

@@ -78,35 +78,61 @@ class EmulatedServo:
         self.backup: bytes | None = None
         self.last_comm_s = 0.0
         self.stalled = False
-        self._pending_restore = False
+        self.srl_at_rx = 2
+        self._version = -1
+        self._sync()
+        params.observe(self._param_changed)
+        self._param_changed("", 0)
+
+    def _param_changed(self, name: str, value: float) -> None:
+        dxl_id = self.id
+        p = self.params
+        self.forced_hw = int(p[f"SIM_DXL{dxl_id}_HWERR"]) if dxl_id in (1, 2) else 0
+        self.stall_fault = bool(p[f"SIM_DXL{dxl_id}_STALL"]) if dxl_id in (1, 2) else False
+        self.overload_limit_s = p["SIM_DXL_OVERLOAD_S"]
+
+    def _sync(self) -> None:
+        """Re-read the settings the loops use from the control table (after any change to it)."""
+        t = self.table
+        self.dxl_id = t.get("ID")
+        self.mode = t.get("OPERATING_MODE")
+        self.torque_on = t.get("TORQUE_ENABLE") == 1
+        self.goal_pwm = t.get("GOAL_PWM")
+        self.goal_velocity = t.get("GOAL_VELOCITY")
+        self.goal_position = t.get("GOAL_POSITION")
+        self.velocity_limit = t.get("VELOCITY_LIMIT")
+        self.pwm_limit = t.get("PWM_LIMIT")
+        self.profile_velocity = t.get("PROFILE_VELOCITY")
+        self.profile_acceleration = t.get("PROFILE_ACCELERATION")
+        self.homing_offset = t.get("HOMING_OFFSET")
+        self.shutdown_mask = t.get("SHUTDOWN")
+        self.temperature_limit = t.get("TEMPERATURE_LIMIT")
+        self.min_voltage_dv = t.get("MIN_VOLTAGE_LIMIT")
+        self.max_voltage_dv = t.get("MAX_VOLTAGE_LIMIT")
+        self.watchdog = t.get("BUS_WATCHDOG")
+        self._version = t.version
+
+    def synced(self) -> None:
+        if self._version != self.table.version:
+            self._sync()
 
     # -- identity and state ------------------------------------------------------------------------
     @property
     def id(self) -> int:
-        return self.table.get("ID")
-
-    @property
-    def mode(self) -> int:
-        return self.table.get("OPERATING_MODE")
-
-    @property
-    def torque_on(self) -> bool:
-        return self.table.get("TORQUE_ENABLE") == 1
-
-    def forced_hw_error(self) -> int:
-        name = f"SIM_DXL{self.id}_HWERR"
-        return int(self.params[name]) if name in self.params.as_dict() else 0
+        self.synced()
+        return self.dxl_id
 
     @property
     def hw_error(self) -> int:
+        """Hardware Error Status: latched errors, forced ones, and input voltage outside the limits (live)."""
+        self.synced()
         voltage = self.battery.voltage_v * 10
-        live = HW_INPUT_VOLTAGE if not (self.table.get("MIN_VOLTAGE_LIMIT") <= voltage
-                                        <= self.table.get("MAX_VOLTAGE_LIMIT")) else 0
-        return self.hw_latched | self.forced_hw_error() | live
+        live = 0 if self.min_voltage_dv <= voltage <= self.max_voltage_dv else HW_INPUT_VOLTAGE
+        return self.hw_latched | self.forced_hw | live
 
     @property
     def shutdown(self) -> bool:
-        return bool(self.hw_error & self.table.get("SHUTDOWN"))
+        return bool(self.hw_error & self.shutdown_mask)
 
     def online(self, now: float) -> bool:
         return now >= self.offline_until
@@ -115,7 +141,8 @@ class EmulatedServo:
         return self.pos_rad / RAD_PER_PULSE
 
     def present_position(self) -> int:
-        return int(round(self.raw_pulses())) - self.base_pulses + self.table.get("HOMING_OFFSET")
+        self.synced()
+        return int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
 
     def present_velocity(self) -> int:
         return int(round(self.vel_radps / RADPS_PER_VEL_LSB))
@@ -143,17 +170,19 @@ class EmulatedServo:
 
     def _rebase(self) -> None:
         """Present Position back within one turn (entering position mode, CLEAR)."""
-        raw = int(round(self.raw_pulses())) + self.table.get("HOMING_OFFSET")
+        self.synced()
+        raw = int(round(self.raw_pulses())) + self.homing_offset
         self.base_pulses = (raw // PULSES_PER_REV) * PULSES_PER_REV
 
     def _goal_pulses_of(self, register_position: int) -> float:
-        return register_position + self.base_pulses - self.table.get("HOMING_OFFSET")
+        return register_position + self.base_pulses - self.homing_offset
 
     def write(self, address: int, data: bytes) -> int:
         """A protocol write: the table's rules, plus torque-on refused after a shutdown."""
         torque_item = ct.BY_NAME["TORQUE_ENABLE"]["address"]
         if address <= torque_item < address + len(data) and data[torque_item - address] == 1 and self.shutdown:
             return ct.RESULT_FAIL
+        self.synced()
         return self.table.write(address, data, self.torque_on, self.mode)
 
     def refresh(self, now: float) -> None:
@@ -205,19 +234,19 @@ class EmulatedServo:
     # -- physics ---------------------------------------------------------------------------------------
     def controller_duty(self) -> float:
         """The servo's loops for one millisecond: PWM duty in [-1, 1] (0 with torque off)."""
+        self.synced()
         if not self.torque_on:
-            self.loops.reset(self.raw_pulses(), self.present_velocity())
+            self.loops.reset(self.raw_pulses(), self.vel_radps / RADPS_PER_VEL_LSB)
             return 0.0
-        t = self.table
         mode = self.mode
         if mode == MODE_PWM:
-            goal = float(t.get("GOAL_PWM"))
+            goal = float(self.goal_pwm)
         elif mode == MODE_VELOCITY:
-            goal = float(max(-t.get("VELOCITY_LIMIT"), min(t.get("VELOCITY_LIMIT"), t.get("GOAL_VELOCITY"))))
+            goal = float(max(-self.velocity_limit, min(self.velocity_limit, self.goal_velocity)))
         else:
-            goal = self._goal_pulses_of(t.get("GOAL_POSITION"))
+            goal = self._goal_pulses_of(self.goal_position)
         return self.loops.duty(mode, self.gains, goal, self.raw_pulses(), self.vel_radps / RADPS_PER_VEL_LSB,
-                               t.get("PROFILE_VELOCITY"), t.get("PROFILE_ACCELERATION"), t.get("PWM_LIMIT"))
+                               self.profile_velocity, self.profile_acceleration, self.pwm_limit)
 
     def output_torque(self, duty: float) -> float:
         if not self.torque_on:
@@ -229,7 +258,7 @@ class EmulatedServo:
         self.duty = self.controller_duty()
         tau = self.output_torque(self.duty)
         self.torque_nm = tau
-        self.stalled = bool(self.params[f"SIM_DXL{self.id}_STALL"]) if self.id in (1, 2) else False
+        self.stalled = self.stall_fault
         if self.stalled:
             self.vel_radps = 0.0
         else:
@@ -240,28 +269,27 @@ class EmulatedServo:
 
     def after_step(self, dt: float, now: float) -> None:
         """Heat, overload, watchdog and shutdown; also used when the plant moves the shaft."""
+        self.hw_latched |= self.forced_hw & ~HW_INPUT_VOLTAGE  # a hardware error stays until reboot
         current = motor_current(self.torque_nm) if self.torque_on else 0.046
         r_th, tau_th, ambient = 4.0, 120.0, 30.0
-        heat = (current**2) * WINDING_OHM
+        heat = (current * current) * WINDING_OHM
         self.temperature_c += (ambient + heat * r_th - self.temperature_c) * dt / tau_th
-        if self.temperature_c > self.table.get("TEMPERATURE_LIMIT"):
+        if self.temperature_c > self.temperature_limit:
             self.hw_latched |= HW_OVERHEATING
-        stall_now = STALL_TORQUE_NM_12V * self.battery.voltage_v / 12.0
-        if self.torque_on and abs(self.torque_nm) >= 0.9 * stall_now:
+        if self.torque_on and abs(self.torque_nm) >= 0.9 * STALL_TORQUE_NM_12V * self.battery.voltage_v / 12.0:
             self.overload_s += dt
-            if self.overload_s >= self.params["SIM_DXL_OVERLOAD_S"]:
+            if self.overload_s >= self.overload_limit_s:
                 self.hw_latched |= HW_OVERLOAD
         else:
             self.overload_s = 0.0
-        watchdog = self.table.get("BUS_WATCHDOG")
-        if 0 < watchdog <= 127 and now - self.last_comm_s > watchdog * 0.020 and self.torque_on:
+        if 0 < self.watchdog <= 127 and self.torque_on and now - self.last_comm_s > self.watchdog * 0.020:
             self.table.watchdog_tripped = True
             self.table.set("BUS_WATCHDOG", -1 & 0xFF)
             self.table.set("GOAL_VELOCITY", 0)
             self.table.set("GOAL_PWM", 0)
             if self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION):
                 self.table.set("GOAL_POSITION", self.present_position())
-        if self.shutdown and self.torque_on:
+        if self.torque_on and self.shutdown:
             self.table.set("TORQUE_ENABLE", 0)
 
     def current_a(self) -> float:
@@ -387,7 +415,7 @@ class ServoBus:
         targets = [s for s in self.servos if s.online(now) and (p.id == dxl.BROADCAST_ID or s.id == p.id)]
         for servo in targets:
             servo.last_comm_s = now
-            servo.refresh(now)
+            servo.srl_at_rx = servo.table.get("STATUS_RETURN_LEVEL")  # a write to it answers at the old level
         if p.id != dxl.BROADCAST_ID and not targets:
             return
         handler = _HANDLERS.get(inst)
@@ -399,7 +427,7 @@ class ServoBus:
 
     def _reply_if(self, servo: EmulatedServo, needed_level: int, error: int, data: bytes, now: float) -> None:
         """Reply to a unicast instruction if the Status Return Level allows (ping: always)."""
-        if servo.table.get("STATUS_RETURN_LEVEL") >= needed_level:
+        if servo.srl_at_rx >= needed_level:
             self._schedule([(servo, error, data)], now)
 
     def _ping(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
@@ -416,6 +444,7 @@ class ServoBus:
             self._reply_if(targets[0], 1, ct.INSTRUCTION_ERROR, b"", now)
             return
         address, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:], "little")
+        targets[0].refresh(now)
         error, data = targets[0].table.read(address, length)
         self._reply_if(targets[0], 1, error, data, now)
 
@@ -470,7 +499,7 @@ class ServoBus:
         for servo in targets:
             if not ok:
                 error = ct.INSTRUCTION_ERROR
-            elif servo.table.get("MOVING"):
+            elif abs(servo.present_velocity()) > servo.table.get("MOVING_THRESHOLD"):
                 error = ct.RESULT_FAIL
             else:
                 servo._rebase()
@@ -505,6 +534,7 @@ class ServoBus:
                 if p.instruction == INST["FAST_SYNC_READ"]:
                     return  # the combined reply breaks where a device is missing
                 continue
+            servo.refresh(now)
             error, data = servo.table.read(address, length)
             replies.append((servo, error, data if not error else bytes(length)))
         if not replies:
@@ -527,6 +557,7 @@ class ServoBus:
                 if p.instruction == INST["FAST_BULK_READ"]:
                     return
                 continue
+            servo.refresh(now)
             error, data = servo.table.read(address, length)
             replies.append((servo, error, data if not error else bytes(length)))
         if not replies:
