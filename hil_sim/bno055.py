@@ -13,11 +13,11 @@ errors. Body axes: x forward, y left, z up; gyro z = +psi_dot.
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
 
 from hil_sim.params import SimParams
+from hil_sim.replies import ReplyQueue
 
 START = 0xAA
 OP_WRITE, OP_READ = 0x00, 0x01
@@ -73,8 +73,7 @@ class Bno055:
         self.rng = random.Random(int(self.params["SIM_IMU_SEED"]))
         self.pages = [bytearray(128), bytearray(128)]
         self._rx = bytearray()
-        self._queue: list[tuple[float, int, bytes]] = []
-        self._order = 0
+        self.replies = ReplyQueue()
         self._line_free_at = clock_start
         self.silent_until = -math.inf
         self.mode_ready_at = clock_start
@@ -175,13 +174,10 @@ class Bno055:
             self._update_outputs(tick * FUSION_PERIOD_S)
 
     def next_due(self) -> float | None:
-        return self._queue[0][0] if self._queue else None
+        return self.replies.next_due()
 
     def poll(self, now: float) -> bytes:
-        out = bytearray()
-        while self._queue and self._queue[0][0] <= now:
-            out += heapq.heappop(self._queue)[2]
-        return bytes(out)
+        return self.replies.pop_due(now)
 
     def _reply(self, data: bytes, now: float) -> None:
         if self.params["SIM_IMU_DROPOUT"]:
@@ -189,8 +185,7 @@ class Bno055:
             return
         t = max(now, self._line_free_at) + 50e-6 + len(data) * 10.0 / BAUD
         self._line_free_at = t
-        self._order += 1
-        heapq.heappush(self._queue, (t, self._order, bytes(data)))
+        self.replies.push(t, bytes(data))
 
     def _status(self, code: int, now: float) -> None:
         if code != WRITE_SUCCESS:

@@ -10,7 +10,6 @@ combined unstuffed reply, bus watchdog, hardware errors with the Shutdown mask.
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
 from collections.abc import Callable, Iterable
@@ -19,6 +18,7 @@ from typing import Any, Protocol
 from hil_sim import control_table as ct
 from hil_sim.battery import Battery
 from hil_sim.params import SimParams
+from hil_sim.replies import ReplyQueue
 from hil_sim.xc430 import (
     LOOP_DT_S,
     MODE_EXTENDED_POSITION,
@@ -311,8 +311,7 @@ class ServoBus:
         self.decoder = dxl.stream_decoder()
         self.decoder.on_bad_crc = self._bad_crc
         self._rx_time = clock_start
-        self._queue: list[tuple[float, int, bytes]] = []
-        self._order = 0
+        self.replies = ReplyQueue()
         self._bus_free_at = clock_start
         self.sim_time = clock_start
         self.rng = random.Random(int(self.params["SIM_DXL_SEED"]))
@@ -339,14 +338,11 @@ class ServoBus:
             self.battery.step(sum(s.current_a() for s in self.servos), LOOP_DT_S)
 
     def next_due(self) -> float | None:
-        return self._queue[0][0] if self._queue else None
+        return self.replies.next_due()
 
     def poll(self, now: float) -> bytes:
         """Every reply due by `now`, in order."""
-        out = bytearray()
-        while self._queue and self._queue[0][0] <= now:
-            out += heapq.heappop(self._queue)[2]
-        return bytes(out)
+        return self.replies.pop_due(now)
 
     # -- input -------------------------------------------------------------------------------------------
     def feed(self, data: bytes, now: float) -> None:
@@ -382,8 +378,7 @@ class ServoBus:
             damaged[self.rng.randrange(4, len(damaged))] ^= 1 << self.rng.randrange(8)
             packet = bytes(damaged)
         self.counters["replies"] += 1
-        self._order += 1
-        heapq.heappush(self._queue, (due, self._order, packet))
+        self.replies.push(due, packet)
 
     def _status(self, servo: EmulatedServo, error: int, data: bytes) -> bytes:
         if servo.hw_error:
@@ -527,34 +522,24 @@ class ServoBus:
         if p.id != dxl.BROADCAST_ID or len(p.params) < 5:
             return
         address, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
-        replies = []
-        for dxl_id in p.params[4:]:
-            servo = self.servo(dxl_id)
-            if servo is None or not servo.online(now) or servo.table.get("STATUS_RETURN_LEVEL") < 1:
-                if p.instruction == INST["FAST_SYNC_READ"]:
-                    return  # the combined reply breaks where a device is missing
-                continue
-            servo.refresh(now)
-            error, data = servo.table.read(address, length)
-            replies.append((servo, error, data if not error else bytes(length)))
-        if not replies:
-            return
-        if p.instruction == INST["FAST_SYNC_READ"]:
-            self._schedule_fast(replies, now)
-        else:
-            self._schedule([(s, e, d if not e else b"") for s, e, d in replies], now)
+        self._group_read([(dxl_id, address, length) for dxl_id in p.params[4:]],
+                         p.instruction == INST["FAST_SYNC_READ"], now)
 
     def _bulk_read(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
         if p.id != dxl.BROADCAST_ID or len(p.params) % 5 or not p.params:
             return
+        requests = [(p.params[k], int.from_bytes(p.params[k + 1 : k + 3], "little"),
+                     int.from_bytes(p.params[k + 3 : k + 5], "little")) for k in range(0, len(p.params), 5)]
+        self._group_read(requests, p.instruction == INST["FAST_BULK_READ"], now)
+
+    def _group_read(self, requests: list[tuple[int, int, int]], fast: bool, now: float) -> None:
+        """(Fast) sync/bulk read: one status per listed servo in order, or one combined reply (which breaks
+        where a listed servo does not answer)."""
         replies = []
-        for k in range(0, len(p.params), 5):
-            dxl_id = p.params[k]
-            address = int.from_bytes(p.params[k + 1 : k + 3], "little")
-            length = int.from_bytes(p.params[k + 3 : k + 5], "little")
+        for dxl_id, address, length in requests:
             servo = self.servo(dxl_id)
             if servo is None or not servo.online(now) or servo.table.get("STATUS_RETURN_LEVEL") < 1:
-                if p.instruction == INST["FAST_BULK_READ"]:
+                if fast:
                     return
                 continue
             servo.refresh(now)
@@ -562,7 +547,7 @@ class ServoBus:
             replies.append((servo, error, data if not error else bytes(length)))
         if not replies:
             return
-        if p.instruction == INST["FAST_BULK_READ"]:
+        if fast:
             self._schedule_fast(replies, now)
         else:
             self._schedule([(s, e, d if not e else b"") for s, e, d in replies], now)

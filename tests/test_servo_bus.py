@@ -284,7 +284,7 @@ def test_return_delay_time_and_wire_time():
     assert bus.poll(due - 1e-6) == b"" and len(bus.poll(due)) == 14
     # a sync read: two statuses, the second after the first
     bus.feed(dxl.encode_sync_read(132, 4, [1, 2]), 4.0)
-    first, second = sorted(t for t, _, _ in bus._queue)
+    first, second = bus.replies.due_times()
     assert second - first == pytest.approx(500e-6 + 15 * 10 / 57600)
 
 
