@@ -251,6 +251,75 @@ def sim_params() -> None:
         click.echo(f"{p.name:<24} {p.default:>10g} [{p.min:g}, {p.max:g}] {p.unit:<6} {p.doc}")
 
 
+# -- model ----------------------------------------------------------------------------------------
+@cli.group("model")
+def model_group() -> None:
+    """The paper's models as tools."""
+
+
+@model_group.command("torque")
+@click.option("--mode", type=click.Choice(["symmetric", "asymmetric"]), required=True, help="mechanism mode")
+@click.option("--freq-hz", type=click.FloatRange(0.05, 10), default=1.0, show_default=True, help="tail-beat frequency")
+@click.option("--theta2-deg", type=click.FloatRange(-180, 180), default=90.0, show_default=True,
+              help="motor-2 angle in asymmetric mode (the paper's model figure uses +90)")
+@click.option("--variant", type=click.Choice(["paper", "paper_literal", "extended"]), default="paper",
+              show_default=True, help="tail model variant (paper: added mass rho pi D^2/4)")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the figures to this file")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="write the figure (PNG), both modes")
+def model_torque(mode: str, freq_hz: float, theta2_deg: float, variant: str, json_path: str | None,
+                 plot_path: str | None) -> None:
+    """Motor torque the paper's elastic-tail model needs (Fig. 'required motor torque'): peaks and the share
+    of the XC430's speed-torque envelope they use."""
+    import math
+
+    from hil_sim.plant.tail import estimate_torque
+
+    est = estimate_torque(mode, freq_hz, math.radians(theta2_deg), variant)
+    summary = est.summary()
+    share1, share2 = est.envelope_share()
+    click.echo(f"{mode} mode, {freq_hz:g} Hz" + (f", theta2 = {theta2_deg:g} deg" if mode == "asymmetric" else "")
+               + f", tail model '{variant}'")
+    click.echo(f"  peak tau1 = {summary['peak_tau1_nm']:.3f} N m  ({100 * share1:.0f} % of the XC430 envelope at "
+               f"{60 * freq_hz:.0f} rpm)")
+    rpm2 = 60 * freq_hz if mode == "symmetric" else 0
+    click.echo(f"  peak tau2 = {summary['peak_tau2_nm']:.3f} N m  ({100 * share2:.0f} % of the envelope "
+               f"at {rpm2:.0f} rpm)")
+    click.echo(f"  peak wire moment {summary['peak_m_wire_nm']:.3f} N m, tail amplitude "
+               f"{math.degrees(summary['theta_a_amplitude_rad']):.1f} deg; stall torque 1.6 N m at 12 V")
+    if json_path:
+        Path(json_path).write_text(json.dumps(summary, indent=1) + "\n")
+    if plot_path:
+        _plot_torque(freq_hz, math.radians(theta2_deg), variant, plot_path)
+        click.echo(f"  figure: {plot_path}")
+
+
+def _plot_torque(freq_hz: float, theta2_rad: float, variant: str, path: str) -> None:
+    import math
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hil_sim.plant.tail import estimate_torque
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for mode, style in (("symmetric", "-"), ("asymmetric", "--")):
+        est = estimate_torque(mode, freq_hz, theta2_rad, variant)
+        deg = [math.degrees(x) for x in est.theta1_rad]
+        label = mode if mode == "symmetric" else f"asymmetric, theta2 = {math.degrees(theta2_rad):g} deg"
+        ax.plot(deg, est.tau1_nm, "C0" + style, label=f"motor 1, {label}")
+        ax.plot(deg, est.tau2_nm, "C1" + style, label=f"motor 2, {label}")
+    ax.set_xlabel("motor 1 angle (deg)")
+    ax.set_ylabel("required torque (N m)")
+    ax.set_title(f"Required motor torque at {freq_hz:g} Hz (tail model '{variant}')")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 # -- demo ----------------------------------------------------------------------------------------
 @cli.command("demo")
 def demo() -> None:
