@@ -30,6 +30,8 @@ RADPS2_PER_ACC_LSB = 214.577 * 2 * math.pi / 3600.0
 PWM_FULL = 885
 LOOP_DT_S = 0.001
 
+_ACC_LSB_PER_MS = RADPS2_PER_ACC_LSB / RADPS_PER_VEL_LSB * LOOP_DT_S
+
 MODE_VELOCITY = 1
 MODE_POSITION = 3
 MODE_EXTENDED_POSITION = 4
@@ -80,16 +82,19 @@ class ServoLoops:
     def duty(self, mode: int, gains: LoopGains, goal: float, pos_pulse: float, vel_lsb: float,
              profile_vel: int, profile_acc: int, pwm_limit: int) -> float:
         """One loop step. `goal` is Goal PWM, Goal Velocity or Goal Position in register units."""
-        limit = max(0, min(pwm_limit, PWM_FULL))
-        acc_lsb_per_ms = profile_acc * RADPS2_PER_ACC_LSB / RADPS_PER_VEL_LSB * LOOP_DT_S if profile_acc else math.inf
+        limit = pwm_limit if 0 <= pwm_limit <= PWM_FULL else (0 if pwm_limit < 0 else PWM_FULL)
         if mode == MODE_PWM:
             pwm = max(-limit, min(limit, goal))
             return pwm / PWM_FULL
         if mode == MODE_VELOCITY:
             step = goal - self.traj_vel_lsb
-            if abs(step) > acc_lsb_per_ms:
-                step = math.copysign(acc_lsb_per_ms, step)
-                self.profile_active = True
+            if profile_acc:
+                acc_lsb_per_ms = profile_acc * _ACC_LSB_PER_MS
+                if abs(step) > acc_lsb_per_ms:
+                    step = math.copysign(acc_lsb_per_ms, step)
+                    self.profile_active = True
+                else:
+                    self.profile_active = False
             else:
                 self.profile_active = False
             self.traj_vel_lsb += step

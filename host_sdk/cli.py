@@ -293,6 +293,30 @@ def model_torque(mode: str, freq_hz: float, theta2_deg: float, variant: str, jso
         click.echo(f"  figure: {plot_path}")
 
 
+@model_group.command("calibrate")
+@click.option("--sweep", is_flag=True, help="also search the calibration grid (about a minute)")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the figures to this file")
+def model_calibrate(sweep: bool, json_path: str | None) -> None:
+    """Run the plant open loop (symmetric 1 Hz, asymmetric -90 deg) and compare it with the paper."""
+    from hil_sim.plant import calibrate
+
+    figures, sym, turn = calibrate.paper_comparison()
+    click.echo(f"{'figure':<46} {'paper':>8} {'plant':>8} {'diff':>7} {'tol':>5}")
+    for f in figures:
+        click.echo(f"{f.name:<46} {f.paper:8.3f} {f.plant:8.3f} {100 * f.diff:+6.1f}% {100 * f.tolerance:4.0f}% "
+                   f"{'ok' if f.ok else 'OUTSIDE'}")
+    click.echo(f"distance in 11 s from rest: {sym['distance_11s_m']:.2f} m (paper 3.75 m); speed on the circle "
+               f"{turn['speed_on_circle_mps']:.3f} m/s (paper 0.25); roll and pitch: outside a planar model")
+    click.echo(f"worst figure uses {100 * calibrate.worst_share(figures):.0f} % of its tolerance")
+    if sweep:
+        click.echo("calibration grid (worst share of tolerance, parameters):")
+        for share, values in calibrate.sweep():
+            click.echo(f"  {100 * share:5.0f} %  {values}")
+    if json_path:
+        Path(json_path).write_text(json.dumps({"figures": [f.__dict__ for f in figures], "symmetric": sym,
+                                               "turning": turn}, indent=1) + "\n")
+
+
 def _plot_torque(freq_hz: float, theta2_rad: float, variant: str, path: str) -> None:
     import math
 

@@ -131,16 +131,17 @@ def test_tail_arc_jacobian_and_small_angle_series():
 def test_torque_estimate_figures_and_variants():
     """The paper's model at 1 Hz (its Fig. 'required motor torque'). The paper says 1.6 N m is twice the
     estimate (~0.8 N m); the printed model with geometry consistent with a 0.25 m tail amplitude gives less
-    (reference/plant_model.md §5, §7.5): these are the independent prototype's numbers, to 5 %."""
+    (reference/plant_model.md §5, §7.5): these are the independent prototype's numbers, to 5 %, for its
+    geometry (the Mechanism defaults: L1 18 mm, L2 72 mm, d 9 mm)."""
     expected = {"paper": (0.32, 0.17), "paper_literal": (0.25, 0.14), "extended": (0.54, 0.31)}
     for variant, (t1, t2) in expected.items():
-        est = estimate_torque("symmetric", 1.0, variant=variant)
+        est = estimate_torque("symmetric", 1.0, variant=variant, mech=MECH)
         assert est.peak_tau1_nm == pytest.approx(t1, rel=0.05)
         assert est.peak_tau2_nm == pytest.approx(t2, rel=0.05)
     for theta2 in (math.pi / 2, -math.pi / 2):
-        est = estimate_torque("asymmetric", 1.0, theta2)
+        est = estimate_torque("asymmetric", 1.0, theta2, mech=MECH)
         assert 0.22 < est.peak_tau1_nm < 0.33 and est.peak_tau2_nm < 0.02  # motor 2 holds, carries almost nothing
-    share1, _ = estimate_torque("symmetric", 1.0).envelope_share()
+    share1, _ = estimate_torque("symmetric", 1.0, mech=MECH).envelope_share()
     assert share1 == pytest.approx(0.317 / (1.6 * (1 - 60 / 106)), rel=0.02)
 
 
@@ -177,3 +178,12 @@ def test_model_torque_cli_writes_json_and_plot(tmp_path):
     assert data["mode"] == "asymmetric" and data["theta2_deg"] == pytest.approx(-90)
     assert 0.2 < data["peak_tau1_nm"] < 0.35 and png.stat().st_size > 10_000
     assert main(["model", "torque", "--mode", "symmetric", "--freq-hz", "0"]) == 2
+
+
+@pytest.mark.parametrize("branch", ["paper", "plusx"])
+def test_one_pass_tail_state_equals_the_separate_functions(branch):
+    mech = Mechanism(branch=branch)
+    for t1, t2 in POINTS:
+        q, g1, g2 = mech.tail_angle_and_gradient(t1, t2)
+        assert q == pytest.approx(mech.theta_a(t1, t2), abs=1e-12)
+        assert (g1, g2) == pytest.approx(mech.tail_gradient(t1, t2), abs=1e-9)

@@ -27,10 +27,11 @@ import numpy as np
 
 from hil_sim.plant.kinematics import Mechanism
 from hil_sim.plant.tail import arc, param_values
-from hil_sim.xc430 import NO_LOAD_SPEED_RADPS_12V, STALL_TORQUE_NM_12V
+from hil_sim.xc430 import LOOP_DT_S, NO_LOAD_SPEED_RADPS_12V, STALL_TORQUE_NM_12V
 
 Q_MAX = 1.9
 Q_STEP = 0.002
+_BACK_EMF = STALL_TORQUE_NM_12V / NO_LOAD_SPEED_RADPS_12V
 
 
 @dataclass
@@ -115,9 +116,9 @@ class SwimmerTables:
         deriv = np.gradient(inertial, Q_STEP, axis=0)
         self.table = np.concatenate([table, deriv], axis=1)
         self.delta = np.diff(self.table, axis=0)
-        self.w_end = 24 + 8 * self.n  # strip rows are table[24:w_end]
-        self.te_pos = self.w_end  # TE position at te_pos, te_pos + 1
-        self.d0 = self.w_end + 2  # derivatives of M, B, I_q from here
+        self.w_end = 26 + 8 * self.n  # strip rows are table[26:w_end]
+        self.te_pos = 24  # TE position at te_pos, te_pos + 1
+        self.d0 = self.w_end  # derivatives of M, B, I_q from here
 
     def geometry(self, q: float) -> dict:
         """Head-frame strip positions, normals, tangents and J = dr/dq; the trailing edge too."""
@@ -191,13 +192,13 @@ class SwimmerTables:
         a_te = [ne[0], ne[1], -te[1] * ne[0] + te[0] * ne[1], jte[0] * ne[0] + jte[1] * ne[1]]
         b_te = [tf[0], tf[1], -te[1] * tf[0] + te[0] * tf[1], jte[0] * tf[0] + jte[1] * tf[1]]
         # layout: M (6 packed) | B (3) | I_q | M^-1 (6 packed) | TE normal row (4) | TE tangent row (4) |
-        #         strip rows (2n x 4) | TE position (2); the q-derivatives of the first 10 follow at the end
+        #         TE position (2) | strip rows (2n x 4); the q-derivatives of the first 10 follow at the end
         return np.concatenate([
             [m[0, 0], m[1, 1], m[2, 2], m[0, 1], m[0, 2], m[1, 2]], b, [iq],
             [minv[0, 0], minv[1, 1], minv[2, 2], minv[0, 1], minv[0, 2], minv[1, 2]],
             a_te, b_te,
-            np.concatenate([wn, wt]).ravel(),
             [te[0], te[1]],
+            np.concatenate([wn, wt]).ravel(),
         ])
 
     def lookup(self, q: float) -> np.ndarray:
@@ -231,7 +232,9 @@ class FishPlant:
             raise ValueError("servos: the fish has exactly two (motor 1, motor 2)")
         self.servos = servos
         self.mech = mech or Mechanism(**param_values("mechanism"))
-        self.p = params or SwimmerParams()
+        if params is not None and tables is not None and tables.p is not params:
+            raise ValueError("params: give the parameters or tables built from them, not both")
+        self.p = params or (tables.p if tables is not None else SwimmerParams())
         self.tab = tables or SwimmerTables(self.p)
         self.battery = battery if battery is not None else servos[0].battery
         p = self.p
@@ -252,6 +255,10 @@ class FishPlant:
         self.history: list[tuple] = []
         self.q = self.mech.theta_a(*self.theta)
         self.qd = 0.0
+        self._prev_gradient = (0.0, 0.0)
+        self._have_prev = False
+        self._servo_clock = LOOP_DT_S  # run the loops on the first step
+        self.imu = None  # a Bno055 to feed with the yaw and yaw rate, if any
 
     def set_pose(self, x: float, y: float, psi: float) -> None:
         self.x, self.y, self.psi = x, y, psi
@@ -260,92 +267,114 @@ class FishPlant:
         tab, mech = self.tab, self.mech
         th1, th2 = self.theta
         w1, w2 = self.omega
-        q, g1, g2, qd, h = mech.tail_state(th1, th2, w1, w2)
+        q, g1, g2 = mech.tail_angle_and_gradient(th1, th2)
+        qd = g1 * w1 + g2 * w2
+        # h = w^T H w: the change of the gradient along the last step's motion
+        pg1, pg2 = self._prev_gradient
+        h = ((g1 - pg1) * w1 + (g2 - pg2) * w2) / dt if self._have_prev else 0.0
+        self._prev_gradient = (g1, g2)
+        self._have_prev = True
         row = tab.lookup(q)
-        xi = self.xi
-        u, v, r = xi
-        m = _sym(row, 0)
-        b = row[6:9]
-        iq = row[9]
-        minv = _sym(row, 10)
+        (mxx, myy, mzz, mxy, mxz, myz, bx, by, bz, iq, ixx, iyy, izz, ixy, ixz, iyz,
+         an0, an1, an2, an3, at0, at1, at2, at3, te_x, te_y) = row[:26].tolist()
         d0 = tab.d0
-        dm = _sym(row, d0)
-        db = row[d0 + 6 : d0 + 9]
-        diq = row[d0 + 9]
-        qv = np.array((u, v, r, qd))
-        w_rows = row[24 : tab.w_end].reshape(self.n2, 4)
-        speeds = w_rows @ qv
-        gen = w_rows.T @ (tab.c_rows * np.abs(speeds) * speeds)
-        a_te, b_te = row[16:20], row[20:24]
-        w_te = float(a_te @ qv)
-        u_f = float(b_te @ qv)
-        gen += (-self.m_te * w_te * u_f) * a_te + (0.5 * self.m_te * w_te * w_te) * b_te
-        gen[0] -= self.form_drag * abs(u) * u
-        pi = m @ xi + b * qd
-        r_xi = gen[:3] - np.array((-r * pi[1], r * pi[0], u * pi[1] - v * pi[0])) - (dm @ xi + db * qd) * qd
-        r_q = 0.5 * diq * qd * qd - 0.5 * float(xi @ dm @ xi) + self.k_eq * q + self.c_damp * qd - gen[3]
+        dxx, dyy, dzz, dxy, dxz, dyz, dbx, dby, dbz, diq = row[d0 : d0 + 10].tolist()
+        u, v, r = self.xi
+        # resistive drag on every strip (normal and tangential), as generalized forces on (u, v, r, q)
+        w_rows = row[26 : tab.w_end].reshape(self.n2, 4)
+        speeds = w_rows @ np.array((u, v, r, qd))
+        gx, gy, gz, gq = (w_rows.T @ (tab.c_rows * np.abs(speeds) * speeds)).tolist()
+        # Lighthill's trailing-edge momentum flux
+        w_te = an0 * u + an1 * v + an2 * r + an3 * qd
+        u_f = at0 * u + at1 * v + at2 * r + at3 * qd
+        kn = -self.m_te * w_te * u_f
+        kt = 0.5 * self.m_te * w_te * w_te
+        gx += kn * an0 + kt * at0 - self.form_drag * abs(u) * u
+        gy += kn * an1 + kt * at1
+        gz += kn * an2 + kt * at2
+        gq += kn * an3 + kt * at3
+        # momentum, Coriolis/Munk terms, and the rest of the wire moment
+        px = mxx * u + mxy * v + mxz * r + bx * qd
+        py = mxy * u + myy * v + myz * r + by * qd
+        dmx = dxx * u + dxy * v + dxz * r
+        dmy = dxy * u + dyy * v + dyz * r
+        dmz = dxz * u + dyz * v + dzz * r
+        rx = gx + r * py - (dmx + dbx * qd) * qd - bx * h
+        ry = gy - r * px - (dmy + dby * qd) * qd - by * h
+        rz = gz - (u * py - v * px) - (dmz + dbz * qd) * qd - bz * h
+        r_q = 0.5 * diq * qd * qd - 0.5 * (u * dmx + v * dmy + r * dmz) + self.k_eq * q + self.c_damp * qd - gq
         # servos: their loops give a PWM duty; the motor line gives the torque (back-EMF part implicit)
         voltage = self.battery.voltage_v
-        tau_exp, damp, fric, stalled = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [False, False]
-        for i, servo in enumerate(self.servos):
-            servo.vel_radps = self.omega[i]
-            servo.pos_rad = self.theta[i]
-            duty = servo.controller_duty()
-            servo.duty = duty
-            if servo.torque_on:
-                damp[i] = STALL_TORQUE_NM_12V / NO_LOAD_SPEED_RADPS_12V
-                tau_exp[i] = STALL_TORQUE_NM_12V * duty * voltage / 12.0 - damp[i] * self.omega[i]
-            wi = self.omega[i]
-            fric[i] = -self.tau_c * math.tanh(wi / 0.05) - self.b_m * wi
-            stalled[i] = servo.stall_fault
-        g = (g1, g2)
-        f = [1.0 / self.eta if g[i] * self.m_wire * self.omega[i] > 0 else self.eta for i in range(2)]
-        minv_b = minv @ b
-        minv_r = minv @ (r_xi - b * h)
-        c_eff = iq - float(b @ minv_b)
-        bmr = float(b @ minv_r)
-        a11 = self.j_m + dt * damp[0] + f[0] * g1 * c_eff * g1
-        a12 = f[0] * g1 * c_eff * g2
-        a21 = f[1] * g2 * c_eff * g1
-        a22 = self.j_m + dt * damp[1] + f[1] * g2 * c_eff * g2
-        rhs1 = tau_exp[0] + fric[0] - f[0] * g1 * (bmr + iq * h + r_q)
-        rhs2 = tau_exp[1] + fric[1] - f[1] * g2 * (bmr + iq * h + r_q)
-        if stalled[0]:
+        s0, s1 = self.servos
+        s0.vel_radps, s0.pos_rad, s1.vel_radps, s1.pos_rad = w1, th1, w2, th2
+        self._servo_clock += dt
+        if self._servo_clock >= LOOP_DT_S - 1e-12:  # the servos' own loops run at 1 kHz whatever dt is
+            self._servo_clock -= LOOP_DT_S
+            s0.duty = s0.controller_duty()
+            s1.duty = s1.controller_duty()
+        duty1, duty2 = s0.duty, s1.duty
+        k_v = STALL_TORQUE_NM_12V * voltage / 12.0
+        damp1 = _BACK_EMF if s0.torque_on else 0.0
+        damp2 = _BACK_EMF if s1.torque_on else 0.0
+        tau1 = k_v * duty1 - _BACK_EMF * w1 if damp1 else 0.0
+        tau2 = k_v * duty2 - _BACK_EMF * w2 if damp2 else 0.0
+        tau_c, b_m = self.tau_c, self.b_m
+        fric1 = -tau_c * math.tanh(w1 / 0.05) - b_m * w1
+        fric2 = -tau_c * math.tanh(w2 / 0.05) - b_m * w2
+        stalled1, stalled2 = s0.stall_fault, s1.stall_fault
+        f1 = 1.0 / self.eta if g1 * self.m_wire * w1 > 0 else self.eta
+        f2 = 1.0 / self.eta if g2 * self.m_wire * w2 > 0 else self.eta
+        # eliminate xi_dot = M^-1 (R - B q_ddot): the tail inertia the motors feel is I_q - B^T M^-1 B
+        mbx = ixx * bx + ixy * by + ixz * bz
+        mby = ixy * bx + iyy * by + iyz * bz
+        mbz = ixz * bx + iyz * by + izz * bz
+        mrx = ixx * rx + ixy * ry + ixz * rz
+        mry = ixy * rx + iyy * ry + iyz * rz
+        mrz = ixz * rx + iyz * ry + izz * rz
+        c_eff = iq - (bx * mbx + by * mby + bz * mbz)
+        load = bx * mrx + by * mry + bz * mrz + iq * h + r_q
+        a11 = self.j_m + dt * damp1 + f1 * g1 * c_eff * g1
+        a12 = f1 * g1 * c_eff * g2
+        a21 = f2 * g2 * c_eff * g1
+        a22 = self.j_m + dt * damp2 + f2 * g2 * c_eff * g2
+        rhs1 = tau1 + fric1 - f1 * g1 * load
+        rhs2 = tau2 + fric2 - f2 * g2 * load
+        if stalled1:
             a11, a12, rhs1 = 1.0, 0.0, 0.0
-        if stalled[1]:
+        if stalled2:
             a21, a22, rhs2 = 0.0, 1.0, 0.0
         det = a11 * a22 - a12 * a21
         acc1 = (rhs1 * a22 - a12 * rhs2) / det
         acc2 = (a11 * rhs2 - a21 * rhs1) / det
-        qdd = g1 * acc1 + g2 * acc2 + h
-        xi_dot = minv_r - minv_b * (qdd - h)
-        self.m_wire = float(b @ xi_dot) + iq * qdd + r_q
+        qdd_g = g1 * acc1 + g2 * acc2  # q_ddot - h
+        udot, vdot, rdot = mrx - mbx * qdd_g, mry - mby * qdd_g, mrz - mbz * qdd_g
+        self.m_wire = bx * udot + by * vdot + bz * rdot + iq * (qdd_g + h) + r_q
         # integrate (semi-implicit Euler)
-        self.xi = xi + dt * xi_dot
-        u, v, r = self.xi
-        self.omega = [w1 + dt * acc1, w2 + dt * acc2]
-        if stalled[0]:
-            self.omega[0] = 0.0
-        if stalled[1]:
-            self.omega[1] = 0.0
-        self.theta = [th1 + dt * self.omega[0], th2 + dt * self.omega[1]]
+        u += dt * udot
+        v += dt * vdot
+        r += dt * rdot
+        self.xi = (u, v, r)
+        o1 = 0.0 if stalled1 else w1 + dt * acc1
+        o2 = 0.0 if stalled2 else w2 + dt * acc2
+        self.omega = [o1, o2]
+        self.theta = [th1 + dt * o1, th2 + dt * o2]
         c, s = math.cos(self.psi), math.sin(self.psi)
         self.x += dt * (u * c - v * s)
         self.y += dt * (u * s + v * c)
         self.psi += dt * r
         self.t += dt
         now = self.t if now is None else now
-        for i, servo in enumerate(self.servos):
-            servo.pos_rad = self.theta[i]
-            servo.vel_radps = self.omega[i]
-            servo.torque_nm = tau_exp[i] - damp[i] * dt * (acc1, acc2)[i]
-            servo.after_step(dt, now)
+        s0.pos_rad, s0.vel_radps, s0.torque_nm = self.theta[0], o1, tau1 - damp1 * dt * acc1
+        s1.pos_rad, s1.vel_radps, s1.torque_nm = self.theta[1], o2, tau2 - damp2 * dt * acc2
+        s0.after_step(dt, now)
+        s1.after_step(dt, now)
         self.q, self.qd = q, qd
+        if self.imu is not None:
+            self.imu.set_truth(self.psi, r, (udot - v * r, vdot + u * r))
         if self.record:
-            te_x, te_y = row[tab.te_pos], row[tab.te_pos + 1]
-            self.history.append((self.t, self.x, self.y, self.psi, u, v, r, self.theta[0], self.theta[1],
-                                 self.omega[0], self.omega[1], self.servos[0].torque_nm, self.servos[1].torque_nm,
-                                 q, qd, self.m_wire, self.x + c * te_x - s * te_y, self.y + s * te_x + c * te_y))
+            self.history.append((self.t, self.x, self.y, self.psi, u, v, r, self.theta[0], self.theta[1], o1, o2,
+                                 s0.torque_nm, s1.torque_nm, q, qd, self.m_wire,
+                                 self.x + c * te_x - s * te_y, self.y + s * te_x + c * te_y))
 
     def truth(self) -> dict[str, np.ndarray]:
         """The recorded ground truth as columns."""

@@ -1,0 +1,151 @@
+"""Open-loop runs of the plant (the servos commanded directly, no firmware) and their comparison with the
+paper's figures: the calibration procedure behind `crankfish model calibrate`.
+
+Procedure (reproducible): start from the prototype values of reference/plant_model.md §4; run symmetric 1 Hz
+and asymmetric theta2 = -90 deg at 1 Hz; compare every figure with DESIGN.md §4 at its tolerance; adjust
+the parameters whose provenance is 'calibrated' in params.json (L1/L2 trade turning radius against rate,
+d sets the tail bend, beta_head the head's lateral added mass) over a small grid (`--sweep`), keeping the
+set whose worst figure uses the smallest share of its tolerance.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil_sim.params import SimParams
+from hil_sim.plant import metrics
+from hil_sim.plant.kinematics import Mechanism
+from hil_sim.plant.swimmer import FishPlant, SwimmerParams, SwimmerTables
+from hil_sim.plant.tail import param_values
+from hil_sim.servo_bus import ServoBus
+from hil_sim.xc430 import PULSES_PER_REV
+
+
+def goal_velocity_lsb(freq_hz: float) -> int:
+    """Goal Velocity (0.229 rpm units) for a tail-beat frequency: one motor turn per beat."""
+    return round(60.0 * freq_hz / 0.229)
+
+
+def goal_position_pulses(theta_rad: float) -> int:
+    return round(theta_rad / (2 * math.pi) * PULSES_PER_REV) % PULSES_PER_REV
+
+
+def make_plant(mech: Mechanism | None = None, swimmer: dict | None = None, sim: SimParams | None = None,
+               tables: SwimmerTables | None = None) -> tuple[FishPlant, ServoBus]:
+    bus = ServoBus((1, 2), sim or SimParams())
+    tables = tables or SwimmerTables(SwimmerParams(dict(swimmer or {})))
+    plant = FishPlant(bus.servos, mech=mech or Mechanism(**param_values("mechanism")), tables=tables)
+    bus.physics = plant.step
+    return plant, bus
+
+
+def command(bus: ServoBus, mode: str, freq_hz: float, theta2_rad: float = 0.0) -> None:
+    """Set the servos as the firmware would: velocity mode for the spinning motor(s), position for motor 2
+    in asymmetric mode; torque on."""
+    s1, s2 = bus.servos
+    for servo, velocity in ((s1, True), (s2, mode == "symmetric")):
+        servo.table.set("TORQUE_ENABLE", 0)
+        servo.table.set("OPERATING_MODE", 1 if velocity else 3)
+        servo.table.set("TORQUE_ENABLE", 1)
+        if velocity:
+            servo.table.set("GOAL_VELOCITY", goal_velocity_lsb(freq_hz))
+        else:
+            servo.table.set("GOAL_POSITION", goal_position_pulses(theta2_rad))
+
+
+def run(mode: str, duration_s: float, freq_hz: float = 1.0, theta2_rad: float = -math.pi / 2, dt_s: float = 0.001,
+        **plant_kw) -> dict[str, np.ndarray]:
+    plant, bus = make_plant(**plant_kw)
+    command(bus, mode, freq_hz, theta2_rad)
+    steps = int(round(duration_s / dt_s))
+    battery = bus.battery
+    servos = bus.servos
+    for _ in range(steps):
+        plant.step(dt_s)
+        battery.step(servos[0].current_a() + servos[1].current_a(), dt_s)
+    return plant.truth()
+
+
+@dataclass
+class Figure:
+    name: str
+    key: str
+    paper: float
+    plant: float
+    tolerance: float  # relative
+
+    @property
+    def diff(self) -> float:
+        return self.plant / self.paper - 1.0
+
+    @property
+    def ok(self) -> bool:
+        return abs(self.diff) <= self.tolerance
+
+
+def symmetric_figures(truth: dict[str, np.ndarray], freq_hz: float = 1.0) -> dict[str, float]:
+    w = metrics.window(truth, 5.0, 11.0)
+    speed = metrics.path_speed_mps(w)
+    amp = metrics.tail_pp_amplitude_m(w, freq_hz)
+    l1, l2 = metrics.peak_loads_nm(w)
+    end = metrics.window(truth, 0.0, 11.0)
+    return {"mean_speed_mps": speed, "tail_pp_amplitude_m": amp, "strouhal": freq_hz * amp / speed,
+            "yaw_rate_amplitude_radps": metrics.yaw_rate_amplitude_radps(w), "peak_load_nm_motor1": l1,
+            "peak_load_nm_motor2": l2, "distance_11s_m": float(math.hypot(end["x"][-1], end["y"][-1])),
+            "straight_drift_dps": metrics.turn_rate_dps(w)}
+
+
+def turning_figures(truth: dict[str, np.ndarray]) -> dict[str, float]:
+    w = metrics.window(truth, 8.0, 22.0)
+    rate = metrics.turn_rate_dps(w)
+    l1, l2 = metrics.peak_loads_nm(w)
+    return {"turn_radius_m": metrics.turn_radius_m(w), "turn_rate_dps": abs(rate), "circle_time_s": 360 / abs(rate),
+            "yaw_rate_amplitude_radps": metrics.yaw_rate_amplitude_radps(w), "speed_on_circle_mps":
+            metrics.path_speed_mps(w), "peak_load_nm_motor1": l1, "peak_load_nm_motor2": l2,
+            "turn_direction": math.copysign(1.0, rate)}
+
+
+def paper_comparison(**plant_kw) -> tuple[list[Figure], dict, dict]:
+    """Every paper figure the open-loop plant can be compared with (DESIGN.md §4 tolerances)."""
+    sym = symmetric_figures(run("symmetric", 11.0, **plant_kw))
+    turn = turning_figures(run("asymmetric", 22.0, **plant_kw))
+    figures = [
+        Figure("symmetric 1 Hz: mean forward speed (m/s)", "mean_speed_mps", 0.32, sym["mean_speed_mps"], 0.15),
+        Figure("symmetric: tail peak-to-peak amplitude (m)", "tail_pp_amplitude_m", 0.25, sym["tail_pp_amplitude_m"],
+               0.15),
+        Figure("symmetric: Strouhal number", "strouhal", 0.78, sym["strouhal"], 0.15),
+        Figure("symmetric: oscillatory yaw rate (rad/s)", "yaw_rate_amplitude_radps", 2.24,
+               sym["yaw_rate_amplitude_radps"], 0.30),
+        Figure("peak motor load, motor 1 (N m)", "peak_load_nm_motor1", 0.92, sym["peak_load_nm_motor1"], 0.20),
+        Figure("peak motor load, motor 2 (N m)", "peak_load_nm_motor2", 0.51, sym["peak_load_nm_motor2"], 0.20),
+        Figure("asymmetric -90 deg: turning radius (m)", "turn_radius_m", 0.56, turn["turn_radius_m"], 0.20),
+        Figure("asymmetric: turning rate (deg/s)", "turn_rate_dps", 25.7, turn["turn_rate_dps"], 0.30),
+        Figure("asymmetric: time per circle (s)", "circle_time_s", 14.0, turn["circle_time_s"], 0.30),
+        Figure("asymmetric: oscillatory yaw rate (rad/s)", "yaw_rate_amplitude_radps", 1.65,
+               turn["yaw_rate_amplitude_radps"], 0.30),
+    ]
+    return figures, sym, turn
+
+
+def worst_share(figures: list[Figure]) -> float:
+    """The largest |diff| / tolerance: below 1 means every figure is inside its tolerance."""
+    return max(abs(f.diff) / f.tolerance for f in figures)
+
+
+SWEEP = {"L1_m": (0.018, 0.025, 0.030), "d_m": (0.0088, 0.009), "beta_head": (1.0, 1.3)}
+
+
+def sweep() -> list[tuple[float, dict]]:
+    """The calibration grid (SWEEP), best first."""
+    base = param_values("mechanism")
+    results = []
+    for l1, d, beta_head in itertools.product(*SWEEP.values()):
+        mech = Mechanism(**{**base, "L1_m": l1, "L2_m": 0.090 - l1, "d_m": d})
+        figures, _, _ = paper_comparison(mech=mech, swimmer={"beta_head": beta_head})
+        results.append((worst_share(figures), {"L1_m": l1, "L2_m": round(0.090 - l1, 4), "d_m": d,
+                                               "beta_head": beta_head}))
+    return sorted(results, key=lambda item: item[0])

@@ -1,0 +1,130 @@
+"""The planar swimmer: open loop against the paper (DESIGN.md §4 tolerances), physical limits, two-way
+coupling with the servos, convergence in the time step."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hil_sim.bno055 import Bno055
+from hil_sim.params import SimParams
+from hil_sim.plant import calibrate, metrics
+from hil_sim.plant.swimmer import SwimmerParams, SwimmerTables, _sym
+
+
+@pytest.fixture(scope="module")
+def comparison():
+    return calibrate.paper_comparison()
+
+
+@pytest.mark.parametrize("index", range(10))
+def test_open_loop_figures_match_the_paper(comparison, index):
+    figures, _, _ = comparison
+    f = figures[index]
+    assert abs(f.diff) <= f.tolerance, f"{f.name}: paper {f.paper}, plant {f.plant:.3f} ({100 * f.diff:+.1f} %)"
+
+
+def test_turning_direction_and_motor2_load(comparison):
+    _, sym, turn = comparison
+    assert turn["turn_direction"] < 0  # theta2 = -90 deg turns clockwise (sigma = -1: theta2 > 0 turns CCW)
+    assert turn["peak_load_nm_motor2"] < 0.05  # motor 2 holds its angle and carries almost nothing
+    assert abs(sym["straight_drift_dps"]) < 2.0  # straight swimming is nearly straight
+    assert sym["distance_11s_m"] == pytest.approx(3.75, rel=0.15)  # "3.75 m in 11 s"
+
+
+def test_head_yaw_inertia_is_dominated_by_added_mass():
+    row = SwimmerTables(SwimmerParams()).lookup(0.0)
+    m = _sym(row, 0)
+    assert m[2, 2] == pytest.approx(0.08, rel=0.15)  # reference prototype: 0.080 kg m^2
+    assert m[2, 2] > 10 * 0.006  # the head's own 0.006 is a small part
+
+
+def test_zero_input_stays_at_rest():
+    plant, bus = calibrate.make_plant()
+    for _ in range(2000):
+        plant.step(0.001)
+    assert (plant.x, plant.y, plant.psi) == (0.0, 0.0, 0.0)
+    assert tuple(plant.xi) == (0.0, 0.0, 0.0) and plant.omega == [0.0, 0.0]
+
+
+def test_potential_flow_limit_yaw_in_phase_with_the_tail():
+    """No drag, no trailing-edge force: no thrust, and the head's yaw follows theta_a with no lag (Kanso)."""
+    still = {"TE_gain": 0.0, "Cdn_head": 0.0, "Cdn_tail": 0.0, "Cdn_fin": 0.0, "C_f": 0.0, "C_Dx": 0.0}
+    truth = calibrate.run("symmetric", 4.0, swimmer=still)
+    w = metrics.window(truth, 2.0, 4.0)
+    psi = w["psi"] - np.mean(w["psi"])
+    qa = w["theta_a"] - np.mean(w["theta_a"])
+    lags = range(-50, 51)
+    corr = [np.corrcoef(np.roll(psi, k), qa)[0, 1] for k in lags]
+    best = int(np.argmax(np.abs(corr)))
+    assert abs(corr[best]) > 0.99 and abs(list(lags)[best]) <= 1
+    # momentum is conserved: no mean forward speed
+    assert abs(w["x"][-1] - w["x"][0]) / 2.0 < 0.01
+
+
+def test_convergence_halving_the_time_step():
+    sym_1 = calibrate.symmetric_figures(calibrate.run("symmetric", 11.0, dt_s=0.001))
+    sym_05 = calibrate.symmetric_figures(calibrate.run("symmetric", 11.0, dt_s=0.0005))
+    assert sym_05["mean_speed_mps"] == pytest.approx(sym_1["mean_speed_mps"], rel=0.02)
+    turn_1 = calibrate.turning_figures(calibrate.run("asymmetric", 22.0, dt_s=0.001))
+    turn_05 = calibrate.turning_figures(calibrate.run("asymmetric", 22.0, dt_s=0.0005))
+    assert turn_05["turn_rate_dps"] == pytest.approx(turn_1["turn_rate_dps"], rel=0.02)
+
+
+def test_the_plant_drives_the_servo_registers_and_the_imu():
+    plant, bus = calibrate.make_plant()
+    imu = Bno055(SimParams())
+    plant.imu = imu
+    calibrate.command(bus, "symmetric", 1.0)
+    bus.advance(3.0)
+    s1 = bus.servos[0]
+    s1.refresh(3.0)
+    assert s1.table.get("PRESENT_POSITION") == round(plant.theta[0] / (2 * math.pi) * 4096)
+    assert s1.table.get("PRESENT_VELOCITY") == pytest.approx(262, abs=25)
+    assert s1.table.get("PRESENT_LOAD") == round(s1.torque_nm / 1.6 * 1000)
+    assert imu.yaw_rad == plant.psi and imu.yaw_rate_radps == plant.xi[2]
+    truth = plant.truth()
+    assert len(truth["t"]) == 3000 and truth["t"][-1] == pytest.approx(3.0)
+
+
+def phase_error_rms(truth):
+    w = metrics.window(truth, 5.0, 11.0)
+    err = np.angle(np.exp(1j * (w["theta1"] - w["theta2"])))
+    return float(np.sqrt(np.mean(err**2)))
+
+
+def test_motor_load_feeds_back_on_swimming():
+    """A sagging battery leaves less torque at 60 rpm: the motors lose their phase lock (motor 1, which
+    carries more load, falls behind), the mechanism leaves symmetric mode and the fish slows."""
+    normal_truth = calibrate.run("symmetric", 11.0)
+    normal = calibrate.symmetric_figures(normal_truth)
+    weak_truth = calibrate.run("symmetric", 11.0, sim=SimParams({"SIM_BATT_SAG_V": 3.0}))
+    weak = calibrate.symmetric_figures(weak_truth)
+    assert weak["mean_speed_mps"] < 0.9 * normal["mean_speed_mps"]
+    assert phase_error_rms(weak_truth) > 2 * phase_error_rms(normal_truth)
+    # a lossier transmission: the same swimming needs more motor torque
+    lossy = calibrate.symmetric_figures(calibrate.run("symmetric", 11.0, swimmer={"efficiency": 0.35}))
+    assert lossy["peak_load_nm_motor1"] > 1.1 * normal["peak_load_nm_motor1"]
+
+
+def test_stalled_motor_one():
+    """Motor 1 jammed: it does not turn and its servo pushes at its limit; motor 2 alone still works the
+    2-DoF mechanism (asymmetric mode the other way round)."""
+    truth = calibrate.run("symmetric", 3.0, sim=SimParams({"SIM_DXL1_STALL": 1}))
+    w = metrics.window(truth, 1.0, 3.0)
+    assert np.all(w["omega1"] == 0.0)
+    assert np.max(np.abs(w["tau1"])) > 0.9 * 1.6 * 11.5 / 12
+    assert np.mean(w["omega2"]) == pytest.approx(2 * math.pi, rel=0.1)
+
+
+def test_model_calibrate_cli(tmp_path):
+    import json
+
+    from host_sdk.cli import main
+
+    out = tmp_path / "cal.json"
+    assert main(["model", "calibrate", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert len(data["figures"]) == 10 and data["symmetric"]["mean_speed_mps"] > 0.2
