@@ -1,0 +1,124 @@
+"""Heading sampler and heading controller (the paper's §IV-B, and DESIGN.md §3 erratum 5).
+
+Sampler: each time motor 1 crosses theta1 = 0 (mod one turn, either direction) the heading is interpolated
+at the crossing instant and published; a revolution-averaged heading (the mean yaw over the last motor-1
+turn) is kept too, which removes the head-recoil bias of the theta1 = 0 sample.
+
+Controller: at each sample theta2 = sat(kp wrap(psi_t - psi) + ki I), I with anti-windup; between samples the
+command moves towards that value at a slew limit.
+"""
+
+TURN = 4096  # pulses per motor turn
+TWO_PI_MRAD = 6283
+PI_MRAD = 3142
+
+
+def wrap_mrad(x):
+    """x into [-pi, pi) milliradians (integers)."""
+    return (x + PI_MRAD) % TWO_PI_MRAD - PI_MRAD
+
+
+def wrap_rad(x):
+    import math
+
+    return (x + math.pi) % (2 * math.pi) - math.pi
+
+
+class HeadingSampler:
+    def __init__(self):
+        self.count = 0
+        self.ready = False  # a new sample since the last take()
+        self.time_us = 0  # interpolated crossing instant (clock ticks)
+        self.heading_mrad = 0  # yaw at the crossing (unwrapped, CCW)
+        self.average_mrad = 0  # mean yaw over the last revolution
+        self._prev_pos = 0
+        self._prev_yaw = 0
+        self._prev_t = 0
+        self._have = False
+        self._sum = 0
+        self._n = 0
+
+    def reset(self):
+        self._have = False
+        self._sum = 0
+        self._n = 0
+
+    def update(self, pos1, yaw_mrad, t_us, ticks_diff):
+        """Feed one control cycle: motor-1 Present Position (multi-turn pulses), unwrapped yaw, time."""
+        if not self._have:
+            self._have = True
+            self._prev_pos, self._prev_yaw, self._prev_t = pos1, yaw_mrad, t_us
+            return False
+        self._sum += yaw_mrad
+        self._n += 1
+        p0, p1 = self._prev_pos, pos1
+        turn0, turn1 = p0 // TURN, p1 // TURN
+        crossed = turn0 != turn1
+        if crossed:
+            boundary = turn1 * TURN if turn1 > turn0 else turn0 * TURN  # the multiple of a turn crossed
+            span = p1 - p0
+            frac_num = boundary - p0  # fraction = frac_num / span
+            dt = ticks_diff(t_us, self._prev_t)
+            self.time_us = (self._prev_t + dt * frac_num // span) & ((1 << 30) - 1)
+            self.heading_mrad = self._prev_yaw + (yaw_mrad - self._prev_yaw) * frac_num // span
+            if self._n:
+                self.average_mrad = self._sum // self._n
+            self._sum = 0
+            self._n = 0
+            self.count += 1
+            self.ready = True
+        self._prev_pos, self._prev_yaw, self._prev_t = pos1, yaw_mrad, t_us
+        return crossed
+
+
+class HeadingController:
+    def __init__(self, params):
+        self.params = params
+        self.integral = 0.0  # rad s
+        self.target_rad = 0.0  # theta2 the controller asks for
+        self.command_rad = 0.0  # slew-limited theta2 sent to motor 2
+        self.error_rad = 0.0
+        self._last_sample_us = None
+
+    def reset(self, theta2_now_rad=0.0):
+        self.integral = 0.0
+        self.target_rad = theta2_now_rad
+        self.command_rad = theta2_now_rad
+        self._last_sample_us = None
+
+    def on_sample(self, psi_target_rad, psi_rad, t_us, ticks_diff):
+        """A new heading sample: recompute the theta2 target (P, or PI with anti-windup)."""
+        p = self.params
+        kp, ki, i_max, lim = p.get("HDG_KP"), p.get("HDG_KI"), p.get("HDG_I_MAX"), p.get("THETA2_MAX")
+        error = wrap_rad(psi_target_rad - psi_rad)
+        self.error_rad = error
+        dt = 0.0 if self._last_sample_us is None else ticks_diff(t_us, self._last_sample_us) / 1e6
+        self._last_sample_us = t_us
+        unsat = kp * error + ki * self.integral
+        if ki > 0 and dt > 0:
+            saturated_same_way = (unsat > lim and error > 0) or (unsat < -lim and error < 0)
+            if not saturated_same_way:  # conditional integration: no wind-up while saturated
+                self.integral += error * dt
+            bound = i_max / ki
+            if self.integral > bound:
+                self.integral = bound
+            elif self.integral < -bound:
+                self.integral = -bound
+        value = kp * error + ki * self.integral
+        if value > lim:
+            value = lim
+        elif value < -lim:
+            value = -lim
+        self.target_rad = value
+        return value
+
+    def step(self, dt_s):
+        """Move the command towards the target at the slew limit; returns the command (rad)."""
+        slew = self.params.get("HDG_SLEW") * dt_s
+        delta = self.target_rad - self.command_rad
+        if delta > slew:
+            delta = slew
+        elif delta < -slew:
+            delta = -slew
+        self.command_rad += delta
+        return self.command_rad

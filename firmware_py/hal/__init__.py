@@ -1,0 +1,36 @@
+"""Hardware abstraction: the only place the firmware touches time, UARTs and storage (ArduPilot's AP_HAL).
+
+`make_hal(config)` returns an object with `clock`, `open_port(name)` and `storage`, chosen by the board
+config: `"hal": "board"` (machine.UART + direction pin, time.ticks_*), `"unix"` (pty paths, real time) or
+`"lockstep"` (pty paths, time owned by the simulator over the clock pty).
+"""
+
+
+class Hal:
+    def __init__(self, clock, port_factory, storage):
+        self.clock = clock
+        self._port_factory = port_factory
+        self.storage = storage
+
+    def open_port(self, name):
+        """The serial port named in the config's "ports" table ("dxl", "imu", "link")."""
+        return self._port_factory(name)
+
+
+def make_hal(config):
+    kind = config.get("hal", "unix")
+    ports = config.get("ports", {})
+    if kind == "board":
+        from firmware_py.hal import board
+
+        clock = board.BoardClock()
+        return Hal(clock, lambda name: board.UartPort(ports[name], clock), board.FileStorage(config))
+    from firmware_py.hal import unix
+
+    if kind == "lockstep":
+        clock = unix.LockstepClock(config["clock_port"])
+    elif kind == "unix":
+        clock = unix.SystemClock()
+    else:
+        raise ValueError("hal: must be board, unix or lockstep")
+    return Hal(clock, lambda name: unix.PtyPort(ports[name]["path"], clock), unix.FileStorage(config))

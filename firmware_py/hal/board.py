@@ -1,0 +1,99 @@
+"""HAL for a MicroPython board: machine.UART with a half-duplex direction pin for the DYNAMIXEL bus
+(reference/micropython.md §3), time.ticks_* and the board's flash filesystem. Imported only on a board:
+`machine` on the unix port has no UART."""
+
+import time
+
+_MASK = (1 << 30) - 1
+
+
+class BoardClock:
+    def ticks_us(self):
+        return time.ticks_us() & _MASK
+
+    def cpu_us(self):
+        return time.ticks_us() & _MASK
+
+    def ticks_diff(self, a, b):
+        return time.ticks_diff(a, b)
+
+    def ticks_add(self, a, b):
+        return time.ticks_add(a, b)
+
+    def sleep_until(self, t_us):
+        while True:
+            left = time.ticks_diff(t_us, time.ticks_us())
+            if left <= 0:
+                return
+            time.sleep_us(left if left < 100000 else 100000)
+
+    def wait_readable(self, port, timeout_us):
+        start = time.ticks_us()
+        while not port.any():
+            if time.ticks_diff(time.ticks_us(), start) >= timeout_us:
+                return False
+        return True
+
+
+class UartPort:
+    """config: {"uart": id, "baud": 1000000, "tx": pin, "rx": pin, "dir_pin": pin or null}."""
+
+    def __init__(self, cfg, clock):
+        from machine import UART, Pin
+
+        kwargs = {"baudrate": cfg.get("baud", 1000000), "timeout": 0, "timeout_char": 0, "rxbuf": 512}
+        if "tx" in cfg:
+            kwargs["tx"] = Pin(cfg["tx"])
+            kwargs["rx"] = Pin(cfg["rx"])
+        self.uart = UART(cfg["uart"], **kwargs)
+        self.clock = clock
+        self.dir = Pin(cfg["dir_pin"], Pin.OUT, value=0) if cfg.get("dir_pin") is not None else None
+        self.echo = cfg.get("echo", False)  # TX tied to RX: drop what we sent
+        self._drop = bytearray(64)
+
+    def send(self, data):
+        if self.dir is not None:
+            self.dir.value(1)
+        self.uart.write(data)
+        self.uart.flush()  # returns when the last stop bit is out (stm32, esp32; rp2 >= 1.22.2)
+        if self.dir is not None:
+            self.dir.value(0)
+        if self.echo:
+            left = len(data)
+            while left > 0:
+                n = self.uart.readinto(self._drop, min(left, 64)) or 0
+                if n == 0:
+                    break
+                left -= n
+
+    def recv_into(self, buf):
+        return self.uart.readinto(buf) or 0
+
+    def any(self):
+        return self.uart.any()
+
+    def wait(self, timeout_us):
+        return self.clock.wait_readable(self, timeout_us)
+
+
+class FileStorage:
+    def __init__(self, config):
+        self.path = config.get("params_file", "/crankfish_params.json")
+
+    def load(self):
+        import json
+
+        try:
+            with open(self.path) as f:
+                return json.load(f)
+        except (OSError, ValueError):
+            return None
+
+    def save(self, values):
+        import json
+        import os
+
+        tmp = self.path + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(values, f)
+        os.rename(tmp, self.path)

@@ -1,0 +1,202 @@
+"""HAL for the MicroPython unix port and CPython: pty paths (raw, VMIN = VTIME = 0, select.poll), a system
+clock, a lockstep clock over the simulator's clock pty, and parameter files on the host filesystem."""
+
+import os
+import select
+import struct
+import sys
+import time
+
+import termios
+
+_MICROPYTHON = sys.implementation.name == "micropython"
+_MASK = (1 << 30) - 1
+_HALF = 1 << 29
+_VTIME, _VMIN = 5, 6  # Linux c_cc indexes (MicroPython's termios has no constants for them)
+
+
+def ticks_diff(a, b):
+    """a - b on the 30-bit tick circle, as time.ticks_diff does on a board."""
+    return ((a - b + _HALF) & _MASK) - _HALF
+
+
+def ticks_add(a, b):
+    return (a + b) & _MASK
+
+
+def make_raw(fd):
+    if _MICROPYTHON:
+        termios.setraw(fd)
+    else:
+        import tty
+
+        tty.setraw(fd)
+    attr = termios.tcgetattr(fd)
+    attr[6][_VMIN] = 0
+    attr[6][_VTIME] = 0
+    termios.tcsetattr(fd, termios.TCSANOW, attr)
+
+
+class SystemClock:
+    """Wall time in microseconds on a 30-bit circle (as on a 32-bit board, so wrap bugs show here too)."""
+
+    def __init__(self):
+        if _MICROPYTHON:
+            self._t0 = time.ticks_us()
+        else:
+            self._t0 = time.monotonic_ns() // 1000
+
+    def ticks_us(self):
+        if _MICROPYTHON:
+            return time.ticks_diff(time.ticks_us(), self._t0) & _MASK
+        return (time.monotonic_ns() // 1000 - self._t0) & _MASK
+
+    ticks_diff = staticmethod(ticks_diff)
+    ticks_add = staticmethod(ticks_add)
+
+    def cpu_us(self):
+        """Wall time for measuring CPU use (the same clock here)."""
+        return self.ticks_us()
+
+    def sleep_until(self, t_us):
+        while True:
+            left = ticks_diff(t_us, self.ticks_us())
+            if left <= 0:
+                return
+            if _MICROPYTHON:
+                time.sleep_us(min(left, 100000))
+            else:
+                time.sleep(min(left, 100000) / 1e6)
+
+    def wait_readable(self, port, timeout_us):
+        return port.poll_ms(max(0, timeout_us // 1000) if timeout_us > 1000 else 1)
+
+
+class LockstepClock:
+    """Sim time, owned by the plant. `sleep_until(t)` sends b'T' + u64 t (us) on the clock pty and blocks
+    until the simulator answers b't' + u64 now; meanwhile it has advanced the physics to t and answered every
+    device request made before. Nothing here ever sleeps on wall time (DESIGN.md §1)."""
+
+    STEP_US = 200  # how far to advance while waiting for a reply
+
+    def __init__(self, path):
+        self._f = open(path, "r+b", buffering=0) if not _MICROPYTHON else open(path, "r+b")
+        make_raw(self._f.fileno())
+        self._poll = select.poll()
+        self._poll.register(self._f, select.POLLIN)
+        self._req = bytearray(9)
+        self._req[0] = 0x54  # 'T'
+        self._rep = bytearray(9)
+        self._mv = memoryview(self._rep)
+        self._views = [self._mv[k:] for k in range(9)]
+        self.now_us = 0  # full sim time (not wrapped)
+        self._wall = SystemClock()
+        self._sync(0)
+
+    def cpu_us(self):
+        """Wall time (not sim time), to measure how long a cycle's work takes."""
+        return self._wall.ticks_us()
+
+    def ticks_us(self):
+        return self.now_us & _MASK
+
+    ticks_diff = staticmethod(ticks_diff)
+    ticks_add = staticmethod(ticks_add)
+
+    def _sync(self, target_us):
+        struct.pack_into("<Q", self._req, 1, target_us)
+        self._f.write(self._req)
+        got = 0
+        while got < 9:
+            n = self._f.readinto(self._views[got])
+            if n:
+                got += n
+            else:
+                self._poll.poll(1000)
+        if self._rep[0] != 0x74:  # 't'
+            raise OSError("lockstep clock: bad reply")
+        self.now_us = struct.unpack_from("<Q", self._rep, 1)[0]
+
+    def sleep_until(self, t_us):
+        """t_us is a 30-bit tick; advance to it (it is at most half a circle ahead)."""
+        ahead = ticks_diff(t_us, self.ticks_us())
+        if ahead > 0:
+            self._sync(self.now_us + ahead)
+
+    def wait_readable(self, port, timeout_us):
+        """Advance sim time in small steps until the port has data or the timeout passes."""
+        end = self.now_us + timeout_us
+        while True:
+            if port.poll_ms(0):
+                return True
+            if self.now_us >= end:
+                return False
+            step = end - self.now_us
+            if step > self.STEP_US:
+                step = self.STEP_US
+            self._sync(self.now_us + step)
+
+
+class PtyPort:
+    """A pty slave (or any tty path) opened raw and non-blocking."""
+
+    def __init__(self, path, clock):
+        self.clock = clock
+        self._f = open(path, "r+b", buffering=0) if not _MICROPYTHON else open(path, "r+b")
+        make_raw(self._f.fileno())
+        self._poll = select.poll()
+        self._poll.register(self._f, select.POLLIN)
+        self._ipoll = getattr(self._poll, "ipoll", None)
+        if self._ipoll is not None:
+            for _ in self._ipoll(0):  # the first ipoll allocates its result tuple: do it before heap_lock
+                pass
+
+    def send(self, data):
+        """Write all of data (a bytes-like object); never calls flush (EINVAL on a pty)."""
+        n = len(data)
+        sent = self._f.write(data) or 0
+        while sent < n:
+            self._poll.poll(1)
+            sent += self._f.write(data[sent:]) or 0
+
+    def recv_into(self, buf):
+        """Read what is there into buf; returns a count, 0 when nothing waits (never None)."""
+        n = self._f.readinto(buf)
+        return n or 0
+
+    def poll_ms(self, timeout_ms):
+        if self._ipoll is not None:
+            for _ in self._ipoll(timeout_ms):
+                return True
+            return False
+        return bool(self._poll.poll(timeout_ms))
+
+    def wait(self, timeout_us):
+        """True when data is waiting, within timeout_us of (sim or wall) time."""
+        return self.clock.wait_readable(self, timeout_us)
+
+
+class FileStorage:
+    """Parameters as a small JSON file on the host filesystem (the board keeps it in flash)."""
+
+    def __init__(self, config):
+        self.path = config.get("params_file", "crankfish_params.json")
+
+    def load(self):
+        import json
+
+        try:
+            with open(self.path) as f:
+                return json.load(f)
+        except OSError:
+            return None
+        except ValueError:
+            return None
+
+    def save(self, values):
+        import json
+
+        tmp = self.path + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(values, f)
+        os.rename(tmp, self.path)

@@ -1,0 +1,133 @@
+"""BNO055 over UART (reference/micropython.md §4): reset, NDOF fusion, heading and yaw rate in one 8-byte
+read (gyro 0x14..0x19 + Euler heading 0x1A..0x1B), calibration status, heading unwrap.
+
+Convention: the BNO055 heading is a compass heading (clockwise, degrees x 16); the firmware's yaw psi is
+counter-clockwise positive in milliradians, unwrapped: psi = -heading. Gyro z (1/16 dps) is +psi_dot."""
+
+_START, _READ, _WRITE = 0xAA, 0x01, 0x00
+_OPR_MODE, _SYS_TRIGGER, _PWR_MODE, _PAGE_ID, _CHIP_ID, _CALIB = 0x3D, 0x3F, 0x3E, 0x07, 0x00, 0x35
+_GYR_Z_AND_HEADING = 0x18  # gyro z (2) then Euler heading (2)
+MRAD_PER_LSB_NUM = 31416  # 1/16 deg in mrad = pi*1000/(180*16) = 1.0908...: x 31416 / 28800
+MRAD_PER_LSB_DEN = 28800
+FULL_TURN_MRAD = 6283
+
+
+class Bno055:
+    def __init__(self, port, clock, timeout_us=5000):
+        self.port = port
+        self.clock = clock
+        self.timeout_us = timeout_us
+        self._tx = bytearray(5)
+        self._rx = bytearray(16)
+        self._mv = memoryview(self._rx)
+        self._views = [self._mv[k:] for k in range(16)]
+        self._tx4 = memoryview(self._tx)[:4]
+        self.heading_mrad = 0  # wrapped compass heading converted to CCW yaw, -pi..pi
+        self.yaw_mrad = 0  # unwrapped CCW yaw
+        self.yaw_rate_mradps = 0
+        self.calib = 0
+        self.ok = False
+        self.errors = 0
+        self.last_ok_us = 0
+        self._have = False
+        self._prev_heading_lsb = 0
+        self._turns = 0
+
+    def _request(self, op, reg, length, value=0):
+        tx = self._tx
+        tx[0] = _START
+        tx[1] = op
+        tx[2] = reg
+        tx[3] = length
+        if op == _WRITE:
+            tx[4] = value
+            self.port.send(tx)
+        else:
+            self.port.send(self._tx4)
+
+    def _receive(self, want):
+        """Read a reply of `want` bytes into _rx; the count received (fewer on timeout or error)."""
+        got = 0
+        start = self.clock.ticks_us()
+        while got < want:
+            n = self.port.recv_into(self._views[got])
+            if n:
+                got += n
+                if got >= 2 and self._rx[0] == 0xEE:
+                    return got
+                continue
+            left = self.timeout_us - self.clock.ticks_diff(self.clock.ticks_us(), start)
+            if left <= 0 or not self.port.wait(left):
+                break
+        return got
+
+    def write(self, reg, value):
+        self._request(_WRITE, reg, 1, value)
+        got = self._receive(2)
+        return got == 2 and self._rx[0] == 0xEE and self._rx[1] == 0x01
+
+    def read_reg(self, reg):
+        self._request(_READ, reg, 1)
+        got = self._receive(3)
+        if got == 3 and self._rx[0] == 0xBB:
+            return self._rx[2]
+        return -1
+
+    def init(self):
+        """Chip id, reset (the chip does not acknowledge it), normal power, page 0, NDOF. None or a reason."""
+        clock = self.clock
+        if self.read_reg(_CHIP_ID) != 0xA0:
+            return "IMU: no BNO055 (chip id)"
+        self.write(_OPR_MODE, 0x00)
+        self._request(_WRITE, _SYS_TRIGGER, 1, 0x20)
+        clock.sleep_until(clock.ticks_add(clock.ticks_us(), 700000))
+        self._drain()
+        for reg, value in ((_PWR_MODE, 0x00), (_PAGE_ID, 0x00), (_SYS_TRIGGER, 0x00), (_OPR_MODE, 0x0C)):
+            if not self.write(reg, value):
+                return "IMU: write " + str(reg) + " failed"
+        clock.sleep_until(clock.ticks_add(clock.ticks_us(), 20000))
+        return None
+
+    def _drain(self):
+        while self.port.recv_into(self._rx):
+            pass
+
+    def read_calibration(self):
+        value = self.read_reg(_CALIB)
+        if value >= 0:
+            self.calib = value
+        return value >= 0
+
+    def update(self):
+        """One read of yaw rate and heading; False (and counted) if it failed."""
+        self._request(_READ, _GYR_Z_AND_HEADING, 4)
+        got = self._receive(6)
+        rx = self._rx
+        if got != 6 or rx[0] != 0xBB or rx[1] != 4:
+            self.errors += 1
+            self.ok = False
+            self._drain()
+            return False
+        gz = rx[2] | (rx[3] << 8)
+        if gz & 0x8000:
+            gz -= 0x10000
+        heading = rx[4] | (rx[5] << 8)  # 0..5759 (1/16 deg)
+        self.yaw_rate_mradps = gz * MRAD_PER_LSB_NUM // MRAD_PER_LSB_DEN
+        # unwrap: a jump of more than half a turn is a wrap
+        if self._have:
+            step = heading - self._prev_heading_lsb
+            if step > 2880:
+                self._turns -= 1
+            elif step < -2880:
+                self._turns += 1
+        self._have = True
+        self._prev_heading_lsb = heading
+        unwrapped_lsb = heading + 5760 * self._turns
+        self.yaw_mrad = -(unwrapped_lsb * MRAD_PER_LSB_NUM // MRAD_PER_LSB_DEN)
+        yaw = -(heading * MRAD_PER_LSB_NUM // MRAD_PER_LSB_DEN)
+        if yaw < -3142:
+            yaw += FULL_TURN_MRAD
+        self.heading_mrad = yaw
+        self.ok = True
+        self.last_ok_us = self.clock.ticks_us()
+        return True

@@ -1,0 +1,250 @@
+"""Lockstep software-in-the-loop: the firmware (MicroPython unix port, or CPython) in its own process, the
+plant and the device emulators here, time owned by the plant (DESIGN.md §1; ArduPilot's lockstep SITL).
+
+The firmware's clock HAL sends b'T' + u64 target_us on the clock pty and blocks. This side then reads the
+device requests the firmware wrote before (they are already in the pty buffers), advances the physics in
+1 ms steps to the target, writes every device reply that falls due on the way, delivers host-link frames
+scheduled for that sim time, and answers b't' + u64 now_us. Results do not depend on the machine's speed.
+
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(2.0)                       # sim seconds
+        sil.send(fishlink.encode("COMMAND", token=1, command="SWIM", freq_mhz=1000))
+        sil.run_until(12.0)
+        sil.messages("TELEMETRY"), sil.plant.truth()
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from hil_sim.bno055 import Bno055
+from hil_sim.params import SimParams
+from hil_sim.plant.swimmer import FishPlant, SwimmerTables
+from hil_sim.pty import PtyLink
+from hil_sim.servo_bus import ServoBus
+from host_sdk import fishlink
+
+ROOT = Path(__file__).resolve().parent.parent
+_TABLES: dict[int, SwimmerTables] = {}
+
+
+def _shared_tables() -> SwimmerTables:
+    """Swimmer tables are the same for every run with default parameters: build them once per process."""
+    if 0 not in _TABLES:
+        from hil_sim.plant.swimmer import SwimmerParams
+
+        _TABLES[0] = SwimmerTables(SwimmerParams())
+    return _TABLES[0]
+
+
+def firmware_command(runtime: str) -> tuple[list[str], dict[str, str]]:
+    env = dict(os.environ)
+    if runtime == "micropython":
+        exe = Path(sys.executable).parent / "micropython"
+        env["MICROPYPATH"] = str(ROOT)
+        return [str(exe) if exe.exists() else "micropython", "-X", "heapsize=512K", "-m", "firmware_py"], env
+    if runtime == "cpython":
+        env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        return [sys.executable, "-m", "firmware_py"], env
+    raise ValueError(f"runtime: {runtime!r} is not micropython or cpython")
+
+
+class FirmwareDied(RuntimeError):
+    pass
+
+
+class LockstepSil:
+    def __init__(self, workdir: str | os.PathLike[str], runtime: str = "micropython", faults: tuple[str, ...] = (),
+                 params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 firmware_params: dict | None = None):
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.params = params or SimParams()
+        self.params.update(faults)
+        self.bus = ServoBus((1, 2), self.params)
+        for servo in self.bus.servos:
+            servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
+        self.imu = Bno055(self.params)
+        self.plant = FishPlant(self.bus.servos, tables=_shared_tables())
+        self.plant.set_pose(*pose)
+        self.plant.imu = self.imu
+        self.imu.set_truth(pose[2], 0.0)
+        self.bus.physics = self.plant.step
+        self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in ("clock", "dxl", "imu", "link")}
+        params_file = self.workdir / "params.json"
+        if firmware_params:
+            params_file.write_text(json.dumps(firmware_params))
+        self.config = {
+            "hal": "lockstep",
+            "clock_port": self.links["clock"].slave_path,
+            "ports": {name: {"path": self.links[name].slave_path} for name in ("dxl", "imu", "link")},
+            "servo_ids": [1, 2],
+            "params_file": str(params_file),
+        }
+        self.config_path = self.workdir / "board.json"
+        self.config_path.write_text(json.dumps(self.config, indent=1))
+        self.runtime = runtime
+        self.sim_us = 0
+        self._limit_us = 0
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._outbox: list[tuple[int, bytes]] = []
+        self.stream = fishlink.LinkStream()
+        self.received: list[tuple[float, fishlink.Message]] = []
+        self.link_bytes_from_fish = 0
+        self.error: BaseException | None = None
+        cmd, env = firmware_command(runtime)
+        self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self._thread = threading.Thread(target=self._serve, name="lockstep", daemon=True)
+        self._thread.start()
+
+    # -- control from the test ------------------------------------------------------------------------------
+    def run_until(self, t_s: float, timeout_s: float = 120.0) -> None:
+        """Let the firmware run until sim time t_s (then it is held at its next clock request)."""
+        target = int(round(t_s * 1e6))
+        end = time.monotonic() + timeout_s
+        with self._cond:
+            self._limit_us = max(self._limit_us, target)
+            self._cond.notify_all()
+            while self.sim_us < target:
+                if self.error is not None:
+                    raise FirmwareDied(f"lockstep server failed: {self.error!r}")
+                if self.proc.poll() is not None:
+                    raise FirmwareDied(f"firmware exited ({self.proc.returncode}): {self._stderr()}")
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"sim time {self.sim_us / 1e6:.3f} s did not reach {t_s} s in {timeout_s} s")
+                self._cond.wait(min(left, 0.2))
+
+    def send(self, frame: bytes, at_s: float | None = None) -> None:
+        """Deliver a host frame to the firmware at sim time at_s (default: now)."""
+        at = self.sim_us if at_s is None else int(round(at_s * 1e6))
+        with self._cond:
+            self._outbox.append((at, frame))
+            self._outbox.sort(key=lambda item: item[0])
+
+    def messages(self, name: str | None = None) -> list[fishlink.Message]:
+        with self._cond:
+            return [m for _, m in self.received if name is None or m.name == name]
+
+    def timed(self, name: str) -> list[tuple[float, fishlink.Message]]:
+        with self._cond:
+            return [(t, m) for t, m in self.received if m.name == name]
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=timeout_s)
+        self._thread.join(timeout=timeout_s)
+        for link in self.links.values():
+            link.close()
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
+
+    def __enter__(self) -> LockstepSil:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _stderr(self) -> str:
+        try:
+            return (self.proc.stderr.read() or b"").decode(errors="replace")[-2000:] if self.proc.stderr else ""
+        except ValueError:
+            return ""
+
+    # -- the lockstep server ----------------------------------------------------------------------------------
+    def _serve(self) -> None:
+        clock = self.links["clock"]
+        pending = bytearray()
+        try:
+            while not self._stop.is_set():
+                if not clock.wait_readable(0.05):
+                    if self.proc.poll() is not None:
+                        with self._cond:
+                            self._cond.notify_all()
+                        return
+                    continue
+                pending += clock.read()
+                while len(pending) >= 9:
+                    if pending[0] != 0x54:
+                        del pending[0]
+                        continue
+                    target = struct.unpack_from("<Q", pending, 1)[0]
+                    del pending[:9]
+                    self._advance(target)
+                    clock.write(b"t" + struct.pack("<Q", self.sim_us))
+        except BaseException as exc:  # noqa: BLE001 - reported to run_until
+            self.error = exc
+            with self._cond:
+                self._cond.notify_all()
+
+    def _pump_inputs(self) -> None:
+        now = self.sim_us / 1e6
+        data = self.links["dxl"].read()
+        if data:
+            self.bus.feed(data, now)
+        data = self.links["imu"].read()
+        if data:
+            self.imu.feed(data, now)
+        data = self.links["link"].read()
+        if data:
+            self.link_bytes_from_fish += len(data)
+            msgs = self.stream.feed(data)
+            if msgs:
+                with self._cond:
+                    self.received.extend((now, m) for m in msgs)
+
+    def _advance(self, target_us: int) -> None:
+        self._pump_inputs()
+        while self.sim_us < target_us:
+            with self._cond:
+                while self.sim_us >= self._limit_us and not self._stop.is_set():
+                    self._cond.notify_all()
+                    self._cond.wait(0.1)
+                if self._stop.is_set():
+                    return
+                limit = self._limit_us
+            step = min(1000 - self.sim_us % 1000, target_us - self.sim_us, limit - self.sim_us)
+            self.sim_us += step
+            now = self.sim_us / 1e6
+            self.bus.advance(now)
+            self.imu.advance(now)
+            out = self.bus.poll(now)
+            if out:
+                self.links["dxl"].write(out)
+            out = self.imu.poll(now)
+            if out:
+                self.links["imu"].write(out)
+            self._deliver()
+        with self._cond:
+            self._cond.notify_all()
+
+    def _deliver(self) -> None:
+        with self._cond:
+            due = [f for t, f in self._outbox if t <= self.sim_us]
+            self._outbox = [(t, f) for t, f in self._outbox if t > self.sim_us]
+        for frame in due:
+            self.links["link"].write(frame)
+
+
+def wait_readable(fd: int, timeout_s: float) -> bool:
+    ready, _, _ = select.select([fd], [], [], timeout_s)
+    return bool(ready)
