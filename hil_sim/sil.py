@@ -184,12 +184,13 @@ class LockstepSil:
                     continue
                 pending += clock.read()
                 while len(pending) >= 9:
-                    if pending[0] != 0x54:
+                    if pending[0] not in (0x54, 0x57):  # 'T' advance to, 'W' advance until a reply
                         del pending[0]
                         continue
+                    until_io = pending[0] == 0x57
                     target = struct.unpack_from("<Q", pending, 1)[0]
                     del pending[:9]
-                    self._advance(target)
+                    self._advance(target, until_io)
                     clock.write(b"t" + struct.pack("<Q", self.sim_us))
         except BaseException as exc:  # noqa: BLE001 - reported to run_until
             self.error = exc
@@ -212,7 +213,7 @@ class LockstepSil:
                 with self._cond:
                     self.received.extend((now, m) for m in msgs)
 
-    def _advance(self, target_us: int) -> None:
+    def _advance(self, target_us: int, until_io: bool = False) -> None:
         self._pump_inputs()
         while self.sim_us < target_us:
             with self._cond:
@@ -223,26 +224,36 @@ class LockstepSil:
                     return
                 limit = self._limit_us
             step = min(1000 - self.sim_us % 1000, target_us - self.sim_us, limit - self.sim_us)
+            if until_io:
+                for due in (self.bus.next_due(), self.imu.next_due()):
+                    if due is not None:
+                        step = min(step, max(1, int(due * 1e6 + 0.999999) - self.sim_us))
             self.sim_us += step
             now = self.sim_us / 1e6
             self.bus.advance(now)
             self.imu.advance(now)
+            wrote = False
             out = self.bus.poll(now)
             if out:
                 self.links["dxl"].write(out)
+                wrote = True
             out = self.imu.poll(now)
             if out:
                 self.links["imu"].write(out)
-            self._deliver()
+                wrote = True
+            wrote = self._deliver() or wrote
+            if until_io and wrote:
+                break
         with self._cond:
             self._cond.notify_all()
 
-    def _deliver(self) -> None:
+    def _deliver(self) -> bool:
         with self._cond:
             due = [f for t, f in self._outbox if t <= self.sim_us]
             self._outbox = [(t, f) for t, f in self._outbox if t > self.sim_us]
         for frame in due:
             self.links["link"].write(frame)
+        return bool(due)
 
 
 def wait_readable(fd: int, timeout_s: float) -> bool:

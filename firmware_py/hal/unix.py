@@ -77,8 +77,6 @@ class LockstepClock:
     until the simulator answers b't' + u64 now; meanwhile it has advanced the physics to t and answered every
     device request made before. Nothing here ever sleeps on wall time (DESIGN.md §1)."""
 
-    STEP_US = 200  # how far to advance while waiting for a reply
-
     def __init__(self, path):
         self._f = open(path, "r+b", buffering=0) if not _MICROPYTHON else open(path, "r+b")
         make_raw(self._f.fileno())
@@ -103,7 +101,8 @@ class LockstepClock:
     ticks_diff = staticmethod(ticks_diff)
     ticks_add = staticmethod(ticks_add)
 
-    def _sync(self, target_us):
+    def _sync(self, target_us, until_io=False):
+        self._req[0] = 0x57 if until_io else 0x54  # 'W': stop early when a device reply arrives
         struct.pack_into("<Q", self._req, 1, target_us)
         self._f.write(self._req)
         got = 0
@@ -124,17 +123,15 @@ class LockstepClock:
             self._sync(self.now_us + ahead)
 
     def wait_readable(self, port, timeout_us):
-        """Advance sim time in small steps until the port has data or the timeout passes."""
+        """Advance sim time until the port has data or the timeout passes: the simulator stops at the
+        first device reply it delivers ('W' request), so this is one round trip per reply."""
         end = self.now_us + timeout_us
         while True:
             if port.poll_ms(0):
                 return True
             if self.now_us >= end:
                 return False
-            step = end - self.now_us
-            if step > self.STEP_US:
-                step = self.STEP_US
-            self._sync(self.now_us + step)
+            self._sync(end, True)
 
 
 class PtyPort:
