@@ -194,7 +194,7 @@ class Fish:
                      "freq_hz must be in (0, " + str(self.params.get("FREQ_MAX")) + "]")
             return
         theta2 = c.theta2_mrad / 1000.0
-        if target == MODE_ASYMMETRIC and abs(theta2) > self.params.get("THETA2_MAX") + 1e-9:
+        if target == MODE_ASYMMETRIC and abs(c.theta2_mrad) > int(self.params.get("THETA2_MAX") * 1000 + 0.5):
             self.ack(c.token, rid, cmd, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE, "theta2 beyond THETA2_MAX")
             return
         if target == MODE_HEADING and not self.imu.ok:

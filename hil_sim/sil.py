@@ -57,14 +57,14 @@ def firmware_command(runtime: str) -> tuple[list[str], dict[str, str]]:
     raise ValueError(f"runtime: {runtime!r} is not micropython or cpython")
 
 
-class FirmwareDied(RuntimeError):
+class FirmwareDiedError(RuntimeError):
     pass
 
 
 class LockstepSil:
     def __init__(self, workdir: str | os.PathLike[str], runtime: str = "micropython", faults: tuple[str, ...] = (),
                  params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 firmware_params: dict | None = None):
+                 firmware_params: dict | None = None, host_heartbeat: bool = True, record_goals: bool = False):
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
@@ -100,6 +100,13 @@ class LockstepSil:
         self.stream = fishlink.LinkStream()
         self.received: list[tuple[float, fishlink.Message]] = []
         self.link_bytes_from_fish = 0
+        self.host_heartbeat = host_heartbeat  # the harness plays a host that sends HEARTBEAT at 1 Hz
+        self._next_heartbeat_us = 0
+        self._host_seq = 0
+        self._seq_lock = threading.Lock()
+        self.record_goals = record_goals
+        # (t, motor-2 operating mode or 0 while its torque is off, goal position, present position, goal velocity)
+        self.goals: list[tuple[float, int, int, int, int]] = []
         self.error: BaseException | None = None
         cmd, env = firmware_command(runtime)
         self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
@@ -117,13 +124,23 @@ class LockstepSil:
             self._cond.notify_all()
             while self.sim_us < target:
                 if self.error is not None:
-                    raise FirmwareDied(f"lockstep server failed: {self.error!r}")
+                    raise FirmwareDiedError(f"lockstep server failed: {self.error!r}")
                 if self.proc.poll() is not None:
-                    raise FirmwareDied(f"firmware exited ({self.proc.returncode}): {self._stderr()}")
+                    raise FirmwareDiedError(f"firmware exited ({self.proc.returncode}): {self._stderr()}")
                 left = end - time.monotonic()
                 if left <= 0:
                     raise TimeoutError(f"sim time {self.sim_us / 1e6:.3f} s did not reach {t_s} s in {timeout_s} s")
                 self._cond.wait(min(left, 0.2))
+
+    def host_frame(self, message_name: str, /, **fields) -> bytes:
+        """A frame from the harness's host side, with its own sequence numbers."""
+        with self._seq_lock:
+            frame = fishlink.encode(message_name, seq=self._host_seq, **fields)
+            self._host_seq = (self._host_seq + 1) & 0xFF
+        return frame
+
+    def command(self, command: str, at_s: float | None = None, **fields) -> None:
+        self.send(self.host_frame("COMMAND", command=command, **fields), at_s)
 
     def send(self, frame: bytes, at_s: float | None = None) -> None:
         """Deliver a host frame to the firmware at sim time at_s (default: now)."""
@@ -241,6 +258,18 @@ class LockstepSil:
             if out:
                 self.links["imu"].write(out)
                 wrote = True
+            if self.host_heartbeat and self.sim_us >= self._next_heartbeat_us:
+                self._next_heartbeat_us = self.sim_us + 1_000_000
+                beat = self.host_frame("HEARTBEAT", spec_version_major=fishlink.VERSION[0],
+                                       spec_version_minor=fishlink.VERSION[1], spec_hash=fishlink.SPEC_HASH,
+                                       sender="HOST")
+                with self._cond:
+                    self._outbox.append((self.sim_us, beat))
+            if self.record_goals:
+                s2 = self.bus.servos[1]
+                t = s2.table
+                self.goals.append((now, t.get("OPERATING_MODE") if s2.torque_on else 0, t.get("GOAL_POSITION"),
+                                   s2.present_position(), t.get("GOAL_VELOCITY")))
             wrote = self._deliver() or wrote
             if until_io and wrote:
                 break

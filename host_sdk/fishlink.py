@@ -15,7 +15,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 import construct as cs
 import crcmod.predefined
@@ -99,13 +99,24 @@ FRAME = cs.Struct(
 """One frame as on the wire."""
 
 
-class Message(NamedTuple):
+class Message:
     """A decoded message: its name, its fields (char fields as str) and the frame's sequence number.
-    Fields read as attributes too: `msg.freq_mhz`."""
+    Fields read as attributes too (`msg.freq_mhz`), except a field called like the message's own `name`,
+    `fields` or `seq`: use `msg.fields["name"]` for PARAM_VALUE's parameter name."""
 
-    name: str
-    fields: Mapping[str, Any]
-    seq: int = 0
+    __slots__ = ("name", "fields", "seq")
+
+    def __init__(self, name: str, fields: Mapping[str, Any], seq: int = 0):
+        self.name = name
+        self.fields = fields
+        self.seq = seq
+
+    def __eq__(self, other: object) -> bool:
+        return (isinstance(other, Message) and (self.name, self.seq) == (other.name, other.seq)
+                and dict(self.fields) == dict(other.fields))
+
+    def __repr__(self) -> str:
+        return f"Message(name={self.name!r}, fields={dict(self.fields)!r}, seq={self.seq})"
 
     @property
     def msg_id(self) -> int:

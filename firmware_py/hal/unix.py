@@ -5,9 +5,8 @@ import os
 import select
 import struct
 import sys
-import time
-
 import termios
+import time
 
 _MICROPYTHON = sys.implementation.name == "micropython"
 _MASK = (1 << 30) - 1

@@ -1,0 +1,235 @@
+"""The firmware under the real MicroPython unix port, in lockstep with the plant and the device emulators
+(hil_sim.sil): modes and transitions, the heading sampler against ground truth, heading control, failsafes,
+parameters. Every run is deterministic in sim time."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hil_sim.plant import metrics
+from hil_sim.sil import LockstepSil
+from host_sdk import fishlink
+
+ACCEPTED, REJECTED, UNSUPPORTED = 0, 1, 2
+REASON = fishlink.ENUMS["REASON"]
+FAULT = fishlink.ENUMS["FAULT"]
+MODE = fishlink.ENUMS["MODE"]
+
+
+def wrap(x):
+    return (np.asarray(x) + math.pi) % (2 * math.pi) - math.pi
+
+
+def acks(sil):
+    return {m.token: m for m in sil.messages("COMMAND_ACK")}
+
+
+def telemetry_after(sil, t_s):
+    return [m for t, m in sil.timed("TELEMETRY") if t >= t_s]
+
+
+@pytest.fixture(scope="module")
+def swim(tmp_path_factory):
+    sil = LockstepSil(tmp_path_factory.mktemp("swim"), record_goals=True)
+    try:
+        sil.run_until(1.5)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(13.5)
+        yield sil
+    finally:
+        sil.close()
+
+
+def test_boot_heartbeat_and_spec_hash(swim):
+    beats = swim.messages("HEARTBEAT")
+    assert beats and all(b.spec_hash == fishlink.SPEC_HASH and b.sender == 2 for b in beats)
+    assert "crankfish firmware ready" in [m.text for m in swim.messages("STATUS_TEXT")]
+
+
+def test_symmetric_swimming_through_the_firmware(swim):
+    ack = acks(swim)[1]
+    assert (ack.result, ack.detail) == (ACCEPTED, "SYMMETRIC")
+    tel = telemetry_after(swim, 3.0)
+    assert all(m.mode == MODE["SYMMETRIC"] and m.freq_mhz == 1000 and m.fault_flags == 0 for m in tel)
+    truth = swim.plant.truth()
+    w = metrics.window(truth, 6.5, 13.5)
+    assert metrics.path_speed_mps(w) == pytest.approx(0.32, rel=0.15)
+    phase = wrap(w["theta1"] - w["theta2"])
+    assert float(np.sqrt(np.mean(phase**2))) < 0.1  # theta1 = theta2 kept by the firmware
+    reported = np.array([m.phase_error_mrad for m in tel]) / 1000
+    assert np.max(np.abs(reported)) < 0.25
+    assert swim.stream.lost_frames == 0 and swim.stream.counters.crc_errors == 0
+
+
+def test_heading_samples_match_the_theta1_zero_crossings(swim):
+    truth = swim.plant.truth()
+    t, th1, psi = truth["t"], truth["theta1"], truth["psi"]
+    turns = np.floor(th1 / (2 * math.pi))
+    idx = np.nonzero(np.diff(turns) != 0)[0]
+    crossings = t[idx + 1]
+    samples = swim.messages("HEADING_SAMPLE")
+    assert len(samples) >= 9
+    period_s = 0.010
+    for s in samples:
+        ts = s.time_ms / 1000
+        k = int(np.argmin(np.abs(crossings - ts)))
+        assert abs(crossings[k] - ts) <= period_s, f"sample at {ts} s, crossing at {crossings[k]} s"
+        # the heading interpolated at the crossing, against the true yaw there (noise-free IMU: quantisation
+        # of 1/16 deg plus the IMU's 100 Hz refresh)
+        true_psi = float(np.interp(ts, t, psi))
+        assert abs(wrap(s.heading_mrad / 1000 - true_psi)) < 0.03
+
+
+def test_mode_switches_do_not_make_the_servos_jump(tmp_path):
+    with LockstepSil(tmp_path, record_goals=True) as sil:
+        plan = [(1.5, "SWIM", {}), (5.0, "TURN", {"theta2_mrad": -1571}), (9.0, "HOLD_HEADING", {"target_mrad": 500}),
+                (13.0, "SWIM", {}), (16.0, "STOP", {})]
+        for k, (at, command, extra) in enumerate(plan):
+            sil.command(command, at_s=at, token=10 + k, freq_mhz=1000, **extra)
+        sil.run_until(18.5)
+        got = acks(sil)
+        assert [got[10 + k].result for k in range(len(plan))] == [ACCEPTED] * len(plan)
+        goals = np.array(sil.goals)
+        mode2, goal_pos, present = goals[:, 1], goals[:, 2], goals[:, 3]
+        position = mode2 == 3
+        # entering position mode, the goal starts where the motor is ...
+        starts = np.nonzero(np.diff(position.astype(int)) == 1)[0] + 1
+        assert len(starts) == 1
+        for k in starts:
+            assert abs(goal_pos[k] - present[k]) <= 25
+        # ... and then moves at most the slew limit (3 rad/s = 20 pulses per 10 ms cycle) per step
+        steps = np.abs(np.diff(goal_pos))[position[1:] & position[:-1]]
+        assert steps.max() <= 25
+        truth = sil.plant.truth()
+        assert np.max(np.abs(np.diff(truth["theta2"]))) < 0.02  # never more than 20 mrad in one ms
+        end = metrics.window(truth, 17.5, 18.5)
+        assert np.max(np.abs(end["omega1"])) < 0.3  # stopped
+
+
+def test_illegal_commands_are_rejected_with_a_reason(swim):
+    sil = swim
+    t = sil.sim_us / 1e6
+    sil.command("CLEAR_FAULT", token=20)
+    sil.command("SWIM", token=21, freq_mhz=5000)
+    sil.command("TURN", token=22, freq_mhz=1000, theta2_mrad=3000)
+    sil.send(sil.host_frame("COMMAND", token=23, command=99))
+    sil.run_until(t + 0.2)
+    got = acks(sil)
+    assert (got[20].result, got[20].reason) == (REJECTED, REASON["NOT_IN_FAILSAFE"])
+    assert (got[21].result, got[21].reason) == (REJECTED, REASON["OUT_OF_RANGE"]) and "freq_hz" in got[21].detail
+    assert (got[22].result, got[22].reason) == (REJECTED, REASON["OUT_OF_RANGE"])
+    assert (got[23].result, got[23].reason) == (UNSUPPORTED, REASON["UNKNOWN_COMMAND"])
+
+
+def heading_run(path, target, ki=0.0, source=0, duration=40.0):
+    with LockstepSil(path, firmware_params={"HDG_KI": ki, "HDG_SOURCE": source}) as sil:
+        sil.run_until(1.5)
+        sil.command("HOLD_HEADING", token=1, freq_mhz=1000, target_mrad=int(target * 1000))
+        sil.run_until(1.5 + duration)
+        assert acks(sil)[1].result == ACCEPTED
+        return sil.plant.truth(), sil.messages("HEADING_SAMPLE")
+
+
+@pytest.mark.parametrize("target", [-1.71, 1.71])
+def test_heading_p_control_converges_both_ways(tmp_path, target):
+    truth, samples = heading_run(tmp_path, target)
+    w = metrics.window(truth, 31.5, 41.5)
+    error = target - float(np.mean(w["psi"]))
+    # the paper's P loop settles off the target because the theta1 = 0 sample is biased by head recoil
+    # (DESIGN.md §3, erratum 5); the bias has one sign whatever the turn, so the error keeps its sign too
+    assert 0.01 < abs(error) < 0.2
+    if target == -1.71:
+        assert error < 0  # as in the paper: mean -1.56 against the target -1.71
+    assert np.std([s.error_mrad for s in samples[-8:]]) < 50  # settled: the sampled error is steady
+
+
+def test_heading_pi_with_revolution_average_removes_the_error(tmp_path):
+    target = -1.71
+    truth, _ = heading_run(tmp_path, target, ki=0.3, source=1)
+    w = metrics.window(truth, 31.5, 41.5)
+    assert abs(target - float(np.mean(w["psi"]))) < 0.03
+
+
+FAILSAFES = [
+    ("link-loss", {"host_heartbeat": False}, None, "LINK_LOSS", 3.0, "link lost"),
+    ("servo-comm", {}, "SIM_DXL_DROP=1", "SERVO_COMM", 0.5, "servo comm lost"),
+    ("servo-overload", {}, "SIM_DXL1_HWERR=32", "SERVO_HW", 0.5, "servo hardware error"),
+    ("imu-dropout", {}, "SIM_IMU_DROPOUT=1", "IMU_LOSS", 0.8, "IMU lost"),
+    ("low-battery", {}, "SIM_BATT_SAG_V=3", "LOW_BATTERY", 2.6, "low battery"),
+]
+
+
+@pytest.mark.parametrize("name,options,fault,cause,within_s,text", FAILSAFES, ids=[f[0] for f in FAILSAFES])
+def test_failsafe_trips_reports_and_holds(tmp_path, name, options, fault, cause, within_s, text):
+    with LockstepSil(tmp_path, **options) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(3.0)
+        if fault:
+            sil.params.update([fault])
+        t_fault = 1.0 if fault is None else 3.0
+        sil.run_until(t_fault + within_s + 2.0)
+        tel = sil.timed("TELEMETRY")
+        tripped = [t for t, m in tel if m.mode == MODE["FAILSAFE"]]
+        assert tripped, f"{name}: never entered FAILSAFE"
+        assert tripped[0] - t_fault <= within_s + 0.15
+        assert all(m.fault_flags & FAULT[cause] for t, m in tel if t >= tripped[0] + 0.2)
+        assert any(text in m.text for m in sil.messages("STATUS_TEXT"))
+        truth = sil.plant.truth()
+        after = metrics.window(truth, tripped[0] + 1.2, tripped[0] + 2.0)
+        assert np.max(np.abs(after["omega1"])) < 0.5  # propulsion stopped
+        assert np.max(np.abs(wrap(after["theta2"]))) < 0.1  # motor 2 neutral
+        # stays safe: a swim command is refused until the host clears the fault
+        now = sil.sim_us / 1e6
+        if fault:
+            sil.command("CLEAR_FAULT", token=2)  # the fault is still there
+            sil.run_until(now + 0.2)
+            assert acks(sil)[2].reason == REASON["FAULT_PRESENT"] or name == "servo-overload"
+        sil.command("SWIM", token=3, freq_mhz=1000)
+        sil.run_until(now + 0.4)
+        assert (acks(sil)[3].result, acks(sil)[3].reason) == (REJECTED, REASON["FAILSAFE_ACTIVE"])
+        if name in ("link-loss", "imu-dropout", "low-battery", "servo-comm"):
+            if fault:
+                sil.params.update([fault.split("=")[0] + "=0"])
+            sil.run_until(now + 1.5)
+            sil.command("CLEAR_FAULT", token=4)
+            sil.run_until(now + 1.7)
+            assert acks(sil)[4].result == ACCEPTED, acks(sil)[4].detail
+            idle = telemetry_after(sil, now + 1.8)
+            sil.run_until(now + 2.2)
+            assert all(m.mode == MODE["IDLE"] for m in telemetry_after(sil, now + 1.8))  # resumes only on command
+            del idle
+
+
+def test_parameters_get_set_list_save_and_reload(tmp_path):
+    with LockstepSil(tmp_path / "a") as sil:
+        sil.run_until(1.0)
+        sil.send(sil.host_frame("PARAM_GET", token=1, index=-1, name="HDG_KP"))
+        sil.send(sil.host_frame("PARAM_SET", token=2, index=-1, name="HDG_KP", value_milli=3500))
+        sil.send(sil.host_frame("PARAM_SET", token=3, index=-1, name="HDG_KP", value_milli=99000))
+        sil.send(sil.host_frame("PARAM_SET", token=4, index=-1, name="NO_SUCH", value_milli=1))
+        sil.send(sil.host_frame("PARAM_LIST", token=5))
+        sil.send(sil.host_frame("PARAM_STORE", token=6, action="SAVE"))
+        sil.run_until(1.5)
+        values = sil.messages("PARAM_VALUE")
+        first = next(v for v in values if v.token == 1)
+        assert (first.fields["name"], first.value_milli, first.unit, first.type) == ("HDG_KP", 2000, "rad/rad", 2)
+        got = acks(sil)
+        assert got[2].result == ACCEPTED
+        assert (got[3].result, got[3].reason) == (REJECTED, REASON["OUT_OF_RANGE"]) and "HDG_KP" in got[3].detail
+        assert (got[4].result, got[4].reason) == (REJECTED, REASON["UNKNOWN_PARAM"])
+        listed = [v for v in values if v.token == 5]
+        assert len(listed) == listed[0].count == 18 and len({v.fields["name"] for v in listed}) == 18
+        assert got[6].result == ACCEPTED
+        saved = json.loads((tmp_path / "a" / "params.json").read_text())
+        assert saved["HDG_KP"] == 3.5
+    # a new boot with that file has the saved value
+    with LockstepSil(tmp_path / "b", firmware_params=saved) as sil:
+        sil.run_until(1.0)
+        sil.send(sil.host_frame("PARAM_GET", token=7, index=-1, name="HDG_KP"))
+        sil.run_until(1.2)
+        assert next(v for v in sil.messages("PARAM_VALUE") if v.token == 7).value_milli == 3500
