@@ -36,6 +36,7 @@ CMD_TO_MODE = {fl.CMD_IDLE: MODE_IDLE, fl.CMD_STOP: MODE_IDLE, fl.CMD_SWIM: MODE
                fl.CMD_TURN: MODE_ASYMMETRIC, fl.CMD_HOLD_HEADING: MODE_HEADING}
 
 RAD_PER_PULSE = 2 * math.pi / 4096
+GC_EVERY = 10  # collect every 10th cycle: ~5 KB of garbage in between, the pause in a known cycle
 LSB_PER_RADPS = 60.0 / (2 * math.pi) / 0.229  # Goal Velocity units per rad/s
 VELOCITY_LIMIT_LSB = 460
 
@@ -100,6 +101,7 @@ class Fish:
         self.boot_error = None
         self.heartbeat_us = 0
         self.telemetry_us = 0
+        self.gc_each_cycle = True
 
     # -- output ------------------------------------------------------------------------------------------
     def send(self, msg):
@@ -396,7 +398,8 @@ class Fish:
         m.write_goals(goal1, goal2)
         self.outputs(now)
         self.cycle += 1
-        gc.collect()
+        if self.gc_each_cycle and self.cycle % GC_EVERY == 0:
+            gc.collect()  # at a fixed point of the cycle, so the pause is scheduled, never in the I/O
         self.cycle_us = clock.ticks_diff(clock.cpu_us(), cpu0)
 
     def on_sample(self):

@@ -3,6 +3,7 @@ sync read of present load/velocity/position, slow reads of hardware error and vo
 retries with counters. Buffers are made once; the cyclic path allocates nothing."""
 
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i16, i32, u16
+from firmware_py.framing import crc16
 from firmware_py.gen.dxl_consts import (
     ADDR_GOAL_POSITION,
     ADDR_GOAL_VELOCITY,
@@ -48,6 +49,17 @@ class ServoMaster:
         self._bw_addrs = [ADDR_GOAL_VELOCITY] * self.n
         self._bw_sizes = [4] * self.n
         self._bw_values = [0] * self.n
+        # constant requests, encoded once
+        n = self.enc.sync_read(ADDR_PRESENT_LOAD, STATE_LEN, self.ids, self.n)
+        self._req_state = bytes(self.enc.buf[:n])
+        n = self.enc.sync_read(ADDR_HARDWARE_ERROR_STATUS, 1, self.ids, self.n)
+        self._req_hw = bytes(self.enc.buf[:n])
+        n = self.enc.sync_read(ADDR_PRESENT_INPUT_VOLTAGE, 2, self.ids, self.n)
+        self._req_voltage = bytes(self.enc.buf[:n])
+        # the cyclic goal write: a bulk write template whose address and value bytes are patched in place
+        n = self.enc.bulk_write(self._bw_ids, self._bw_addrs, self._bw_sizes, self._bw_values, self.n)
+        self._goal = bytearray(self.enc.buf[:n])
+        self._goal_len = n
         self.timeouts = 0
         self.errors = 0  # status error bytes other than the alert
         self.retried = 0
@@ -202,7 +214,7 @@ class ServoMaster:
         for k in range(self.n):
             self.fresh[k] = False
         for attempt in range(self.retries + 1):
-            self._send(self.enc.sync_read(ADDR_PRESENT_LOAD, STATE_LEN, self.ids, self.n))
+            self.port.send(self._req_state)
             if self._collect(self.n, self._on_state):
                 self.consecutive_failures = 0
                 return True
@@ -212,11 +224,30 @@ class ServoMaster:
         return False
 
     def write_goals(self, goal1_velocity, goal2):
-        """Bulk write: motor 1's Goal Velocity, motor 2's Goal Velocity or Goal Position (by its mode)."""
-        self._bw_values[0] = goal1_velocity
-        self._bw_values[1] = goal2
-        self._bw_addrs[1] = ADDR_GOAL_POSITION if self.mode[1] == MODE_POSITION else ADDR_GOAL_VELOCITY
-        self._send(self.enc.bulk_write(self._bw_ids, self._bw_addrs, self._bw_sizes, self._bw_values, self.n))
+        """Bulk write: motor 1's Goal Velocity, motor 2's Goal Velocity or Goal Position (by its mode).
+        Patches the prebuilt packet; falls back to the encoder if the bytes would need stuffing."""
+        address2 = ADDR_GOAL_POSITION if self.mode[1] == MODE_POSITION else ADDR_GOAL_VELOCITY
+        b = self._goal
+        # layout: header(7) 0x93 | id1 a a l l v v v v | id2 a a l l v v v v | crc
+        b[13] = goal1_velocity & 0xFF
+        b[14] = (goal1_velocity >> 8) & 0xFF
+        b[15] = (goal1_velocity >> 16) & 0xFF
+        b[16] = (goal1_velocity >> 24) & 0xFF
+        b[18] = address2
+        b[22] = goal2 & 0xFF
+        b[23] = (goal2 >> 8) & 0xFF
+        b[24] = (goal2 >> 16) & 0xFF
+        b[25] = (goal2 >> 24) & 0xFF
+        if self.n != 2 or b.find(b"\xff\xff\xfd", 7, 26) >= 0:
+            self._bw_values[0] = goal1_velocity
+            self._bw_values[1] = goal2
+            self._bw_addrs[1] = address2
+            self._send(self.enc.bulk_write(self._bw_ids, self._bw_addrs, self._bw_sizes, self._bw_values, self.n))
+            return
+        crc = crc16(b, 0, 26)
+        b[26] = crc & 0xFF
+        b[27] = crc >> 8
+        self.port.send(b)
 
     def _on_hw(self, k):
         self.hw_error[k] = self.rx.param_u8(0)
@@ -227,7 +258,7 @@ class ServoMaster:
     def read_slow(self, which):
         """Hardware Error Status (which = 0) or Present Input Voltage (1) of every servo."""
         if which == 0:
-            self._send(self.enc.sync_read(ADDR_HARDWARE_ERROR_STATUS, 1, self.ids, self.n))
+            self.port.send(self._req_hw)
             return self._collect(self.n, self._on_hw)
-        self._send(self.enc.sync_read(ADDR_PRESENT_INPUT_VOLTAGE, 2, self.ids, self.n))
+        self.port.send(self._req_voltage)
         return self._collect(self.n, self._on_voltage)

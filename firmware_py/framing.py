@@ -8,12 +8,18 @@ byte after the false start and recover a valid frame hidden inside a corrupt one
 from firmware_py.gen.dxl_consts import CRC16_TABLE
 
 
-def crc16(buf, start, end, crc=0):
+def crc16_bytecode(buf, start, end, crc=0):
     """CRC-16/BUYPASS (poly 0x8005, init 0) of buf[start:end], continuing from `crc`."""
     table = CRC16_TABLE
     for i in range(start, end):
         crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ buf[i]) & 0xFF]
     return crc
+
+
+try:  # the viper version where the runtime has the emitter (MicroPython), else the bytecode loop
+    from firmware_py.crc_viper import crc16
+except (ImportError, SyntaxError, NameError):
+    crc16 = crc16_bytecode
 
 
 def crc16_byte(crc, byte):

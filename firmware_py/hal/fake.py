@@ -1,0 +1,170 @@
+"""An in-memory HAL for measuring the control cycle without I/O: a wall clock whose sleeps return at once, and
+ports that answer like the two servos, the BNO055 and a silent host link (firmware_py.selftest_cycle)."""
+
+import time
+
+from firmware_py.dxl2 import InstructionEncoder
+from firmware_py.framing import crc16
+from firmware_py.gen.dxl_consts import INST_PING, INST_SYNC_READ, MODEL_NUMBER
+
+
+class FakeClock:
+    """Wall time; sleeping returns at once (the cycles run back to back)."""
+
+    def __init__(self):
+        self._t0 = time.ticks_us() if hasattr(time, "ticks_us") else 0
+
+    def ticks_us(self):
+        if hasattr(time, "ticks_us"):
+            return time.ticks_diff(time.ticks_us(), self._t0) & ((1 << 30) - 1)
+        return (time.monotonic_ns() // 1000) & ((1 << 30) - 1)
+
+    def ticks_diff(self, a, b):
+        return ((a - b + (1 << 29)) & ((1 << 30) - 1)) - (1 << 29)
+
+    def ticks_add(self, a, b):
+        return (a + b) & ((1 << 30) - 1)
+
+    def cpu_us(self):
+        return self.ticks_us()
+
+    def sleep_until(self, t):
+        pass
+
+    def wait_readable(self, port, timeout_us):
+        return port.pending()
+
+
+class FakePort:
+    """Serves a reply chosen by the request; all buffers made up front."""
+
+    def __init__(self):
+        self.buf = bytearray(256)
+        self.n = 0
+        self.pos = 0
+        self.sent = 0
+
+    def _load(self, data, n):
+        for k in range(n):
+            self.buf[k] = data[k]
+        self.n = n
+        self.pos = 0
+
+    def pending(self):
+        return self.pos < self.n
+
+    def wait(self, timeout_us):
+        return self.pos < self.n
+
+    def recv_into(self, out):
+        k = 0
+        while self.pos < self.n and k < len(out):
+            out[k] = self.buf[self.pos]
+            k += 1
+            self.pos += 1
+        return k
+
+
+class FakeServos(FakePort):
+    def __init__(self):
+        FakePort.__init__(self)
+        enc = InstructionEncoder(128)
+        state = bytearray(10)  # load, velocity, position
+        n1 = enc.status(1, 0, state, 10)
+        a = bytes(enc.buf[:n1])
+        n2 = enc.status(2, 0, state, 10)
+        self.state_reply = a + bytes(enc.buf[:n2])
+        n1 = enc.status(1, 0, b"\x00", 1)
+        a = bytes(enc.buf[:n1])
+        n2 = enc.status(2, 0, b"\x00", 1)
+        self.hw_reply = a + bytes(enc.buf[:n2])
+        n1 = enc.status(1, 0, b"\x7e\x00", 2)
+        a = bytes(enc.buf[:n1])
+        n2 = enc.status(2, 0, b"\x7e\x00", 2)
+        self.volt_reply = a + bytes(enc.buf[:n2])
+        self.ping = [None, None, None]
+        self.empty = [None, None, None]
+        for dxl_id in (1, 2):
+            n = enc.status(dxl_id, 0, bytes((MODEL_NUMBER & 0xFF, MODEL_NUMBER >> 8, 52)), 3)
+            self.ping[dxl_id] = bytes(enc.buf[:n])
+            n = enc.status(dxl_id, 0, b"", 0)
+            self.empty[dxl_id] = bytes(enc.buf[:n])
+        self.pos1 = 0
+
+    def send(self, data):
+        self.sent += 1
+        inst = data[7]
+        if inst == INST_SYNC_READ:
+            address = data[8]
+            if address == 126:
+                # motor 1 turns at about 1 Hz: 41 pulses per 10 ms cycle
+                self.pos1 += 41
+                p = self.pos1
+                r = self.state_reply
+                self._load(r, len(r))
+                b = self.buf
+                b[15] = p & 0xFF
+                b[16] = (p >> 8) & 0xFF
+                b[17] = (p >> 16) & 0xFF
+                b[18] = (p >> 24) & 0xFF
+                # the CRC is now wrong for that packet: recompute it in place
+                crc = crc16(b, 0, 19)
+                b[19] = crc & 0xFF
+                b[20] = crc >> 8
+            elif address == 70:
+                self._load(self.hw_reply, len(self.hw_reply))
+            else:
+                self._load(self.volt_reply, len(self.volt_reply))
+        elif inst == INST_PING:
+            r = self.ping[data[4]]
+            self._load(r, len(r))
+        elif data[4] != 0xFE:
+            r = self.empty[data[4]]
+            self._load(r, len(r))
+
+
+class FakeImu(FakePort):
+    def __init__(self):
+        FakePort.__init__(self)
+        self.read4 = bytes((0xBB, 4, 0x10, 0x00, 0x40, 0x01))
+        self.chip = bytes((0xBB, 1, 0xA0))
+        self.calib = bytes((0xBB, 1, 0xFF))
+        self.ack = bytes((0xEE, 0x01))
+
+    def send(self, data):
+        self.sent += 1
+        if data[1] == 0x01:
+            if data[3] == 4:
+                r = self.read4
+            elif data[2] == 0x00:
+                r = self.chip
+            else:
+                r = self.calib
+        elif data[2] == 0x3F and data[4] == 0x20:
+            return  # reset: no answer
+        else:
+            r = self.ack
+        self._load(r, len(r))
+
+
+class FakeLink(FakePort):
+    def send(self, data):
+        self.sent += len(data)
+
+
+class FakeStorage:
+    def load(self):
+        return None
+
+    def save(self, values):
+        pass
+
+
+class FakeHal:
+    def __init__(self):
+        self.clock = FakeClock()
+        self.storage = FakeStorage()
+        self.ports = {"dxl": FakeServos(), "imu": FakeImu(), "link": FakeLink()}
+
+    def open_port(self, name):
+        return self.ports[name]

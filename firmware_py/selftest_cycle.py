@@ -1,0 +1,92 @@
+"""Measure the control cycle under MicroPython (or CPython): CPU time per cycle, bytes allocated per cycle,
+heap growth over many cycles. The ports are in-memory fakes that answer like the servos and the IMU, so
+only the firmware's own work is timed.
+
+    micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES]
+Prints `key value` lines: cycles, us_median, us_p99, alloc_bytes_per_cycle, heap_growth_bytes.
+"""
+
+import gc
+import sys
+
+from firmware_py.hal.fake import FakeHal
+
+
+def percentile(values, q):
+    """q-quantile of non-negative integers by counting (no sorted copy: the heap is small)."""
+    top = 0
+    for v in values:
+        if v > top:
+            top = v
+    from array import array
+
+    counts = array("H", bytearray(2 * (top + 1))) if top < 20000 else None
+    if counts is None:
+        return top
+    for v in values:
+        if v >= 0:
+            counts[v] += 1
+    need = int(q * len(values))
+    seen = 0
+    for v in range(top + 1):
+        seen += counts[v]
+        if seen > need:
+            return v
+    return top
+
+
+def main(cycles):
+    from firmware_py.app import MODE_SYMMETRIC, Fish
+
+    mem_alloc = getattr(gc, "mem_alloc", None)
+    if mem_alloc is None:  # CPython: timing only
+
+        def mem_alloc():
+            return 0
+
+    hal = FakeHal()
+    fish = Fish(hal, {"servo_ids": [1, 2]})
+    fish.boot()
+    fish.freq_hz = 1.0
+    fish.enter(MODE_SYMMETRIC)
+    fish.host_seen = True
+    clock = hal.clock
+    for _ in range(200):  # warm up: first calls fill caches
+        fish.last_host_us = clock.ticks_us()
+        fish.step(0.01)
+    from array import array
+
+    times = array("i", bytearray(4 * cycles))  # made before measuring, so it does not count as heap growth
+    allocs = []
+    gc.collect()
+    heap_start = mem_alloc()
+    for k in range(cycles):
+        fish.last_host_us = clock.ticks_us()
+        a0 = mem_alloc()
+        t0 = clock.ticks_us()
+        fish.step(0.01)  # ends with gc.collect(), as in the loop
+        times[k] = clock.ticks_diff(clock.ticks_us(), t0)
+        if k < 200:
+            # allocation: one more step without the collection at its end
+            fish.gc_each_cycle = False
+            a1 = mem_alloc()
+            fish.step(0.01)
+            allocs.append(mem_alloc() - a1)
+            fish.gc_each_cycle = True
+            gc.collect()
+        del a0
+    gc.collect()
+    heap_end = mem_alloc()
+    print("cycles", cycles)
+    print("us_median", percentile(times, 0.5))
+    print("us_p99", percentile(times, 0.99))
+    print("alloc_bytes_per_cycle", percentile(allocs, 0.5))
+    print("alloc_bytes_per_cycle_max", max(allocs))
+    print("heap_growth_bytes", heap_end - heap_start)
+    print("heap_in_use_bytes", heap_end)
+    print("mode", fish.mode, "faults", fish.fault_latched, "link_bytes", hal.ports["link"].sent)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000))
