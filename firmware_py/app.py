@@ -36,6 +36,7 @@ CMD_TO_MODE = {fl.CMD_IDLE: MODE_IDLE, fl.CMD_STOP: MODE_IDLE, fl.CMD_SWIM: MODE
                fl.CMD_TURN: MODE_ASYMMETRIC, fl.CMD_HOLD_HEADING: MODE_HEADING}
 
 RAD_PER_PULSE = 2 * math.pi / 4096
+WATCHDOG_PERIODS = 10  # a cycle this many periods long means the loop is stuck
 GC_EVERY = 10  # collect every 10th cycle: ~5 KB of garbage in between, the pause in a known cycle
 LSB_PER_RADPS = 60.0 / (2 * math.pi) / 0.229  # Goal Velocity units per rad/s
 VELOCITY_LIMIT_LSB = 460
@@ -90,6 +91,7 @@ class Fish:
         self.fault_active = 0
         self.cycle = 0
         self.overruns = 0
+        self.watchdog_trips = 0
         self.cycle_us = 0
         self.link_errors_seen = 0
         self.last_host_us = 0
@@ -366,14 +368,21 @@ class Fish:
 
     # -- the cycle --------------------------------------------------------------------------------------------------
     def run(self, max_cycles=-1):
+        """Fixed rate on deadlines. A cycle past its deadline is an overrun (counted, the schedule restarts);
+        one that takes WATCHDOG_PERIODS periods trips the watchdog failsafe."""
         clock = self.clock
         period = 1000000 // self.params.get("LOOP_HZ")
         deadline = clock.ticks_add(clock.ticks_us(), period)
         while max_cycles < 0 or self.cycle < max_cycles:
+            start = clock.ticks_us()
             self.step(period / 1e6)
-            if clock.ticks_diff(clock.ticks_us(), deadline) > 0:
+            now = clock.ticks_us()
+            if clock.ticks_diff(now, start) > WATCHDOG_PERIODS * period:
+                self.watchdog_trips += 1
+                self.trip(fl.FAULT_WATCHDOG, "loop watchdog")
+            if clock.ticks_diff(now, deadline) > 0:
                 self.overruns += 1
-                deadline = clock.ticks_add(clock.ticks_us(), period)
+                deadline = clock.ticks_add(now, period)
             else:
                 clock.sleep_until(deadline)
                 deadline = clock.ticks_add(deadline, period)

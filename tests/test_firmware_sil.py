@@ -233,3 +233,22 @@ def test_parameters_get_set_list_save_and_reload(tmp_path):
         sil.send(sil.host_frame("PARAM_GET", token=7, index=-1, name="HDG_KP"))
         sil.run_until(1.2)
         assert next(v for v in sil.messages("PARAM_VALUE") if v.token == 7).value_milli == 3500
+
+
+def test_the_same_firmware_runs_on_cpython(tmp_path):
+    with LockstepSil(tmp_path, runtime="cpython") as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(4.0)
+        assert acks(sil)[1].result == ACCEPTED
+        assert telemetry_after(sil, 3.0)[-1].mode == MODE["SYMMETRIC"]
+        assert math.hypot(sil.plant.x, sil.plant.y) > 0.4
+
+
+def test_board_config_example_is_valid_json_with_every_port():
+    from pathlib import Path
+
+    import firmware_py
+
+    config = json.loads((Path(firmware_py.__file__).parent / "boards" / "stm32h7_example.json").read_text())
+    assert config["hal"] == "board" and set(config["ports"]) == {"dxl", "imu", "link"}

@@ -36,6 +36,9 @@ def test_wheel_contains_specs_vectors_and_generated_tables(tmp_path):
         "firmware_py/selftest_vectors.py",
         "host_sdk/cli.py",
         "hil_sim/__init__.py",
+        "hil_sim/plant/params.json",
+        "firmware_py/hal/unix.py",
+        "firmware_py/boards/stm32h7_example.json",
     ]:
         assert needed in names, needed
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
