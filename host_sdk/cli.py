@@ -344,20 +344,94 @@ def _plot_torque(freq_hz: float, theta2_rad: float, variant: str, path: str) -> 
     plt.close(fig)
 
 
+@sim_group.command("run")
+@click.argument("scenario")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the metrics to this file")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True,
+              help="what runs the firmware")
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=_FAULT_HELP)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="keep the run's files (logs, config) here")
+def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None) -> None:
+    """Run SCENARIO (forward, turn, heading, heading-pi) through the whole stack in lockstep."""
+    import tempfile
+
+    from hil_sim import scenario as sc
+
+    if scenario not in sc.names():
+        raise click.BadParameter(f"{scenario!r} is not one of {', '.join(sc.names())}", param_hint="SCENARIO")
+    _sim_params(faults)  # validate before starting anything
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(out_dir) if out_dir else Path(tmp)
+        result = _run_with_progress(sc, scenario, work / scenario, runtime, faults)
+        if out_dir:
+            sc.write_logs(result, Path(out_dir))
+    _print_comparison([result])
+    if json_path:
+        Path(json_path).write_text(json.dumps(result.metrics, indent=1) + "\n")
+
+
+def _run_with_progress(sc, name: str, work: Path, runtime: str, faults: tuple[str, ...] = ()):
+    duration = sc.load(name)["duration_s"]
+    with click.progressbar(length=int(duration), label=f"{name:<8} (sim s)", file=sys.stderr) as bar:
+        done = [0]
+
+        def progress(t: float, total: float) -> None:
+            step = int(t) - done[0]
+            if step > 0:
+                bar.update(step)
+                done[0] += step
+
+        result = sc.run(name, work, runtime=runtime, faults=faults, progress=progress)
+    return result
+
+
+def _print_comparison(results) -> bool:
+    ok_all = True
+    click.echo(f"{'experiment':<46} {'paper':>8} {'SIL':>8} {'diff':>7} {'tol':>5}  pass")
+    for r in results:
+        for fig, value in r.comparison():
+            diff = value / fig.value - 1.0
+            if fig.tolerance:
+                ok = abs(diff) <= fig.tolerance
+                ok_all = ok_all and ok
+                mark, tol = ("yes" if ok else "NO"), f"{100 * fig.tolerance:4.0f}%"
+            else:
+                mark, tol = "(reported)", "  -  "
+            click.echo(f"{fig.label:<46} {fig.value:8.3f} {value:8.3f} {100 * diff:+6.1f}% {tol}  {mark}")
+        m = r.metrics
+        click.echo(f"  {r.name}: {m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.1f} s "
+                   f"({m['realtime_factor']:.1f}x real time), firmware on {m['firmware_runtime']}, "
+                   f"{m['lost_frames']} telemetry frames lost")
+    return ok_all
+
+
 # -- demo ----------------------------------------------------------------------------------------
 @cli.command("demo")
-def demo() -> None:
-    """The main job. Today: the protocol foundation end to end (spec, golden vectors through every
-    implementation, firmware under the real MicroPython unix port). The SIL swim/turn/heading demo
-    lands with the end-to-end issue."""
-    spec = protocol.fishlink()
-    click.echo(
-        f"crankfish demo: fishlink {spec['version_text']} (spec hash 0x{spec['spec_hash']:08X}), "
-        f"DYNAMIXEL 2.0 spec {protocol.dynamixel2()['version']}"
-    )
-    ctx = click.get_current_context()
-    ctx.invoke(protocol_check)
-    click.echo("The SIL experiments (forward, turn, heading) are not built yet: see the open issues.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="crankfish-demo", show_default=True,
+              help="where the plots and logs go")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True,
+              help="what runs the firmware")
+def demo(out_dir: str, runtime: str) -> None:
+    """The main job: the paper's forward, turn and heading experiments through the whole stack (firmware
+    under the MicroPython unix port, emulated servos and IMU, the plant), in lockstep; a table of paper vs
+    SIL, plots and logs."""
+    from hil_sim import scenario as sc
+
+    out = Path(out_dir)
+    checked, failed = host_vector_check()
+    click.echo(f"protocol self-check: {checked} golden vectors through the host codecs, {failed} failed")
+    results = []
+    for name in ("forward", "turn", "heading"):
+        result = _run_with_progress(sc, name, out / "runs" / name, runtime)
+        sc.write_logs(result, out / "logs")
+        results.append(result)
+    ok = _print_comparison(results)
+    paths = sc.plot({r.name: r for r in results}, out)
+    click.echo("plots: " + ", ".join(str(p) for p in paths))
+    click.echo(f"logs: {out / 'logs'}")
+    click.echo("roll and pitch (< 0.16 rad in the paper) are outside the planar model")
+    if not ok or failed:
+        raise CliError("some figures are outside their tolerance")
 
 
 def main(argv: list[str] | None = None) -> int:

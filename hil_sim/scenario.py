@@ -1,0 +1,186 @@
+"""Scenarios (data files in hil_sim/scenarios/) run through the whole stack in lockstep: the firmware under
+the MicroPython unix port (or CPython), the device emulators and the plant; metrics from ground truth."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from hil_sim import paper
+from hil_sim.plant import metrics
+from hil_sim.sil import LockstepSil
+
+
+def names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("hil_sim.scenarios").iterdir() if p.name.endswith(".json"))
+
+
+def load(name: str) -> dict:
+    if name not in names():
+        raise ValueError(f"scenario: {name!r} is not one of {', '.join(names())}")
+    return json.loads(resources.files("hil_sim.scenarios").joinpath(f"{name}.json").read_text())
+
+
+@dataclass
+class Result:
+    name: str
+    metrics: dict
+    truth: dict
+    telemetry: list = field(default_factory=list)
+    samples: list = field(default_factory=list)
+    acks: list = field(default_factory=list)
+    status: list = field(default_factory=list)
+
+    def comparison(self) -> list[tuple[paper.PaperFigure, float]]:
+        return [(f, self.metrics[f.key]) for f in paper.for_experiment(self.name) if f.key in self.metrics]
+
+
+def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    return np.convolve(x, np.ones(n) / n, mode="same")
+
+
+def heading_figures(truth: dict, t_cmd: float, target: float, window: tuple[float, float]) -> dict:
+    t, psi = truth["t"], truth["psi"]
+    avg = _moving_average(psi, 1000)  # one tail beat at 1 Hz: the recoil wobble removed
+    k0 = int(np.searchsorted(t, t_cmd))
+    psi0 = float(np.mean(psi[max(0, k0 - 1000) : k0])) if k0 > 0 else float(psi[0])
+    step = target - psi0
+    progress = (avg - psi0) / step
+    after = t > t_cmd + 0.5
+    t10 = float(t[after][np.argmax(progress[after] >= 0.1)])
+    t90 = float(t[after][np.argmax(progress[after] >= 0.9)])
+    w = metrics.window(truth, *window)
+    return {"response_time_s": t90 - t_cmd, "rotation_speed_dps": math.degrees(0.8 * abs(step) / (t90 - t10)),
+            "steady_state_error_rad": float(target - np.mean(w["psi"])), "heading_step_rad": step}
+
+
+def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
+        progress: Callable[[float, float], None] | None = None) -> Result:
+    spec = load(name)
+    workdir = Path(workdir)
+    pose = (0.0, 0.0, spec.get("initial_psi_rad", 0.0))
+    wall0 = time.monotonic()
+    with LockstepSil(workdir, runtime=runtime, faults=faults, pose=pose,
+                     firmware_params=spec.get("firmware_params")) as sil:
+        for k, step in enumerate(spec["steps"]):
+            fields = {key: value for key, value in step.items() if key not in ("at_s", "command")}
+            sil.command(step["command"], at_s=step["at_s"], token=100 + k, **fields)
+        duration = spec["duration_s"]
+        t = 0.0
+        while t < duration:
+            t = min(duration, t + 1.0)
+            sil.run_until(t)
+            if progress:
+                progress(t, duration)
+        wall = time.monotonic() - wall0
+        truth = sil.plant.truth()
+        result = Result(name, {}, truth, sil.timed("TELEMETRY"), sil.timed("HEADING_SAMPLE"),
+                        sil.messages("COMMAND_ACK"), sil.messages("STATUS_TEXT"))
+        lost = sil.stream.lost_frames
+    window = tuple(spec["window_s"])
+    w = metrics.window(truth, *window)
+    m: dict = {}
+    freq = spec.get("freq_hz", 1.0)
+    if spec["kind"] == "forward":
+        speed = metrics.path_speed_mps(w)
+        amp = metrics.tail_pp_amplitude_m(w, freq)
+        l1, l2 = metrics.peak_loads_nm(w)
+        m.update(mean_speed_mps=speed, tail_pp_amplitude_m=amp, strouhal=freq * amp / speed,
+                 yaw_rate_amplitude_radps=metrics.yaw_rate_amplitude_radps(w), peak_load_nm_motor1=l1,
+                 peak_load_nm_motor2=l2)
+    elif spec["kind"] == "turn":
+        rate = metrics.turn_rate_dps(w)
+        l1, l2 = metrics.peak_loads_nm(w)
+        m.update(turn_radius_m=metrics.turn_radius_m(w), turn_rate_dps=abs(rate), circle_time_s=360 / abs(rate),
+                 yaw_rate_amplitude_radps=metrics.yaw_rate_amplitude_radps(w), peak_load_nm_motor1=l1,
+                 peak_load_nm_motor2=l2)
+    elif spec["kind"] == "heading":
+        m.update(heading_figures(truth, spec["steps"][0]["at_s"], spec["target_rad"], window))
+    m.update(sim_time_s=duration, wall_time_s=wall, realtime_factor=duration / wall, firmware_runtime=runtime,
+             lost_frames=lost)
+    result.metrics = m
+    return result
+
+
+def write_logs(result: Result, out: Path) -> None:
+    """Ground truth and telemetry as CSV."""
+    out.mkdir(parents=True, exist_ok=True)
+    cols = list(result.truth)
+    with open(out / f"{result.name}_truth.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(cols)
+        data = np.column_stack([result.truth[c] for c in cols])
+        writer.writerows(data[::10].tolist())  # every 10 ms
+    if result.telemetry:
+        keys = list(result.telemetry[0][1].fields)
+        with open(out / f"{result.name}_telemetry.csv", "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["sim_time_s", "seq", *keys])
+            for t, msg in result.telemetry:
+                writer.writerow([f"{t:.3f}", msg.seq, *[msg.fields[k] for k in keys]])
+
+
+def plot(results: dict[str, Result], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for name, r in results.items():
+        ax.plot(r.truth["x"], r.truth["y"], label=name)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("Trajectories (head CoM, ground truth)")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    paths.append(out / "trajectory.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    if "heading" in results:
+        r = results["heading"]
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(r.truth["t"], r.truth["psi"], label="ground truth yaw", lw=0.8)
+        ts = [t for t, _ in r.telemetry]
+        ax.plot(ts, [m.heading_mrad / 1000 for _, m in r.telemetry], ".", ms=2, label="IMU heading (telemetry)")
+        ax.plot([s.time_ms / 1000 for _, s in r.samples], [s.heading_mrad / 1000 for _, s in r.samples], "o", ms=3,
+                label="sample at theta1 = 0")
+        target = load("heading")["target_rad"]
+        ax.axhline(target, color="k", ls="--", label="reference")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("heading (rad, CCW)")
+        ax.set_title("Heading control (P, kp = 2)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+        paths.append(out / "heading.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    if "forward" in results:
+        r = results["forward"]
+        k = (r.truth["t"] > 8) & (r.truth["t"] < 11)
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+        a1.plot(r.truth["t"][k], r.truth["theta_a"][k])
+        a1.set_ylabel("tail angle theta_a (rad)")
+        a1.grid(True, alpha=0.3)
+        a2.plot(r.truth["t"][k], r.truth["tau1"][k], label="motor 1")
+        a2.plot(r.truth["t"][k], r.truth["tau2"][k], label="motor 2")
+        a2.set_ylabel("motor load (N m)")
+        a2.set_xlabel("t (s)")
+        a2.grid(True, alpha=0.3)
+        a2.legend()
+        fig.suptitle("Forward swimming, symmetric 1 Hz")
+        paths.append(out / "tail_and_loads.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
