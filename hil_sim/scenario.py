@@ -52,14 +52,20 @@ def heading_figures(truth: dict, t_cmd: float, target: float, window: tuple[floa
     avg = _moving_average(psi, 1000)  # one tail beat at 1 Hz: the recoil wobble removed
     k0 = int(np.searchsorted(t, t_cmd))
     psi0 = float(np.mean(psi[max(0, k0 - 1000) : k0])) if k0 > 0 else float(psi[0])
-    step = target - psi0
+    step = (target - psi0 + math.pi) % (2 * math.pi) - math.pi  # the short way, as the controller turns
     progress = (avg - psi0) / step
     after = t > t_cmd + 0.5
-    t10 = float(t[after][np.argmax(progress[after] >= 0.1)])
-    t90 = float(t[after][np.argmax(progress[after] >= 0.9)])
+    reached10, reached90 = progress[after] >= 0.1, progress[after] >= 0.9
+    if not reached90.any():
+        nan = float("nan")
+        return {"response_time_s": nan, "rotation_speed_dps": nan, "steady_state_error_rad": nan,
+                "heading_step_rad": step}
+    t10 = float(t[after][np.argmax(reached10)])
+    t90 = float(t[after][np.argmax(reached90)])
     w = metrics.window(truth, *window)
-    return {"response_time_s": t90 - t_cmd, "rotation_speed_dps": math.degrees(0.8 * abs(step) / (t90 - t10)),
-            "steady_state_error_rad": float(target - np.mean(w["psi"])), "heading_step_rad": step}
+    error = (target - float(np.mean(w["psi"])) + math.pi) % (2 * math.pi) - math.pi
+    return {"response_time_s": t90 - t_cmd, "rotation_speed_dps": math.degrees(0.8 * abs(step) / max(t90 - t10, 1e-3)),
+            "steady_state_error_rad": error, "heading_step_rad": step}
 
 
 def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),

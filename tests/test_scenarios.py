@@ -1,0 +1,63 @@
+"""The paper's experiments through the whole stack (firmware under MicroPython, emulators, plant) as a user
+runs them: `crankfish sim run` and `crankfish demo`."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hil_sim import paper
+
+
+def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "host_sdk.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    proc = cli("demo", "--out", str(out))
+    return proc, out
+
+
+def test_demo_runs_the_three_experiments_and_passes(demo):
+    proc, out = demo
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for fig in paper.FIGURES:
+        assert fig.label in proc.stdout
+    assert " NO" not in proc.stdout and "0 telemetry frames lost" in proc.stdout
+    for name in ("trajectory.png", "heading.png", "tail_and_loads.png"):
+        assert (out / name).stat().st_size > 10_000
+    for name in ("forward", "turn", "heading"):
+        assert (out / "logs" / f"{name}_truth.csv").exists() and (out / "logs" / f"{name}_telemetry.csv").exists()
+
+
+def test_sim_run_writes_the_metrics(tmp_path):
+    path = tmp_path / "turn.json"
+    proc = cli("sim", "run", "turn", "--json", str(path))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(path.read_text())
+    for key in ("turn_radius_m", "turn_rate_dps", "circle_time_s", "yaw_rate_amplitude_radps", "peak_load_nm_motor1",
+                "peak_load_nm_motor2", "sim_time_s", "wall_time_s", "realtime_factor", "firmware_runtime"):
+        assert key in metrics
+    for fig in paper.for_experiment("turn"):
+        assert abs(metrics[fig.key] / fig.value - 1) <= fig.tolerance, fig.label
+    assert metrics["firmware_runtime"] == "micropython"
+
+
+def test_heading_pi_scenario_removes_the_steady_state_error(tmp_path):
+    path = tmp_path / "pi.json"
+    proc = cli("sim", "run", "heading-pi", "--json", str(path))
+    assert proc.returncode == 0, proc.stderr
+    assert abs(json.loads(path.read_text())["steady_state_error_rad"]) < 0.03
+
+
+@pytest.mark.parametrize("args,text", [(["sim", "run", "backflip"], "is not one of"),
+                                       (["sim", "run", "forward", "--fault", "SIM_X=1"], "SIM_X")])
+def test_bad_scenario_arguments_give_one_line(args, text):
+    proc = cli(*args, timeout=60)
+    assert proc.returncode == 2 and text in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
