@@ -65,7 +65,7 @@ class LockstepSil:
     def __init__(self, workdir: str | os.PathLike[str], runtime: str = "micropython", faults: tuple[str, ...] = (),
                  params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  firmware_params: dict | None = None, host_heartbeat: bool = True, record_goals: bool = False):
-        self.workdir = Path(workdir)
+        self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
         self.params.update(faults)

@@ -15,8 +15,8 @@ def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=timeout)
 
 
-def test_demo_runs_every_implementation():
-    proc = run_cli("demo")
+def test_protocol_check_runs_every_implementation():
+    proc = run_cli("protocol", "check")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "host (CPython, construct + crcmod): 52 vectors, 0 failed" in proc.stdout
     assert "firmware (micropython): vectors: 143 checked, 0 failed" in proc.stdout
