@@ -13,6 +13,7 @@ from firmware_py.gen.dxl_consts import (
     ADDR_PRESENT_INPUT_VOLTAGE,
     ADDR_PRESENT_LOAD,
     ADDR_RETURN_DELAY_TIME,
+    ADDR_STATUS_RETURN_LEVEL,
     ADDR_TORQUE_ENABLE,
     ALERT_BIT,
     ERROR_NAMES,
@@ -164,6 +165,7 @@ class ServoMaster:
                 return "servo " + str(dxl_id) + ": model " + str(model) + ", expected " + str(MODEL_NUMBER)
             steps = (
                 (ADDR_TORQUE_ENABLE, 0, 1),
+                (ADDR_STATUS_RETURN_LEVEL, 2, 1),  # a status for every instruction: writes are confirmed
                 (ADDR_RETURN_DELAY_TIME, 0, 1),
                 (ADDR_HOMING_OFFSET, MOTOR2_HOMING_OFFSET if k == 1 else 0, 4),
                 (ADDR_OPERATING_MODE, MODE_VELOCITY, 1),

@@ -252,3 +252,29 @@ def test_board_config_example_is_valid_json_with_every_port():
 
     config = json.loads((Path(firmware_py.__file__).parent / "boards" / "stm32h7_example.json").read_text())
     assert config["hal"] == "board" and set(config["ports"]) == {"dxl", "imu", "link"}
+
+
+def _short_swim(path):
+    with LockstepSil(path) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(4.0)
+        truth = sil.plant.truth()
+        # cycle_us is wall-clock CPU time, the one field that may differ
+        return truth, [(t, {k: v for k, v in m.fields.items() if k != "cycle_us"}) for t, m in sil.timed("TELEMETRY")]
+
+
+def test_lockstep_is_deterministic_even_with_the_machine_loaded(tmp_path):
+    import subprocess
+    import sys
+
+    first = _short_swim(tmp_path / "a")
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        second = _short_swim(tmp_path / "b")
+    finally:
+        busy.kill()
+        busy.wait(timeout=10)
+    for key in ("x", "y", "psi", "theta1", "theta2", "tau1"):
+        assert np.array_equal(first[0][key], second[0][key]), key
+    assert first[1] == second[1]  # the same telemetry, frame for frame, at the same sim times
