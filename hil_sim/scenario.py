@@ -68,22 +68,44 @@ def heading_figures(truth: dict, t_cmd: float, target: float, window: tuple[floa
             "steady_state_error_rad": error, "heading_step_rad": step}
 
 
+def fault_figures(result: Result, spec: dict) -> dict:
+    """When the failsafe came, whether the cause was reported and the safe state reached and held."""
+    from host_sdk import fishlink
+
+    bit = fishlink.ENUMS["FAULT"][spec["cause"]]
+    failsafe = fishlink.ENUMS["MODE"]["FAILSAFE"]
+    entered = [t for t, msg in result.telemetry if msg.mode == failsafe]
+    t_fault = spec["faults_at"][0]["at_s"] if spec.get("faults_at") else spec["steps"][0]["at_s"]
+    out = {"cause": spec["cause"], "failsafe_after_s": (entered[0] - t_fault) if entered else float("nan"),
+           "cause_reported": bool(entered) and all(msg.fault_flags & bit for t, msg in result.telemetry
+                                                   if t >= entered[0] + 0.2)}
+    if entered:
+        w = metrics.window(result.truth, entered[0] + 1.5, result.truth["t"][-1])
+        out["propulsion_stopped"] = bool(np.max(np.abs(w["omega1"])) < 0.5)
+        out["motor2_neutral"] = bool(np.max(np.abs((w["theta2"] + math.pi) % (2 * math.pi) - math.pi)) < 0.1)
+        out["held_until_end"] = all(msg.mode == failsafe for t, msg in result.telemetry if t >= entered[0])
+    return out
+
+
 def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
         progress: Callable[[float, float], None] | None = None) -> Result:
     spec = load(name)
     workdir = Path(workdir)
     pose = (0.0, 0.0, spec.get("initial_psi_rad", 0.0))
     wall0 = time.monotonic()
-    with LockstepSil(workdir, runtime=runtime, faults=faults, pose=pose,
-                     firmware_params=spec.get("firmware_params")) as sil:
+    with LockstepSil(workdir, runtime=runtime, faults=faults, pose=pose, firmware_params=spec.get("firmware_params"),
+                     host_heartbeat=spec.get("host_heartbeat", True)) as sil:
         for k, step in enumerate(spec["steps"]):
             fields = {key: value for key, value in step.items() if key not in ("at_s", "command")}
             sil.command(step["command"], at_s=step["at_s"], token=100 + k, **fields)
         duration = spec["duration_s"]
+        pending = sorted(spec.get("faults_at", []), key=lambda f: f["at_s"])
         t = 0.0
         while t < duration:
-            t = min(duration, t + 1.0)
+            t = min(duration, t + 1.0, *(f["at_s"] for f in pending[:1]))
             sil.run_until(t)
+            while pending and pending[0]["at_s"] <= t:
+                sil.params.update([pending.pop(0)["fault"]])  # the firmware is held at a clock request here
             if progress:
                 progress(t, duration)
         wall = time.monotonic() - wall0
@@ -91,7 +113,7 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
         result = Result(name, {}, truth, sil.timed("TELEMETRY"), sil.timed("HEADING_SAMPLE"),
                         sil.messages("COMMAND_ACK"), sil.messages("STATUS_TEXT"))
         lost = sil.stream.lost_frames
-    window = tuple(spec["window_s"])
+    window = tuple(spec.get("window_s", (0.0, spec["duration_s"])))
     w = metrics.window(truth, *window)
     m: dict = {}
     freq = spec.get("freq_hz", 1.0)
@@ -110,6 +132,8 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
                  peak_load_nm_motor2=l2)
     elif spec["kind"] == "heading":
         m.update(heading_figures(truth, spec["steps"][0]["at_s"], spec["target_rad"], window))
+    elif spec["kind"] == "fault":
+        m.update(fault_figures(result, spec))
     m.update(sim_time_s=duration, wall_time_s=wall, realtime_factor=duration / wall, firmware_runtime=runtime,
              lost_frames=lost)
     result.metrics = m

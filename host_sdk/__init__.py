@@ -1,3 +1,12 @@
-"""crankfish host SDK: protocol codecs, the `crankfish` CLI and (later) the Fish client."""
+"""crankfish host SDK: `connect(url)` to a real or simulated fish, the protocol codecs, the `crankfish` CLI."""
+
+from host_sdk.client import (  # noqa: F401 - the public API
+    CommandRejectedError,
+    Fish,
+    FishError,
+    FishTimeoutError,
+    SpecMismatchError,
+    connect,
+)
 
 __version__ = "0.1.0"

@@ -251,6 +251,146 @@ def sim_params() -> None:
         click.echo(f"{p.name:<24} {p.default:>10g} [{p.min:g}, {p.max:g}] {p.unit:<6} {p.doc}")
 
 
+# -- driving a fish ----------------------------------------------------------------------------------
+_PORT_HELP = "fish URL: /dev/ttyACM0, socket://host:port, rfc2217://..., or sim:// (a simulated fish)"
+
+
+def _fish(port: str, timeout_s: float):
+    from host_sdk import client
+
+    try:
+        return client.connect(port, timeout_s=timeout_s)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--port") from None
+    except client.FishError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _drive(port: str, timeout_s: float, action, wait_s: float = 0.0) -> None:
+    from host_sdk import client
+
+    with _fish(port, timeout_s) as fish:
+        try:
+            action(fish)
+            if wait_s:
+                fish.wait(wait_s)
+        except client.FishError as exc:
+            raise CliError(str(exc)) from None
+        _print_status(fish)
+
+
+def _print_status(fish) -> None:
+    t = fish.last_telemetry
+    if t is None:
+        click.echo("no telemetry yet")
+        return
+    modes = {v: k for k, v in fishlink.ENUMS["MODE"].items()}
+    faults = [k for k, v in fishlink.ENUMS["FAULT"].items() if t.fault_flags & v]
+    click.echo(f"mode {modes.get(t.mode, t.mode)}, {t.freq_mhz / 1000:g} Hz, "
+               f"heading {t.heading_mrad / 1000:+.3f} rad, "
+               f"theta2 {t.theta2_mrad / 1000:+.3f} rad, "
+               f"loads {t.load1_permille / 10:.1f} / {t.load2_permille / 10:.1f} %, "
+               f"battery {t.voltage_mv / 1000:.2f} V" + (f", faults {','.join(faults)}" if faults else ""))
+
+
+def _port_options(f):
+    f = click.option("--timeout-s", type=click.FloatRange(0.1, 600), default=5.0, show_default=True,
+                     help="how long to wait for the fish")(f)
+    return click.option("--port", required=True, help=_PORT_HELP)(f)
+
+
+@cli.command("swim")
+@_port_options
+@click.option("--freq-hz", type=click.FloatRange(0.05, 2.0), required=True, help="tail-beat frequency")
+@click.option("--wait-s", type=click.FloatRange(0, 3600), default=0.0, help="then wait this long (fish time)")
+def swim_cmd(port: str, timeout_s: float, freq_hz: float, wait_s: float) -> None:
+    """Symmetric mode: swim straight."""
+    _drive(port, timeout_s, lambda f: f.swim(freq_hz), wait_s)
+
+
+@cli.command("turn")
+@_port_options
+@click.option("--theta2-deg", type=click.FloatRange(-90, 90), required=True, help="motor-2 angle")
+@click.option("--freq-hz", type=click.FloatRange(0.05, 2.0), default=1.0, show_default=True)
+@click.option("--wait-s", type=click.FloatRange(0, 3600), default=0.0, help="then wait this long (fish time)")
+def turn_cmd(port: str, timeout_s: float, theta2_deg: float, freq_hz: float, wait_s: float) -> None:
+    """Asymmetric mode: turn with motor 2 held at theta2."""
+    import math
+
+    _drive(port, timeout_s, lambda f: f.turn(math.radians(theta2_deg), freq_hz), wait_s)
+
+
+@cli.command("heading")
+@_port_options
+@click.option("--target-deg", type=click.FloatRange(-180, 180), required=True, help="heading (CCW, deg)")
+@click.option("--freq-hz", type=click.FloatRange(0.05, 2.0), default=1.0, show_default=True)
+@click.option("--wait-s", type=click.FloatRange(0, 3600), default=0.0, help="then wait this long (fish time)")
+def heading_cmd(port: str, timeout_s: float, target_deg: float, freq_hz: float, wait_s: float) -> None:
+    """Heading control to a target."""
+    import math
+
+    _drive(port, timeout_s, lambda f: f.hold_heading(math.radians(target_deg), freq_hz), wait_s)
+
+
+@cli.command("stop")
+@_port_options
+def stop_cmd(port: str, timeout_s: float) -> None:
+    """Stop swimming (IDLE)."""
+    _drive(port, timeout_s, lambda f: f.stop())
+
+
+@cli.command("status")
+@_port_options
+def status_cmd(port: str, timeout_s: float) -> None:
+    """Mode, frequency, heading, loads, battery and faults."""
+    _drive(port, timeout_s, lambda f: next(f.telemetry()))
+
+
+@cli.command("params")
+@_port_options
+@click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE", help="set a parameter (repeatable)")
+@click.option("--save", is_flag=True, help="save the parameters on the fish")
+def params_cmd(port: str, timeout_s: float, assignments: tuple[str, ...], save: bool) -> None:
+    """List the fish's parameters; set and save them."""
+    from host_sdk import client
+
+    with _fish(port, timeout_s) as fish:
+        try:
+            for text in assignments:
+                name, sep, value = text.partition("=")
+                if not sep:
+                    raise click.BadParameter(f"{text!r}: expected NAME=VALUE", param_hint="--set")
+                try:
+                    number = float(value)
+                except ValueError:
+                    raise click.BadParameter(f"{text!r}: {value!r} is not a number", param_hint="--set") from None
+                fish.params.set(name.strip(), number)
+            if save:
+                fish.params.save()
+            for name, p in fish.params.list().items():
+                click.echo(f"{name:<16} {p['value']:>10g} {p['unit']:<8} [{p['min']:g}, {p['max']:g}] "
+                           f"default {p['default']:g}")
+        except client.FishError as exc:
+            raise CliError(str(exc)) from None
+
+
+@cli.command("telemetry")
+@_port_options
+@click.option("--count", type=click.IntRange(1, 100000), default=10, show_default=True, help="frames to print")
+def telemetry_cmd(port: str, timeout_s: float, count: int) -> None:
+    """Print telemetry frames."""
+    from host_sdk import client
+
+    with _fish(port, timeout_s) as fish:
+        try:
+            for k, msg in enumerate(fish.telemetry()):
+                click.echo(json.dumps({"seq": msg.seq, **dict(msg.fields)}))
+                if k + 1 >= count:
+                    break
+        except client.FishError as exc:
+            raise CliError(str(exc)) from None
+
+
 # -- model ----------------------------------------------------------------------------------------
 @cli.group("model")
 def model_group() -> None:
@@ -366,6 +506,11 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
         if out_dir:
             sc.write_logs(result, Path(out_dir))
     _print_comparison([result])
+    if "cause" in result.metrics:
+        m = result.metrics
+        click.echo(f"  failsafe {m['cause']} {m['failsafe_after_s']:.2f} s after the fault; cause reported "
+                   f"{m['cause_reported']}, propulsion stopped {m.get('propulsion_stopped')}, motor 2 neutral "
+                   f"{m.get('motor2_neutral')}, held {m.get('held_until_end')}")
     if json_path:
         Path(json_path).write_text(json.dumps(result.metrics, indent=1) + "\n")
 

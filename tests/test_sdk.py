@@ -1,0 +1,130 @@
+"""The host SDK and the CLI's driving commands against a simulated fish (sim://), and their errors."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+import host_sdk
+from hil_sim import scenario
+from host_sdk import client, fishlink
+
+
+@pytest.fixture(scope="module")
+def fish():
+    with host_sdk.connect("sim://", timeout_s=5.0) as f:
+        yield f
+
+
+def test_swim_turn_heading_stop_and_telemetry(fish):
+    assert fish.heartbeat.spec_hash == fishlink.SPEC_HASH
+    fish.swim(1.0)
+    fish.wait(4.0)
+    assert fish.last_telemetry.mode == 1 and fish.last_telemetry.freq_mhz == 1000
+    fish.turn(math.radians(-60), 1.0)
+    fish.wait(2.0)
+    assert fish.last_telemetry.mode == 2
+    fish.hold_heading(-0.5, 1.0)
+    fish.wait_until(lambda f: abs(f.last_telemetry.heading_mrad + 500) < 150, timeout_s=30)
+    assert fish.heading_samples and fish.truth()["t"][-1] > 6
+    seen = []
+    fish.on("TELEMETRY", seen.append)
+    frames = [next(iter(fish.telemetry())) for _ in range(3)]
+    assert len(frames) == 3 and seen
+    fish.stop()
+    fish.wait(1.0)
+    assert fish.last_telemetry.mode == 0
+
+
+def test_parameters_through_the_sdk(fish):
+    assert fish.params.get("HDG_KP") == 2.0
+    fish.params.set("HDG_KP", 2.5)
+    assert fish.params.get("HDG_KP") == 2.5
+    with pytest.raises(client.CommandRejectedError, match="OUT_OF_RANGE"):
+        fish.params.set("HDG_KP", 99)
+    with pytest.raises(client.CommandRejectedError, match="UNKNOWN_PARAM"):
+        fish.params.get("NO_SUCH")
+    table = fish.params.list()
+    assert len(table) == 18 and table["LOOP_HZ"]["value"] == 100 and table["LOOP_HZ"]["unit"] == "Hz"
+
+
+def test_rejected_commands_raise_with_the_firmware_reason(fish):
+    with pytest.raises(client.CommandRejectedError, match="NOT_IN_FAILSAFE"):
+        fish.clear_fault()
+    with pytest.raises(ValueError, match="freq_hz"):
+        fish.swim(0.0)
+
+
+class _FakeLink:
+    """A link whose fish speaks another spec."""
+
+    def __init__(self, spec_hash):
+        self.frames = [fishlink.decode_frame(fishlink.encode("HEARTBEAT", spec_version_major=2, spec_version_minor=7,
+                                                             spec_hash=spec_hash, sender="FISH"))]
+        self.t = 0.0
+
+    def poll(self, timeout_s):
+        self.t += timeout_s
+        out, self.frames = self.frames, []
+        return out
+
+    def now_s(self):
+        return self.t
+
+    def send(self, message, /, **fields):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_a_fish_with_another_spec_is_refused_naming_both_versions():
+    with pytest.raises(client.SpecMismatchError) as info:
+        client.Fish(_FakeLink(0x12345678))
+    text = str(info.value)
+    assert "2.7" in text and "0x12345678" in text and f"0x{fishlink.SPEC_HASH:08X}" in text
+
+
+def test_connect_times_out_with_a_clear_error():
+    with pytest.raises(client.FishTimeoutError, match="no heartbeat"):
+        host_sdk.connect("loop://", timeout_s=0.3)
+    with pytest.raises(client.FishError, match="cannot open"):
+        host_sdk.connect("/dev/ttyNOPE")
+    with pytest.raises(ValueError, match="unknown option"):
+        host_sdk.connect("sim://?warp=9")
+    with pytest.raises(ValueError, match="realtime"):
+        host_sdk.connect("sim://?realtime=1")
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "host_sdk.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_cli_drives_a_simulated_fish():
+    proc = run_cli("swim", "--port", "sim://", "--freq-hz", "1", "--wait-s", "2")
+    assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC, 1 Hz"), proc.stdout + proc.stderr
+    proc = run_cli("params", "--port", "sim://", "--set", "HDG_KP=3")
+    assert proc.returncode == 0 and any(line.startswith("HDG_KP") and " 3 " in line for line in proc.stdout.splitlines())
+
+
+@pytest.mark.parametrize("args,code,text", [
+    (["swim", "--port", "sim://", "--freq-hz", "9"], 2, "freq-hz"),
+    (["status", "--port", "/dev/ttyNOPE"], 1, "cannot open"),
+    (["params", "--port", "sim://", "--set", "HDG_KP"], 2, "NAME=VALUE"),
+    (["params", "--port", "sim://", "--set", "HDG_KP=99"], 1, "OUT_OF_RANGE"),
+])
+def test_cli_errors_are_one_line(args, code, text):
+    proc = run_cli(*args)
+    assert proc.returncode == code and text in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+@pytest.mark.parametrize("name,within_s", [("link-loss", 3.2), ("servo-overload", 0.6), ("imu-dropout", 0.8),
+                                           ("low-battery", 2.3)])
+def test_fault_scenarios_end_in_the_safe_state(tmp_path, name, within_s):
+    m = scenario.run(name, tmp_path).metrics
+    assert m["failsafe_after_s"] <= within_s
+    assert m["cause_reported"] and m["propulsion_stopped"] and m["motor2_neutral"] and m["held_until_end"]
+    assert m["lost_frames"] == 0  # sequence numbers account for every telemetry frame
