@@ -62,8 +62,13 @@ class _FakeLink:
     """A link whose fish speaks another spec."""
 
     def __init__(self, spec_hash):
-        self.frames = [fishlink.decode_frame(fishlink.encode("HEARTBEAT", spec_version_major=2, spec_version_minor=7,
-                                                             spec_hash=spec_hash, sender="FISH"))]
+        self.frames = [
+            fishlink.decode_frame(
+                fishlink.encode(
+                    "HEARTBEAT", spec_version_major=2, spec_version_minor=7, spec_hash=spec_hash, sender="FISH"
+                )
+            )
+        ]
         self.t = 0.0
 
     def poll(self, timeout_s):
@@ -107,22 +112,28 @@ def test_cli_drives_a_simulated_fish():
     proc = run_cli("swim", "--port", "sim://", "--freq-hz", "1", "--wait-s", "2")
     assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC, 1 Hz"), proc.stdout + proc.stderr
     proc = run_cli("params", "--port", "sim://", "--set", "HDG_KP=3")
-    assert proc.returncode == 0 and any(line.startswith("HDG_KP") and " 3 " in line for line in proc.stdout.splitlines())
+    assert proc.returncode == 0 and any(
+        line.startswith("HDG_KP") and " 3 " in line for line in proc.stdout.splitlines()
+    )
 
 
-@pytest.mark.parametrize("args,code,text", [
-    (["swim", "--port", "sim://", "--freq-hz", "9"], 2, "freq-hz"),
-    (["status", "--port", "/dev/ttyNOPE"], 1, "cannot open"),
-    (["params", "--port", "sim://", "--set", "HDG_KP"], 2, "NAME=VALUE"),
-    (["params", "--port", "sim://", "--set", "HDG_KP=99"], 1, "OUT_OF_RANGE"),
-])
+@pytest.mark.parametrize(
+    "args,code,text",
+    [
+        (["swim", "--port", "sim://", "--freq-hz", "9"], 2, "freq-hz"),
+        (["status", "--port", "/dev/ttyNOPE"], 1, "cannot open"),
+        (["params", "--port", "sim://", "--set", "HDG_KP"], 2, "NAME=VALUE"),
+        (["params", "--port", "sim://", "--set", "HDG_KP=99"], 1, "OUT_OF_RANGE"),
+    ],
+)
 def test_cli_errors_are_one_line(args, code, text):
     proc = run_cli(*args)
     assert proc.returncode == code and text in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
 
 
-@pytest.mark.parametrize("name,within_s", [("link-loss", 3.2), ("servo-overload", 0.6), ("imu-dropout", 0.8),
-                                           ("low-battery", 2.3)])
+@pytest.mark.parametrize(
+    "name,within_s", [("link-loss", 3.2), ("servo-overload", 0.6), ("imu-dropout", 0.8), ("low-battery", 2.3)]
+)
 def test_fault_scenarios_end_in_the_safe_state(tmp_path, name, within_s):
     m = scenario.run(name, tmp_path).metrics
     assert m["failsafe_after_s"] <= within_s
