@@ -393,10 +393,12 @@ class Fish:
         now = clock.ticks_us()
         self.poll_link()
         m = self.master
-        m.read_state()
+        m.request_state()  # servos and IMU are on separate UARTs: both requests out, then both answers
+        self.imu.request()
+        m.collect_state()
+        self.imu.collect()
         if self.cycle % 10 == 0:
             m.read_slow((self.cycle // 10) & 1)
-        self.imu.update()
         if self.cycle % 100 == 50:
             self.imu.read_calibration()
         if m.fresh[0]:

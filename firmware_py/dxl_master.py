@@ -211,19 +211,28 @@ class ServoMaster:
         self.pos[k] = i32(p, o + 6)
         self.fresh[k] = True
 
-    def read_state(self):
-        """One sync read of load, velocity and position from every servo (with retries)."""
+    def request_state(self):
+        """Send the sync read of load, velocity and position (collect_state() takes the replies)."""
         for k in range(self.n):
             self.fresh[k] = False
+        self.port.send(self._req_state)
+
+    def collect_state(self):
+        """The replies to request_state(), with retries; False if they did not all come."""
         for attempt in range(self.retries + 1):
-            self.port.send(self._req_state)
+            if attempt:
+                self.retried += 1
+                self.port.send(self._req_state)
             if self._collect(self.n, self._on_state):
                 self.consecutive_failures = 0
                 return True
-            if attempt < self.retries:
-                self.retried += 1
         self.consecutive_failures += 1
         return False
+
+    def read_state(self):
+        """One sync read of load, velocity and position from every servo (with retries)."""
+        self.request_state()
+        return self.collect_state()
 
     def write_goals(self, goal1_velocity, goal2):
         """Bulk write: motor 1's Goal Velocity, motor 2's Goal Velocity or Goal Position (by its mode).

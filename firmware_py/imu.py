@@ -100,7 +100,14 @@ class Bno055:
 
     def update(self):
         """One read of yaw rate and heading; False (and counted) if it failed."""
+        self.request()
+        return self.collect()
+
+    def request(self):
+        """Ask for yaw rate and heading (collect() reads the answer): the bus work can overlap the wait."""
         self._request(_READ, _GYR_Z_AND_HEADING, 4)
+
+    def collect(self):
         got = self._receive(6)
         rx = self._rx
         if got != 6 or rx[0] != 0xBB or rx[1] != 4:

@@ -272,7 +272,8 @@ class LockstepSil:
                                    s2.present_position(), t.get("GOAL_VELOCITY")))
             wrote = self._deliver() or wrote
             if until_io and wrote:
-                break
+                until_io = False  # deliver what else falls due in this millisecond, then stop there
+                target_us = min(target_us, (self.sim_us // 1000 + 1) * 1000)
         with self._cond:
             self._cond.notify_all()
 
