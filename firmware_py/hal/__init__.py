@@ -18,13 +18,16 @@ class Hal:
 
 
 def make_hal(config):
+    from firmware_py.hal.storage import FileStorage
+
     kind = config.get("hal", "unix")
     ports = config.get("ports", {})
     if kind == "board":
         from firmware_py.hal import board
 
         clock = board.BoardClock()
-        return Hal(clock, lambda name: board.UartPort(ports[name], clock), board.FileStorage(config))
+        storage = FileStorage(config, "/crankfish_params.json")
+        return Hal(clock, lambda name: board.UartPort(ports[name], clock), storage)
     from firmware_py.hal import unix
 
     if kind == "lockstep":
@@ -33,4 +36,4 @@ def make_hal(config):
         clock = unix.SystemClock()
     else:
         raise ValueError("hal: must be board, unix or lockstep")
-    return Hal(clock, lambda name: unix.PtyPort(ports[name]["path"], clock), unix.FileStorage(config))
+    return Hal(clock, lambda name: unix.PtyPort(ports[name]["path"], clock), FileStorage(config))

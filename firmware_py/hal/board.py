@@ -74,26 +74,3 @@ class UartPort:
 
     def wait(self, timeout_us):
         return self.clock.wait_readable(self, timeout_us)
-
-
-class FileStorage:
-    def __init__(self, config):
-        self.path = config.get("params_file", "/crankfish_params.json")
-
-    def load(self):
-        import json
-
-        try:
-            with open(self.path) as f:
-                return json.load(f)
-        except (OSError, ValueError):
-            return None
-
-    def save(self, values):
-        import json
-        import os
-
-        tmp = self.path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(values, f)
-        os.rename(tmp, self.path)

@@ -1,7 +1,6 @@
 """HAL for the MicroPython unix port and CPython: pty paths (raw, VMIN = VTIME = 0, select.poll), a system
 clock, a lockstep clock over the simulator's clock pty, and parameter files on the host filesystem."""
 
-import os
 import select
 import struct
 import sys
@@ -170,29 +169,3 @@ class PtyPort:
     def wait(self, timeout_us):
         """True when data is waiting, within timeout_us of (sim or wall) time."""
         return self.clock.wait_readable(self, timeout_us)
-
-
-class FileStorage:
-    """Parameters as a small JSON file on the host filesystem (the board keeps it in flash)."""
-
-    def __init__(self, config):
-        self.path = config.get("params_file", "crankfish_params.json")
-
-    def load(self):
-        import json
-
-        try:
-            with open(self.path) as f:
-                return json.load(f)
-        except OSError:
-            return None
-        except ValueError:
-            return None
-
-    def save(self, values):
-        import json
-
-        tmp = self.path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(values, f)
-        os.rename(tmp, self.path)

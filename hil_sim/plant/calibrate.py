@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil_sim import paper
 from hil_sim.params import SimParams
 from hil_sim.plant import metrics
 from hil_sim.plant.kinematics import Mechanism
@@ -113,21 +114,9 @@ def paper_comparison(**plant_kw) -> tuple[list[Figure], dict, dict]:
     """Every paper figure the open-loop plant can be compared with (DESIGN.md §4 tolerances)."""
     sym = symmetric_figures(run("symmetric", 11.0, **plant_kw))
     turn = turning_figures(run("asymmetric", 22.0, **plant_kw))
-    figures = [
-        Figure("symmetric 1 Hz: mean forward speed (m/s)", "mean_speed_mps", 0.32, sym["mean_speed_mps"], 0.15),
-        Figure("symmetric: tail peak-to-peak amplitude (m)", "tail_pp_amplitude_m", 0.25, sym["tail_pp_amplitude_m"],
-               0.15),
-        Figure("symmetric: Strouhal number", "strouhal", 0.78, sym["strouhal"], 0.15),
-        Figure("symmetric: oscillatory yaw rate (rad/s)", "yaw_rate_amplitude_radps", 2.24,
-               sym["yaw_rate_amplitude_radps"], 0.30),
-        Figure("peak motor load, motor 1 (N m)", "peak_load_nm_motor1", 0.92, sym["peak_load_nm_motor1"], 0.20),
-        Figure("peak motor load, motor 2 (N m)", "peak_load_nm_motor2", 0.51, sym["peak_load_nm_motor2"], 0.20),
-        Figure("asymmetric -90 deg: turning radius (m)", "turn_radius_m", 0.56, turn["turn_radius_m"], 0.20),
-        Figure("asymmetric: turning rate (deg/s)", "turn_rate_dps", 25.7, turn["turn_rate_dps"], 0.30),
-        Figure("asymmetric: time per circle (s)", "circle_time_s", 14.0, turn["circle_time_s"], 0.30),
-        Figure("asymmetric: oscillatory yaw rate (rad/s)", "yaw_rate_amplitude_radps", 1.65,
-               turn["yaw_rate_amplitude_radps"], 0.30),
-    ]
+    measured = {"forward": sym, "turn": turn}
+    figures = [Figure(f.label, f.key, f.value, measured[f.experiment][f.key], f.tolerance)
+               for f in paper.FIGURES if f.experiment in measured]
     return figures, sym, turn
 
 
