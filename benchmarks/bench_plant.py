@@ -22,18 +22,20 @@ def main() -> int:
     print(f"table build (once per process)      {time.perf_counter() - t0:8.3f} s")
     for record in (True, False):
         factors = []
+        cpu_factors = []
         for _ in range(5):
             plant, bus = calibrate.make_plant(tables=tables)
             plant.record = record
             calibrate.command(bus, "symmetric", 1.0)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(11000):
                 plant.step(0.001)
             factors.append(11.0 / (time.perf_counter() - t0))
+            cpu_factors.append(11.0 / (time.process_time() - c0))
         label = "with ground truth recorded" if record else "without recording"
         med = statistics.median(factors)
-        print(f"real-time factor, {label:<26} {med:8.1f} x  ({1000 / med:.1f} us per 1 ms step; runs "
-              f"{', '.join(f'{f:.1f}' for f in factors)})")
+        print(f"real-time factor, {label:<26} {med:8.1f} x wall, {statistics.median(cpu_factors):.1f} x CPU time "
+              f"({1000 / med:.1f} us per 1 ms step; wall runs {', '.join(f'{f:.1f}' for f in factors)})")
     return 0
 
 

@@ -141,8 +141,11 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
 
 
 def write_logs(result: Result, out: Path) -> None:
-    """Ground truth and telemetry as CSV."""
+    """Ground truth and telemetry as CSV, and everything as MCAP (Foxglove)."""
+    from hil_sim.logs import write_mcap
+
     out.mkdir(parents=True, exist_ok=True)
+    write_mcap(result, out / f"{result.name}.mcap")
     cols = list(result.truth)
     with open(out / f"{result.name}_truth.csv", "w", newline="") as f:
         writer = csv.writer(f)

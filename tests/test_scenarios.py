@@ -61,3 +61,22 @@ def test_heading_pi_scenario_removes_the_steady_state_error(tmp_path):
 def test_bad_scenario_arguments_give_one_line(args, text):
     proc = cli(*args, timeout=60)
     assert proc.returncode == 2 and text in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_logs_are_mcap_and_log_plot_redraws_them(demo, tmp_path):
+    _, out = demo
+    from hil_sim import logs
+
+    truth, telemetry, samples = logs.read_mcap(out / "logs" / "heading.mcap")
+    assert len(truth["t"]) > 4000 and telemetry and samples
+    seqs = [f["seq"] for _, f in telemetry]
+    # one sequence counter for all the fish's frames: telemetry advances by 1 + whatever else was sent between
+    # (heartbeats, samples, acks); the stream decoder's loss counter (0 in the demo's output) sees every frame
+    assert all(1 <= (b - a) % 256 <= 4 for a, b in zip(seqs, seqs[1:], strict=False))
+    proc = cli("log", "plot", str(out / "logs" / "heading.mcap"), "--out", str(tmp_path), timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "heading.png").stat().st_size > 10_000
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file")
+    proc = cli("log", "plot", str(bad), timeout=60)
+    assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1
