@@ -64,7 +64,8 @@ class FirmwareDiedError(RuntimeError):
 class LockstepSil:
     def __init__(self, workdir: str | os.PathLike[str], runtime: str = "micropython", faults: tuple[str, ...] = (),
                  params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 firmware_params: dict | None = None, host_heartbeat: bool = True, record_goals: bool = False):
+                 firmware_params: dict | None = None, host_heartbeat: bool = True, record_goals: bool = False,
+                 realtime: bool = False, bridge: str | os.PathLike[str] | None = None):
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
@@ -108,11 +109,26 @@ class LockstepSil:
         # (t, motor-2 operating mode or 0 while its torque is off, goal position, present position, goal velocity)
         self.goals: list[tuple[float, int, int, int, int]] = []
         self.error: BaseException | None = None
+        # an external host (a pty published at `bridge`) instead of this harness's own host side
+        self.bridge = PtyLink(bridge) if bridge is not None else None
         cmd, env = firmware_command(runtime)
         self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self._thread = threading.Thread(target=self._serve, name="lockstep", daemon=True)
         self._thread.start()
+        self.realtime = realtime
+        if realtime:
+            self._pacer = threading.Thread(target=self._pace, name="pacer", daemon=True)
+            self._pacer.start()
+
+    def _pace(self) -> None:
+        """Real-time pacing: sim time may advance as far as wall time since the start, no further."""
+        start = time.monotonic()
+        while not self._stop.is_set():
+            with self._cond:
+                self._limit_us = max(self._limit_us, int((time.monotonic() - start) * 1e6))
+                self._cond.notify_all()
+            time.sleep(0.001)
 
     # -- control from the test ------------------------------------------------------------------------------
     def run_until(self, t_s: float, timeout_s: float = 120.0) -> None:
@@ -171,6 +187,8 @@ class LockstepSil:
         self._thread.join(timeout=timeout_s)
         for link in self.links.values():
             link.close()
+        if self.bridge is not None:
+            self.bridge.close()
         for stream in (self.proc.stdout, self.proc.stderr):
             if stream is not None:
                 stream.close()
@@ -223,6 +241,12 @@ class LockstepSil:
         if data:
             self.imu.feed(data, now)
         data = self.links["link"].read()
+        if self.bridge is not None:
+            incoming = self.bridge.read()
+            if incoming:
+                self.links["link"].write(incoming)
+            if data:
+                self.bridge.write(data)
         if data:
             self.link_bytes_from_fish += len(data)
             msgs = self.stream.feed(data)

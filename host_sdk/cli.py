@@ -242,6 +242,38 @@ def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
     _serve_until_signal(DeviceServer(imu, link, "imu"), f"BNO055 (heading {heading_deg:g} deg)")
 
 
+@sim_group.command("serve")
+@click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink for the fish's host link")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True)
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=_FAULT_HELP)
+def sim_serve(link: str, runtime: str, faults: tuple[str, ...]) -> None:
+    """A simulated fish in real time (paced lockstep) whose host link is a pty: drive it with
+    `crankfish swim --port LINK ...` or host_sdk.connect(LINK). Runs until Ctrl-C or SIGTERM."""
+    import signal
+    import tempfile
+    import threading
+
+    from hil_sim.sil import LockstepSil
+
+    params = _sim_params(faults)
+    done = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    with tempfile.TemporaryDirectory(prefix="crankfish-serve-") as tmp:
+        sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False)
+        click.echo(f"simulated fish on {link}: connect with --port {link} (firmware on {runtime}); Ctrl-C to stop",
+                   err=True)
+        try:
+            while not done.wait(0.2):
+                if sil.proc.poll() is not None or sil.error is not None:
+                    why = repr(sil.error) if sil.error else "the firmware exited"
+                    raise CliError("the simulated fish stopped: " + why)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            sil.close()
+    click.echo("simulated fish: stopped", err=True)
+
+
 @sim_group.command("params")
 def sim_params() -> None:
     """List the SIM_* parameters (faults and simulated hardware)."""

@@ -9,7 +9,8 @@
         fish.params.set("HDG_KP", 2.5)
 
 URLs: `/dev/ttyACM0`, `socket://host:port`, `rfc2217://host:port`, `loop://` (pyserial), and
-`sim://?runtime=micropython|cpython&fault=SIM_X=V&psi=RAD` (lockstep). Every call that waits has a timeout
+`sim://?runtime=micropython|cpython&fault=SIM_X=V&psi=RAD&realtime=1` (lockstep; realtime=1 paces the
+simulation on wall time). Every call that waits has a timeout
 and raises `FishTimeoutError`; a rejected command raises `CommandRejectedError` with the firmware's reason; a
 firmware built from another protocol spec is refused at connect (`SpecMismatchError`, naming both).
 """
@@ -102,12 +103,13 @@ class SimLink:
     """A simulated fish in lockstep (hil_sim.sil): time moves only when the host waits."""
 
     def __init__(self, runtime: str = "micropython", faults: tuple[str, ...] = (), psi_rad: float = 0.0,
-                 workdir: str | None = None):
+                 workdir: str | None = None, realtime: bool = False):
         from hil_sim.sil import LockstepSil
 
         self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="crankfish-sim-")
         path = Path(workdir) if workdir else Path(self._tmp.name)
-        self.sil = LockstepSil(path, runtime=runtime, faults=faults, pose=(0.0, 0.0, psi_rad))
+        self.realtime = realtime
+        self.sil = LockstepSil(path, runtime=runtime, faults=faults, pose=(0.0, 0.0, psi_rad), realtime=realtime)
         self._seen = 0
 
     def send(self, message: str, /, **fields: Any) -> None:
@@ -116,7 +118,10 @@ class SimLink:
     def poll(self, timeout_s: float) -> list[fishlink.Message]:
         msgs = self.sil.messages()
         if len(msgs) == self._seen:
-            self.sil.run_until(self.sil.sim_us / 1e6 + 0.02)
+            if self.realtime:
+                time.sleep(min(timeout_s, 0.01))
+            else:
+                self.sil.run_until(self.sil.sim_us / 1e6 + 0.02)
             msgs = self.sil.messages()
         new = msgs[self._seen :]
         self._seen = len(msgs)
@@ -126,7 +131,10 @@ class SimLink:
         return self.sil.sim_us / 1e6
 
     def advance(self, seconds: float) -> None:
-        self.sil.run_until(self.sil.sim_us / 1e6 + seconds)
+        if self.realtime:
+            time.sleep(seconds)
+        else:
+            self.sil.run_until(self.sil.sim_us / 1e6 + seconds)
 
     def close(self) -> None:
         self.sil.close()
@@ -363,13 +371,13 @@ def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
         unknown = set(query) - known
         if unknown:
             raise ValueError(f"sim://: unknown option {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
-        if query.get("realtime", ["0"])[0] not in ("0", ""):
-            raise ValueError("sim://?realtime=1: real-time simulation is not implemented yet; use lockstep")
+        realtime = query.get("realtime", ["0"])[0] not in ("0", "")
         runtime = query.get("runtime", ["micropython"])[0]
         if runtime not in ("micropython", "cpython"):
             raise ValueError(f"sim://: runtime {runtime!r} is not micropython or cpython")
         link = SimLink(runtime=runtime, faults=tuple(query.get("fault", [])),
-                       psi_rad=float(query.get("psi", ["0"])[0]), workdir=query.get("workdir", [None])[0])
+                       psi_rad=float(query.get("psi", ["0"])[0]), workdir=query.get("workdir", [None])[0],
+                       realtime=realtime)
         try:
             return Fish(link, timeout_s)
         except BaseException:

@@ -139,3 +139,40 @@ def test_fault_scenarios_end_in_the_safe_state(tmp_path, name, within_s):
     assert m["failsafe_after_s"] <= within_s
     assert m["cause_reported"] and m["propulsion_stopped"] and m["motor2_neutral"] and m["held_until_end"]
     assert m["lost_frames"] == 0  # sequence numbers account for every telemetry frame
+
+
+def test_sim_serve_is_a_fish_on_a_pty_for_any_client(tmp_path):
+    import signal
+    import time
+
+    link = tmp_path / "fish0"
+    serve = subprocess.Popen([sys.executable, "-m", "host_sdk.cli", "sim", "serve", "--link", str(link)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert link.exists(), serve.stderr.read() if serve.poll() is not None else "no link"
+        proc = run_cli("swim", "--port", str(link), "--freq-hz", "1", "--wait-s", "1.5")
+        assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC"), proc.stdout + proc.stderr
+        with host_sdk.connect(str(link)) as f:  # pyserial on the pty: the real serial path
+            assert f.heartbeat.spec_hash == fishlink.SPEC_HASH
+            f.stop()
+            f.wait(0.5)
+            assert f.last_telemetry.mode == 0
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        _, err = serve.communicate(timeout=20)
+    assert serve.returncode == 0 and "stopped" in err and not link.exists()
+
+
+def test_sim_realtime_paces_on_wall_time():
+    import time
+
+    with host_sdk.connect("sim://?realtime=1") as f:
+        t0, s0 = time.monotonic(), f.sim.sim_us / 1e6
+        f.swim(1.0)
+        f.wait(1.0)
+        wall, sim = time.monotonic() - t0, f.sim.sim_us / 1e6 - s0
+        assert f.last_telemetry.mode == 1
+        assert 0.8 < sim / wall <= 1.05  # sim time follows wall time, never ahead

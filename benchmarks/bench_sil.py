@@ -1,0 +1,78 @@
+"""Whole-stack figures: lockstep real-time factor of `forward` with the firmware under MicroPython (boot
+excluded and included), and command latency in real-time mode (SDK call -> the emulated servo's goal
+register changes), median and p99 over 20 commands.
+
+    python benchmarks/bench_sil.py
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import host_sdk  # noqa: E402
+from hil_sim.sil import LockstepSil  # noqa: E402
+
+
+def lockstep_rtf() -> tuple[float, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.monotonic()
+        with LockstepSil(tmp) as sil:
+            sil.run_until(1.5)
+            boot = time.monotonic() - t0
+            sil.command("SWIM", token=1, freq_mhz=1000)
+            t1 = time.monotonic()
+            sil.run_until(12.5)
+            swim = time.monotonic() - t1
+    return 11.0 / swim, 12.5 / (boot + swim)
+
+
+def command_latency() -> list[float]:
+    lat = []
+    with host_sdk.connect("sim://?realtime=1") as fish:
+        servo = fish.sim.bus.servos[0]
+        fish.swim(0.5)
+        fish.wait(1.0)
+        for k in range(20):
+            freq = 0.6 + 0.05 * (k % 2)
+            goal = round(60 * freq / 0.229)
+            seen: list[float] = []
+
+            def watch(goal: int = goal, seen: list[float] = seen) -> None:
+                end = time.monotonic() + 2
+                while time.monotonic() < end and not seen:
+                    if servo.table.get("GOAL_VELOCITY") == goal:
+                        seen.append(time.monotonic())
+                    time.sleep(0.0002)
+
+            watcher = threading.Thread(target=watch)
+            watcher.start()
+            t0 = time.monotonic()
+            fish.swim(freq)
+            watcher.join()
+            if seen:
+                lat.append((seen[0] - t0) * 1e3)
+            fish.wait(0.2)
+    return lat
+
+
+def main() -> int:
+    swim_rtf, total_rtf = lockstep_rtf()
+    print(f"lockstep forward, firmware on MicroPython: {swim_rtf:.1f}x real time swimming, {total_rtf:.1f}x with "
+          f"boot (target 10x, aim 30x)")
+    lat = command_latency()
+    lat.sort()
+    print(f"real-time command latency (SDK call -> servo goal register): median "
+          f"{statistics.median(lat):.1f} ms, p99 {lat[min(len(lat) - 1, int(0.99 * len(lat)))]:.1f} ms over "
+          f"{len(lat)} commands (target: one control period + 5 ms = 15 ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
