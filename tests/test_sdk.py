@@ -100,8 +100,8 @@ def test_connect_times_out_with_a_clear_error():
         host_sdk.connect("/dev/ttyNOPE")
     with pytest.raises(ValueError, match="unknown option"):
         host_sdk.connect("sim://?warp=9")
-    with pytest.raises(ValueError, match="realtime"):
-        host_sdk.connect("sim://?realtime=1")
+    with pytest.raises(ValueError, match="runtime"):
+        host_sdk.connect("sim://?runtime=jython")
 
 
 def run_cli(*args):
