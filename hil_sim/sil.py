@@ -45,14 +45,16 @@ def _shared_tables() -> SwimmerTables:
     return _TABLES[0]
 
 
-def firmware_command(runtime: str) -> tuple[list[str], dict[str, str]]:
+def firmware_command(runtime: str, firmware_root: Path | None = None) -> tuple[list[str], dict[str, str]]:
+    """How to start the firmware; firmware_root is the folder holding firmware_py (default: this package's)."""
     env = dict(os.environ)
+    root = firmware_root or ROOT
     if runtime == "micropython":
         exe = Path(sys.executable).parent / "micropython"
-        env["MICROPYPATH"] = str(ROOT)
+        env["MICROPYPATH"] = str(root)
         return [str(exe) if exe.exists() else "micropython", "-X", "heapsize=512K", "-m", "firmware_py"], env
     if runtime == "cpython":
-        env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
         return [sys.executable, "-m", "firmware_py"], env
     raise ValueError(f"runtime: {runtime!r} is not micropython or cpython")
 
@@ -65,7 +67,8 @@ class LockstepSil:
     def __init__(self, workdir: str | os.PathLike[str], runtime: str = "micropython", faults: tuple[str, ...] = (),
                  params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  firmware_params: dict | None = None, host_heartbeat: bool = True, record_goals: bool = False,
-                 realtime: bool = False, bridge: str | os.PathLike[str] | None = None):
+                 realtime: bool = False, bridge: str | os.PathLike[str] | None = None,
+                 firmware_root: str | os.PathLike[str] | None = None):
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
@@ -111,7 +114,7 @@ class LockstepSil:
         self.error: BaseException | None = None
         # an external host (a pty published at `bridge`) instead of this harness's own host side
         self.bridge = PtyLink(bridge) if bridge is not None else None
-        cmd, env = firmware_command(runtime)
+        cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None)
         self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self._thread = threading.Thread(target=self._serve, name="lockstep", daemon=True)
