@@ -335,7 +335,10 @@ class ServoBus:
             else:
                 for servo in self.servos:
                     servo.step(LOOP_DT_S, self.sim_time)
-            self.battery.step(sum(s.current_a() for s in self.servos), LOOP_DT_S)
+            current = 0.0
+            for servo in self.servos:
+                current += servo.current_a()
+            self.battery.step(current, LOOP_DT_S)
 
     def next_due(self) -> float | None:
         return self.replies.next_due()

@@ -259,31 +259,35 @@ class LockstepSil:
 
     def _advance(self, target_us: int, until_io: bool = False) -> None:
         self._pump_inputs()
+        bus, imu, links = self.bus, self.imu, self.links
+        dxl_link, imu_link = links["dxl"], links["imu"]
         while self.sim_us < target_us:
-            with self._cond:
-                while self.sim_us >= self._limit_us and not self._stop.is_set():
-                    self._cond.notify_all()
-                    self._cond.wait(0.1)
+            limit = self._limit_us  # an int read: no lock needed unless we have to wait
+            if self.sim_us >= limit:
+                with self._cond:
+                    while self.sim_us >= self._limit_us and not self._stop.is_set():
+                        self._cond.notify_all()
+                        self._cond.wait(0.1)
+                    limit = self._limit_us
                 if self._stop.is_set():
                     return
-                limit = self._limit_us
             step = min(1000 - self.sim_us % 1000, target_us - self.sim_us, limit - self.sim_us)
             if until_io:
-                for due in (self.bus.next_due(), self.imu.next_due()):
+                for due in (bus.next_due(), imu.next_due()):
                     if due is not None:
                         step = min(step, max(1, int(due * 1e6 + 0.999999) - self.sim_us))
             self.sim_us += step
             now = self.sim_us / 1e6
-            self.bus.advance(now)
-            self.imu.advance(now)
+            bus.advance(now)
+            imu.advance(now)
             wrote = False
-            out = self.bus.poll(now)
+            out = bus.poll(now)
             if out:
-                self.links["dxl"].write(out)
+                dxl_link.write(out)
                 wrote = True
-            out = self.imu.poll(now)
+            out = imu.poll(now)
             if out:
-                self.links["imu"].write(out)
+                imu_link.write(out)
                 wrote = True
             if self.host_heartbeat and self.sim_us >= self._next_heartbeat_us:
                 self._next_heartbeat_us = self.sim_us + 1_000_000
@@ -293,11 +297,12 @@ class LockstepSil:
                 with self._cond:
                     self._outbox.append((self.sim_us, beat))
             if self.record_goals:
-                s2 = self.bus.servos[1]
+                s2 = bus.servos[1]
                 t = s2.table
                 self.goals.append((now, t.get("OPERATING_MODE") if s2.torque_on else 0, t.get("GOAL_POSITION"),
                                    s2.present_position(), t.get("GOAL_VELOCITY")))
-            wrote = self._deliver() or wrote
+            if self._outbox:
+                wrote = self._deliver() or wrote
             if until_io and wrote:
                 until_io = False  # deliver what else falls due in this millisecond, then stop there
                 target_us = min(target_us, (self.sim_us // 1000 + 1) * 1000)
