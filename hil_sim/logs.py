@@ -42,6 +42,8 @@ def write_mcap(result, path: Path) -> None:
             _put(writer, channels["TELEMETRY"], t, {"seq": msg.seq, **dict(msg.fields)})
         for t, msg in result.samples:
             _put(writer, channels["HEADING_SAMPLE"], t, {"seq": msg.seq, **dict(msg.fields)})
+        for t, msg in result.status:
+            _put(writer, channels["STATUS_TEXT"], t, {"seq": msg.seq, **dict(msg.fields)})
         data = np.column_stack([result.truth[c] for c in truth_cols])[::_TRUTH_STEP]
         for row in data.tolist():
             _put(writer, truth_channel, row[0], dict(zip(truth_cols, row, strict=True)))

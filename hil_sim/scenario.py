@@ -88,13 +88,14 @@ def fault_figures(result: Result, spec: dict) -> dict:
 
 
 def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
-        progress: Callable[[float, float], None] | None = None) -> Result:
+        progress: Callable[[float, float], None] | None = None, seed: int = 0, realtime: bool = False) -> Result:
     spec = load(name)
     workdir = Path(workdir)
     pose = (0.0, 0.0, spec.get("initial_psi_rad", 0.0))
     wall0 = time.monotonic()
-    with LockstepSil(workdir, runtime=runtime, faults=faults, pose=pose, firmware_params=spec.get("firmware_params"),
-                     host_heartbeat=spec.get("host_heartbeat", True)) as sil:
+    seeded = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", *faults)
+    with LockstepSil(workdir, runtime=runtime, faults=seeded, pose=pose, firmware_params=spec.get("firmware_params"),
+                     host_heartbeat=spec.get("host_heartbeat", True), realtime=realtime) as sil:
         for k, step in enumerate(spec["steps"]):
             fields = {key: value for key, value in step.items() if key not in ("at_s", "command")}
             sil.command(step["command"], at_s=step["at_s"], token=100 + k, **fields)
@@ -111,7 +112,7 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
         wall = time.monotonic() - wall0
         truth = sil.plant.truth()
         result = Result(name, {}, truth, sil.timed("TELEMETRY"), sil.timed("HEADING_SAMPLE"),
-                        sil.messages("COMMAND_ACK"), sil.messages("STATUS_TEXT"))
+                        sil.messages("COMMAND_ACK"), sil.timed("STATUS_TEXT"))
         lost = sil.stream.lost_frames
     window = tuple(spec.get("window_s", (0.0, spec["duration_s"])))
     w = metrics.window(truth, *window)
@@ -135,7 +136,7 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
     elif spec["kind"] == "fault":
         m.update(fault_figures(result, spec))
     m.update(sim_time_s=duration, wall_time_s=wall, realtime_factor=duration / wall, firmware_runtime=runtime,
-             lost_frames=lost)
+             lost_frames=lost, seed=seed, realtime=realtime)
     result.metrics = m
     return result
 

@@ -523,7 +523,11 @@ def _plot_torque(freq_hz: float, theta2_rad: float, variant: str, path: str) -> 
               help="what runs the firmware")
 @click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=_FAULT_HELP)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="keep the run's files (logs, config) here")
-def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None) -> None:
+@click.option("--seed", type=click.IntRange(0, 2**31 - 1), default=0, show_default=True,
+              help="seed of the simulated noise and faults")
+@click.option("--realtime", is_flag=True, help="pace the simulation on wall time (default: lockstep, flat out)")
+def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None,
+            seed: int, realtime: bool) -> None:
     """Run SCENARIO (forward, turn, heading, heading-pi) through the whole stack in lockstep."""
     import tempfile
 
@@ -534,7 +538,7 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
     _sim_params(faults)  # validate before starting anything
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(out_dir) if out_dir else Path(tmp)
-        result = _run_with_progress(sc, scenario, work / scenario, runtime, faults)
+        result = _run_with_progress(sc, scenario, work / scenario, runtime, faults, seed, realtime)
         if out_dir:
             sc.write_logs(result, Path(out_dir))
     _print_comparison([result])
@@ -547,7 +551,8 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
         Path(json_path).write_text(json.dumps(result.metrics, indent=1) + "\n")
 
 
-def _run_with_progress(sc, name: str, work: Path, runtime: str, faults: tuple[str, ...] = ()):
+def _run_with_progress(sc, name: str, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
+                       realtime: bool = False):
     duration = sc.load(name)["duration_s"]
     with click.progressbar(length=int(duration), label=f"{name:<8} (sim s)", file=sys.stderr) as bar:
         done = [0]
@@ -558,7 +563,7 @@ def _run_with_progress(sc, name: str, work: Path, runtime: str, faults: tuple[st
                 bar.update(step)
                 done[0] += step
 
-        result = sc.run(name, work, runtime=runtime, faults=faults, progress=progress)
+        result = sc.run(name, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime)
     return result
 
 

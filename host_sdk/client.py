@@ -367,7 +367,7 @@ def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
     """Connect to a fish. See the module docstring for the URLs."""
     if url.startswith("sim://"):
         query = parse_qs(urlparse(url).query)
-        known = {"runtime", "fault", "psi", "realtime", "workdir"}
+        known = {"runtime", "fault", "psi", "realtime", "workdir", "seed"}
         unknown = set(query) - known
         if unknown:
             raise ValueError(f"sim://: unknown option {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
@@ -375,7 +375,9 @@ def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
         runtime = query.get("runtime", ["micropython"])[0]
         if runtime not in ("micropython", "cpython"):
             raise ValueError(f"sim://: runtime {runtime!r} is not micropython or cpython")
-        link = SimLink(runtime=runtime, faults=tuple(query.get("fault", [])),
+        seed = query.get("seed", ["0"])[0]
+        faults = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", *query.get("fault", []))
+        link = SimLink(runtime=runtime, faults=faults,
                        psi_rad=float(query.get("psi", ["0"])[0]), workdir=query.get("workdir", [None])[0],
                        realtime=realtime)
         try:
