@@ -21,6 +21,7 @@ interpolates one row of that table and does a few small matrix products.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -252,7 +253,7 @@ class FishPlant:
         self.m_wire = 0.0
         self.t = 0.0
         self.record = record
-        self.history: list[tuple] = []
+        self.history = array("d")  # ground truth, flat: len(COLUMNS) values per step (no per-step objects)
         self.q = self.mech.theta_a(*self.theta)
         self.qd = 0.0
         self._prev_gradient = (0.0, 0.0)
@@ -372,11 +373,11 @@ class FishPlant:
         if self.imu is not None:
             self.imu.set_truth(self.psi, r, (udot - v * r, vdot + u * r))
         if self.record:
-            self.history.append((self.t, self.x, self.y, self.psi, u, v, r, self.theta[0], self.theta[1], o1, o2,
+            self.history.extend((self.t, self.x, self.y, self.psi, u, v, r, self.theta[0], self.theta[1], o1, o2,
                                  s0.torque_nm, s1.torque_nm, q, qd, self.m_wire,
                                  self.x + c * te_x - s * te_y, self.y + s * te_x + c * te_y))
 
     def truth(self) -> dict[str, np.ndarray]:
         """The recorded ground truth as columns."""
-        data = np.array(self.history) if self.history else np.zeros((0, len(self.COLUMNS)))
+        data = np.frombuffer(self.history, dtype=float).reshape(-1, len(self.COLUMNS)).copy()
         return {name: data[:, k] for k, name in enumerate(self.COLUMNS)}
