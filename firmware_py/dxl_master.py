@@ -122,14 +122,15 @@ class ServoMaster:
                 return False
         return True
 
-    def _status_ok(self, dxl_id):
-        """Wait for one status from dxl_id; True if it came without an error number."""
+    def _status_ok(self, dxl_id, min_params=0):
+        """Wait for one status from dxl_id with at least min_params parameters; True if it came without an
+        error number."""
         start = self.clock.ticks_us()
         rx = self.rx
         while True:
             self._drain()
             while rx.poll_packet() > 0:
-                if rx.instruction == INST_STATUS and rx.id == dxl_id:
+                if rx.instruction == INST_STATUS and rx.id == dxl_id and rx.params_len >= min_params:
                     if rx.error & 0x7F:
                         self.last_error = ERROR_NAMES[rx.error & 0x7F]
                         return False
@@ -156,7 +157,7 @@ class ServoMaster:
             model = -1
             for _ in range(3):
                 self._send(self.enc.ping(dxl_id))
-                if self._status_model(dxl_id):
+                if self._status_ok(dxl_id, 3):
                     model = self.rx.param_u16(0)
                     break
             if model < 0:
@@ -177,19 +178,6 @@ class ServoMaster:
                     return "servo " + str(dxl_id) + ": write " + str(address) + " failed: " + self.last_error
             self.mode[k] = MODE_VELOCITY
         return None
-
-    def _status_model(self, dxl_id):
-        start = self.clock.ticks_us()
-        rx = self.rx
-        while True:
-            self._drain()
-            while rx.poll_packet() > 0:
-                if rx.instruction == INST_STATUS and rx.id == dxl_id and rx.params_len >= 3:
-                    return True
-            left = self.timeout_us - self.clock.ticks_diff(self.clock.ticks_us(), start)
-            if left <= 0 or not self.port.wait(left):
-                self.timeouts += 1
-                return False
 
     def set_mode(self, k, mode):
         """Operating Mode is in EEPROM: torque off, write, torque on (the servo sets its goal position to the
