@@ -88,7 +88,8 @@ class ControlTable:
         elif value > item["hi"]:
             value = item["hi"]
         item["struct"].pack_into(self.mem, item["address"], value)
-        self.version += 1
+        if item["access"] == "RW":
+            self.version += 1  # read-only items (present values) never change a servo's settings
 
     def reset(self, eeprom: bool, keep: tuple[str, ...] = ()) -> None:
         """Defaults for the RAM area, and the EEPROM area too if asked (except the items in `keep`)."""
