@@ -92,6 +92,7 @@ class Fish:
         self.cycle = 0
         self.overruns = 0
         self.watchdog_trips = 0
+        self.long_cycle_expected = False  # set by deliberate long work (servo recovery): not a stuck loop
         self.cycle_us = 0
         self.link_errors_seen = 0
         self.last_host_us = 0
@@ -170,7 +171,10 @@ class Fish:
         if cmd == fl.CMD_CLEAR_FAULT:
             if self.mode != MODE_FAILSAFE:
                 self.ack(c.token, rid, cmd, fl.RESULT_REJECTED, fl.REASON_NOT_IN_FAILSAFE, "not in failsafe")
-            elif self.fault_active:
+            elif self.fault_active == fl.FAULT_SERVO_HW and not self.recover_servos():
+                self.ack(c.token, rid, cmd, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT,
+                         "servo hardware error persists after reboot")
+            elif self.fault_active & ~fl.FAULT_SERVO_HW:
                 self.ack(c.token, rid, cmd, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT,
                          "fault still present: " + str(self.fault_active))
             elif self.boot_error is not None and self.master.startup() is not None:
@@ -209,6 +213,26 @@ class Fish:
         self.heading_target_rad = wrap_rad(c.target_mrad / 1000.0)
         self.enter(target)
         self.ack(c.token, rid, cmd, fl.RESULT_ACCEPTED, fl.REASON_NONE, MODE_NAMES[target])
+
+    def recover_servos(self):
+        """A servo's hardware error stays until it reboots: reboot the ones with an error, set them up again,
+        and read the error status back. True when every servo is clean."""
+        m = self.master
+        clock = self.clock
+        self.long_cycle_expected = True
+        for k in range(m.n):
+            if m.hw_error[k]:
+                m.port.send(m.enc.view(m.enc.reboot(m.ids[k])))
+                m._status_ok(m.ids[k])
+        clock.sleep_until(clock.ticks_add(clock.ticks_us(), 300000))  # the servos boot (~100 ms)
+        for k in range(m.n):
+            m.hw_error[k] = 0
+        if m.startup() is not None or not m.read_slow(0):
+            return False
+        if m.hw_error[0] | m.hw_error[1]:
+            return False
+        self.fault_active &= ~fl.FAULT_SERVO_HW
+        return True
 
     def _param_index(self, index, name_field):
         if index >= 0:
@@ -377,9 +401,10 @@ class Fish:
             start = clock.ticks_us()
             self.step(period / 1e6)
             now = clock.ticks_us()
-            if clock.ticks_diff(now, start) > WATCHDOG_PERIODS * period:
+            if clock.ticks_diff(now, start) > WATCHDOG_PERIODS * period and not self.long_cycle_expected:
                 self.watchdog_trips += 1
                 self.trip(fl.FAULT_WATCHDOG, "loop watchdog")
+            self.long_cycle_expected = False
             if clock.ticks_diff(now, deadline) > 0:
                 self.overruns += 1
                 deadline = clock.ticks_add(now, period)

@@ -187,22 +187,20 @@ def test_failsafe_trips_reports_and_holds(tmp_path, name, options, fault, cause,
         now = sil.sim_us / 1e6
         if fault:
             sil.command("CLEAR_FAULT", token=2)  # the fault is still there
-            sil.run_until(now + 0.2)
-            assert acks(sil)[2].reason == REASON["FAULT_PRESENT"] or name == "servo-overload"
+            sil.run_until(now + 1.0)  # (servo-overload: the firmware reboots the servo and finds it again)
+            assert acks(sil)[2].reason == REASON["FAULT_PRESENT"]
         sil.command("SWIM", token=3, freq_mhz=1000)
-        sil.run_until(now + 0.4)
+        sil.run_until(now + 1.2)
         assert (acks(sil)[3].result, acks(sil)[3].reason) == (REJECTED, REASON["FAILSAFE_ACTIVE"])
-        if name in ("link-loss", "imu-dropout", "low-battery", "servo-comm"):
-            if fault:
-                sil.params.update([fault.split("=")[0] + "=0"])
-            sil.run_until(now + 1.5)
-            sil.command("CLEAR_FAULT", token=4)
-            sil.run_until(now + 1.7)
-            assert acks(sil)[4].result == ACCEPTED, acks(sil)[4].detail
-            idle = telemetry_after(sil, now + 1.8)
-            sil.run_until(now + 2.2)
-            assert all(m.mode == MODE["IDLE"] for m in telemetry_after(sil, now + 1.8))  # resumes only on command
-            del idle
+        if fault:
+            sil.params.update([fault.split("=")[0] + "=0"])
+        sil.run_until(now + 2.5)
+        sil.command("CLEAR_FAULT", token=4)
+        sil.run_until(now + 3.5)
+        assert acks(sil)[4].result == ACCEPTED, acks(sil)[4].detail
+        sil.run_until(now + 4.0)
+        after = telemetry_after(sil, now + 3.6)
+        assert after and all(m.mode == MODE["IDLE"] and m.fault_flags == 0 for m in after)  # resumes only on command
 
 
 def test_parameters_get_set_list_save_and_reload(tmp_path):
