@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import select
 import struct
 import subprocess
 import sys
@@ -316,8 +315,3 @@ class LockstepSil:
         for frame in due:
             self.links["link"].write(frame)
         return bool(due)
-
-
-def wait_readable(fd: int, timeout_s: float) -> bool:
-    ready, _, _ = select.select([fd], [], [], timeout_s)
-    return bool(ready)
