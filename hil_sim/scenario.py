@@ -119,18 +119,9 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
     m: dict = {}
     freq = spec.get("freq_hz", 1.0)
     if spec["kind"] == "forward":
-        speed = metrics.path_speed_mps(w)
-        amp = metrics.tail_pp_amplitude_m(w, freq)
-        l1, l2 = metrics.peak_loads_nm(w)
-        m.update(mean_speed_mps=speed, tail_pp_amplitude_m=amp, strouhal=freq * amp / speed,
-                 yaw_rate_amplitude_radps=metrics.yaw_rate_amplitude_radps(w), peak_load_nm_motor1=l1,
-                 peak_load_nm_motor2=l2)
+        m.update(metrics.forward_figures(w, freq))
     elif spec["kind"] == "turn":
-        rate = metrics.turn_rate_dps(w)
-        l1, l2 = metrics.peak_loads_nm(w)
-        m.update(turn_radius_m=metrics.turn_radius_m(w), turn_rate_dps=abs(rate), circle_time_s=360 / abs(rate),
-                 yaw_rate_amplitude_radps=metrics.yaw_rate_amplitude_radps(w), peak_load_nm_motor1=l1,
-                 peak_load_nm_motor2=l2)
+        m.update(metrics.turning_figures(w))
     elif spec["kind"] == "heading":
         m.update(heading_figures(truth, spec["steps"][0]["at_s"], spec["target_rad"], window))
     elif spec["kind"] == "fault":

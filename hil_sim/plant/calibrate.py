@@ -89,25 +89,13 @@ class Figure:
 
 
 def symmetric_figures(truth: dict[str, np.ndarray], freq_hz: float = 1.0) -> dict[str, float]:
-    w = metrics.window(truth, 5.0, 11.0)
-    speed = metrics.path_speed_mps(w)
-    amp = metrics.tail_pp_amplitude_m(w, freq_hz)
-    l1, l2 = metrics.peak_loads_nm(w)
     end = metrics.window(truth, 0.0, 11.0)
-    return {"mean_speed_mps": speed, "tail_pp_amplitude_m": amp, "strouhal": freq_hz * amp / speed,
-            "yaw_rate_amplitude_radps": metrics.yaw_rate_amplitude_radps(w), "peak_load_nm_motor1": l1,
-            "peak_load_nm_motor2": l2, "distance_11s_m": float(math.hypot(end["x"][-1], end["y"][-1])),
-            "straight_drift_dps": metrics.turn_rate_dps(w)}
+    return {**metrics.forward_figures(metrics.window(truth, 5.0, 11.0), freq_hz),
+            "distance_11s_m": float(math.hypot(end["x"][-1], end["y"][-1]))}
 
 
 def turning_figures(truth: dict[str, np.ndarray]) -> dict[str, float]:
-    w = metrics.window(truth, 8.0, 22.0)
-    rate = metrics.turn_rate_dps(w)
-    l1, l2 = metrics.peak_loads_nm(w)
-    return {"turn_radius_m": metrics.turn_radius_m(w), "turn_rate_dps": abs(rate), "circle_time_s": 360 / abs(rate),
-            "yaw_rate_amplitude_radps": metrics.yaw_rate_amplitude_radps(w), "speed_on_circle_mps":
-            metrics.path_speed_mps(w), "peak_load_nm_motor1": l1, "peak_load_nm_motor2": l2,
-            "turn_direction": math.copysign(1.0, rate)}
+    return metrics.turning_figures(metrics.window(truth, 8.0, 22.0))
 
 
 def paper_comparison(**plant_kw) -> tuple[list[Figure], dict, dict]:

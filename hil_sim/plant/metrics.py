@@ -62,3 +62,22 @@ def turn_radius_m(w: dict[str, np.ndarray]) -> float:
 
 def peak_loads_nm(w: dict[str, np.ndarray]) -> tuple[float, float]:
     return float(np.max(np.abs(w["tau1"]))), float(np.max(np.abs(w["tau2"])))
+
+
+def forward_figures(w: dict[str, np.ndarray], freq_hz: float) -> dict[str, float]:
+    """The paper's straight-swimming figures over a window of steady swimming."""
+    speed = path_speed_mps(w)
+    amp = tail_pp_amplitude_m(w, freq_hz)
+    l1, l2 = peak_loads_nm(w)
+    return {"mean_speed_mps": speed, "tail_pp_amplitude_m": amp, "strouhal": freq_hz * amp / speed,
+            "yaw_rate_amplitude_radps": yaw_rate_amplitude_radps(w), "peak_load_nm_motor1": l1,
+            "peak_load_nm_motor2": l2, "straight_drift_dps": turn_rate_dps(w)}
+
+
+def turning_figures(w: dict[str, np.ndarray]) -> dict[str, float]:
+    """The paper's turning figures over a window of steady circling."""
+    rate = turn_rate_dps(w)
+    l1, l2 = peak_loads_nm(w)
+    return {"turn_radius_m": turn_radius_m(w), "turn_rate_dps": abs(rate), "circle_time_s": 360 / abs(rate),
+            "yaw_rate_amplitude_radps": yaw_rate_amplitude_radps(w), "speed_on_circle_mps": path_speed_mps(w),
+            "peak_load_nm_motor1": l1, "peak_load_nm_motor2": l2, "turn_direction": math.copysign(1.0, rate)}
