@@ -30,6 +30,7 @@ from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import PtyLink
 from hil_sim.servo_bus import ServoBus
 from host_sdk import fishlink
+from host_sdk.tools import find_tool
 
 ROOT = Path(__file__).resolve().parent.parent
 _TABLES: dict[int, SwimmerTables] = {}
@@ -49,9 +50,8 @@ def firmware_command(runtime: str, firmware_root: Path | None = None) -> tuple[l
     env = dict(os.environ)
     root = firmware_root or ROOT
     if runtime == "micropython":
-        exe = Path(sys.executable).parent / "micropython"
         env["MICROPYPATH"] = str(root)
-        return [str(exe) if exe.exists() else "micropython", "-X", "heapsize=512K", "-m", "firmware_py"], env
+        return [find_tool("micropython") or "micropython", "-X", "heapsize=512K", "-m", "firmware_py"], env
     if runtime == "cpython":
         env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
         return [sys.executable, "-m", "firmware_py"], env

@@ -7,11 +7,11 @@ from __future__ import annotations
 import os
 import select
 import subprocess
-import sys
 import threading
 from pathlib import Path
 
 from hil_sim.pty import PtyLink
+from host_sdk.tools import find_tool
 
 
 class VirtualBoard:
@@ -20,8 +20,7 @@ class VirtualBoard:
         self.root.mkdir(parents=True, exist_ok=True)
         self.console = PtyLink()  # the unix port's stdin/stdout
         self.port = PtyLink()  # what mpremote opens
-        exe = Path(sys.executable).parent / "micropython"
-        self.proc = subprocess.Popen([str(exe) if exe.exists() else "micropython"], stdin=self.console.slave,
+        self.proc = subprocess.Popen([find_tool("micropython") or "micropython"], stdin=self.console.slave,
                                      stdout=self.console.slave, stderr=self.console.slave, cwd=str(self.root))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._bridge, daemon=True)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -89,10 +88,9 @@ def protocol_decode(hex_bytes: tuple[str, ...]) -> None:
 
 def micropython_command() -> str | None:
     """The `micropython` executable next to this Python, or on PATH."""
-    here = Path(sys.executable).parent / "micropython"
-    if here.exists():
-        return str(here)
-    return shutil.which("micropython")
+    from host_sdk.tools import find_tool
+
+    return find_tool("micropython")
 
 
 def firmware_root() -> Path:

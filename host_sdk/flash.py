@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import firmware_py
+from host_sdk.tools import find_tool
 
 SKIP = ("selftest_", "__pycache__")
 
@@ -44,8 +44,7 @@ def stage(target: Path, compile_mpy: bool = False, march: str | None = None) -> 
 
 
 def _tool(name: str) -> str:
-    here = Path(sys.executable).parent / name
-    found = str(here) if here.exists() else shutil.which(name)
+    found = find_tool(name)
     if found is None:
         raise FlashError(f"{name} is not installed (pip install {name})")
     return found
