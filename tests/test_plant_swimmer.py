@@ -128,3 +128,23 @@ def test_model_calibrate_cli(tmp_path):
     assert main(["model", "calibrate", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert len(data["figures"]) == 10 and data["symmetric"]["mean_speed_mps"] > 0.2
+
+
+def test_compiled_step_equals_its_plain_python_source():
+    """The plant's kernel is compiled by numba; its own Python source (py_func) is the reference: swimming and
+    turning for 1.5 s from the same state give the same trajectory to rounding."""
+    from hil_sim.plant import core
+
+    assert core.COMPILED, "numba is a dependency: the SIL's speed figures assume the compiled kernel"
+    for mode, theta2 in (("symmetric", 0.0), ("asymmetric", -math.pi / 2)):
+        runs = []
+        for kernel in (core.swimmer_step, core.swimmer_step.py_func):
+            plant, bus = calibrate.make_plant()
+            plant.kernel = kernel
+            calibrate.command(bus, mode, 1.0, theta2)
+            for _ in range(1500):
+                plant.step(0.001)
+            runs.append(np.frombuffer(plant.history).copy())
+        compiled, plain = runs
+        assert np.max(np.abs(compiled)) > 0.1  # it moved
+        np.testing.assert_allclose(compiled, plain, rtol=0, atol=1e-9)

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil_sim.plant import core
 from hil_sim.plant.kinematics import Mechanism
 from hil_sim.plant.tail import arc, param_values
 from hil_sim.xc430 import LOOP_DT_S, NO_LOAD_SPEED_RADPS_12V, STALL_TORQUE_NM_12V
@@ -245,137 +246,89 @@ class FishPlant:
         self.k_eq, self.c_damp = p["K_eq_nm_per_rad"], p["C_damp_nms_per_rad"]
         self.j_m, self.b_m, self.tau_c = p["motor_inertia_kgm2"], p["motor_viscous_nms"], p["motor_coulomb_nm"]
         self.eta = p["efficiency"]
-        self.n2 = 2 * self.tab.n
-        self.x = self.y = self.psi = 0.0
-        self.xi = np.zeros(3)
-        self.theta = [servos[0].pos_rad, servos[1].pos_rad]
-        self.omega = [servos[0].vel_radps, servos[1].vel_radps]
-        self.m_wire = 0.0
-        self.t = 0.0
+        self.s = core.new_state()  # the whole state, flat, for the compiled step (core.S_* names the slots)
+        mech = self.mech
+        self.c = np.zeros(core.CONST_SIZE)
+        self.c[[core.C_RA, core.C_RB, core.C_L1, core.C_L2]] = mech.Ra_m, mech.Rb_m, mech.L1_m, mech.L2_m
+        self.c[core.C_SIGN] = 1.0 if mech.branch == "paper" else -1.0
+        self.c[core.C_K] = mech.sigma * mech.Rb_m / mech.d_m
+        self.c[[core.C_M_TE, core.C_FORM_DRAG, core.C_K_EQ, core.C_C_DAMP]] = (self.m_te, self.form_drag, self.k_eq,
+                                                                             self.c_damp)
+        self.c[[core.C_J_M, core.C_B_M, core.C_TAU_C, core.C_ETA]] = self.j_m, self.b_m, self.tau_c, self.eta
+        self.c[[core.C_BACK_EMF, core.C_STALL_12V]] = _BACK_EMF, STALL_TORQUE_NM_12V
+        self.c[[core.C_Q_MAX, core.C_Q_STEP, core.C_N2, core.C_D0]] = Q_MAX, Q_STEP, 2 * self.tab.n, self.tab.d0
+        self._table, self._delta = np.ascontiguousarray(self.tab.table), np.ascontiguousarray(self.tab.delta)
+        self._c_rows = np.ascontiguousarray(self.tab.c_rows)
+        self.kernel = core.swimmer_step  # core.swimmer_step.py_func runs the same step uncompiled
+        s = self.s
+        s[core.S_TH1], s[core.S_TH2] = servos[0].pos_rad, servos[1].pos_rad
+        s[core.S_W1], s[core.S_W2] = servos[0].vel_radps, servos[1].vel_radps
+        s[core.S_Q] = self.mech.theta_a(s[core.S_TH1], s[core.S_TH2])
         self.record = record
         self.history = array("d")  # ground truth, flat: len(COLUMNS) values per step (no per-step objects)
-        self.q = self.mech.theta_a(*self.theta)
-        self.qd = 0.0
-        self._prev_gradient = (0.0, 0.0)
-        self._have_prev = False
         self._servo_clock = LOOP_DT_S  # run the loops on the first step
         self.imu = None  # a Bno055 to feed with the yaw and yaw rate, if any
+
+    # -- state, by name (views of the flat state vector) --------------------------------------------------
+    def _slot(index: int, doc: str):  # noqa: N805 - a property factory used in the class body
+        def get(self) -> float:
+            return float(self.s[index])
+
+        def put(self, value: float) -> None:
+            self.s[index] = value
+
+        return property(get, put, doc=doc)
+
+    x = _slot(core.S_X, "head CoM x in the world (m)")
+    y = _slot(core.S_Y, "head CoM y in the world (m)")
+    psi = _slot(core.S_PSI, "heading, CCW from the world x axis (rad)")
+    t = _slot(core.S_T, "plant time (s)")
+    q = _slot(core.S_Q, "tail angle theta_a (rad)")
+    qd = _slot(core.S_QD, "tail angle rate (rad/s)")
+    m_wire = _slot(core.S_M_WIRE, "wire moment on the tail (N m)")
+    del _slot
+
+    @property
+    def xi(self) -> tuple[float, float, float]:
+        """Body velocity (u, v, r) at the head CoM, head frame."""
+        s = self.s
+        return float(s[core.S_U]), float(s[core.S_V]), float(s[core.S_R])
+
+    @property
+    def theta(self) -> list[float]:
+        return [float(self.s[core.S_TH1]), float(self.s[core.S_TH2])]
+
+    @property
+    def omega(self) -> list[float]:
+        return [float(self.s[core.S_W1]), float(self.s[core.S_W2])]
 
     def set_pose(self, x: float, y: float, psi: float) -> None:
         self.x, self.y, self.psi = x, y, psi
 
     def step(self, dt: float, now: float | None = None) -> None:
-        tab, mech = self.tab, self.mech
-        th1, th2 = self.theta
-        w1, w2 = self.omega
-        q, g1, g2 = mech.tail_angle_and_gradient(th1, th2)
-        qd = g1 * w1 + g2 * w2
-        # h = w^T H w: the change of the gradient along the last step's motion
-        pg1, pg2 = self._prev_gradient
-        h = ((g1 - pg1) * w1 + (g2 - pg2) * w2) / dt if self._have_prev else 0.0
-        self._prev_gradient = (g1, g2)
-        self._have_prev = True
-        row = tab.lookup(q)
-        (mxx, myy, mzz, mxy, mxz, myz, bx, by, bz, iq, ixx, iyy, izz, ixy, ixz, iyz,
-         an0, an1, an2, an3, at0, at1, at2, at3, te_x, te_y) = row[:26].tolist()
-        d0 = tab.d0
-        dxx, dyy, dzz, dxy, dxz, dyz, dbx, dby, dbz, diq = row[d0 : d0 + 10].tolist()
-        u, v, r = self.xi
-        # resistive drag on every strip (normal and tangential), as generalized forces on (u, v, r, q)
-        w_rows = row[26 : tab.w_end].reshape(self.n2, 4)
-        speeds = w_rows @ np.array((u, v, r, qd))
-        gx, gy, gz, gq = (w_rows.T @ (tab.c_rows * np.abs(speeds) * speeds)).tolist()
-        # Lighthill's trailing-edge momentum flux
-        w_te = an0 * u + an1 * v + an2 * r + an3 * qd
-        u_f = at0 * u + at1 * v + at2 * r + at3 * qd
-        kn = -self.m_te * w_te * u_f
-        kt = 0.5 * self.m_te * w_te * w_te
-        gx += kn * an0 + kt * at0 - self.form_drag * abs(u) * u
-        gy += kn * an1 + kt * at1
-        gz += kn * an2 + kt * at2
-        gq += kn * an3 + kt * at3
-        # momentum, Coriolis/Munk terms, and the rest of the wire moment
-        px = mxx * u + mxy * v + mxz * r + bx * qd
-        py = mxy * u + myy * v + myz * r + by * qd
-        dmx = dxx * u + dxy * v + dxz * r
-        dmy = dxy * u + dyy * v + dyz * r
-        dmz = dxz * u + dyz * v + dzz * r
-        rx = gx + r * py - (dmx + dbx * qd) * qd - bx * h
-        ry = gy - r * px - (dmy + dby * qd) * qd - by * h
-        rz = gz - (u * py - v * px) - (dmz + dbz * qd) * qd - bz * h
-        r_q = 0.5 * diq * qd * qd - 0.5 * (u * dmx + v * dmy + r * dmz) + self.k_eq * q + self.c_damp * qd - gq
-        # servos: their loops give a PWM duty; the motor line gives the torque (back-EMF part implicit)
-        voltage = self.battery.voltage_v
+        s = self.s
         s0, s1 = self.servos
+        # the servos' loops see the shafts as they are now, and run at 1 kHz whatever dt is
+        th1, th2, w1, w2 = s[core.S_TH1 : core.S_W2 + 1].tolist()
         s0.vel_radps, s0.pos_rad, s1.vel_radps, s1.pos_rad = w1, th1, w2, th2
         self._servo_clock += dt
-        if self._servo_clock >= LOOP_DT_S - 1e-12:  # the servos' own loops run at 1 kHz whatever dt is
+        if self._servo_clock >= LOOP_DT_S - 1e-12:
             self._servo_clock -= LOOP_DT_S
             s0.duty = s0.controller_duty()
             s1.duty = s1.controller_duty()
-        duty1, duty2 = s0.duty, s1.duty
-        k_v = STALL_TORQUE_NM_12V * voltage / 12.0
-        damp1 = _BACK_EMF if s0.torque_on else 0.0
-        damp2 = _BACK_EMF if s1.torque_on else 0.0
-        tau1 = k_v * duty1 - _BACK_EMF * w1 if damp1 else 0.0
-        tau2 = k_v * duty2 - _BACK_EMF * w2 if damp2 else 0.0
-        tau_c, b_m = self.tau_c, self.b_m
-        fric1 = -tau_c * math.tanh(w1 / 0.05) - b_m * w1
-        fric2 = -tau_c * math.tanh(w2 / 0.05) - b_m * w2
-        stalled1, stalled2 = s0.stall_fault, s1.stall_fault
-        f1 = 1.0 / self.eta if g1 * self.m_wire * w1 > 0 else self.eta
-        f2 = 1.0 / self.eta if g2 * self.m_wire * w2 > 0 else self.eta
-        # eliminate xi_dot = M^-1 (R - B q_ddot): the tail inertia the motors feel is I_q - B^T M^-1 B
-        mbx = ixx * bx + ixy * by + ixz * bz
-        mby = ixy * bx + iyy * by + iyz * bz
-        mbz = ixz * bx + iyz * by + izz * bz
-        mrx = ixx * rx + ixy * ry + ixz * rz
-        mry = ixy * rx + iyy * ry + iyz * rz
-        mrz = ixz * rx + iyz * ry + izz * rz
-        c_eff = iq - (bx * mbx + by * mby + bz * mbz)
-        load = bx * mrx + by * mry + bz * mrz + iq * h + r_q
-        a11 = self.j_m + dt * damp1 + f1 * g1 * c_eff * g1
-        a12 = f1 * g1 * c_eff * g2
-        a21 = f2 * g2 * c_eff * g1
-        a22 = self.j_m + dt * damp2 + f2 * g2 * c_eff * g2
-        rhs1 = tau1 + fric1 - f1 * g1 * load
-        rhs2 = tau2 + fric2 - f2 * g2 * load
-        if stalled1:
-            a11, a12, rhs1 = 1.0, 0.0, 0.0
-        if stalled2:
-            a21, a22, rhs2 = 0.0, 1.0, 0.0
-        det = a11 * a22 - a12 * a21
-        acc1 = (rhs1 * a22 - a12 * rhs2) / det
-        acc2 = (a11 * rhs2 - a21 * rhs1) / det
-        qdd_g = g1 * acc1 + g2 * acc2  # q_ddot - h
-        udot, vdot, rdot = mrx - mbx * qdd_g, mry - mby * qdd_g, mrz - mbz * qdd_g
-        self.m_wire = bx * udot + by * vdot + bz * rdot + iq * (qdd_g + h) + r_q
-        # integrate (semi-implicit Euler)
-        u += dt * udot
-        v += dt * vdot
-        r += dt * rdot
-        self.xi = (u, v, r)
-        o1 = 0.0 if stalled1 else w1 + dt * acc1
-        o2 = 0.0 if stalled2 else w2 + dt * acc2
-        self.omega = [o1, o2]
-        self.theta = [th1 + dt * o1, th2 + dt * o2]
-        c, s = math.cos(self.psi), math.sin(self.psi)
-        self.x += dt * (u * c - v * s)
-        self.y += dt * (u * s + v * c)
-        self.psi += dt * r
-        self.t += dt
-        now = self.t if now is None else now
-        s0.pos_rad, s0.vel_radps, s0.torque_nm = self.theta[0], o1, tau1 - damp1 * dt * acc1
-        s1.pos_rad, s1.vel_radps, s1.torque_nm = self.theta[1], o2, tau2 - damp2 * dt * acc2
+        self.kernel(s, self.c, self._table, self._delta, self._c_rows, dt, self.battery.voltage_v, s0.duty, s1.duty,
+                    s0.torque_on, s1.torque_on, s0.stall_fault, s1.stall_fault)
+        (x, y, psi, u, v, r, th1, th2, o1, o2, m_wire, _, _, _, t, q, qd, tau1, tau2, udot, vdot, tip_x,
+         tip_y) = s.tolist()
+        now = t if now is None else now
+        s0.pos_rad, s0.vel_radps, s0.torque_nm = th1, o1, tau1
+        s1.pos_rad, s1.vel_radps, s1.torque_nm = th2, o2, tau2
         s0.after_step(dt, now)
         s1.after_step(dt, now)
-        self.q, self.qd = q, qd
         if self.imu is not None:
-            self.imu.set_truth(self.psi, r, (udot - v * r, vdot + u * r))
+            self.imu.set_truth(psi, r, (udot - v * r, vdot + u * r))
         if self.record:
-            self.history.extend((self.t, self.x, self.y, self.psi, u, v, r, self.theta[0], self.theta[1], o1, o2,
-                                 s0.torque_nm, s1.torque_nm, q, qd, self.m_wire,
-                                 self.x + c * te_x - s * te_y, self.y + s * te_x + c * te_y))
+            self.history.extend((t, x, y, psi, u, v, r, th1, th2, o1, o2, tau1, tau2, q, qd, m_wire, tip_x, tip_y))
 
     def truth(self) -> dict[str, np.ndarray]:
         """The recorded ground truth as columns."""
