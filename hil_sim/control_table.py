@@ -57,6 +57,26 @@ for _item in ITEMS:
         OWNER[_a] = _item
 
 
+class ItemRun:
+    """Consecutive items stored with one struct pack (saturating like ControlTable.set, never bumping the
+    version): how a servo refreshes its present values before every read without a dozen set() calls."""
+
+    def __init__(self, names: tuple[str, ...]):
+        items = [BY_NAME[name] for name in names]
+        for a, b in zip(items, items[1:], strict=False):
+            if a["address"] + a["size"] != b["address"]:
+                raise ValueError(f"{b['name']} does not follow {a['name']}")
+        if any(item["access"] == "RW" for item in items):
+            raise ValueError("ItemRun: read-only items only (a settings change must bump the table's version)")
+        self.address = items[0]["address"]
+        self.struct = struct.Struct("<" + "".join(item["struct"].format[1:] for item in items))
+        self.bounds = [(item["lo"], item["hi"]) for item in items]
+
+    def store(self, table: ControlTable, values: tuple[int, ...]) -> None:
+        clipped = [lo if v < lo else hi if v > hi else v for v, (lo, hi) in zip(values, self.bounds, strict=True)]
+        self.struct.pack_into(table.mem, self.address, *clipped)
+
+
 class ControlTable:
     """Bytes plus rules. `write()` returns an error number (0 = accepted) and applies nothing on error.
 

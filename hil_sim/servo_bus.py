@@ -53,6 +53,12 @@ class ShaftLoad(Protocol):
     def torque(self, pos_rad: float, vel_radps: float, t_s: float) -> float: ...
 
 
+_PRESENT = ct.ItemRun(("REALTIME_TICK", "MOVING", "MOVING_STATUS", "PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY",
+                       "PRESENT_POSITION", "VELOCITY_TRAJECTORY", "POSITION_TRAJECTORY", "PRESENT_INPUT_VOLTAGE",
+                       "PRESENT_TEMPERATURE", "BACKUP_READY"))
+_STATE = ct.ItemRun(("REGISTERED_INSTRUCTION", "HARDWARE_ERROR_STATUS"))
+
+
 class EmulatedServo:
     """One servo: control table, loops, and (standalone) the shaft with its load."""
 
@@ -188,28 +194,31 @@ class EmulatedServo:
     def refresh(self, now: float) -> None:
         """Bring the read-only items up to date before a read."""
         t = self.table
-        t.set("PRESENT_POSITION", self.present_position())
-        t.set("PRESENT_VELOCITY", self.present_velocity())
-        t.set("PRESENT_LOAD", max(-1000, min(1000, round(self.torque_nm / STALL_TORQUE_NM_12V * 1000))))
-        t.set("PRESENT_PWM", round(self.duty * 885))
-        t.set("PRESENT_INPUT_VOLTAGE", round(self.battery.voltage_v * 10))
-        t.set("PRESENT_TEMPERATURE", round(self.temperature_c))
-        t.set("REALTIME_TICK", int((now - self.boot_s) * 1000) % 32768)
-        moving = abs(self.present_velocity()) > t.get("MOVING_THRESHOLD")
-        t.set("MOVING", int(moving))
-        in_position = self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION) and \
-            abs(t.get("GOAL_POSITION") - self.present_position()) <= 20
+        self.synced()
+        position = int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
+        velocity = self.present_velocity()
+        mode = self.mode
+        in_position = mode in (MODE_POSITION, MODE_EXTENDED_POSITION) and abs(self.goal_position - position) <= 20
         status = int(in_position) | (int(self.loops.profile_active) << 1)
         profile = 0
-        if t.get("PROFILE_VELOCITY") or t.get("PROFILE_ACCELERATION"):
-            profile = 3 if t.get("PROFILE_VELOCITY") and t.get("PROFILE_ACCELERATION") else 1
-        t.set("MOVING_STATUS", status | (profile << 4))
-        t.set("HARDWARE_ERROR_STATUS", self.hw_error)
-        t.set("REGISTERED_INSTRUCTION", int(self.registered is not None))
-        t.set("VELOCITY_TRAJECTORY", round(self.loops.traj_vel_lsb))
+        if self.profile_velocity or self.profile_acceleration:
+            profile = 3 if self.profile_velocity and self.profile_acceleration else 1
         traj = self.loops.traj_pos_pulse
-        t.set("POSITION_TRAJECTORY", round(traj - self.base_pulses + t.get("HOMING_OFFSET")) if traj is not None else 0)
-        t.set("BACKUP_READY", int(self.backup is not None))
+        _PRESENT.store(t, (
+            int((now - self.boot_s) * 1000) % 32768,  # REALTIME_TICK
+            int(abs(velocity) > t.get("MOVING_THRESHOLD")),  # MOVING
+            status | (profile << 4),  # MOVING_STATUS
+            round(self.duty * 885),  # PRESENT_PWM
+            max(-1000, min(1000, round(self.torque_nm / STALL_TORQUE_NM_12V * 1000))),  # PRESENT_LOAD
+            velocity,
+            position,
+            round(self.loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
+            round(traj - self.base_pulses + self.homing_offset) if traj is not None else 0,  # POSITION_TRAJECTORY
+            round(self.battery.voltage_v * 10),  # PRESENT_INPUT_VOLTAGE
+            round(self.temperature_c),  # PRESENT_TEMPERATURE
+            int(self.backup is not None),  # BACKUP_READY
+        ))
+        _STATE.store(t, (int(self.registered is not None), self.hw_error))
 
     # -- life cycle ---------------------------------------------------------------------------------
     def reboot(self, now: float, eeprom_reset: str | None = None) -> None:
