@@ -51,6 +51,7 @@ for _item in ITEMS:
                                     else "<" + {1: "B", 2: "H", 4: "I"}[_size])
     _item["lo"] = -(1 << (8 * _size - 1)) if _item["signed"] else 0
     _item["hi"] = (1 << (8 * _size - 1)) - 1 if _item["signed"] else (1 << (8 * _size)) - 1
+_INDIRECT_DATA = tuple((data0, data0 + count) for _, data0, count in INDIRECT_BLOCKS)  # address ranges
 OWNER: list[dict[str, Any] | None] = [None] * TABLE_SIZE
 for _item in ITEMS:
     for _a in range(_item["address"], _item["address"] + _item["size"]):
@@ -86,7 +87,8 @@ class ControlTable:
 
     def __init__(self, model_number: int = 1070, firmware_version: int = 52, dxl_id: int = 1):
         self.mem = bytearray(TABLE_SIZE)
-        self.version = 0  # bumped by every change, so a servo knows when to re-read its settings
+        self.version = 0  # bumped by every settings change, so a servo knows when to re-read its settings
+        self.goal_version = 0  # bumped by a change of a goal item (every control cycle: re-read only those)
         self.on_write: Callable[[dict[str, Any], int, int], None] | None = None
         self.watchdog_tripped = False
         self.reset(eeprom=True)
@@ -108,8 +110,11 @@ class ControlTable:
         elif value > item["hi"]:
             value = item["hi"]
         item["struct"].pack_into(self.mem, item["address"], value)
-        if item["access"] == "RW":
-            self.version += 1  # read-only items (present values) never change a servo's settings
+        if item["access"] == "RW":  # read-only items (present values) never change a servo's settings
+            if item["name"] in GOAL_ITEMS:
+                self.goal_version += 1
+            else:
+                self.version += 1
 
     def reset(self, eeprom: bool, keep: tuple[str, ...] = ()) -> None:
         """Defaults for the RAM area, and the EEPROM area too if asked (except the items in `keep`)."""
@@ -138,6 +143,8 @@ class ControlTable:
         """(error, data). Undefined bytes inside a read read as 0; a read past the table is an Access Error."""
         if length == 0 or address + length > TABLE_SIZE or OWNER[address] is None:
             return ACCESS_ERROR, b""
+        if not any(lo < address + length and address < hi for lo, hi in _INDIRECT_DATA):
+            return 0, bytes(self.mem[address : address + length])  # undefined bytes are never written: 0
         out = bytearray(length)
         for k in range(length):
             a = self._resolve(address + k)

@@ -117,10 +117,21 @@ class EmulatedServo:
         self.max_voltage_dv = t.get("MAX_VOLTAGE_LIMIT")
         self.watchdog = t.get("BUS_WATCHDOG")
         self._version = t.version
+        self._goal_version = t.goal_version
+
+    def _sync_goals(self) -> None:
+        t = self.table
+        self.goal_pwm = t.get("GOAL_PWM")
+        self.goal_velocity = t.get("GOAL_VELOCITY")
+        self.goal_position = t.get("GOAL_POSITION")
+        self._goal_version = t.goal_version
 
     def synced(self) -> None:
-        if self._version != self.table.version:
+        t = self.table
+        if self._version != t.version:
             self._sync()
+        elif self._goal_version != t.goal_version:
+            self._sync_goals()
 
     # -- identity and state ------------------------------------------------------------------------
     @property
