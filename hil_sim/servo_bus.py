@@ -15,11 +15,19 @@ import random
 from collections.abc import Callable, Iterable
 from typing import Any, Protocol
 
+import numpy as np
+
 from hil_sim import control_table as ct
+from hil_sim import xc430
 from hil_sim.battery import Battery
 from hil_sim.params import SimParams
 from hil_sim.replies import ReplyQueue
 from hil_sim.xc430 import (
+    H_LATCHED,
+    H_OVERLOAD_S,
+    H_TEMPERATURE_C,
+    HEAT_STATE_SIZE,
+    HW_INPUT_VOLTAGE,
     LOOP_DT_S,
     MODE_EXTENDED_POSITION,
     MODE_POSITION,
@@ -29,22 +37,25 @@ from hil_sim.xc430 import (
     RAD_PER_PULSE,
     RADPS_PER_VEL_LSB,
     STALL_TORQUE_NM_12V,
-    WINDING_OHM,
     InertiaLoad,
     LoopGains,
     ServoLoops,
+    heat_and_overload,
     motor_current,
     motor_torque,
 )
 from host_sdk import dxl
 
 INST = dxl.INSTRUCTIONS
-HW_INPUT_VOLTAGE = 0x01
-HW_OVERHEATING = 0x04
-HW_OVERLOAD = 0x20
 BAUD_RATES = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
 CLEAR_KEY = bytes(dxl.SPEC["clear_key"])
 BACKUP_KEY = bytes(dxl.SPEC["backup_key"])
+
+
+class Physics(Protocol):
+    """What drives the shafts instead of each servo's own load (hil_sim.plant.swimmer.FishPlant)."""
+
+    def advance(self, n: int, dt: float, now: float) -> float: ...
 
 
 class ShaftLoad(Protocol):
@@ -75,9 +86,8 @@ class EmulatedServo:
         self.torque_nm = 0.0
         self.duty = 0.0
         self.base_pulses = 0  # multiple of 4096 subtracted from the raw count (mode 3 / CLEAR rebase it)
-        self.hw_latched = 0
-        self.overload_s = 0.0
-        self.temperature_c = 30.0
+        self.heat = np.zeros(HEAT_STATE_SIZE)  # latched hardware errors, winding temperature, overload time
+        self.temperature_c = xc430.AMBIENT_C
         self.offline_until = -math.inf
         self.boot_s = 0.0
         self.registered: tuple[int, bytes] | None = None
@@ -132,6 +142,32 @@ class EmulatedServo:
             self._sync()
         elif self._goal_version != t.goal_version:
             self._sync_goals()
+
+    @property
+    def hw_latched(self) -> int:
+        """Hardware errors latched until a reboot."""
+        return int(self.heat[H_LATCHED])
+
+    @hw_latched.setter
+    def hw_latched(self, value: int) -> None:
+        self.heat[H_LATCHED] = value
+
+    @property
+    def temperature_c(self) -> float:
+        return float(self.heat[H_TEMPERATURE_C])
+
+    @temperature_c.setter
+    def temperature_c(self, value: float) -> None:
+        self.heat[H_TEMPERATURE_C] = value
+
+    @property
+    def overload_s(self) -> float:
+        """How long the output has been at 90 % of stall torque or more."""
+        return float(self.heat[H_OVERLOAD_S])
+
+    @overload_s.setter
+    def overload_s(self, value: float) -> None:
+        self.heat[H_OVERLOAD_S] = value
 
     # -- identity and state ------------------------------------------------------------------------
     @property
@@ -252,21 +288,36 @@ class EmulatedServo:
         self.boot_s = self.offline_until
 
     # -- physics ---------------------------------------------------------------------------------------
+    def _loop_goal(self) -> float:
+        """The loops' goal in register units: Goal PWM, Goal Velocity (within its limit) or Goal Position
+        as a raw pulse count."""
+        mode = self.mode
+        if mode == MODE_PWM:
+            return float(self.goal_pwm)
+        if mode == MODE_VELOCITY:
+            return float(max(-self.velocity_limit, min(self.velocity_limit, self.goal_velocity)))
+        return float(self._goal_pulses_of(self.goal_position))
+
     def controller_duty(self) -> float:
         """The servo's loops for one millisecond: PWM duty in [-1, 1] (0 with torque off)."""
         self.synced()
         if not self.torque_on:
             self.loops.reset(self.raw_pulses(), self.vel_radps / RADPS_PER_VEL_LSB)
             return 0.0
-        mode = self.mode
-        if mode == MODE_PWM:
-            goal = float(self.goal_pwm)
-        elif mode == MODE_VELOCITY:
-            goal = float(max(-self.velocity_limit, min(self.velocity_limit, self.goal_velocity)))
-        else:
-            goal = self._goal_pulses_of(self.goal_position)
-        return self.loops.duty(mode, self.gains, goal, self.raw_pulses(), self.vel_radps / RADPS_PER_VEL_LSB,
-                               self.profile_velocity, self.profile_acceleration, self.pwm_limit)
+        return self.loops.duty(self.mode, self.gains, self._loop_goal(), self.raw_pulses(),
+                               self.vel_radps / RADPS_PER_VEL_LSB, self.profile_velocity, self.profile_acceleration,
+                               self.pwm_limit)
+
+    def loop_inputs(self, out: np.ndarray) -> None:
+        """Fill out[xc430.P_*] with what the compiled plant needs to run this servo for a while (its
+        settings stay as they are until the next instruction)."""
+        self.synced()
+        g = self.gains
+        out[:] = (float(self.torque_on), self.mode, self._loop_goal(), self.profile_velocity,
+                  self.profile_acceleration, self.pwm_limit, g.velocity_p, g.velocity_i, g.position_p, g.position_i,
+                  g.position_d, g.feedforward_1st, float(self.stall_fault), self.forced_hw, self.temperature_limit,
+                  self.overload_limit_s, self.watchdog, self.last_comm_s, self.shutdown_mask, self.min_voltage_dv,
+                  self.max_voltage_dv)
 
     def output_torque(self, duty: float) -> float:
         if not self.torque_on:
@@ -289,19 +340,12 @@ class EmulatedServo:
 
     def after_step(self, dt: float, now: float) -> None:
         """Heat, overload, watchdog and shutdown; also used when the plant moves the shaft."""
-        self.hw_latched |= self.forced_hw & ~HW_INPUT_VOLTAGE  # a hardware error stays until reboot
-        current = motor_current(self.torque_nm) if self.torque_on else 0.046
-        r_th, tau_th, ambient = 4.0, 120.0, 30.0
-        heat = (current * current) * WINDING_OHM
-        self.temperature_c += (ambient + heat * r_th - self.temperature_c) * dt / tau_th
-        if self.temperature_c > self.temperature_limit:
-            self.hw_latched |= HW_OVERHEATING
-        if self.torque_on and abs(self.torque_nm) >= 0.9 * STALL_TORQUE_NM_12V * self.battery.voltage_v / 12.0:
-            self.overload_s += dt
-            if self.overload_s >= self.overload_limit_s:
-                self.hw_latched |= HW_OVERLOAD
-        else:
-            self.overload_s = 0.0
+        heat_and_overload(self.heat, dt, self.torque_on, self.torque_nm, self.battery.voltage_v, float(self.forced_hw),
+                          float(self.temperature_limit), self.overload_limit_s)
+        self.protect(now)
+
+    def protect(self, now: float) -> None:
+        """Bus watchdog and the Shutdown mask: what a hardware error or silence does to the control table."""
         if 0 < self.watchdog <= 127 and self.torque_on and now - self.last_comm_s > self.watchdog * 0.020:
             self.table.watchdog_tripped = True
             self.table.set("BUS_WATCHDOG", -1 & 0xFF)
@@ -336,7 +380,7 @@ class ServoBus:
         self.sim_time = clock_start
         self.rng = random.Random(int(self.params["SIM_DXL_SEED"]))
         self.counters = {"packets": 0, "replies": 0, "dropped": 0, "corrupted": 0, "crc_errors": 0}
-        self.physics: Callable[[float, float], None] | None = None  # the plant, when it drives the shafts
+        self.physics: Physics | None = None  # the plant, when it drives the shafts
         self.baud_of_client: Callable[[], int | None] | None = None
 
     def servo(self, dxl_id: int) -> EmulatedServo | None:
@@ -348,13 +392,18 @@ class ServoBus:
     # -- time ------------------------------------------------------------------------------------------
     def advance(self, now: float) -> None:
         """Move the physics on to `now` in loop periods (1 ms)."""
+        if self.physics is not None:  # the plant: servos, swimmer and battery in one run of steps
+            t, n = self.sim_time, 0
+            while t + LOOP_DT_S <= now + 1e-12:
+                t += LOOP_DT_S
+                n += 1
+            if n:
+                self.sim_time = self.physics.advance(n, LOOP_DT_S, self.sim_time)
+            return
         while self.sim_time + LOOP_DT_S <= now + 1e-12:
             self.sim_time += LOOP_DT_S
-            if self.physics is not None:
-                self.physics(LOOP_DT_S, self.sim_time)
-            else:
-                for servo in self.servos:
-                    servo.step(LOOP_DT_S, self.sim_time)
+            for servo in self.servos:
+                servo.step(LOOP_DT_S, self.sim_time)
             current = 0.0
             for servo in self.servos:
                 current += servo.current_a()

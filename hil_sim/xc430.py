@@ -17,6 +17,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from hil_sim.jit import njit
+
 STALL_TORQUE_NM_12V = 1.6
 NO_LOAD_SPEED_RADPS_12V = 106.0 * 2 * math.pi / 60
 STALL_CURRENT_A_12V = 1.4
@@ -60,81 +64,162 @@ class LoopGains:
     feedforward_2nd: int = 0
 
 
+# the loops' state, a float array (compiled code works on it): integrals, last error, profile outputs
+L_VEL_INTEGRAL, L_POS_INTEGRAL, L_PREV_POS_ERROR, L_TRAJ_VEL, L_TRAJ_POS, L_PROFILE_ACTIVE = range(6)
+LOOP_STATE_SIZE = 6  # L_TRAJ_POS is NaN until the position profile starts from the present position
+
+
+@njit
+def loop_reset(ls, present_pos_pulse, present_vel_lsb):
+    ls[L_VEL_INTEGRAL] = 0.0
+    ls[L_POS_INTEGRAL] = 0.0
+    ls[L_PREV_POS_ERROR] = 0.0
+    ls[L_TRAJ_VEL] = present_vel_lsb
+    ls[L_TRAJ_POS] = present_pos_pulse
+    ls[L_PROFILE_ACTIVE] = 0.0
+
+
+@njit
+def loop_duty(ls, mode, goal, pos_pulse, vel_lsb, profile_vel, profile_acc, pwm_limit, velocity_p, velocity_i,
+              position_p, position_i, position_d, feedforward_1st):
+    """One 1 ms step of the loops on state ls: PWM duty in [-1, 1]. `goal` is Goal PWM, Goal Velocity or Goal
+    Position in register units (pulses for the position modes), gains are register values."""
+    limit = pwm_limit if 0 <= pwm_limit <= PWM_FULL else (0.0 if pwm_limit < 0 else float(PWM_FULL))
+    if mode == MODE_PWM:
+        pwm = max(-limit, min(limit, goal))
+        return pwm / PWM_FULL
+    if mode == MODE_VELOCITY:
+        step = goal - ls[L_TRAJ_VEL]
+        if profile_acc:
+            acc_lsb_per_ms = profile_acc * _ACC_LSB_PER_MS
+            if abs(step) > acc_lsb_per_ms:
+                step = math.copysign(acc_lsb_per_ms, step)
+                ls[L_PROFILE_ACTIVE] = 1.0
+            else:
+                ls[L_PROFILE_ACTIVE] = 0.0
+        else:
+            ls[L_PROFILE_ACTIVE] = 0.0
+        ls[L_TRAJ_VEL] += step
+        error = ls[L_TRAJ_VEL] - vel_lsb
+        kp, ki = velocity_p / 128.0, velocity_i / 65536.0
+        pwm = kp * error + ki * (ls[L_VEL_INTEGRAL] + error)
+        if abs(pwm) < limit or (pwm > 0) != (error > 0):
+            ls[L_VEL_INTEGRAL] += error  # conditional integration: no wind-up at the PWM limit
+        return max(-limit, min(limit, pwm)) / PWM_FULL
+    # position modes: trapezoidal profile towards the goal, then PID
+    if math.isnan(ls[L_TRAJ_POS]):
+        ls[L_TRAJ_POS] = pos_pulse
+    vmax = profile_vel * RADPS_PER_VEL_LSB / RAD_PER_PULSE * LOOP_DT_S if profile_vel else math.inf  # pulse/ms
+    amax = profile_acc * RADPS2_PER_ACC_LSB / RAD_PER_PULSE * LOOP_DT_S * LOOP_DT_S if profile_acc else math.inf
+    remaining = goal - ls[L_TRAJ_POS]
+    if math.isinf(vmax) and math.isinf(amax):
+        ls[L_TRAJ_POS] = goal
+        ls[L_TRAJ_VEL] = 0.0
+        ls[L_PROFILE_ACTIVE] = 0.0
+    else:
+        v = ls[L_TRAJ_VEL] * RADPS_PER_VEL_LSB / RAD_PER_PULSE * LOOP_DT_S  # pulse/ms
+        v_stop = math.sqrt(2 * amax * abs(remaining)) if not math.isinf(amax) else math.inf
+        v_target = math.copysign(min(vmax, v_stop), remaining) if remaining else 0.0
+        dv = v_target - v
+        if abs(dv) > amax:
+            dv = math.copysign(amax, dv)
+        v += dv
+        if abs(v) >= abs(remaining) and (v > 0) == (remaining > 0):
+            v = remaining
+        ls[L_TRAJ_POS] += v
+        ls[L_TRAJ_VEL] = v / (RADPS_PER_VEL_LSB / RAD_PER_PULSE * LOOP_DT_S)
+        ls[L_PROFILE_ACTIVE] = 1.0 if abs(goal - ls[L_TRAJ_POS]) > 0.5 else 0.0
+    error = ls[L_TRAJ_POS] - pos_pulse
+    kp, ki, kd = position_p / 128.0, position_i / 65536.0, position_d / 16.0
+    ls[L_POS_INTEGRAL] += error
+    derivative = error - ls[L_PREV_POS_ERROR]
+    ls[L_PREV_POS_ERROR] = error
+    ff = feedforward_1st / 4.0 * ls[L_TRAJ_VEL]
+    pwm = kp * error + ki * ls[L_POS_INTEGRAL] + kd * derivative + ff
+    return max(-limit, min(limit, pwm)) / PWM_FULL
+
+
 class ServoLoops:
-    """Profile generator + velocity PI / position PID -> PWM duty, run every millisecond."""
+    """Profile generator + velocity PI / position PID -> PWM duty, run every millisecond (loop_duty on a
+    state array; the attributes below read and write that array)."""
 
     def __init__(self) -> None:
-        self.vel_integral = 0.0  # velocity LSB * ms
-        self.pos_integral = 0.0  # pulse * ms
-        self.prev_pos_error = 0.0
-        self.traj_vel_lsb = 0.0  # profile output: velocity trajectory (LSB)
-        self.traj_pos_pulse: float | None = None  # profile output: position trajectory (pulses)
-        self.profile_active = False
+        self.state = np.zeros(LOOP_STATE_SIZE)
+        self.state[L_TRAJ_POS] = math.nan
+
+    def _slot(index: int):  # noqa: N805 - a property factory used in the class body
+        def get(self) -> float:
+            return float(self.state[index])
+
+        def put(self, value: float) -> None:
+            self.state[index] = value
+
+        return property(get, put)
+
+    vel_integral = _slot(L_VEL_INTEGRAL)  # velocity LSB * ms
+    pos_integral = _slot(L_POS_INTEGRAL)  # pulse * ms
+    prev_pos_error = _slot(L_PREV_POS_ERROR)
+    traj_vel_lsb = _slot(L_TRAJ_VEL)  # profile output: velocity trajectory (LSB)
+    del _slot
+
+    @property
+    def traj_pos_pulse(self) -> float | None:
+        """Profile output: position trajectory (pulses), None before a position profile has run."""
+        value = float(self.state[L_TRAJ_POS])
+        return None if math.isnan(value) else value
+
+    @property
+    def profile_active(self) -> bool:
+        return bool(self.state[L_PROFILE_ACTIVE])
 
     def reset(self, present_pos_pulse: float, present_vel_lsb: float) -> None:
-        self.vel_integral = 0.0
-        self.pos_integral = 0.0
-        self.prev_pos_error = 0.0
-        self.traj_vel_lsb = present_vel_lsb
-        self.traj_pos_pulse = present_pos_pulse
-        self.profile_active = False
+        loop_reset(self.state, float(present_pos_pulse), float(present_vel_lsb))
 
     def duty(self, mode: int, gains: LoopGains, goal: float, pos_pulse: float, vel_lsb: float,
              profile_vel: int, profile_acc: int, pwm_limit: int) -> float:
         """One loop step. `goal` is Goal PWM, Goal Velocity or Goal Position in register units."""
-        limit = pwm_limit if 0 <= pwm_limit <= PWM_FULL else (0 if pwm_limit < 0 else PWM_FULL)
-        if mode == MODE_PWM:
-            pwm = max(-limit, min(limit, goal))
-            return pwm / PWM_FULL
-        if mode == MODE_VELOCITY:
-            step = goal - self.traj_vel_lsb
-            if profile_acc:
-                acc_lsb_per_ms = profile_acc * _ACC_LSB_PER_MS
-                if abs(step) > acc_lsb_per_ms:
-                    step = math.copysign(acc_lsb_per_ms, step)
-                    self.profile_active = True
-                else:
-                    self.profile_active = False
-            else:
-                self.profile_active = False
-            self.traj_vel_lsb += step
-            error = self.traj_vel_lsb - vel_lsb
-            kp, ki = gains.velocity_p / 128.0, gains.velocity_i / 65536.0
-            pwm = kp * error + ki * (self.vel_integral + error)
-            if abs(pwm) < limit or (pwm > 0) != (error > 0):
-                self.vel_integral += error  # conditional integration: no wind-up at the PWM limit
-            return max(-limit, min(limit, pwm)) / PWM_FULL
-        # position modes: trapezoidal profile towards the goal, then PID
-        if self.traj_pos_pulse is None:
-            self.traj_pos_pulse = pos_pulse
-        vmax = profile_vel * RADPS_PER_VEL_LSB / RAD_PER_PULSE * LOOP_DT_S if profile_vel else math.inf  # pulse/ms
-        amax = profile_acc * RADPS2_PER_ACC_LSB / RAD_PER_PULSE * LOOP_DT_S * LOOP_DT_S if profile_acc else math.inf
-        remaining = goal - self.traj_pos_pulse
-        if math.isinf(vmax) and math.isinf(amax):
-            self.traj_pos_pulse = float(goal)
-            self.traj_vel_lsb = 0.0
-            self.profile_active = False
-        else:
-            v = self.traj_vel_lsb * RADPS_PER_VEL_LSB / RAD_PER_PULSE * LOOP_DT_S  # pulse/ms
-            v_stop = math.sqrt(2 * amax * abs(remaining)) if not math.isinf(amax) else math.inf
-            v_target = math.copysign(min(vmax, v_stop), remaining) if remaining else 0.0
-            dv = v_target - v
-            if abs(dv) > amax:
-                dv = math.copysign(amax, dv)
-            v += dv
-            if abs(v) >= abs(remaining) and (v > 0) == (remaining > 0):
-                v = remaining
-            self.traj_pos_pulse += v
-            self.traj_vel_lsb = v / (RADPS_PER_VEL_LSB / RAD_PER_PULSE * LOOP_DT_S)
-            self.profile_active = abs(goal - self.traj_pos_pulse) > 0.5
-        error = self.traj_pos_pulse - pos_pulse
-        kp, ki, kd = gains.position_p / 128.0, gains.position_i / 65536.0, gains.position_d / 16.0
-        self.pos_integral += error
-        derivative = error - self.prev_pos_error
-        self.prev_pos_error = error
-        ff = gains.feedforward_1st / 4.0 * self.traj_vel_lsb
-        pwm = kp * error + ki * self.pos_integral + kd * derivative + ff
-        return max(-limit, min(limit, pwm)) / PWM_FULL
+        return loop_duty(self.state, float(mode), float(goal), float(pos_pulse), float(vel_lsb), float(profile_vel),
+                         float(profile_acc), float(pwm_limit), float(gains.velocity_p), float(gains.velocity_i),
+                         float(gains.position_p), float(gains.position_i), float(gains.position_d),
+                         float(gains.feedforward_1st))
+
+
+# hardware error bits the electromechanics set (Hardware Error Status, address 70)
+HW_INPUT_VOLTAGE = 0x01
+HW_OVERHEATING = 0x04
+HW_OVERLOAD = 0x20
+# the winding's thermal model: resistance to ambient (K/W), time constant (s), ambient (deg C)
+THERMAL_R_K_PER_W, THERMAL_TAU_S, AMBIENT_C = 4.0, 120.0, 30.0
+# a servo's heat and overload state, a float array: latched hardware errors, winding temperature, overload time
+H_LATCHED, H_TEMPERATURE_C, H_OVERLOAD_S = range(3)
+HEAT_STATE_SIZE = 3
+
+
+# what the compiled plant needs of a servo for a run of steps (EmulatedServo.loop_inputs fills it)
+(P_TORQUE_ON, P_MODE, P_GOAL, P_PROFILE_VEL, P_PROFILE_ACC, P_PWM_LIMIT, P_VELOCITY_P, P_VELOCITY_I, P_POSITION_P,
+ P_POSITION_I, P_POSITION_D, P_FEEDFORWARD_1ST, P_STALLED, P_FORCED_HW, P_TEMPERATURE_LIMIT_C, P_OVERLOAD_LIMIT_S,
+ P_WATCHDOG, P_LAST_COMM_S, P_SHUTDOWN_MASK, P_MIN_VOLTAGE_DV, P_MAX_VOLTAGE_DV) = range(21)
+SERVO_INPUT_SIZE = 21
+
+
+@njit
+def heat_and_overload(hs, dt, torque_on, torque_nm, voltage_v, forced_hw, temperature_limit_c, overload_limit_s):
+    """One step of winding heat and overload timing; latches forced errors, overheating and overload."""
+    latched = int(hs[H_LATCHED]) | (int(forced_hw) & ~HW_INPUT_VOLTAGE)  # a hardware error stays until reboot
+    current = abs(torque_nm) / KT_NM_PER_A + STANDBY_CURRENT_A if torque_on else STANDBY_CURRENT_A
+    heat = current * current * WINDING_OHM
+    temperature = hs[H_TEMPERATURE_C]
+    temperature += (AMBIENT_C + heat * THERMAL_R_K_PER_W - temperature) * dt / THERMAL_TAU_S
+    hs[H_TEMPERATURE_C] = temperature
+    if temperature > temperature_limit_c:
+        latched |= HW_OVERHEATING
+    if torque_on and abs(torque_nm) >= 0.9 * STALL_TORQUE_NM_12V * voltage_v / 12.0:
+        hs[H_OVERLOAD_S] += dt
+        if hs[H_OVERLOAD_S] >= overload_limit_s:
+            latched |= HW_OVERLOAD
+    else:
+        hs[H_OVERLOAD_S] = 0.0
+    hs[H_LATCHED] = latched
 
 
 @dataclass

@@ -130,21 +130,31 @@ def test_model_calibrate_cli(tmp_path):
     assert len(data["figures"]) == 10 and data["symmetric"]["mean_speed_mps"] > 0.2
 
 
-def test_compiled_step_equals_its_plain_python_source():
-    """The plant's kernel is compiled by numba; its own Python source (py_func) is the reference: swimming and
-    turning for 1.5 s from the same state give the same trajectory to rounding."""
+_PLAIN_RUN = """
+import sys, types, numpy as np
+from hil_sim.plant import calibrate, core
+assert isinstance(core.plant_advance, types.FunctionType), "NUMBA_DISABLE_JIT did not take"
+runs = [calibrate.run(mode, 1.5, theta2_rad=-1.2) for mode in ("symmetric", "asymmetric")]
+np.save(sys.argv[1], np.array([[r[k] for k in sorted(r)] for r in runs]))
+"""
+
+
+def test_compiled_plant_equals_its_plain_python_source(tmp_path):
+    """The plant's hot loop (servo loops, swimmer, heat, battery) is compiled by numba; the same source run as
+    plain Python (NUMBA_DISABLE_JIT=1, what a machine without numba runs) gives the same trajectories."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
     from hil_sim.plant import core
 
     assert core.COMPILED, "numba is a dependency: the SIL's speed figures assume the compiled kernel"
-    for mode, theta2 in (("symmetric", 0.0), ("asymmetric", -math.pi / 2)):
-        runs = []
-        for kernel in (core.swimmer_step, core.swimmer_step.py_func):
-            plant, bus = calibrate.make_plant()
-            plant.kernel = kernel
-            calibrate.command(bus, mode, 1.0, theta2)
-            for _ in range(1500):
-                plant.step(0.001)
-            runs.append(np.frombuffer(plant.history).copy())
-        compiled, plain = runs
-        assert np.max(np.abs(compiled)) > 0.1  # it moved
-        np.testing.assert_allclose(compiled, plain, rtol=0, atol=1e-9)
+    out = tmp_path / "plain.npy"
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    subprocess.run([sys.executable, "-c", _PLAIN_RUN, str(out)], env=env, check=True, timeout=100)
+    plain = np.load(out)
+    compiled = [calibrate.run(mode, 1.5, theta2_rad=-1.2) for mode in ("symmetric", "asymmetric")]
+    compiled = np.array([[r[k] for k in sorted(r)] for r in compiled])
+    assert np.max(np.abs(compiled)) > 0.1  # it moved
+    np.testing.assert_allclose(compiled, plain, rtol=0, atol=1e-9)

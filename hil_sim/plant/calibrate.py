@@ -40,7 +40,7 @@ def make_plant(mech: Mechanism | None = None, swimmer: dict | None = None, sim: 
     bus = ServoBus((1, 2), sim or SimParams())
     tables = tables or SwimmerTables(SwimmerParams(dict(swimmer or {})))
     plant = FishPlant(bus.servos, mech=mech or Mechanism(**param_values("mechanism")), tables=tables)
-    bus.physics = plant.step
+    bus.physics = plant
     return plant, bus
 
 
@@ -62,12 +62,7 @@ def run(mode: str, duration_s: float, freq_hz: float = 1.0, theta2_rad: float = 
         **plant_kw) -> dict[str, np.ndarray]:
     plant, bus = make_plant(**plant_kw)
     command(bus, mode, freq_hz, theta2_rad)
-    steps = int(round(duration_s / dt_s))
-    battery = bus.battery
-    servos = bus.servos
-    for _ in range(steps):
-        plant.step(dt_s)
-        battery.step(servos[0].current_a() + servos[1].current_a(), dt_s)
+    plant.advance(int(round(duration_s / dt_s)), dt_s, 0.0)
     return plant.truth()
 
 

@@ -14,32 +14,37 @@ import math
 
 import numpy as np
 
-try:  # numba compiles the kernel; the plain function is the fallback and the reference
-    from numba import njit
-
-    COMPILED = True
-except ImportError:  # pragma: no cover - exercised only where numba has no wheel
-    COMPILED = False
-
-    def njit(*args, **kwargs):
-        def wrap(func):
-            func.py_func = func
-            return func
-
-        return wrap(args[0]) if args and callable(args[0]) else wrap
-
+from hil_sim import xc430
+from hil_sim.battery import B_VOLTAGE_V, battery_step
+from hil_sim.jit import COMPILED, njit  # noqa: F401 - COMPILED is for callers
+from hil_sim.xc430 import (
+    H_LATCHED,
+    HW_INPUT_VOLTAGE,
+    LOOP_DT_S,
+    RAD_PER_PULSE,
+    RADPS_PER_VEL_LSB,
+    STANDBY_CURRENT_A,
+    heat_and_overload,
+    loop_duty,
+    loop_reset,
+)
 
 # state vector S: pose, body velocity, motors, wire moment, the last gradient, and per-step outputs
 (S_X, S_Y, S_PSI, S_U, S_V, S_R, S_TH1, S_TH2, S_W1, S_W2, S_M_WIRE, S_PG1, S_PG2, S_HAVE_PREV, S_T, S_Q, S_QD,
- S_TAU1, S_TAU2, S_UDOT, S_VDOT, S_TIP_X, S_TIP_Y) = range(23)
-STATE_SIZE = 23
+ S_TAU1, S_TAU2, S_UDOT, S_VDOT, S_TIP_X, S_TIP_Y, S_SERVO_CLOCK, S_DUTY1, S_DUTY2, S_EVENT, S_NOW) = range(28)
+STATE_SIZE = 28
+# FishPlant.COLUMNS, the ground truth recorded per step, and where each comes from in S
+HISTORY_SLOTS = (S_T, S_X, S_Y, S_PSI, S_U, S_V, S_R, S_TH1, S_TH2, S_W1, S_W2, S_TAU1, S_TAU2, S_Q, S_QD, S_M_WIRE,
+                 S_TIP_X, S_TIP_Y)
+# why a run of steps stopped early: the Python side of a servo has to act on its control table
+EVENT_NONE, EVENT_SERVO1, EVENT_SERVO2 = 0, 1, 2
 # constants C: mechanism geometry, swimmer and drive figures, table layout
 (C_RA, C_RB, C_L1, C_L2, C_SIGN, C_K, C_M_TE, C_FORM_DRAG, C_K_EQ, C_C_DAMP, C_J_M, C_B_M, C_TAU_C, C_ETA,
  C_BACK_EMF, C_STALL_12V, C_Q_MAX, C_Q_STEP, C_N2, C_D0) = range(20)
 CONST_SIZE = 20
 
 
-@njit(cache=True, nogil=True)
+@njit
 def tail_angle_and_gradient(c, t1, t2):
     """(theta_a, d theta_a/d theta1, d theta_a/d theta2): kinematics.Mechanism.tail_angle_and_gradient."""
     ra, rb, l1, l2, sign = c[C_RA], c[C_RB], c[C_L1], c[C_L2], c[C_SIGN]
@@ -59,7 +64,7 @@ def tail_angle_and_gradient(c, t1, t2):
     return k * t3, -k * f1 / f3, -k * f2 / f3
 
 
-@njit(cache=True, nogil=True)
+@njit
 def swimmer_step(s, c, table, delta, c_rows, dt, voltage, duty1, duty2, on1, on2, stalled1, stalled2):
     """Advance state s by dt with the servos' PWM duties held; writes the new state and outputs into s."""
     th1, th2, w1, w2 = s[S_TH1], s[S_TH2], s[S_W1], s[S_W2]
@@ -212,6 +217,77 @@ def swimmer_step(s, c, table, delta, c_rows, dt, voltage, duty1, duty2, on1, on2
     s[S_UDOT], s[S_VDOT] = udot, vdot
     s[S_TIP_X] = x + cp * te_x - sp * te_y  # the fin's trailing edge in the world (heading before the step)
     s[S_TIP_Y] = y + sp * te_x + cp * te_y
+
+
+@njit
+def servo_duty(p, ls, pos_rad, vel_radps):
+    """EmulatedServo.controller_duty on arrays: the loops for one millisecond (0 and a reset with torque off)."""
+    if p[xc430.P_TORQUE_ON] == 0.0:
+        loop_reset(ls, pos_rad / RAD_PER_PULSE, vel_radps / RADPS_PER_VEL_LSB)
+        return 0.0
+    return loop_duty(ls, p[xc430.P_MODE], p[xc430.P_GOAL], pos_rad / RAD_PER_PULSE, vel_radps / RADPS_PER_VEL_LSB,
+                     p[xc430.P_PROFILE_VEL], p[xc430.P_PROFILE_ACC], p[xc430.P_PWM_LIMIT], p[xc430.P_VELOCITY_P],
+                     p[xc430.P_VELOCITY_I], p[xc430.P_POSITION_P], p[xc430.P_POSITION_I], p[xc430.P_POSITION_D],
+                     p[xc430.P_FEEDFORWARD_1ST])
+
+
+@njit
+def servo_needs_table(p, hs, now, voltage_v):
+    """True when EmulatedServo.protect would change the control table: the bus watchdog has run out, or
+    torque is on with a hardware error the Shutdown mask covers."""
+    if p[xc430.P_TORQUE_ON] == 0.0:
+        return False
+    watchdog = p[xc430.P_WATCHDOG]
+    if 0 < watchdog <= 127 and now - p[xc430.P_LAST_COMM_S] > watchdog * 0.020:
+        return True
+    voltage_dv = voltage_v * 10
+    live = 0 if p[xc430.P_MIN_VOLTAGE_DV] <= voltage_dv <= p[xc430.P_MAX_VOLTAGE_DV] else HW_INPUT_VOLTAGE
+    hw_error = int(hs[H_LATCHED]) | int(p[xc430.P_FORCED_HW]) | live
+    return (hw_error & int(p[xc430.P_SHUTDOWN_MASK])) != 0
+
+
+@njit
+def plant_advance(n, dt, now, s, c, table, delta, c_rows, p1, p2, ls1, ls2, hs1, hs2, bs, bp, history):
+    """Up to n steps of the plant with both servos and the battery (what ServoBus.advance does per loop
+    period, FishPlant.step for the swimmer, EmulatedServo.after_step for heat and overload). Stops after a
+    step where a servo must act on its control table (s[S_EVENT] says which); returns the steps done and
+    writes one row of ground truth per step into history (if it has rows)."""
+    record = history.shape[0] >= n
+    s[S_EVENT] = EVENT_NONE
+    for k in range(n):
+        now += dt
+        # the servos' loops see the shafts as they are, and run at 1 kHz whatever dt is
+        s[S_SERVO_CLOCK] += dt
+        if s[S_SERVO_CLOCK] >= LOOP_DT_S - 1e-12:
+            s[S_SERVO_CLOCK] -= LOOP_DT_S
+            s[S_DUTY1] = servo_duty(p1, ls1, s[S_TH1], s[S_W1])
+            s[S_DUTY2] = servo_duty(p2, ls2, s[S_TH2], s[S_W2])
+        on1, on2 = p1[xc430.P_TORQUE_ON] != 0.0, p2[xc430.P_TORQUE_ON] != 0.0
+        swimmer_step(s, c, table, delta, c_rows, dt, bs[B_VOLTAGE_V], s[S_DUTY1], s[S_DUTY2], on1, on2,
+                     p1[xc430.P_STALLED] != 0.0, p2[xc430.P_STALLED] != 0.0)
+        voltage = bs[B_VOLTAGE_V]
+        heat_and_overload(hs1, dt, on1, s[S_TAU1], voltage, p1[xc430.P_FORCED_HW], p1[xc430.P_TEMPERATURE_LIMIT_C],
+                          p1[xc430.P_OVERLOAD_LIMIT_S])
+        heat_and_overload(hs2, dt, on2, s[S_TAU2], voltage, p2[xc430.P_FORCED_HW], p2[xc430.P_TEMPERATURE_LIMIT_C],
+                          p2[xc430.P_OVERLOAD_LIMIT_S])
+        event = EVENT_NONE
+        if servo_needs_table(p1, hs1, now, voltage):
+            event = EVENT_SERVO1
+        if servo_needs_table(p2, hs2, now, voltage):
+            event |= EVENT_SERVO2
+        # the battery after the servos, as ServoBus.advance does: their currents of this step
+        current = abs(s[S_TAU1]) / xc430.KT_NM_PER_A + STANDBY_CURRENT_A if on1 else STANDBY_CURRENT_A
+        current += abs(s[S_TAU2]) / xc430.KT_NM_PER_A + STANDBY_CURRENT_A if on2 else STANDBY_CURRENT_A
+        battery_step(bs, bp, current, dt)
+        if record:
+            for j in range(len(HISTORY_SLOTS)):
+                history[k, j] = s[HISTORY_SLOTS[j]]
+        if event != EVENT_NONE:
+            s[S_EVENT] = event
+            s[S_NOW] = now
+            return k + 1
+    s[S_NOW] = now
+    return n
 
 
 def new_state() -> np.ndarray:

@@ -29,7 +29,9 @@ import numpy as np
 from hil_sim.plant import core
 from hil_sim.plant.kinematics import Mechanism
 from hil_sim.plant.tail import arc, param_values
-from hil_sim.xc430 import LOOP_DT_S, NO_LOAD_SPEED_RADPS_12V, STALL_TORQUE_NM_12V
+from hil_sim.xc430 import LOOP_DT_S, NO_LOAD_SPEED_RADPS_12V, SERVO_INPUT_SIZE, STALL_TORQUE_NM_12V
+
+_NO_HISTORY = np.zeros((0, 18))
 
 Q_MAX = 1.9
 Q_STEP = 0.002
@@ -221,7 +223,7 @@ def _sym(a: np.ndarray, o: int) -> np.ndarray:
 class FishPlant:
     """The swimmer with its two servos (EmulatedServo objects: their loops, control tables and faults).
 
-    `step(dt, now)` moves everything by dt; `bus.physics = plant.step` makes a ServoBus drive it. Ground
+    `advance(n, dt, now)` moves everything by n steps; `bus.physics = plant` makes a ServoBus drive it. Ground
     truth of every step is kept in `history` (see COLUMNS) when `record` is on.
     """
 
@@ -259,14 +261,18 @@ class FishPlant:
         self.c[[core.C_Q_MAX, core.C_Q_STEP, core.C_N2, core.C_D0]] = Q_MAX, Q_STEP, 2 * self.tab.n, self.tab.d0
         self._table, self._delta = np.ascontiguousarray(self.tab.table), np.ascontiguousarray(self.tab.delta)
         self._c_rows = np.ascontiguousarray(self.tab.c_rows)
-        self.kernel = core.swimmer_step  # core.swimmer_step.py_func runs the same step uncompiled
+        self.advance_kernel = core.plant_advance  # .py_func: the same steps uncompiled (inner calls compiled)
+        self._p1 = np.zeros(SERVO_INPUT_SIZE)  # the servos' settings for a run of steps (loop_inputs)
+        self._p2 = np.zeros(SERVO_INPUT_SIZE)
+        self._history_buffer = np.zeros((64, len(self.COLUMNS)))
         s = self.s
         s[core.S_TH1], s[core.S_TH2] = servos[0].pos_rad, servos[1].pos_rad
         s[core.S_W1], s[core.S_W2] = servos[0].vel_radps, servos[1].vel_radps
         s[core.S_Q] = self.mech.theta_a(s[core.S_TH1], s[core.S_TH2])
         self.record = record
         self.history = array("d")  # ground truth, flat: len(COLUMNS) values per step (no per-step objects)
-        self._servo_clock = LOOP_DT_S  # run the loops on the first step
+        s[core.S_SERVO_CLOCK] = LOOP_DT_S  # run the loops on the first step
+        s[core.S_DUTY1], s[core.S_DUTY2] = servos[0].duty, servos[1].duty
         self.imu = None  # a Bno055 to feed with the yaw and yaw rate, if any
 
     # -- state, by name (views of the flat state vector) --------------------------------------------------
@@ -305,30 +311,46 @@ class FishPlant:
     def set_pose(self, x: float, y: float, psi: float) -> None:
         self.x, self.y, self.psi = x, y, psi
 
-    def step(self, dt: float, now: float | None = None) -> None:
+    def advance(self, n: int, dt: float, now: float) -> float:
+        """n steps of dt from time `now`: both servos (loops at 1 kHz, heat, overload, watchdog, shutdown), the
+        swimmer and the battery; returns the time reached (now + n dt, added up step by step)."""
         s = self.s
         s0, s1 = self.servos
-        # the servos' loops see the shafts as they are now, and run at 1 kHz whatever dt is
-        th1, th2, w1, w2 = s[core.S_TH1 : core.S_W2 + 1].tolist()
-        s0.vel_radps, s0.pos_rad, s1.vel_radps, s1.pos_rad = w1, th1, w2, th2
-        self._servo_clock += dt
-        if self._servo_clock >= LOOP_DT_S - 1e-12:
-            self._servo_clock -= LOOP_DT_S
-            s0.duty = s0.controller_duty()
-            s1.duty = s1.controller_duty()
-        self.kernel(s, self.c, self._table, self._delta, self._c_rows, dt, self.battery.voltage_v, s0.duty, s1.duty,
-                    s0.torque_on, s1.torque_on, s0.stall_fault, s1.stall_fault)
-        (x, y, psi, u, v, r, th1, th2, o1, o2, m_wire, _, _, _, t, q, qd, tau1, tau2, udot, vdot, tip_x,
-         tip_y) = s.tolist()
-        now = t if now is None else now
-        s0.pos_rad, s0.vel_radps, s0.torque_nm = th1, o1, tau1
-        s1.pos_rad, s1.vel_radps, s1.torque_nm = th2, o2, tau2
-        s0.after_step(dt, now)
-        s1.after_step(dt, now)
+        history = self._history_rows(n) if self.record else _NO_HISTORY
+        battery = self.battery
+        left = n
+        while left > 0:
+            s0.loop_inputs(self._p1)
+            s1.loop_inputs(self._p2)
+            done = self.advance_kernel(left, dt, now, s, self.c, self._table, self._delta, self._c_rows, self._p1,
+                                       self._p2, s0.loops.state, s1.loops.state, s0.heat, s1.heat, battery.state,
+                                       battery.settings, history)
+            now = float(s[core.S_NOW])
+            left -= done
+            th1, th2, w1, w2 = s[core.S_TH1 : core.S_W2 + 1].tolist()
+            s0.pos_rad, s0.vel_radps, s0.torque_nm, s0.duty = th1, w1, float(s[core.S_TAU1]), float(s[core.S_DUTY1])
+            s1.pos_rad, s1.vel_radps, s1.torque_nm, s1.duty = th2, w2, float(s[core.S_TAU2]), float(s[core.S_DUTY2])
+            if self.record:
+                self.history.frombytes(history[:done].tobytes())
+            event = int(s[core.S_EVENT])
+            if event & core.EVENT_SERVO1:
+                s0.protect(now)
+            if event & core.EVENT_SERVO2:
+                s1.protect(now)
         if self.imu is not None:
-            self.imu.set_truth(psi, r, (udot - v * r, vdot + u * r))
-        if self.record:
-            self.history.extend((t, x, y, psi, u, v, r, th1, th2, o1, o2, tau1, tau2, q, qd, m_wire, tip_x, tip_y))
+            u, v, r, udot, vdot = (float(s[k]) for k in (core.S_U, core.S_V, core.S_R, core.S_UDOT, core.S_VDOT))
+            self.imu.set_truth(self.psi, r, (udot - v * r, vdot + u * r))
+        return now
+
+    def step(self, dt: float, now: float | None = None) -> None:
+        """One step of dt (see advance); `now` is the time at its end (default: the plant's own clock)."""
+        end = self.t + dt if now is None else now
+        self.advance(1, dt, end - dt)
+
+    def _history_rows(self, n: int) -> np.ndarray:
+        if self._history_buffer.shape[0] < n:
+            self._history_buffer = np.zeros((max(n, 2 * self._history_buffer.shape[0]), len(self.COLUMNS)))
+        return self._history_buffer
 
     def truth(self) -> dict[str, np.ndarray]:
         """The recorded ground truth as columns."""
