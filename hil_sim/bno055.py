@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 
 from hil_sim.params import SimParams
 from hil_sim.replies import ReplyQueue
@@ -61,8 +62,7 @@ EARTH_FIELD_VERTICAL_UT = -40.0
 GRAVITY = 9.80665
 
 
-def _i16(value: float) -> bytes:
-    return max(-32768, min(32767, int(round(value)))).to_bytes(2, "little", signed=True)
+_DATA = struct.Struct("<22h")  # the data registers ACC_DATA .. GRV_DATA
 
 
 class Bno055:
@@ -142,21 +142,17 @@ class Bno055:
         gyro_dps = math.degrees(self.yaw_rate_radps) + self.params["SIM_IMU_GYRO_BIAS_DPS"]
         if self.params["SIM_IMU_GYRO_NOISE_DPS"]:
             gyro_dps += self.rng.gauss(0.0, self.params["SIM_IMU_GYRO_NOISE_DPS"])
-        if unit & 0x04:  # Euler angles in radians: 900 LSB/rad, else 16 LSB/deg
-            p0[EUL_DATA : EUL_DATA + 6] = _i16(math.radians(heading) * 900.0) + _i16(0) + _i16(0)
-        else:
-            p0[EUL_DATA : EUL_DATA + 6] = _i16(heading * 16.0) + _i16(0) + _i16(0)
+        euler = math.radians(heading) * 900.0 if unit & 0x04 else heading * 16.0  # 900 LSB/rad, else 16 LSB/deg
         gyro = gyro_dps * 16.0 if not unit & 0x02 else math.radians(gyro_dps) * 900.0
-        p0[GYR_DATA : GYR_DATA + 6] = _i16(0) + _i16(0) + _i16(gyro)
         ax, ay = self.accel_body
         acc_scale = 100.0 if not unit & 0x01 else 1000.0 / GRAVITY
-        p0[LIA_DATA : LIA_DATA + 6] = _i16(ax * acc_scale) + _i16(ay * acc_scale) + _i16(0)
-        p0[GRV_DATA : GRV_DATA + 6] = _i16(0) + _i16(0) + _i16(GRAVITY * acc_scale)
-        p0[ACC_DATA : ACC_DATA + 6] = _i16(ax * acc_scale) + _i16(ay * acc_scale) + _i16(GRAVITY * acc_scale)
         mx, my = self._mag_body()
-        p0[MAG_DATA : MAG_DATA + 6] = _i16(mx * 16) + _i16(my * 16) + _i16(EARTH_FIELD_VERTICAL_UT * 16)
         half = -math.radians(heading) / 2.0
-        p0[QUA_DATA : QUA_DATA + 8] = _i16(math.cos(half) * 16384) + _i16(0) + _i16(0) + _i16(math.sin(half) * 16384)
+        # ACC, MAG, GYR, EUL, QUA, LIA, GRV: 22 int16 from 0x08, written at once
+        values = (ax * acc_scale, ay * acc_scale, GRAVITY * acc_scale, mx * 16, my * 16, EARTH_FIELD_VERTICAL_UT * 16,
+                  0, 0, gyro, euler, 0, 0, math.cos(half) * 16384, 0, 0, math.sin(half) * 16384,
+                  ax * acc_scale, ay * acc_scale, 0, 0, 0, GRAVITY * acc_scale)
+        _DATA.pack_into(p0, ACC_DATA, *(max(-32768, min(32767, int(round(v)))) for v in values))
         p0[TEMP] = 25
         calibrated = now - self.fusion_since >= 1.0
         p0[CALIB_STAT] = 0xFF if calibrated else 0x30  # gyro calibrates at once, the rest after a second
@@ -175,6 +171,11 @@ class Bno055:
 
     def next_due(self) -> float | None:
         return self.replies.next_due()
+
+    def next_change(self) -> float:
+        """When advance() will next change something on its own: the next fusion output or the end of a reset."""
+        t = (self._fusion_tick + 1) * FUSION_PERIOD_S
+        return min(t, self.silent_until) if self.silent_until > self.sim_time else t
 
     def poll(self, now: float) -> bytes:
         return self.replies.pop_due(now)

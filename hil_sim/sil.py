@@ -80,7 +80,7 @@ class LockstepSil:
         self.plant.set_pose(*pose)
         self.plant.imu = self.imu
         self.imu.set_truth(pose[2], 0.0)
-        self.bus.physics = self.plant.step
+        self.bus.physics = self.plant
         self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in ("clock", "dxl", "imu", "link")}
         params_file = self.workdir / "params.json"
         if firmware_params:
@@ -270,11 +270,14 @@ class LockstepSil:
                     limit = self._limit_us
                 if self._stop.is_set():
                     return
-            step = min(1000 - self.sim_us % 1000, target_us - self.sim_us, limit - self.sim_us)
+            to_boundary = 1000 - self.sim_us % 1000
+            step = min(to_boundary, target_us - self.sim_us, limit - self.sim_us)
             if until_io:
                 for due in (bus.next_due(), imu.next_due()):
                     if due is not None:
                         step = min(step, max(1, int(due * 1e6 + 0.999999) - self.sim_us))
+            elif step == to_boundary and not self.record_goals:
+                step = self._quiet_until(min(target_us, limit)) - self.sim_us
             self.sim_us += step
             now = self.sim_us / 1e6
             bus.advance(now)
@@ -307,6 +310,22 @@ class LockstepSil:
                 target_us = min(target_us, (self.sim_us // 1000 + 1) * 1000)
         with self._cond:
             self._cond.notify_all()
+
+    def _quiet_until(self, end_us: int) -> int:
+        """The last whole millisecond, up to end_us, that the per-millisecond loop can jump to in one go: no
+        device reply, host frame, heartbeat or IMU update falls due before it (so one run of plant steps
+        gives what stepping 1 ms at a time would). Rounded down where in doubt: stopping early is safe."""
+        boundary = (self.sim_us // 1000 + 1) * 1000
+        horizon = end_us
+        for t_s in (self.bus.next_due(), self.imu.next_due(), self.imu.next_change()):
+            if t_s is not None:
+                horizon = min(horizon, int(t_s * 1e6) // 1000 * 1000)
+        if self.host_heartbeat:
+            horizon = min(horizon, -(-self._next_heartbeat_us // 1000) * 1000)
+        with self._cond:
+            if self._outbox:
+                horizon = min(horizon, -(-self._outbox[0][0] // 1000) * 1000)
+        return max(boundary, horizon // 1000 * 1000)
 
     def _deliver(self) -> bool:
         with self._cond:

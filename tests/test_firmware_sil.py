@@ -276,3 +276,24 @@ def test_lockstep_is_deterministic_even_with_the_machine_loaded(tmp_path):
     for key in ("x", "y", "psi", "theta1", "theta2", "tau1"):
         assert np.array_equal(first[0][key], second[0][key]), key
     assert first[1] == second[1]  # the same telemetry, frame for frame, at the same sim times
+
+
+def test_runs_of_quiet_milliseconds_give_what_1_ms_steps_give(tmp_path):
+    """The lockstep server jumps over milliseconds where no reply, host frame, heartbeat or IMU update falls
+    due (one compiled run of plant steps); recording the goals forces 1 ms steps. Same firmware, same
+    inputs: the two trajectories and telemetry streams are identical."""
+    runs = []
+    for record_goals in (False, True):
+        with LockstepSil(tmp_path / str(record_goals), record_goals=record_goals) as sil:
+            sil.run_until(2.0)
+            sil.command("SWIM", token=1, freq_mhz=1000)
+            sil.command("TURN", at_s=3.0, token=2, freq_mhz=1000, theta2_mrad=-1200)
+            sil.run_until(4.5)
+            runs.append((sil.plant.truth(), [(t, {k: v for k, v in m.fields.items() if k != "cycle_us"})
+                                             for t, m in sil.timed("TELEMETRY")], acks(sil)))
+    (truth_a, tel_a, acks_a), (truth_b, tel_b, acks_b) = runs
+    assert acks_a[1].result == ACCEPTED and acks_a[2].result == ACCEPTED
+    assert abs(truth_a["psi"][-1]) > 0.05  # it swam and turned
+    for key in ("x", "y", "psi", "theta1", "theta2", "tau1", "tau2"):
+        assert np.array_equal(truth_a[key], truth_b[key]), key
+    assert tel_a == tel_b
