@@ -17,20 +17,34 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import host_sdk  # noqa: E402
+from hil_sim.plant.swimmer import SwimmerParams, SwimmerTables  # noqa: E402
 from hil_sim.sil import LockstepSil  # noqa: E402
 
 
-def lockstep_rtf() -> tuple[float, float]:
+def lockstep_rtf() -> tuple[float, float, float]:
+    """(swimming RTF, RTF with the firmware's boot, share of wall time the sim side waited for the firmware)."""
+    waited = [0.0]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.monotonic()
         with LockstepSil(tmp) as sil:
             sil.run_until(1.5)
             boot = time.monotonic() - t0
             sil.command("SWIM", token=1, freq_mhz=1000)
+            clock = sil.links["clock"]
+            wait = clock.wait_readable
+
+            def timed_wait(timeout_s: float) -> bool:
+                start = time.perf_counter()
+                try:
+                    return wait(timeout_s)
+                finally:
+                    waited[0] += time.perf_counter() - start
+
+            clock.wait_readable = timed_wait  # type: ignore[method-assign]
             t1 = time.monotonic()
             sil.run_until(12.5)
             swim = time.monotonic() - t1
-    return 11.0 / swim, 12.5 / (boot + swim)
+    return 11.0 / swim, 12.5 / (boot + swim), waited[0] / swim
 
 
 def command_latency() -> list[float]:
@@ -63,9 +77,13 @@ def command_latency() -> list[float]:
 
 
 def main() -> int:
-    swim_rtf, total_rtf = lockstep_rtf()
-    print(f"lockstep forward, firmware on MicroPython: {swim_rtf:.1f}x real time swimming, {total_rtf:.1f}x with "
-          f"boot (target 10x, aim 30x)")
+    SwimmerTables(SwimmerParams())  # warm-up: numba's compiled kernels loaded (or compiled once and cached)
+    runs = [lockstep_rtf() for _ in range(3)]
+    swim = statistics.median(r[0] for r in runs)
+    print(f"lockstep forward, firmware on MicroPython: {swim:.1f}x real time swimming (runs "
+          f"{', '.join(f'{r[0]:.1f}' for r in runs)}), {statistics.median(r[1] for r in runs):.1f}x with boot "
+          f"(target 10x, aim 30x); the sim side waits for the firmware "
+          f"{100 * statistics.median(r[2] for r in runs):.0f} % of the wall time")
     lat = command_latency()
     lat.sort()
     print(f"real-time command latency (SDK call -> servo goal register): median "
