@@ -1,5 +1,8 @@
-"""Run logs: MCAP (Foxglove opens it; JSON-schema channels /telemetry, /heading_sample, /ground_truth,
-/status_text) next to the CSV files, and reading them back for `crankfish log plot`."""
+"""Run logs: MCAP (Foxglove opens it) next to the CSV files, and reading them back for `crankfish log plot`.
+
+Channels (JSON, with JSON schemas): one per fishlink message the fish sent, every frame of it with its
+sequence number (/telemetry, /heading_sample, /heartbeat, /command_ack, /param_value, /status_text, ...;
+together their sequence numbers account for every frame), and /ground_truth from the plant at 100 Hz."""
 
 from __future__ import annotations
 
@@ -28,31 +31,41 @@ def write_mcap(result, path: Path) -> None:
         writer = Writer(stream)
         writer.start(profile="", library="crankfish")
         channels = {}
-        for topic, message in (("/telemetry", "TELEMETRY"), ("/heading_sample", "HEADING_SAMPLE"),
-                               ("/status_text", "STATUS_TEXT")):
+        frames = result.frames or sorted(result.telemetry + result.samples + result.status, key=lambda f: f[0])
+        for message in sorted({msg.name for _, msg in frames} | {"TELEMETRY", "HEADING_SAMPLE"}):
             schema = writer.register_schema(name=message, encoding="jsonschema",
                                             data=json.dumps(_schema(message)).encode())
-            channels[message] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema)
+            channels[message] = writer.register_channel(topic="/" + message.lower(), message_encoding="json",
+                                                        schema_id=schema)
         truth_cols = list(result.truth)
         truth_schema = writer.register_schema(name="ground_truth", encoding="jsonschema", data=json.dumps(
             {"type": "object", "properties": {c: {"type": "number"} for c in truth_cols}}).encode())
         truth_channel = writer.register_channel(topic="/ground_truth", message_encoding="json",
                                                 schema_id=truth_schema)
-        for t, msg in result.telemetry:
-            _put(writer, channels["TELEMETRY"], t, {"seq": msg.seq, **dict(msg.fields)})
-        for t, msg in result.samples:
-            _put(writer, channels["HEADING_SAMPLE"], t, {"seq": msg.seq, **dict(msg.fields)})
-        for t, msg in result.status:
-            _put(writer, channels["STATUS_TEXT"], t, {"seq": msg.seq, **dict(msg.fields)})
+        for k, (t, msg) in enumerate(frames):
+            _put(writer, channels[msg.name], t, {"seq": msg.seq, **dict(msg.fields)}, sequence=k + 1)
         data = np.column_stack([result.truth[c] for c in truth_cols])[::_TRUTH_STEP]
         for row in data.tolist():
             _put(writer, truth_channel, row[0], dict(zip(truth_cols, row, strict=True)))
         writer.finish()
 
 
-def _put(writer, channel: int, t_s: float, payload: dict) -> None:
+def _put(writer, channel: int, t_s: float, payload: dict, sequence: int = 0) -> None:
     ns = int(round(t_s * 1e9))
-    writer.add_message(channel_id=channel, log_time=ns, publish_time=ns, data=json.dumps(payload).encode())
+    writer.add_message(channel_id=channel, log_time=ns, publish_time=ns, data=json.dumps(payload).encode(),
+                       sequence=sequence)
+
+
+def read_frames(path: Path) -> list[tuple[float, str, dict]]:
+    """Every fishlink frame in a log, in the order the host received them: (t, message name, fields)."""
+    from mcap.reader import make_reader
+
+    out = []
+    with open(path, "rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            if channel.topic != "/ground_truth":
+                out.append((message.log_time, message.sequence, schema.name, json.loads(message.data)))
+    return [(t / 1e9, name, fields) for t, _, name, fields in sorted(out, key=lambda m: m[:2])]
 
 
 def read_mcap(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[float, dict]], list[tuple[float, dict]]]:

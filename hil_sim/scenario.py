@@ -1,5 +1,13 @@
-"""Scenarios (data files in hil_sim/scenarios/) run through the whole stack in lockstep: the firmware under
-the MicroPython unix port (or CPython), the device emulators and the plant; metrics from ground truth."""
+"""Scenarios (data files in hil_sim/scenarios/) run through the whole stack in lockstep: the host SDK's Fish
+calls, the firmware under the MicroPython unix port (or CPython), the device emulators and the plant;
+metrics from ground truth.
+
+A scenario file: `name`, `doc`, `kind` (forward, turn, heading, fault), `duration_s`, `window_s` (where the
+metrics are taken), `steps` (at `at_s`, a Fish call: SWIM freq_hz, TURN theta2_rad freq_hz, HOLD_HEADING
+target_rad freq_hz, STOP, CLEAR_FAULT), optional `firmware_params` (set with fish.params.set before the first
+step), `faults_at` (SIM_* parameters changed at `at_s`), `initial_pose` [x_m, y_m, psi_rad], `host_heartbeat`
+(false: the host goes silent) and, for faults, the expected `cause`.
+"""
 
 from __future__ import annotations
 
@@ -16,7 +24,6 @@ import numpy as np
 
 from hil_sim import paper
 from hil_sim.plant import metrics
-from hil_sim.sil import LockstepSil
 
 
 def names() -> list[str]:
@@ -38,6 +45,7 @@ class Result:
     samples: list = field(default_factory=list)
     acks: list = field(default_factory=list)
     status: list = field(default_factory=list)
+    frames: list = field(default_factory=list)  # every frame from the fish: (sim time, message)
 
     def comparison(self) -> list[tuple[paper.PaperFigure, float]]:
         return [(f, self.metrics[f.key]) for f in paper.for_experiment(self.name) if f.key in self.metrics]
@@ -87,33 +95,60 @@ def fault_figures(result: Result, spec: dict) -> dict:
     return out
 
 
+def _call(fish, step: dict) -> None:
+    """One scenario step as the SDK call a user would make."""
+    command = step["command"]
+    if command == "SWIM":
+        fish.swim(step["freq_hz"])
+    elif command == "TURN":
+        fish.turn(step["theta2_rad"], step["freq_hz"])
+    elif command == "HOLD_HEADING":
+        fish.hold_heading(step["target_rad"], step["freq_hz"])
+    elif command == "STOP":
+        fish.stop()
+    elif command == "CLEAR_FAULT":
+        fish.clear_fault()
+    else:
+        raise ValueError(f"scenario step: unknown command {command!r}")
+
+
 def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
         progress: Callable[[float, float], None] | None = None, seed: int = 0, realtime: bool = False) -> Result:
+    from host_sdk.client import Fish, SimLink
+
     spec = load(name)
     workdir = Path(workdir)
-    pose = (0.0, 0.0, spec.get("initial_psi_rad", 0.0))
+    pose = tuple(spec.get("initial_pose", (0.0, 0.0, 0.0)))
     wall0 = time.monotonic()
     seeded = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", *faults)
-    with LockstepSil(workdir, runtime=runtime, faults=seeded, pose=pose, firmware_params=spec.get("firmware_params"),
-                     host_heartbeat=spec.get("host_heartbeat", True), realtime=realtime) as sil:
-        for k, step in enumerate(spec["steps"]):
-            fields = {key: value for key, value in step.items() if key not in ("at_s", "command")}
-            sil.command(step["command"], at_s=step["at_s"], token=100 + k, **fields)
-        duration = spec["duration_s"]
-        pending = sorted(spec.get("faults_at", []), key=lambda f: f["at_s"])
-        t = 0.0
-        while t < duration:
-            t = min(duration, t + 1.0, *(f["at_s"] for f in pending[:1]))
-            sil.run_until(t)
-            while pending and pending[0]["at_s"] <= t:
-                sil.params.update([pending.pop(0)["fault"]])  # the firmware is held at a clock request here
-            if progress:
-                progress(t, duration)
-        wall = time.monotonic() - wall0
-        truth = sil.plant.truth()
-        result = Result(name, {}, truth, sil.timed("TELEMETRY"), sil.timed("HEADING_SAMPLE"),
-                        sil.messages("COMMAND_ACK"), sil.timed("STATUS_TEXT"))
-        lost = sil.stream.lost_frames
+    link = SimLink(runtime=runtime, faults=seeded, pose=pose, workdir=str(workdir), realtime=realtime,
+                   host_heartbeat=spec.get("host_heartbeat", True))
+    try:
+        with Fish(link, timeout_s=5.0) as fish:
+            for param, value in spec.get("firmware_params", {}).items():
+                fish.params.set(param, value)
+            duration = spec["duration_s"]
+            events = sorted([(st["at_s"], 1, k, st) for k, st in enumerate(spec["steps"])]
+                            + [(f["at_s"], 0, k, f) for k, f in enumerate(spec.get("faults_at", []))],
+                            key=lambda e: e[:3])
+            events.append((duration, 2, 0, None))
+            for at_s, kind, _, item in events:
+                while link.now_s() < at_s:  # whole seconds of sim time between progress reports
+                    fish.wait(min(1.0, at_s - link.now_s()))
+                    if progress:
+                        progress(link.now_s(), duration)
+                if kind == 0:
+                    link.sil.params.update([item["fault"]])  # the firmware is held at a clock request here
+                elif kind == 1:
+                    _call(fish, item)
+            sil = link.sil
+            wall = time.monotonic() - wall0
+            truth = sil.plant.truth()
+            result = Result(name, {}, truth, sil.timed("TELEMETRY"), sil.timed("HEADING_SAMPLE"),
+                            sil.messages("COMMAND_ACK"), sil.timed("STATUS_TEXT"), sil.timed())
+            lost = sil.stream.lost_frames
+    finally:
+        link.close()
     window = tuple(spec.get("window_s", (0.0, spec["duration_s"])))
     w = metrics.window(truth, *window)
     m: dict = {}
@@ -123,7 +158,7 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
     elif spec["kind"] == "turn":
         m.update(metrics.turning_figures(w))
     elif spec["kind"] == "heading":
-        m.update(heading_figures(truth, spec["steps"][0]["at_s"], spec["target_rad"], window))
+        m.update(heading_figures(truth, spec["steps"][0]["at_s"], spec["steps"][0]["target_rad"], window))
     elif spec["kind"] == "fault":
         m.update(fault_figures(result, spec))
     m.update(sim_time_s=duration, wall_time_s=wall, realtime_factor=duration / wall, firmware_runtime=runtime,
@@ -181,7 +216,7 @@ def plot(results: dict[str, Result], out: Path) -> list[Path]:
         ax.plot(ts, [m.heading_mrad / 1000 for _, m in r.telemetry], ".", ms=2, label="IMU heading (telemetry)")
         ax.plot([s.time_ms / 1000 for _, s in r.samples], [s.heading_mrad / 1000 for _, s in r.samples], "o", ms=3,
                 label="sample at theta1 = 0")
-        target = load("heading")["target_rad"]
+        target = load("heading")["steps"][0]["target_rad"]
         ax.axhline(target, color="k", ls="--", label="reference")
         ax.set_xlabel("t (s)")
         ax.set_ylabel("heading (rad, CCW)")

@@ -171,9 +171,10 @@ class LockstepSil:
         with self._cond:
             return [m for _, m in self.received if name is None or m.name == name]
 
-    def timed(self, name: str) -> list[tuple[float, fishlink.Message]]:
+    def timed(self, name: str | None = None) -> list[tuple[float, fishlink.Message]]:
+        """(sim time of arrival, message) for every frame from the fish of that name (None: all)."""
         with self._cond:
-            return [(t, m) for t, m in self.received if m.name == name]
+            return [(t, m) for t, m in self.received if name is None or m.name == name]
 
     def close(self, timeout_s: float = 5.0) -> None:
         self._stop.set()

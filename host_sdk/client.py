@@ -9,14 +9,16 @@
         fish.params.set("HDG_KP", 2.5)
 
 URLs: `/dev/ttyACM0`, `socket://host:port`, `rfc2217://host:port`, `loop://` (pyserial), and
-`sim://?runtime=micropython|cpython&fault=SIM_X=V&psi=RAD&realtime=1` (lockstep; realtime=1 paces the
-simulation on wall time). Every call that waits has a timeout
-and raises `FishTimeoutError`; a rejected command raises `CommandRejectedError` with the firmware's reason; a
-firmware built from another protocol spec is refused at connect (`SpecMismatchError`, naming both).
+`sim://?runtime=micropython|cpython&fault=SIM_X=V&x=M&y=M&psi=RAD&seed=N&realtime=1` (lockstep; the
+initial pose in metres and radians, CCW from the x axis; realtime=1 paces the simulation on wall time).
+Every call that waits has a timeout and raises `FishTimeoutError`; a rejected command raises
+`CommandRejectedError` with the firmware's reason; a firmware built from another protocol spec is refused at
+connect (`SpecMismatchError`, naming both).
 """
 
 from __future__ import annotations
 
+import math
 import tempfile
 import threading
 import time
@@ -102,14 +104,16 @@ class SerialLink:
 class SimLink:
     """A simulated fish in lockstep (hil_sim.sil): time moves only when the host waits."""
 
-    def __init__(self, runtime: str = "micropython", faults: tuple[str, ...] = (), psi_rad: float = 0.0,
-                 workdir: str | None = None, realtime: bool = False):
+    def __init__(self, runtime: str = "micropython", faults: tuple[str, ...] = (),
+                 pose: tuple[float, float, float] = (0.0, 0.0, 0.0), workdir: str | None = None,
+                 realtime: bool = False, host_heartbeat: bool = True, firmware_params: dict | None = None):
         from hil_sim.sil import LockstepSil
 
         self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="crankfish-sim-")
         path = Path(workdir) if workdir else Path(self._tmp.name)
         self.realtime = realtime
-        self.sil = LockstepSil(path, runtime=runtime, faults=faults, pose=(0.0, 0.0, psi_rad), realtime=realtime)
+        self.sil = LockstepSil(path, runtime=runtime, faults=faults, pose=pose, realtime=realtime,
+                               host_heartbeat=host_heartbeat, firmware_params=firmware_params)
         self._seen = 0
 
     def send(self, message: str, /, **fields: Any) -> None:
@@ -117,11 +121,11 @@ class SimLink:
 
     def poll(self, timeout_s: float) -> list[fishlink.Message]:
         msgs = self.sil.messages()
-        if len(msgs) == self._seen:
+        if len(msgs) == self._seen and timeout_s > 0:  # nothing new: let up to 20 ms of fish time pass
             if self.realtime:
                 time.sleep(min(timeout_s, 0.01))
             else:
-                self.sil.run_until(self.sil.sim_us / 1e6 + 0.02)
+                self.sil.run_until(self.sil.sim_us / 1e6 + min(timeout_s, 0.02))
             msgs = self.sil.messages()
         new = msgs[self._seen :]
         self._seen = len(msgs)
@@ -367,7 +371,7 @@ def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
     """Connect to a fish. See the module docstring for the URLs."""
     if url.startswith("sim://"):
         query = parse_qs(urlparse(url).query)
-        known = {"runtime", "fault", "psi", "realtime", "workdir", "seed"}
+        known = {"runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed"}
         unknown = set(query) - known
         if unknown:
             raise ValueError(f"sim://: unknown option {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
@@ -376,10 +380,21 @@ def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
         if runtime not in ("micropython", "cpython"):
             raise ValueError(f"sim://: runtime {runtime!r} is not micropython or cpython")
         seed = query.get("seed", ["0"])[0]
+        if not seed.isdigit():
+            raise ValueError(f"sim://: seed {seed!r} is not a non-negative integer")
+        pose = []
+        for key in ("x", "y", "psi"):
+            text = query.get(key, ["0"])[0]
+            try:
+                value = float(text)
+            except ValueError:
+                raise ValueError(f"sim://: {key} {text!r} is not a number") from None
+            if not math.isfinite(value):
+                raise ValueError(f"sim://: {key} {text!r} is not finite")
+            pose.append(value)
         faults = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", *query.get("fault", []))
-        link = SimLink(runtime=runtime, faults=faults,
-                       psi_rad=float(query.get("psi", ["0"])[0]), workdir=query.get("workdir", [None])[0],
-                       realtime=realtime)
+        link = SimLink(runtime=runtime, faults=faults, pose=(pose[0], pose[1], pose[2]),
+                       workdir=query.get("workdir", [None])[0], realtime=realtime)
         try:
             return Fish(link, timeout_s)
         except BaseException:

@@ -1,5 +1,6 @@
-"""The paper's experiments through the whole stack (firmware under MicroPython, emulators, plant) as a user
-runs them: `crankfish sim run` and `crankfish demo`."""
+"""The paper's experiments through the whole stack as a user runs them: `crankfish sim run` and `crankfish
+demo` drive the fish with the host SDK's calls (Fish.swim/turn/hold_heading, params.set) on sim://, the
+firmware under MicroPython, the emulators and the plant; figures against DESIGN.md §4 tolerances."""
 
 from __future__ import annotations
 
@@ -69,10 +70,13 @@ def test_logs_are_mcap_and_log_plot_redraws_them(demo, tmp_path):
 
     truth, telemetry, samples = logs.read_mcap(out / "logs" / "heading.mcap")
     assert len(truth["t"]) > 4000 and telemetry and samples
-    seqs = [f["seq"] for _, f in telemetry]
-    # one sequence counter for all the fish's frames: telemetry advances by 1 + whatever else was sent between
-    # (heartbeats, samples, acks); the stream decoder's loss counter (0 in the demo's output) sees every frame
-    assert all(1 <= (b - a) % 256 <= 4 for a, b in zip(seqs, seqs[1:], strict=False))
+    frames = logs.read_frames(out / "logs" / "heading.mcap")
+    names = {name for _, name, _ in frames}
+    assert {"TELEMETRY", "HEADING_SAMPLE", "HEARTBEAT", "COMMAND_ACK", "PARAM_VALUE"} <= names
+    # one sequence counter for all the fish's frames: over every channel of the log, each frame's seq is the
+    # one before + 1 (mod 256) from the first frame to the last: nothing was lost between the fish and the log
+    seqs = [f["seq"] for _, _, f in frames]
+    assert len(seqs) > 400 and all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
     proc = cli("log", "plot", str(out / "logs" / "heading.mcap"), "--out", str(tmp_path), timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "heading.png").stat().st_size > 10_000

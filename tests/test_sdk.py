@@ -102,6 +102,10 @@ def test_connect_times_out_with_a_clear_error():
         host_sdk.connect("sim://?warp=9")
     with pytest.raises(ValueError, match="runtime"):
         host_sdk.connect("sim://?runtime=jython")
+    with pytest.raises(ValueError, match="x 'east' is not a number"):
+        host_sdk.connect("sim://?x=east")
+    with pytest.raises(ValueError, match="seed"):
+        host_sdk.connect("sim://?seed=-1")
 
 
 def run_cli(*args):
