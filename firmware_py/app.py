@@ -37,6 +37,8 @@ CMD_TO_MODE = {fl.CMD_IDLE: MODE_IDLE, fl.CMD_STOP: MODE_IDLE, fl.CMD_SWIM: MODE
 
 RAD_PER_PULSE = 2 * math.pi / 4096
 WATCHDOG_PERIODS = 10  # a cycle this many periods long means the loop is stuck
+BOOT_TRIES = 5  # servos powered with the board may still be booting (~100 ms): try the start-up this often
+BOOT_RETRY_US = 200000  # apart; a servo that does not answer within about a second is a boot failure
 GC_EVERY = 10  # collect every 10th cycle: ~5 KB of garbage in between, the pause in a known cycle
 LSB_PER_RADPS = 60.0 / (2 * math.pi) / 0.229  # Goal Velocity units per rad/s
 VELOCITY_LIMIT_LSB = 460
@@ -123,7 +125,13 @@ class Fish:
 
     # -- boot ----------------------------------------------------------------------------------------------
     def boot(self):
+        clock = self.clock
         error = self.master.startup()
+        tries = 1
+        while error is not None and tries < BOOT_TRIES:
+            clock.sleep_until(clock.ticks_add(clock.ticks_us(), BOOT_RETRY_US))
+            error = self.master.startup()
+            tries += 1
         if error is None:
             error = self.imu.init()
             if error is not None:

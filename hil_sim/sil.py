@@ -6,6 +6,10 @@ device requests the firmware wrote before (they are already in the pty buffers),
 1 ms steps to the target, writes every device reply that falls due on the way, delivers host-link frames
 scheduled for that sim time, and answers b't' + u64 now_us. Results do not depend on the machine's speed.
 
+With realtime=True the firmware runs on its ordinary system clock (HAL "unix", no clock pty) and this side
+steps the plant on wall time, answering requests as their replies fall due (what `sim serve` and
+sim://?realtime=1 use; not deterministic, by nature).
+
     with LockstepSil(tmp_path) as sil:
         sil.run_until(2.0)                       # sim seconds
         sil.send(fishlink.encode("COMMAND", token=1, command="SWIM", freq_mhz=1000))
@@ -15,8 +19,10 @@ scheduled for that sim time, and answers b't' + u64 now_us. Results do not depen
 
 from __future__ import annotations
 
+import gc
 import json
 import os
+import select
 import struct
 import subprocess
 import sys
@@ -81,17 +87,21 @@ class LockstepSil:
         self.plant.imu = self.imu
         self.imu.set_truth(pose[2], 0.0)
         self.bus.physics = self.plant
-        self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in ("clock", "dxl", "imu", "link")}
+        self.plant.warm_up()
+        self.realtime = realtime
+        names = ("dxl", "imu", "link") if realtime else ("clock", "dxl", "imu", "link")
+        self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in names}
         params_file = self.workdir / "params.json"
         if firmware_params:
             params_file.write_text(json.dumps(firmware_params))
         self.config = {
-            "hal": "lockstep",
-            "clock_port": self.links["clock"].slave_path,
+            "hal": "unix" if realtime else "lockstep",  # real time: the firmware on its ordinary system clock
             "ports": {name: {"path": self.links[name].slave_path} for name in ("dxl", "imu", "link")},
             "servo_ids": [1, 2],
             "params_file": str(params_file),
         }
+        if not realtime:
+            self.config["clock_port"] = self.links["clock"].slave_path
         self.config_path = self.workdir / "board.json"
         self.config_path.write_text(json.dumps(self.config, indent=1))
         self.runtime = runtime
@@ -114,23 +124,13 @@ class LockstepSil:
         # an external host (a pty published at `bridge`) instead of this harness's own host side
         self.bridge = PtyLink(bridge) if bridge is not None else None
         cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None)
+        if realtime:
+            gc.freeze()  # what exists now is never collected again: no long gen-2 pause while serving replies
         self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        self._thread = threading.Thread(target=self._serve, name="lockstep", daemon=True)
+        self._thread = threading.Thread(target=self._serve_realtime if realtime else self._serve,
+                                        name="realtime" if realtime else "lockstep", daemon=True)
         self._thread.start()
-        self.realtime = realtime
-        if realtime:
-            self._pacer = threading.Thread(target=self._pace, name="pacer", daemon=True)
-            self._pacer.start()
-
-    def _pace(self) -> None:
-        """Real-time pacing: sim time may advance as far as wall time since the start, no further."""
-        start = time.monotonic()
-        while not self._stop.is_set():
-            with self._cond:
-                self._limit_us = max(self._limit_us, int((time.monotonic() - start) * 1e6))
-                self._cond.notify_all()
-            time.sleep(0.001)
 
     # -- control from the test ------------------------------------------------------------------------------
     def run_until(self, t_s: float, timeout_s: float = 120.0) -> None:
@@ -230,6 +230,32 @@ class LockstepSil:
                     del pending[:9]
                     self._advance(target, until_io)
                     clock.write(b"t" + struct.pack("<Q", self.sim_us))
+        except BaseException as exc:  # noqa: BLE001 - reported to run_until
+            self.error = exc
+            with self._cond:
+                self._cond.notify_all()
+
+    def _serve_realtime(self) -> None:
+        """Real time (DESIGN.md §1): the plant steps on wall time, the firmware runs on its own system clock;
+        requests are answered when their reply falls due, input is taken as it comes."""
+        bus, imu = self.bus, self.imu
+        fds = [link.master for link in self.links.values()] + ([self.bridge.master] if self.bridge else [])
+        start = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                if self.proc.poll() is not None:
+                    with self._cond:
+                        self._cond.notify_all()
+                    return
+                now_us = int((time.monotonic() - start) * 1e6)
+                self._limit_us = max(self._limit_us, now_us)
+                if now_us > self.sim_us:
+                    self._advance(now_us)  # input first, then the plant in 1 ms steps, replies as they fall due
+                wake_us = (self.sim_us // 1000 + 1) * 1000
+                for due in (bus.next_due(), imu.next_due()):
+                    if due is not None:
+                        wake_us = min(wake_us, int(due * 1e6 + 0.999999))
+                select.select(fds, [], [], max(0.0, start + wake_us / 1e6 - time.monotonic()))
         except BaseException as exc:  # noqa: BLE001 - reported to run_until
             self.error = exc
             with self._cond:

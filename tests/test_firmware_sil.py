@@ -297,3 +297,21 @@ def test_runs_of_quiet_milliseconds_give_what_1_ms_steps_give(tmp_path):
     for key in ("x", "y", "psi", "theta1", "theta2", "tau1", "tau2"):
         assert np.array_equal(truth_a[key], truth_b[key]), key
     assert tel_a == tel_b
+
+
+def test_boot_waits_for_servos_that_come_up_late_and_fails_on_silent_ones(tmp_path):
+    """Servos powered with the board may answer late: the start-up is tried again for about a second. Servos
+    that never answer leave the fish in FAILSAFE with the cause reported."""
+    with LockstepSil(tmp_path / "late", faults=("SIM_DXL_DROP=1",)) as sil:
+        sil.run_until(0.5)
+        sil.params.update(["SIM_DXL_DROP=0"])  # the servos start answering half a second after power-up
+        sil.run_until(2.5)
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        assert "crankfish firmware ready" in texts, texts
+        assert sil.messages("TELEMETRY")[-1].mode == MODE["IDLE"]
+    with LockstepSil(tmp_path / "silent", faults=("SIM_DXL_DROP=1",)) as sil:
+        sil.run_until(2.5)
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        assert texts == ["boot: servo 1: no answer to ping"], texts
+        last = sil.messages("TELEMETRY")[-1]
+        assert last.mode == MODE["FAILSAFE"] and last.fault_flags & FAULT["SERVO_COMM"]

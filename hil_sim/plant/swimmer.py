@@ -342,6 +342,14 @@ class FishPlant:
             self.imu.set_truth(self.psi, r, (udot - v * r, vdot + u * r))
         return now
 
+    def warm_up(self) -> None:
+        """Load (or compile, the first time on a machine) the compiled steps now, not at the first step: a
+        real-time run must not stall for it while the firmware talks to the servos."""
+        s0, s1 = self.servos
+        self.advance_kernel(0, LOOP_DT_S, 0.0, self.s.copy(), self.c, self._table, self._delta, self._c_rows, self._p1,
+                            self._p2, s0.loops.state.copy(), s1.loops.state.copy(), s0.heat.copy(), s1.heat.copy(),
+                            self.battery.state.copy(), self.battery.settings, self._history_buffer)
+
     def step(self, dt: float, now: float | None = None) -> None:
         """One step of dt (see advance); `now` is the time at its end (default: the plant's own clock)."""
         end = self.t + dt if now is None else now
