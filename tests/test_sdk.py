@@ -158,6 +158,8 @@ def test_sim_serve_is_a_fish_on_a_pty_for_any_client(tmp_path):
             time.sleep(0.05)
         assert link.exists(), serve.stderr.read() if serve.poll() is not None else "no link"
         proc = run_cli("swim", "--port", str(link), "--freq-hz", "1", "--wait-s", "1.5")
+        if proc.returncode != 0:  # say what state the fish is in
+            proc.stderr += run_cli("status", "--port", str(link)).stdout
         assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC"), proc.stdout + proc.stderr
         with host_sdk.connect(str(link)) as f:  # pyserial on the pty: the real serial path
             assert f.heartbeat.spec_hash == fishlink.SPEC_HASH
