@@ -136,6 +136,10 @@ class Fish:
             error = self.imu.init()
             if error is not None:
                 self.fault_latched |= fl.FAULT_IMU_LOSS
+            else:
+                error = self.master.arm_watchdog()  # now the cyclic traffic starts (the IMU reset takes 0.7 s)
+                if error is not None:
+                    self.fault_latched |= fl.FAULT_SERVO_COMM
         else:
             self.fault_latched |= fl.FAULT_SERVO_COMM
         if error is not None:
@@ -185,7 +189,8 @@ class Fish:
             elif self.fault_active & ~fl.FAULT_SERVO_HW:
                 self.ack(c.token, rid, cmd, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT,
                          "fault still present: " + str(self.fault_active))
-            elif self.boot_error is not None and self.master.startup() is not None:
+            elif self.boot_error is not None and (self.master.startup() is not None
+                                                  or self.master.arm_watchdog() is not None):
                 self.ack(c.token, rid, cmd, fl.RESULT_FAILED, fl.REASON_FAULT_PRESENT, "servos still not answering")
             else:
                 self.boot_error = None
@@ -235,7 +240,7 @@ class Fish:
         clock.sleep_until(clock.ticks_add(clock.ticks_us(), 300000))  # the servos boot (~100 ms)
         for k in range(m.n):
             m.hw_error[k] = 0
-        if m.startup() is not None or not m.read_slow(0):
+        if m.startup() is not None or m.arm_watchdog() is not None or not m.read_slow(0):
             return False
         if m.hw_error[0] | m.hw_error[1]:
             return False

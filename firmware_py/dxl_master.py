@@ -5,6 +5,7 @@ retries with counters. Buffers are made once; the cyclic path allocates nothing.
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i16, i32, u16
 from firmware_py.framing import crc16
 from firmware_py.gen.dxl_consts import (
+    ADDR_BUS_WATCHDOG,
     ADDR_GOAL_POSITION,
     ADDR_GOAL_VELOCITY,
     ADDR_HARDWARE_ERROR_STATUS,
@@ -25,6 +26,7 @@ from firmware_py.gen.dxl_consts import (
 
 STATE_LEN = 10  # Present Load (2) + Present Velocity (4) + Present Position (4), from address 126
 MOTOR2_HOMING_OFFSET = 2048  # theta2 = 0 at register 2048: +-90 deg never crosses 0/4095 in position mode
+BUS_WATCHDOG_20MS = 25  # the servos stop on their own after 500 ms without an instruction (a hung board)
 
 
 class ServoMaster:
@@ -177,6 +179,15 @@ class ServoMaster:
                 if not self.write_checked(dxl_id, address, value, size):
                     return "servo " + str(dxl_id) + ": write " + str(address) + " failed: " + self.last_error
             self.mode[k] = MODE_VELOCITY
+        return None
+
+    def arm_watchdog(self):
+        """Arm each servo's Bus Watchdog (after 0, which clears one that tripped and now refuses goals): from
+        here on the firmware must talk to the servos at least every 500 ms, or they stop by themselves."""
+        for k in range(self.n):
+            for value in (0, BUS_WATCHDOG_20MS):
+                if not self.write_checked(self.ids[k], ADDR_BUS_WATCHDOG, value, 1):
+                    return "servo " + str(self.ids[k]) + ": bus watchdog: " + self.last_error
         return None
 
     def set_mode(self, k, mode):

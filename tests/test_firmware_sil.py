@@ -315,3 +315,32 @@ def test_boot_waits_for_servos_that_come_up_late_and_fails_on_silent_ones(tmp_pa
         assert texts == ["boot: servo 1: no answer to ping"], texts
         last = sil.messages("TELEMETRY")[-1]
         assert last.mode == MODE["FAILSAFE"] and last.fault_flags & FAULT["SERVO_COMM"]
+
+
+def test_servos_stop_by_themselves_when_the_board_hangs(tmp_path):
+    """The firmware arms each servo's Bus Watchdog (500 ms) once its cyclic traffic starts: if the board hangs
+    mid-swim, the servos stop on their own. In real time (the plant on wall time), the firmware frozen."""
+    import os
+    import signal
+    import time
+
+    with LockstepSil(tmp_path, realtime=True) as sil:
+        deadline = time.monotonic() + 15
+        while "crankfish firmware ready" not in [m.text for m in sil.messages("STATUS_TEXT")]:
+            assert time.monotonic() < deadline, [m.text for m in sil.messages("STATUS_TEXT")]
+            time.sleep(0.05)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        time.sleep(2.0)
+        assert acks(sil)[1].result == ACCEPTED
+        assert sil.bus.servos[0].vel_radps > 5.0  # swimming: motor 1 near 2 pi rad/s
+        assert all(s.table.get("BUS_WATCHDOG") == 25 for s in sil.bus.servos)
+        os.kill(sil.proc.pid, signal.SIGSTOP)
+        try:
+            frozen_at = sil.sim_us / 1e6
+            time.sleep(1.5)
+            truth = sil.plant.truth()
+            after = truth["t"] > frozen_at + 1.0  # 0.5 s of silence, then the servos brake
+            assert after.sum() > 200 and np.max(np.abs(truth["omega1"][after])) < 0.5
+            assert all(s.table.get("BUS_WATCHDOG") == 255 for s in sil.bus.servos)  # tripped, as a real XC430
+        finally:
+            os.kill(sil.proc.pid, signal.SIGCONT)
