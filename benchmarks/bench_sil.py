@@ -30,7 +30,7 @@ def lockstep_rtf() -> tuple[float, float, float]:
             sil.run_until(1.5)
             boot = time.monotonic() - t0
             sil.command("SWIM", token=1, freq_mhz=1000)
-            clock = sil.links["clock"]
+            clock = sil.clock_link
             wait = clock.wait_readable
 
             def timed_wait(timeout_s: float) -> bool:
@@ -40,7 +40,7 @@ def lockstep_rtf() -> tuple[float, float, float]:
                 finally:
                     waited[0] += time.perf_counter() - start
 
-            clock.wait_readable = timed_wait  # type: ignore[method-assign]
+            clock.wait_readable = timed_wait  # type: ignore[method-assign, union-attr]
             t1 = time.monotonic()
             sil.run_until(12.5)
             swim = time.monotonic() - t1

@@ -91,3 +91,55 @@ class PtyLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class FifoPair:
+    """The lockstep clock's channel: two FIFOs in `folder`. The client writes requests into `request_path`
+    and reads replies from `reply_path`; this side holds both open read-write (Linux: that never blocks, and
+    the client's own opens then do not wait either). Same read/write/wait_readable as PtyLink."""
+
+    def __init__(self, folder: str | os.PathLike[str], name: str):
+        folder = Path(folder)
+        self.request_path = folder / f"{name}.req"
+        self.reply_path = folder / f"{name}.rep"
+        for path in (self.request_path, self.reply_path):
+            if path.exists() or path.is_symlink():
+                path.unlink()
+            os.mkfifo(path)
+        self.master = os.open(self.request_path, os.O_RDWR | os.O_NONBLOCK)  # what select() waits on
+        self._reply = os.open(self.reply_path, os.O_RDWR)
+        self.closed = False
+
+    @property
+    def paths(self) -> list[str]:
+        return [str(self.request_path), str(self.reply_path)]
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        ready, _, _ = select.select([self.master], [], [], max(0.0, timeout_s))
+        return bool(ready)
+
+    def read(self, n: int = 4096) -> bytes:
+        try:
+            return os.read(self.master, n)
+        except BlockingIOError:
+            return b""
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        sent = 0
+        while sent < len(view):
+            sent += os.write(self._reply, view[sent:])
+        return sent
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for fd in (self.master, self._reply):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        for path in (self.request_path, self.reply_path):
+            if path.exists():
+                path.unlink()

@@ -1,12 +1,12 @@
 """Lockstep software-in-the-loop: the firmware (MicroPython unix port, or CPython) in its own process, the
 plant and the device emulators here, time owned by the plant (DESIGN.md §1; ArduPilot's lockstep SITL).
 
-The firmware's clock HAL sends b'T' + u64 target_us on the clock pty and blocks. This side then reads the
+The firmware's clock HAL sends b'T' + u64 target_us on the clock FIFO and blocks. This side then reads the
 device requests the firmware wrote before (they are already in the pty buffers), advances the physics in
 1 ms steps to the target, writes every device reply that falls due on the way, delivers host-link frames
 scheduled for that sim time, and answers b't' + u64 now_us. Results do not depend on the machine's speed.
 
-With realtime=True the firmware runs on its ordinary system clock (HAL "unix", no clock pty) and this side
+With realtime=True the firmware runs on its ordinary system clock (HAL "unix", no clock channel) and this side
 steps the plant on wall time, answering requests as their replies fall due (what `sim serve` and
 sim://?realtime=1 use; not deterministic, by nature).
 
@@ -33,7 +33,7 @@ from pathlib import Path
 from hil_sim.bno055 import Bno055
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
-from hil_sim.pty import PtyLink
+from hil_sim.pty import FifoPair, PtyLink
 from hil_sim.servo_bus import ServoBus
 from host_sdk import fishlink
 from host_sdk.tools import find_tool
@@ -89,8 +89,8 @@ class LockstepSil:
         self.bus.physics = self.plant
         self.plant.warm_up()
         self.realtime = realtime
-        names = ("dxl", "imu", "link") if realtime else ("clock", "dxl", "imu", "link")
-        self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in names}
+        self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in ("dxl", "imu", "link")}
+        self.clock_link = None if realtime else FifoPair(self.workdir, "clock")
         params_file = self.workdir / "params.json"
         if firmware_params:
             params_file.write_text(json.dumps(firmware_params))
@@ -100,8 +100,8 @@ class LockstepSil:
             "servo_ids": [1, 2],
             "params_file": str(params_file),
         }
-        if not realtime:
-            self.config["clock_port"] = self.links["clock"].slave_path
+        if self.clock_link is not None:
+            self.config["clock_fifos"] = self.clock_link.paths
         self.config_path = self.workdir / "board.json"
         self.config_path.write_text(json.dumps(self.config, indent=1))
         self.runtime = runtime
@@ -190,6 +190,8 @@ class LockstepSil:
         self._thread.join(timeout=timeout_s)
         for link in self.links.values():
             link.close()
+        if self.clock_link is not None:
+            self.clock_link.close()
         if self.bridge is not None:
             self.bridge.close()
         for stream in (self.proc.stdout, self.proc.stderr):
@@ -210,7 +212,7 @@ class LockstepSil:
 
     # -- the lockstep server ----------------------------------------------------------------------------------
     def _serve(self) -> None:
-        clock = self.links["clock"]
+        clock = self.clock_link
         pending = bytearray()
         try:
             while not self._stop.is_set():

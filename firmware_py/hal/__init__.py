@@ -2,7 +2,7 @@
 
 `make_hal(config)` returns an object with `clock`, `open_port(name)` and `storage`, chosen by the board
 config: `"hal": "board"` (machine.UART + direction pin, time.ticks_*), `"unix"` (pty paths, real time) or
-`"lockstep"` (pty paths, time owned by the simulator over the clock pty).
+`"lockstep"` (pty paths, time owned by the simulator over a pair of FIFOs, "clock_fifos").
 """
 
 
@@ -31,7 +31,7 @@ def make_hal(config):
     from firmware_py.hal import unix
 
     if kind == "lockstep":
-        clock = unix.LockstepClock(config["clock_port"])
+        clock = unix.LockstepClock(config["clock_fifos"])
     elif kind == "unix":
         clock = unix.SystemClock()
     else:

@@ -1,5 +1,5 @@
 """HAL for the MicroPython unix port and CPython: pty paths (raw, VMIN = VTIME = 0, select.poll), a system
-clock, a lockstep clock over the simulator's clock pty, and parameter files on the host filesystem."""
+clock, a lockstep clock over the simulator's clock FIFOs, and parameter files on the host filesystem."""
 
 import select
 import struct
@@ -71,15 +71,21 @@ class SystemClock:
 
 
 class LockstepClock:
-    """Sim time, owned by the plant. `sleep_until(t)` sends b'T' + u64 t (us) on the clock pty and blocks
-    until the simulator answers b't' + u64 now; meanwhile it has advanced the physics to t and answered every
-    device request made before. Nothing here ever sleeps on wall time (DESIGN.md §1)."""
+    """Sim time, owned by the plant. `sleep_until(t)` sends b'T' + u64 t (us) to the simulator and blocks
+    until it answers b't' + u64 now; meanwhile it has advanced the physics to t and answered every device
+    request made before. Nothing here ever sleeps on wall time (DESIGN.md §1).
 
-    def __init__(self, path):
-        self._f = open(path, "r+b", buffering=0) if not _MICROPYTHON else open(path, "r+b")
-        make_raw(self._f.fileno())
-        self._poll = select.poll()
-        self._poll.register(self._f, select.POLLIN)
+    The channel is a pair of FIFOs (requests to the simulator, replies from it; the simulator holds both
+    open, so these opens do not block): a pipe write costs a microsecond, a pty write fifteen."""
+
+    def __init__(self, paths):
+        request_path, reply_path = paths
+        if _MICROPYTHON:
+            self._out = open(request_path, "wb")
+            self._in = open(reply_path, "rb")
+        else:
+            self._out = open(request_path, "wb", buffering=0)
+            self._in = open(reply_path, "rb", buffering=0)
         self._req = bytearray(9)
         self._req[0] = 0x54  # 'T'
         self._rep = bytearray(9)
@@ -102,14 +108,13 @@ class LockstepClock:
     def _sync(self, target_us, until_io=False):
         self._req[0] = 0x57 if until_io else 0x54  # 'W': stop early when a device reply arrives
         struct.pack_into("<Q", self._req, 1, target_us)
-        self._f.write(self._req)
+        self._out.write(self._req)
         got = 0
         while got < 9:
-            n = self._f.readinto(self._views[got])
-            if n:
-                got += n
-            else:
-                self._poll.poll(1000)
+            n = self._in.readinto(self._views[got])  # blocks until the simulator answers
+            if not n:
+                raise OSError("lockstep clock: the simulator closed the channel")
+            got += n
         if self._rep[0] != 0x74:  # 't'
             raise OSError("lockstep clock: bad reply")
         self.now_us = struct.unpack_from("<Q", self._rep, 1)[0]
