@@ -51,7 +51,7 @@ for _item in ITEMS:
                                     else "<" + {1: "B", 2: "H", 4: "I"}[_size])
     _item["lo"] = -(1 << (8 * _size - 1)) if _item["signed"] else 0
     _item["hi"] = (1 << (8 * _size - 1)) - 1 if _item["signed"] else (1 << (8 * _size)) - 1
-_INDIRECT_DATA = tuple((data0, data0 + count) for _, data0, count in INDIRECT_BLOCKS)  # address ranges
+INDIRECT_DATA = tuple((data0, data0 + count) for _, data0, count in INDIRECT_BLOCKS)  # address ranges
 OWNER: list[dict[str, Any] | None] = [None] * TABLE_SIZE
 for _item in ITEMS:
     for _a in range(_item["address"], _item["address"] + _item["size"]):
@@ -70,6 +70,7 @@ class ItemRun:
         if any(item["access"] == "RW" for item in items):
             raise ValueError("ItemRun: read-only items only (a settings change must bump the table's version)")
         self.address = items[0]["address"]
+        self.end = items[-1]["address"] + items[-1]["size"]  # one past the last byte
         self.struct = struct.Struct("<" + "".join(item["struct"].format[1:] for item in items))
         self.bounds = [(item["lo"], item["hi"]) for item in items]
 
@@ -143,7 +144,7 @@ class ControlTable:
         """(error, data). Undefined bytes inside a read read as 0; a read past the table is an Access Error."""
         if length == 0 or address + length > TABLE_SIZE or OWNER[address] is None:
             return ACCESS_ERROR, b""
-        if not any(lo < address + length and address < hi for lo, hi in _INDIRECT_DATA):
+        if not any(lo < address + length and address < hi for lo, hi in INDIRECT_DATA):
             return 0, bytes(self.mem[address : address + length])  # undefined bytes are never written: 0
         out = bytearray(length)
         for k in range(length):

@@ -64,9 +64,10 @@ class ShaftLoad(Protocol):
     def torque(self, pos_rad: float, vel_radps: float, t_s: float) -> float: ...
 
 
-_PRESENT = ct.ItemRun(("REALTIME_TICK", "MOVING", "MOVING_STATUS", "PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY",
-                       "PRESENT_POSITION", "VELOCITY_TRAJECTORY", "POSITION_TRAJECTORY", "PRESENT_INPUT_VOLTAGE",
-                       "PRESENT_TEMPERATURE", "BACKUP_READY"))
+_STATUS = ct.ItemRun(("REALTIME_TICK", "MOVING", "MOVING_STATUS"))
+_MOTION = ct.ItemRun(("PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY", "PRESENT_POSITION"))
+_SLOW = ct.ItemRun(("VELOCITY_TRAJECTORY", "POSITION_TRAJECTORY", "PRESENT_INPUT_VOLTAGE", "PRESENT_TEMPERATURE",
+                    "BACKUP_READY"))
 _STATE = ct.ItemRun(("REGISTERED_INSTRUCTION", "HARDWARE_ERROR_STATUS"))
 
 
@@ -238,34 +239,39 @@ class EmulatedServo:
         self.synced()
         return self.table.write(address, data, self.torque_on, self.mode)
 
-    def refresh(self, now: float) -> None:
-        """Bring the read-only items up to date before a read."""
+    def refresh(self, now: float, address: int = 0, length: int = ct.TABLE_SIZE) -> None:
+        """Bring the read-only items a read of [address, address + length) covers up to date (all by default):
+        the cyclic sync read covers only load, velocity and position."""
+        end = address + length
+        if any(lo < end and address < hi for lo, hi in ct.INDIRECT_DATA):
+            address, end = 0, ct.TABLE_SIZE  # indirect data can stand for any item
         t = self.table
         self.synced()
-        position = int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
-        velocity = self.present_velocity()
-        mode = self.mode
-        in_position = mode in (MODE_POSITION, MODE_EXTENDED_POSITION) and abs(self.goal_position - position) <= 20
-        status = int(in_position) | (int(self.loops.profile_active) << 1)
-        profile = 0
-        if self.profile_velocity or self.profile_acceleration:
-            profile = 3 if self.profile_velocity and self.profile_acceleration else 1
-        traj = self.loops.traj_pos_pulse
-        _PRESENT.store(t, (
-            int((now - self.boot_s) * 1000) % 32768,  # REALTIME_TICK
-            int(abs(velocity) > t.get("MOVING_THRESHOLD")),  # MOVING
-            status | (profile << 4),  # MOVING_STATUS
-            round(self.duty * 885),  # PRESENT_PWM
-            max(-1000, min(1000, round(self.torque_nm / STALL_TORQUE_NM_12V * 1000))),  # PRESENT_LOAD
-            velocity,
-            position,
-            round(self.loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
-            round(traj - self.base_pulses + self.homing_offset) if traj is not None else 0,  # POSITION_TRAJECTORY
-            round(self.battery.voltage_v * 10),  # PRESENT_INPUT_VOLTAGE
-            round(self.temperature_c),  # PRESENT_TEMPERATURE
-            int(self.backup is not None),  # BACKUP_READY
-        ))
-        _STATE.store(t, (int(self.registered is not None), self.hw_error))
+        if address < _MOTION.end and _MOTION.address < end:
+            position = int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
+            _MOTION.store(t, (round(self.duty * 885),  # PRESENT_PWM
+                              max(-1000, min(1000, round(self.torque_nm / STALL_TORQUE_NM_12V * 1000))),  # LOAD
+                              self.present_velocity(), position))
+        if address < _STATUS.end and _STATUS.address < end:
+            position = int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
+            in_position = self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION) and \
+                abs(self.goal_position - position) <= 20
+            status = int(in_position) | (int(self.loops.profile_active) << 1)
+            profile = 0
+            if self.profile_velocity or self.profile_acceleration:
+                profile = 3 if self.profile_velocity and self.profile_acceleration else 1
+            _STATUS.store(t, (int((now - self.boot_s) * 1000) % 32768,  # REALTIME_TICK
+                              int(abs(self.present_velocity()) > t.get("MOVING_THRESHOLD")),  # MOVING
+                              status | (profile << 4)))  # MOVING_STATUS
+        if address < _SLOW.end and _SLOW.address < end:
+            traj = self.loops.traj_pos_pulse
+            _SLOW.store(t, (round(self.loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
+                            round(traj - self.base_pulses + self.homing_offset) if traj is not None else 0,
+                            round(self.battery.voltage_v * 10),  # PRESENT_INPUT_VOLTAGE
+                            round(self.temperature_c),  # PRESENT_TEMPERATURE
+                            int(self.backup is not None)))  # BACKUP_READY
+        if address < _STATE.end and _STATE.address < end:
+            _STATE.store(t, (int(self.registered is not None), self.hw_error))
 
     # -- life cycle ---------------------------------------------------------------------------------
     def reboot(self, now: float, eeprom_reset: str | None = None) -> None:
@@ -511,7 +517,7 @@ class ServoBus:
             self._reply_if(targets[0], 1, ct.INSTRUCTION_ERROR, b"", now)
             return
         address, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:], "little")
-        targets[0].refresh(now)
+        targets[0].refresh(now, address, length)
         error, data = targets[0].table.read(address, length)
         self._reply_if(targets[0], 1, error, data, now)
 
@@ -614,7 +620,7 @@ class ServoBus:
                 if fast:
                     return
                 continue
-            servo.refresh(now)
+            servo.refresh(now, address, length)
             error, data = servo.table.read(address, length)
             replies.append((servo, error, data if not error else bytes(length)))
         if not replies:
