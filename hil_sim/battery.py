@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil_sim.jit import njit
+from hil_sim.jit import njit, slot
 from hil_sim.params import SimParams
 
 # resting voltage of one LiPo cell against state of charge (typical discharge curve)
@@ -54,10 +54,9 @@ class Battery:
         self._load()
         self.params.observe(self._changed)
 
-    soc = property(lambda self: float(self.state[B_SOC]), lambda self, v: self.state.__setitem__(B_SOC, v),
-                   doc="state of charge, 0..1")
-    current_a = property(lambda self: float(self.state[B_CURRENT_A]), doc="load current of the last step (A)")
-    voltage_v = property(lambda self: float(self.state[B_VOLTAGE_V]), doc="terminal voltage under that load (V)")
+    soc = slot("state", B_SOC, "state of charge, 0..1")
+    current_a = slot("state", B_CURRENT_A, "load current of the last step (A)")
+    voltage_v = slot("state", B_VOLTAGE_V, "terminal voltage under that load (V)")
 
     def _load(self) -> None:
         p = self.params

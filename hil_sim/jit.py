@@ -21,3 +21,16 @@ def njit(func):
         return _njit(cache=True, nogil=True)(func)
     func.py_func = func
     return func
+
+
+def slot(array: str, index: int, doc: str = "", kind: type = float) -> property:
+    """A named attribute that is one element of a float array the compiled code works on:
+    `x = slot("s", S_X, "head x (m)")` reads and writes self.s[S_X] (as `kind`: float, int or bool)."""
+
+    def get(self):
+        return kind(getattr(self, array)[index])
+
+    def put(self, value) -> None:
+        getattr(self, array)[index] = value
+
+    return property(get, put, doc=doc)

@@ -20,7 +20,27 @@ _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 57600, 115200, 1000000, 
            if hasattr(termios, f"B{b}")}
 
 
-class PtyLink:
+class _Channel:
+    """The emulator's end of a byte channel: a non-blocking fd `master` to read and wait on."""
+
+    master: int
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        ready, _, _ = select.select([self.master], [], [], max(0.0, timeout_s))
+        return bool(ready)
+
+    def read(self, n: int = 4096) -> bytes:
+        try:
+            return os.read(self.master, n)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # a pty with no client holding the slave open right now
+                return b""
+            raise
+
+
+class PtyLink(_Channel):
     """Master/slave pty pair; `read()` and `write()` work on the master side, never block."""
 
     def __init__(self, link: str | os.PathLike[str] | None = None):
@@ -49,20 +69,6 @@ class PtyLink:
             return _SPEEDS.get(termios.tcgetattr(self.slave)[5])
         except termios.error:
             return None
-
-    def wait_readable(self, timeout_s: float) -> bool:
-        ready, _, _ = select.select([self.master], [], [], max(0.0, timeout_s))
-        return bool(ready)
-
-    def read(self, n: int = 4096) -> bytes:
-        try:
-            return os.read(self.master, n)
-        except BlockingIOError:
-            return b""
-        except OSError as exc:
-            if exc.errno == errno.EIO:  # no client has the slave open right now
-                return b""
-            raise
 
     def write(self, data: bytes) -> int:
         view = memoryview(data)
@@ -93,7 +99,7 @@ class PtyLink:
         self.close()
 
 
-class FifoPair:
+class FifoPair(_Channel):
     """The lockstep clock's channel: two FIFOs in `folder`. The client writes requests into `request_path`
     and reads replies from `reply_path`; this side holds both open read-write (Linux: that never blocks, and
     the client's own opens then do not wait either). Same read/write/wait_readable as PtyLink."""
@@ -113,16 +119,6 @@ class FifoPair:
     @property
     def paths(self) -> list[str]:
         return [str(self.request_path), str(self.reply_path)]
-
-    def wait_readable(self, timeout_s: float) -> bool:
-        ready, _, _ = select.select([self.master], [], [], max(0.0, timeout_s))
-        return bool(ready)
-
-    def read(self, n: int = 4096) -> bytes:
-        try:
-            return os.read(self.master, n)
-        except BlockingIOError:
-            return b""
 
     def write(self, data: bytes) -> int:
         view = memoryview(data)

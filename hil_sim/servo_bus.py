@@ -20,6 +20,7 @@ import numpy as np
 from hil_sim import control_table as ct
 from hil_sim import xc430
 from hil_sim.battery import Battery
+from hil_sim.jit import slot
 from hil_sim.params import SimParams
 from hil_sim.replies import ReplyQueue
 from hil_sim.xc430 import (
@@ -144,31 +145,9 @@ class EmulatedServo:
         elif self._goal_version != t.goal_version:
             self._sync_goals()
 
-    @property
-    def hw_latched(self) -> int:
-        """Hardware errors latched until a reboot."""
-        return int(self.heat[H_LATCHED])
-
-    @hw_latched.setter
-    def hw_latched(self, value: int) -> None:
-        self.heat[H_LATCHED] = value
-
-    @property
-    def temperature_c(self) -> float:
-        return float(self.heat[H_TEMPERATURE_C])
-
-    @temperature_c.setter
-    def temperature_c(self, value: float) -> None:
-        self.heat[H_TEMPERATURE_C] = value
-
-    @property
-    def overload_s(self) -> float:
-        """How long the output has been at 90 % of stall torque or more."""
-        return float(self.heat[H_OVERLOAD_S])
-
-    @overload_s.setter
-    def overload_s(self, value: float) -> None:
-        self.heat[H_OVERLOAD_S] = value
+    hw_latched = slot("heat", H_LATCHED, "hardware errors latched until a reboot", int)
+    temperature_c = slot("heat", H_TEMPERATURE_C, "winding temperature (deg C)")
+    overload_s = slot("heat", H_OVERLOAD_S, "how long the output has been at 90 % of stall torque or more")
 
     # -- identity and state ------------------------------------------------------------------------
     @property

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil_sim.jit import njit
+from hil_sim.jit import njit, slot
 
 STALL_TORQUE_NM_12V = 1.6
 NO_LOAD_SPEED_RADPS_12V = 106.0 * 2 * math.pi / 60
@@ -147,30 +147,17 @@ class ServoLoops:
         self.state = np.zeros(LOOP_STATE_SIZE)
         self.state[L_TRAJ_POS] = math.nan
 
-    def _slot(index: int):  # noqa: N805 - a property factory used in the class body
-        def get(self) -> float:
-            return float(self.state[index])
-
-        def put(self, value: float) -> None:
-            self.state[index] = value
-
-        return property(get, put)
-
-    vel_integral = _slot(L_VEL_INTEGRAL)  # velocity LSB * ms
-    pos_integral = _slot(L_POS_INTEGRAL)  # pulse * ms
-    prev_pos_error = _slot(L_PREV_POS_ERROR)
-    traj_vel_lsb = _slot(L_TRAJ_VEL)  # profile output: velocity trajectory (LSB)
-    del _slot
+    vel_integral = slot("state", L_VEL_INTEGRAL, "velocity LSB * ms")
+    pos_integral = slot("state", L_POS_INTEGRAL, "pulse * ms")
+    prev_pos_error = slot("state", L_PREV_POS_ERROR)
+    traj_vel_lsb = slot("state", L_TRAJ_VEL, "profile output: velocity trajectory (LSB)")
+    profile_active = slot("state", L_PROFILE_ACTIVE, "the profile is still moving the trajectory", bool)
 
     @property
     def traj_pos_pulse(self) -> float | None:
         """Profile output: position trajectory (pulses), None before a position profile has run."""
         value = float(self.state[L_TRAJ_POS])
         return None if math.isnan(value) else value
-
-    @property
-    def profile_active(self) -> bool:
-        return bool(self.state[L_PROFILE_ACTIVE])
 
     def reset(self, present_pos_pulse: float, present_vel_lsb: float) -> None:
         loop_reset(self.state, float(present_pos_pulse), float(present_vel_lsb))

@@ -46,7 +46,8 @@ CONST_SIZE = 20
 
 @njit
 def tail_angle_and_gradient(c, t1, t2):
-    """(theta_a, d theta_a/d theta1, d theta_a/d theta2): kinematics.Mechanism.tail_angle_and_gradient."""
+    """(theta_a, d theta_a/d theta1, d theta_a/d theta2) of the crank-slider (kinematics.py derives it; its
+    Mechanism.tail_angle_and_gradient calls this)."""
     ra, rb, l1, l2, sign = c[C_RA], c[C_RB], c[C_L1], c[C_L2], c[C_SIGN]
     s1, c1, s2, c2 = math.sin(t1), math.cos(t1), math.sin(t2), math.cos(t2)
     s12, c12 = math.sin(t1 - t2), math.cos(t1 - t2)

@@ -18,6 +18,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -133,24 +136,24 @@ class Mechanism:
         """Tail attack (tip bending) angle theta_a = sigma Rb theta3 / d."""
         return self.sigma * self.Rb_m * self.theta3(t1, t2) / self.d_m
 
+    @cached_property
+    def kernel_constants(self) -> np.ndarray:
+        """The geometry as the compiled plant takes it (hil_sim.plant.core's C_* slots; the rest zero)."""
+        from hil_sim.plant import core
+
+        c = np.zeros(core.CONST_SIZE)
+        c[[core.C_RA, core.C_RB, core.C_L1, core.C_L2]] = self.Ra_m, self.Rb_m, self.L1_m, self.L2_m
+        c[core.C_SIGN] = 1.0 if self.branch == "paper" else -1.0
+        c[core.C_K] = self.sigma * self.Rb_m / self.d_m
+        return c
+
     def tail_angle_and_gradient(self, t1: float, t2: float) -> tuple[float, float, float]:
-        """(theta_a, d theta_a/d theta1, d theta_a/d theta2) in one pass: the plant's per-step call."""
-        ra, rb, l1, l2 = self.Ra_m, self.Rb_m, self.L1_m, self.L2_m
-        s1, c1, s2, c2 = math.sin(t1), math.cos(t1), math.sin(t2), math.cos(t2)
-        s12, c12 = math.sin(t1 - t2), math.cos(t1 - t2)
-        rarb = ra * rb
-        a = rarb * (c1 - c2) + rb * (l1 + l2)
-        b = rarb * (s2 - s1)
-        c = ra * ra * s12 - ra * (l2 * s1 + l1 * s2)
-        sign = 1.0 if self.branch == "paper" else -1.0
-        ratio = sign * c / math.hypot(a, b)
-        t3 = math.asin(1.0 if ratio > 1.0 else -1.0 if ratio < -1.0 else ratio) - math.atan2(b, a)
-        s3, c3 = math.sin(t3), math.cos(t3)
-        f3 = a * c3 - b * s3
-        f1 = -rarb * s1 * s3 - rarb * c1 * c3 - sign * (ra * ra * c12 - ra * l2 * c1)
-        f2 = rarb * s2 * s3 + rarb * c2 * c3 - sign * (-ra * ra * c12 - ra * l1 * c2)
-        k = self.sigma * rb / self.d_m
-        return k * t3, -k * f1 / f3, -k * f2 / f3
+        """(theta_a, d theta_a/d theta1, d theta_a/d theta2) in one pass: the plant's per-step call (the
+        compiled function the plant runs, hil_sim.plant.core.tail_angle_and_gradient)."""
+        from hil_sim.plant import core
+
+        q, g1, g2 = core.tail_angle_and_gradient(self.kernel_constants, float(t1), float(t2))
+        return float(q), float(g1), float(g2)
 
     def tail_gradient(self, t1: float, t2: float) -> tuple[float, float]:
         """(d theta_a/d theta1, d theta_a/d theta2): the virtual-work lever of each motor."""

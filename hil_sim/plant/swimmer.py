@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil_sim.jit import slot
 from hil_sim.plant import core
 from hil_sim.plant.kinematics import Mechanism
 from hil_sim.plant.tail import arc, param_values
@@ -249,11 +250,7 @@ class FishPlant:
         self.j_m, self.b_m, self.tau_c = p["motor_inertia_kgm2"], p["motor_viscous_nms"], p["motor_coulomb_nm"]
         self.eta = p["efficiency"]
         self.s = core.new_state()  # the whole state, flat, for the compiled step (core.S_* names the slots)
-        mech = self.mech
-        self.c = np.zeros(core.CONST_SIZE)
-        self.c[[core.C_RA, core.C_RB, core.C_L1, core.C_L2]] = mech.Ra_m, mech.Rb_m, mech.L1_m, mech.L2_m
-        self.c[core.C_SIGN] = 1.0 if mech.branch == "paper" else -1.0
-        self.c[core.C_K] = mech.sigma * mech.Rb_m / mech.d_m
+        self.c = self.mech.kernel_constants.copy()  # geometry, then the swimmer's and the drive's figures
         self.c[[core.C_M_TE, core.C_FORM_DRAG, core.C_K_EQ, core.C_C_DAMP]] = (self.m_te, self.form_drag, self.k_eq,
                                                                              self.c_damp)
         self.c[[core.C_J_M, core.C_B_M, core.C_TAU_C, core.C_ETA]] = self.j_m, self.b_m, self.tau_c, self.eta
@@ -276,23 +273,13 @@ class FishPlant:
         self.imu = None  # a Bno055 to feed with the yaw and yaw rate, if any
 
     # -- state, by name (views of the flat state vector) --------------------------------------------------
-    def _slot(index: int, doc: str):  # noqa: N805 - a property factory used in the class body
-        def get(self) -> float:
-            return float(self.s[index])
-
-        def put(self, value: float) -> None:
-            self.s[index] = value
-
-        return property(get, put, doc=doc)
-
-    x = _slot(core.S_X, "head CoM x in the world (m)")
-    y = _slot(core.S_Y, "head CoM y in the world (m)")
-    psi = _slot(core.S_PSI, "heading, CCW from the world x axis (rad)")
-    t = _slot(core.S_T, "plant time (s)")
-    q = _slot(core.S_Q, "tail angle theta_a (rad)")
-    qd = _slot(core.S_QD, "tail angle rate (rad/s)")
-    m_wire = _slot(core.S_M_WIRE, "wire moment on the tail (N m)")
-    del _slot
+    x = slot("s", core.S_X, "head CoM x in the world (m)")
+    y = slot("s", core.S_Y, "head CoM y in the world (m)")
+    psi = slot("s", core.S_PSI, "heading, CCW from the world x axis (rad)")
+    t = slot("s", core.S_T, "plant time (s)")
+    q = slot("s", core.S_Q, "tail angle theta_a (rad)")
+    qd = slot("s", core.S_QD, "tail angle rate (rad/s)")
+    m_wire = slot("s", core.S_M_WIRE, "wire moment on the tail (N m)")
 
     @property
     def xi(self) -> tuple[float, float, float]:
