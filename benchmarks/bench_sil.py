@@ -22,7 +22,7 @@ from hil_sim.sil import LockstepSil  # noqa: E402
 
 
 def lockstep_rtf() -> tuple[float, float, float]:
-    """(swimming RTF, RTF with the firmware's boot, share of wall time the sim side waited for the firmware)."""
+    """(swimming RTF, RTF with the firmware's boot, the firmware's share of the wall time)."""
     waited = [0.0]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.monotonic()
@@ -31,16 +31,20 @@ def lockstep_rtf() -> tuple[float, float, float]:
             boot = time.monotonic() - t0
             sil.command("SWIM", token=1, freq_mhz=1000)
             clock = sil.clock_link
-            wait = clock.wait_readable
 
-            def timed_wait(timeout_s: float) -> bool:
-                start = time.perf_counter()
-                try:
-                    return wait(timeout_s)
-                finally:
-                    waited[0] += time.perf_counter() - start
+            def timed(call):
+                def run(*args):
+                    start = time.perf_counter()
+                    try:
+                        return call(*args)
+                    finally:
+                        waited[0] += time.perf_counter() - start
+                return run
 
-            clock.wait_readable = timed_wait  # type: ignore[method-assign, union-attr]
+            # waiting for the firmware's request, and answering it (the firmware, woken, may run on that
+            # write's time slice): the firmware's share of the wall time
+            clock.wait_readable = timed(clock.wait_readable)  # type: ignore[method-assign, union-attr]
+            clock.write = timed(clock.write)  # type: ignore[method-assign, union-attr]
             t1 = time.monotonic()
             sil.run_until(12.5)
             swim = time.monotonic() - t1
@@ -82,8 +86,8 @@ def main() -> int:
     swim = statistics.median(r[0] for r in runs)
     print(f"lockstep forward, firmware on MicroPython: {swim:.1f}x real time swimming (runs "
           f"{', '.join(f'{r[0]:.1f}' for r in runs)}), {statistics.median(r[1] for r in runs):.1f}x with boot "
-          f"(target 10x, aim 30x); the sim side waits for the firmware "
-          f"{100 * statistics.median(r[2] for r in runs):.0f} % of the wall time")
+          f"(target 10x, aim 30x); the firmware's share of the wall time (the sim side waiting for or handing over "
+          f"to it) {100 * statistics.median(r[2] for r in runs):.0f} %")
     lat = command_latency()
     lat.sort()
     print(f"real-time command latency (SDK call -> servo goal register): median "
