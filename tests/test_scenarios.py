@@ -84,3 +84,16 @@ def test_logs_are_mcap_and_log_plot_redraws_them(demo, tmp_path):
     bad.write_bytes(b"not an mcap file")
     proc = cli("log", "plot", str(bad), timeout=60)
     assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_forward_in_real_time_gives_the_paper_figures(tmp_path):
+    """Real time (the firmware on its own clock, the plant on wall time) is the same physics: `forward` run
+    with realtime=True meets the paper's figures within DESIGN.md's tolerances, and takes wall time."""
+    from hil_sim import scenario
+
+    result = scenario.run("forward", tmp_path, realtime=True)
+    m = result.metrics
+    assert 0.7 < m["realtime_factor"] < 1.05 and m["lost_frames"] == 0
+    for fig, value in result.comparison():
+        if fig.tolerance:  # 0: reported only
+            assert abs(value / fig.value - 1) <= fig.tolerance, (fig.label, value, fig.value)
