@@ -98,11 +98,14 @@ class EmulatedServo:
         self.stalled = False
         self.srl_at_rx = 2
         self._version = -1
+        self._params_seq = 0  # bumped by every SIM_* change (forced errors, stall, overload time)
+        self._inputs_key: tuple = ()  # what loop_inputs last filled its array from
         self._sync()
         params.observe(self._param_changed)
         self._param_changed("", 0)
 
     def _param_changed(self, name: str, value: float) -> None:
+        self._params_seq += 1
         dxl_id = self.id
         p = self.params
         self.forced_hw = int(p[f"SIM_DXL{dxl_id}_HWERR"]) if dxl_id in (1, 2) else 0
@@ -297,12 +300,17 @@ class EmulatedServo:
         """Fill out[xc430.P_*] with what the compiled plant needs to run this servo for a while (its
         settings stay as they are until the next instruction)."""
         self.synced()
-        g = self.gains
-        out[:] = (float(self.torque_on), self.mode, self._loop_goal(), self.profile_velocity,
-                  self.profile_acceleration, self.pwm_limit, g.velocity_p, g.velocity_i, g.position_p, g.position_i,
-                  g.position_d, g.feedforward_1st, float(self.stall_fault), self.forced_hw, self.temperature_limit,
-                  self.overload_limit_s, self.watchdog, self.last_comm_s, self.shutdown_mask, self.min_voltage_dv,
-                  self.max_voltage_dv)
+        key = (id(out), self._version, self._goal_version, self._params_seq, self.base_pulses)
+        if key != self._inputs_key:  # settings, goals, faults or the turn count changed: fill it all
+            self._inputs_key = key
+            g = self.gains
+            out[:] = (float(self.torque_on), self.mode, self._loop_goal(), self.profile_velocity,
+                      self.profile_acceleration, self.pwm_limit, g.velocity_p, g.velocity_i, g.position_p,
+                      g.position_i, g.position_d, g.feedforward_1st, float(self.stall_fault), self.forced_hw,
+                      self.temperature_limit, self.overload_limit_s, self.watchdog, self.last_comm_s,
+                      self.shutdown_mask, self.min_voltage_dv, self.max_voltage_dv)
+        else:  # only the time of the last instruction moves with every packet
+            out[xc430.P_LAST_COMM_S] = self.last_comm_s
 
     def output_torque(self, duty: float) -> float:
         if not self.torque_on:

@@ -301,6 +301,8 @@ class FishPlant:
     def advance(self, n: int, dt: float, now: float) -> float:
         """n steps of dt from time `now`: both servos (loops at 1 kHz, heat, overload, watchdog, shutdown), the
         swimmer and the battery; returns the time reached (now + n dt, added up step by step)."""
+        if n <= 0:
+            return now
         s = self.s
         s0, s1 = self.servos
         history = self._history_rows(n) if self.record else _NO_HISTORY
@@ -312,21 +314,22 @@ class FishPlant:
             done = self.advance_kernel(left, dt, now, s, self.c, self._table, self._delta, self._c_rows, self._p1,
                                        self._p2, s0.loops.state, s1.loops.state, s0.heat, s1.heat, battery.state,
                                        battery.settings, history)
-            now = float(s[core.S_NOW])
+            v = s.tolist()
+            now = v[core.S_NOW]
             left -= done
-            th1, th2, w1, w2 = s[core.S_TH1 : core.S_W2 + 1].tolist()
-            s0.pos_rad, s0.vel_radps, s0.torque_nm, s0.duty = th1, w1, float(s[core.S_TAU1]), float(s[core.S_DUTY1])
-            s1.pos_rad, s1.vel_radps, s1.torque_nm, s1.duty = th2, w2, float(s[core.S_TAU2]), float(s[core.S_DUTY2])
+            s0.pos_rad, s0.vel_radps, s0.torque_nm = v[core.S_TH1], v[core.S_W1], v[core.S_TAU1]
+            s1.pos_rad, s1.vel_radps, s1.torque_nm = v[core.S_TH2], v[core.S_W2], v[core.S_TAU2]
+            s0.duty, s1.duty = v[core.S_DUTY1], v[core.S_DUTY2]
             if self.record:
                 self.history.frombytes(history[:done].tobytes())
-            event = int(s[core.S_EVENT])
+            event = int(v[core.S_EVENT])
             if event & core.EVENT_SERVO1:
                 s0.protect(now)
             if event & core.EVENT_SERVO2:
                 s1.protect(now)
         if self.imu is not None:
-            u, v, r, udot, vdot = (float(s[k]) for k in (core.S_U, core.S_V, core.S_R, core.S_UDOT, core.S_VDOT))
-            self.imu.set_truth(self.psi, r, (udot - v * r, vdot + u * r))
+            u, vel, r = v[core.S_U], v[core.S_V], v[core.S_R]
+            self.imu.set_truth(v[core.S_PSI], r, (v[core.S_UDOT] - vel * r, v[core.S_VDOT] + u * r))
         return now
 
     def warm_up(self) -> None:
