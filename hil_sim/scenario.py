@@ -168,7 +168,8 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
 
 
 def write_logs(result: Result, out: Path) -> None:
-    """Ground truth and telemetry as CSV, and everything as MCAP (Foxglove)."""
+    """Ground truth, telemetry and the other frames (events: heading samples, acks, heartbeats, parameters,
+    status texts) as CSV, and everything as MCAP (Foxglove)."""
     from hil_sim.logs import write_mcap
 
     out.mkdir(parents=True, exist_ok=True)
@@ -186,6 +187,12 @@ def write_logs(result: Result, out: Path) -> None:
             writer.writerow(["sim_time_s", "seq", *keys])
             for t, msg in result.telemetry:
                 writer.writerow([f"{t:.3f}", msg.seq, *[msg.fields[k] for k in keys]])
+    with open(out / f"{result.name}_events.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["sim_time_s", "seq", "message", "fields"])
+        for t, msg in result.frames:
+            if msg.name != "TELEMETRY":
+                writer.writerow([f"{t:.3f}", msg.seq, msg.name, json.dumps(dict(msg.fields), sort_keys=True)])
 
 
 def plot(results: dict[str, Result], out: Path) -> list[Path]:

@@ -35,6 +35,9 @@ def test_demo_runs_the_three_experiments_and_passes(demo):
         assert (out / name).stat().st_size > 10_000
     for name in ("forward", "turn", "heading"):
         assert (out / "logs" / f"{name}_truth.csv").exists() and (out / "logs" / f"{name}_telemetry.csv").exists()
+        events = (out / "logs" / f"{name}_events.csv").read_text().splitlines()
+        assert events[0] == "sim_time_s,seq,message,fields" and any(",HEARTBEAT," in e for e in events)
+        assert any(",COMMAND_ACK," in e for e in events)
 
 
 def test_sim_run_writes_the_metrics(tmp_path):

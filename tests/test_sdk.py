@@ -139,10 +139,14 @@ def test_cli_errors_are_one_line(args, code, text):
     "name,within_s", [("link-loss", 3.2), ("servo-overload", 0.6), ("imu-dropout", 0.8), ("low-battery", 2.3)]
 )
 def test_fault_scenarios_end_in_the_safe_state(tmp_path, name, within_s):
-    m = scenario.run(name, tmp_path).metrics
+    result = scenario.run(name, tmp_path)
+    m = result.metrics
     assert m["failsafe_after_s"] <= within_s
     assert m["cause_reported"] and m["propulsion_stopped"] and m["motor2_neutral"] and m["held_until_end"]
-    assert m["lost_frames"] == 0  # sequence numbers account for every telemetry frame
+    # nothing lost: the stream decoder saw no gap, and every frame's seq is the one before + 1 (mod 256)
+    seqs = [msg.seq for _, msg in result.frames]
+    assert m["lost_frames"] == 0 and len(seqs) > 90
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
 
 
 def test_sim_serve_is_a_fish_on_a_pty_for_any_client(tmp_path):
