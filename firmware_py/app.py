@@ -508,7 +508,7 @@ class Fish:
         t.theta2_cmd_mrad = _mrad(self.theta2_cmd_rad)
         t.freq_mhz = int(round(self.freq_hz * 1000))
         t.phase_error_mrad = _mrad(self.phase_error_rad)
-        t.dxl_errors = (m.timeouts + m.errors + m.rx.crc_errors) & 0xFFFF
+        t.dxl_errors = (m.timeouts + m.errors + m.stale + m.rx.crc_errors) & 0xFFFF
         t.imu_errors = self.imu.errors & 0xFFFF
         t.link_errors = (self.link_rx.crc_errors + self.link_rx.garbage_bytes) & 0xFFFF
         t.loop_overruns = self.overruns & 0xFFFF

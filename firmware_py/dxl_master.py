@@ -64,6 +64,7 @@ class ServoMaster:
         self._goal = bytearray(self.enc.buf[:n])
         self._goal_len = n
         self.timeouts = 0
+        self.stale = 0  # replies that came too late for their transaction, dropped
         self.errors = 0  # status error bytes other than the alert
         self.retried = 0
         self.consecutive_failures = 0
@@ -71,7 +72,21 @@ class ServoMaster:
 
     # -- plumbing ------------------------------------------------------------------------------------
     def _send(self, n):
+        self._flush_stale()
         self.port.send(self.enc.view(n))
+
+    def _request(self, packet):
+        self._flush_stale()
+        self.port.send(packet)
+
+    def _flush_stale(self):
+        """Drop what came in since the last transaction (a reply that came after its timeout) before a new
+        instruction, so it cannot pass for the answer to this one (DynamixelSDK clears the port likewise)."""
+        self._drain()
+        rx = self.rx
+        while rx.poll_packet(True) > 0:
+            self.stale += 1
+        rx.reset()
 
     def _drain(self):
         rx = self.rx
@@ -89,8 +104,9 @@ class ServoMaster:
                 return k
         return -1
 
-    def _collect(self, count, handler):
-        """Receive `count` statuses (one per servo), calling handler(k) for each; False on timeout."""
+    def _collect(self, count, handler, nparams):
+        """Receive `count` statuses (one per servo) with `nparams` parameters, calling handler(k) for each;
+        False on timeout. A status of another length answers something else: skipped and counted stale."""
         seen = self._seen
         for k in range(self.n):
             seen[k] = False
@@ -104,6 +120,9 @@ class ServoMaster:
                     continue
                 k = self._index(rx.id)
                 if k < 0 or seen[k]:
+                    continue
+                if rx.params_len != nparams and not rx.error & 0x7F:
+                    self.stale += 1
                     continue
                 seen[k] = True
                 got += 1
@@ -214,15 +233,15 @@ class ServoMaster:
         """Send the sync read of load, velocity and position (collect_state() takes the replies)."""
         for k in range(self.n):
             self.fresh[k] = False
-        self.port.send(self._req_state)
+        self._request(self._req_state)
 
     def collect_state(self):
         """The replies to request_state(), with retries; False if they did not all come."""
         for attempt in range(self.retries + 1):
             if attempt:
                 self.retried += 1
-                self.port.send(self._req_state)
-            if self._collect(self.n, self._on_state):
+                self._request(self._req_state)
+            if self._collect(self.n, self._on_state, STATE_LEN):
                 self.consecutive_failures = 0
                 return True
         self.consecutive_failures += 1
@@ -268,7 +287,7 @@ class ServoMaster:
     def read_slow(self, which):
         """Hardware Error Status (which = 0) or Present Input Voltage (1) of every servo."""
         if which == 0:
-            self.port.send(self._req_hw)
-            return self._collect(self.n, self._on_hw)
-        self.port.send(self._req_voltage)
-        return self._collect(self.n, self._on_voltage)
+            self._request(self._req_hw)
+            return self._collect(self.n, self._on_hw, 1)
+        self._request(self._req_voltage)
+        return self._collect(self.n, self._on_voltage, 2)

@@ -344,3 +344,23 @@ def test_servos_stop_by_themselves_when_the_board_hangs(tmp_path):
             assert all(s.table.get("BUS_WATCHDOG") == 255 for s in sil.bus.servos)  # tripped, as a real XC430
         finally:
             os.kill(sil.proc.pid, signal.SIGCONT)
+
+
+def test_late_servo_replies_are_dropped_not_taken_for_the_next_answer(tmp_path):
+    """Replies that come after the firmware's 3 ms timeout (a slow USB adapter, a busy host) must not pass
+    for the answer to the next request: the master drops stale input before each instruction and takes only
+    statuses of the expected length. A burst of late replies leaves the fish swimming, hardware clean."""
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.5)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        for k in range(8):  # eight bursts of 60 ms of replies 4 ms late, each over a slow read
+            at = 3.0 + 0.5 * k
+            sil.run_until(at)
+            sil.params.update(["SIM_DXL_DELAY_MS=4"])
+            sil.run_until(at + 0.06)
+            sil.params.update(["SIM_DXL_DELAY_MS=0"])
+        sil.run_until(8.0)
+        tel = telemetry_after(sil, 2.5)
+        assert all(m.mode == MODE["SYMMETRIC"] for m in tel), sorted({(m.mode, m.fault_flags) for m in tel})
+        assert all(m.hw_error1 == 0 and m.hw_error2 == 0 for m in tel)
+        assert tel[-1].dxl_errors > 10  # the late replies were seen and counted
