@@ -118,9 +118,6 @@ class EmulatedServo:
         self.dxl_id = t.get("ID")
         self.mode = t.get("OPERATING_MODE")
         self.torque_on = t.get("TORQUE_ENABLE") == 1
-        self.goal_pwm = t.get("GOAL_PWM")
-        self.goal_velocity = t.get("GOAL_VELOCITY")
-        self.goal_position = t.get("GOAL_POSITION")
         self.velocity_limit = t.get("VELOCITY_LIMIT")
         self.pwm_limit = t.get("PWM_LIMIT")
         self.profile_velocity = t.get("PROFILE_VELOCITY")
@@ -132,7 +129,7 @@ class EmulatedServo:
         self.max_voltage_dv = t.get("MAX_VOLTAGE_LIMIT")
         self.watchdog = t.get("BUS_WATCHDOG")
         self._version = t.version
-        self._goal_version = t.goal_version
+        self._sync_goals()
 
     def _sync_goals(self) -> None:
         t = self.table
