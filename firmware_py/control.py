@@ -8,26 +8,21 @@ Controller: at each sample theta2 = sat(kp wrap(psi_t - psi) + ki I), I with ant
 command moves towards that value at a slew limit.
 """
 
-TURN = 4096  # pulses per motor turn
-TWO_PI_MRAD = 6283
-PI_MRAD = 3142
+import math
 
+from firmware_py.gen.dxl_consts import PULSES_PER_REV
 
-def wrap_mrad(x):
-    """x into [-pi, pi) milliradians (integers)."""
-    return (x + PI_MRAD) % TWO_PI_MRAD - PI_MRAD
+TURN = PULSES_PER_REV  # pulses per motor turn
 
 
 def wrap_rad(x):
-    import math
-
+    """x into [-pi, pi)."""
     return (x + math.pi) % (2 * math.pi) - math.pi
 
 
 class HeadingSampler:
     def __init__(self):
         self.count = 0
-        self.ready = False  # a new sample since the last take()
         self.time_us = 0  # interpolated crossing instant (clock ticks)
         self.heading_mrad = 0  # yaw at the crossing (unwrapped, CCW)
         self.average_mrad = 0  # mean yaw over the last revolution
@@ -66,7 +61,6 @@ class HeadingSampler:
             self._sum = 0
             self._n = 0
             self.count += 1
-            self.ready = True
         self._prev_pos, self._prev_yaw, self._prev_t = pos1, yaw_mrad, t_us
         return crossed
 
@@ -75,14 +69,14 @@ class HeadingController:
     def __init__(self, params):
         self.params = params
         self.integral = 0.0  # rad s
-        self.target_rad = 0.0  # theta2 the controller asks for
+        self.theta2_target_rad = 0.0  # theta2 the controller asks for
         self.command_rad = 0.0  # slew-limited theta2 sent to motor 2
         self.error_rad = 0.0
         self._last_sample_us = None
 
     def reset(self, theta2_now_rad=0.0):
         self.integral = 0.0
-        self.target_rad = theta2_now_rad
+        self.theta2_target_rad = theta2_now_rad
         self.command_rad = theta2_now_rad
         self._last_sample_us = None
 
@@ -109,13 +103,13 @@ class HeadingController:
             value = lim
         elif value < -lim:
             value = -lim
-        self.target_rad = value
+        self.theta2_target_rad = value
         return value
 
     def step(self, dt_s):
         """Move the command towards the target at the slew limit; returns the command (rad)."""
         slew = self.params.get("HDG_SLEW") * dt_s
-        delta = self.target_rad - self.command_rad
+        delta = self.theta2_target_rad - self.command_rad
         if delta > slew:
             delta = slew
         elif delta < -slew:

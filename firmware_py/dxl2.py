@@ -318,7 +318,8 @@ class InstructionEncoder:
 
 
 class Dxl2Receiver(FrameReceiver):
-    """Streaming receiver for Protocol 2.0 packets (status or instruction), resyncing on garbage/bad CRC.
+    """Streaming receiver for Protocol 2.0 packets (status or instruction), resyncing on garbage/bad CRC;
+    `max_frame` is the longest packet it takes (a LEN claiming more is not a packet), `chunk` one read.
 
     After `poll_packet()` returns a length, the unstuffed packet is in `packet` (header included, CRC
     excluded) and `id`, `instruction`, `error` (-1 for instructions), `params_start` and `params_len`
@@ -328,10 +329,10 @@ class Dxl2Receiver(FrameReceiver):
     SYNC = _SYNC
     HEADER_LEN = 7
 
-    def __init__(self, capacity=256):
-        FrameReceiver.__init__(self, capacity)
-        self.packet = bytearray(capacity)
-        self.max_length = capacity - 7
+    def __init__(self, max_frame=256, chunk=64):
+        FrameReceiver.__init__(self, max_frame, chunk)
+        self.packet = bytearray(max_frame)
+        self.max_length = max_frame - 7
         self.id = -1
         self.instruction = -1
         self.error = -1

@@ -1,6 +1,13 @@
-"""DYNAMIXEL 2.0 master for the two XC430-T150BB-T servos: start-up, cyclic bulk write of goals and one
-sync read of present load/velocity/position, slow reads of hardware error and voltage, timeouts and
-retries with counters. Buffers are made once; the cyclic path allocates nothing."""
+"""DYNAMIXEL 2.0 master for the two XC430-T150BB-T servos: start-up, cyclic bulk write of goals and one sync
+read of everything the firmware needs to know each cycle, timeouts and retries with counters. Buffers are
+made once; the cyclic path allocates nothing.
+
+The cyclic read goes through Indirect Data 1-16 (address 224): at start-up each servo's Indirect Address 1-16
+is pointed at Present Load, Velocity and Position, Torque Enable, Hardware Error Status, Bus Watchdog, Present
+Temperature and Present Input Voltage (Indirect Address takes RAM items only: 64..661), so one sync read a
+cycle says what each servo really does (its torque, its watchdog), not what it was told. A servo that rebooted
+has lost that mapping (RAM defaults): its read then gives Torque Enable 0, which the supervisor acts on.
+"""
 
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i16, i32, u16
 from firmware_py.framing import crc16
@@ -10,55 +17,99 @@ from firmware_py.gen.dxl_consts import (
     ADDR_GOAL_VELOCITY,
     ADDR_HARDWARE_ERROR_STATUS,
     ADDR_HOMING_OFFSET,
+    ADDR_INDIRECT_ADDRESS_1,
+    ADDR_INDIRECT_DATA_1,
     ADDR_OPERATING_MODE,
     ADDR_PRESENT_INPUT_VOLTAGE,
     ADDR_PRESENT_LOAD,
+    ADDR_PRESENT_POSITION,
+    ADDR_PRESENT_TEMPERATURE,
+    ADDR_PRESENT_VELOCITY,
     ADDR_RETURN_DELAY_TIME,
     ADDR_STATUS_RETURN_LEVEL,
     ADDR_TORQUE_ENABLE,
     ALERT_BIT,
+    ERR_RESULT_FAIL,
     ERROR_NAMES,
+    HW_ERROR_NAMES,
     INST_STATUS,
     MODE_POSITION,
     MODE_VELOCITY,
     MODEL_NUMBER,
 )
 
-STATE_LEN = 10  # Present Load (2) + Present Velocity (4) + Present Position (4), from address 126
+# the cyclic read, through Indirect Data: (item address, size) in the order the bytes come back
+STATE_ITEMS = (
+    (ADDR_PRESENT_LOAD, 2),
+    (ADDR_PRESENT_VELOCITY, 4),
+    (ADDR_PRESENT_POSITION, 4),
+    (ADDR_TORQUE_ENABLE, 1),
+    (ADDR_HARDWARE_ERROR_STATUS, 1),
+    (ADDR_BUS_WATCHDOG, 1),
+    (ADDR_PRESENT_TEMPERATURE, 1),
+    (ADDR_PRESENT_INPUT_VOLTAGE, 2),
+)
+STATE_LEN = 16  # bytes per servo; offsets below
+_LOAD, _VEL, _POS, _TORQUE, _HW, _WATCHDOG, _TEMP, _VOLTS = 0, 2, 6, 10, 11, 12, 13, 14
 MOTOR2_HOMING_OFFSET = 2048  # theta2 = 0 at register 2048: +-90 deg never crosses 0/4095 in position mode
 BUS_WATCHDOG_20MS = 25  # the servos stop on their own after 500 ms without an instruction (a hung board)
+WATCHDOG_TRIPPED = 255  # what Bus Watchdog reads after it ran out (goal writes are then refused)
+MAX_STATUS = 96  # the longest status this master takes (ours are at most 27 bytes)
+
+
+def hw_error_text(bits):
+    """'OVERLOAD+OVERHEATING' for Hardware Error Status bits (allocates: not for the hot path)."""
+    out = ""
+    for b in range(8):
+        if bits & (1 << b):
+            name = HW_ERROR_NAMES[b] or ("bit" + str(b))
+            out = name if not out else out + "+" + name
+    return out or "none"
+
+
+def _indirect_map():
+    """Indirect Address 1..16 values (2 bytes each, little-endian) for STATE_ITEMS."""
+    out = bytearray(2 * STATE_LEN)
+    k = 0
+    for address, size in STATE_ITEMS:
+        for b in range(size):
+            out[2 * k] = (address + b) & 0xFF
+            out[2 * k + 1] = (address + b) >> 8
+            k += 1
+    return out
 
 
 class ServoMaster:
     def __init__(self, port, clock, ids=(1, 2), timeout_us=3000, retries=1):
+        if len(ids) != 2:
+            raise ValueError("servo_ids: the fish has two servos, got " + str(len(ids)))
         self.port = port
         self.clock = clock
         self.ids = bytearray(ids)
         self.n = len(ids)
         self.enc = InstructionEncoder(128)
-        self.rx = Dxl2Receiver(256)
-        self._chunk = bytearray(64)
+        self.rx = Dxl2Receiver(MAX_STATUS)
         self.timeout_us = timeout_us
         self.retries = retries
         self.pos = [0] * self.n  # Present Position (pulses)
         self.vel = [0] * self.n  # Present Velocity (0.229 rpm)
         self.load = [0] * self.n  # Present Load (0.1 %)
-        self.hw_error = [0] * self.n
+        self.hw_error = [0] * self.n  # Hardware Error Status as read back (0x100: alert bit seen)
         self.voltage_dv = [0] * self.n
-        self.mode = [MODE_VELOCITY] * self.n
+        self.torque = [0] * self.n  # Torque Enable as read back
+        self.watchdog = [0] * self.n  # Bus Watchdog as read back (255: it ran out)
+        self.temperature_c = [0] * self.n  # Present Temperature
+        self.mode = [MODE_VELOCITY] * self.n  # the mode this master set
         self.fresh = [False] * self.n
         self._seen = [False] * self.n
         self._bw_ids = bytearray(ids)
         self._bw_addrs = [ADDR_GOAL_VELOCITY] * self.n
         self._bw_sizes = [4] * self.n
         self._bw_values = [0] * self.n
+        self._map = _indirect_map()
         # constant requests, encoded once
-        n = self.enc.sync_read(ADDR_PRESENT_LOAD, STATE_LEN, self.ids, self.n)
+        n = self.enc.sync_read(ADDR_INDIRECT_DATA_1, STATE_LEN, self.ids, self.n)
         self._req_state = bytes(self.enc.buf[:n])
-        n = self.enc.sync_read(ADDR_HARDWARE_ERROR_STATUS, 1, self.ids, self.n)
-        self._req_hw = bytes(self.enc.buf[:n])
-        n = self.enc.sync_read(ADDR_PRESENT_INPUT_VOLTAGE, 2, self.ids, self.n)
-        self._req_voltage = bytes(self.enc.buf[:n])
         # the cyclic goal write: a bulk write template whose address and value bytes are patched in place
         n = self.enc.bulk_write(self._bw_ids, self._bw_addrs, self._bw_sizes, self._bw_values, self.n)
         self._goal = bytearray(self.enc.buf[:n])
@@ -69,6 +120,7 @@ class ServoMaster:
         self.retried = 0
         self.consecutive_failures = 0
         self.last_error = ""
+        self.last_status_error = 0
 
     # -- plumbing ------------------------------------------------------------------------------------
     def _send(self, n):
@@ -82,20 +134,15 @@ class ServoMaster:
     def _flush_stale(self):
         """Drop what came in since the last transaction (a reply that came after its timeout) before a new
         instruction, so it cannot pass for the answer to this one (DynamixelSDK clears the port likewise)."""
-        self._drain()
-        rx = self.rx
-        while rx.poll_packet(True) > 0:
-            self.stale += 1
-        rx.reset()
-
-    def _drain(self):
         rx = self.rx
         port = self.port
-        chunk = self._chunk
-        n = port.recv_into(chunk)
-        while n:
-            rx.feed(chunk, n)
-            n = port.recv_into(chunk)
+        while True:
+            n = rx.fill(port)
+            while rx.poll_packet(True) > 0:
+                self.stale += 1
+            if not n:
+                break
+        rx.reset()
 
     def _index(self, dxl_id):
         ids = self.ids
@@ -112,9 +159,11 @@ class ServoMaster:
             seen[k] = False
         got = 0
         rx = self.rx
-        start = self.clock.ticks_us()
+        port = self.port
+        clock = self.clock
+        start = clock.ticks_us()
         while got < count:
-            self._drain()
+            n = rx.fill(port)
             while rx.poll_packet() > 0:
                 if rx.instruction != INST_STATUS:
                     continue
@@ -127,17 +176,19 @@ class ServoMaster:
                 seen[k] = True
                 got += 1
                 if rx.error & ALERT_BIT:
-                    self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the slow read gives the bits
+                    self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the state read gives the bits
                 if rx.error & 0x7F:
                     self.errors += 1
                 else:
                     handler(k)
             if got >= count:
                 break
-            left = self.timeout_us - self.clock.ticks_diff(self.clock.ticks_us(), start)
-            if left <= 0 or not self.port.wait(left):
-                self._drain()
-                if self.rx.poll_packet(True) > 0:
+            if n:
+                continue
+            left = self.timeout_us - clock.ticks_diff(clock.ticks_us(), start)
+            if left <= 0 or not port.wait(left):
+                rx.fill(port)
+                if rx.poll_packet(True) > 0:
                     continue
                 self.timeouts += 1
                 return False
@@ -145,21 +196,27 @@ class ServoMaster:
 
     def _status_ok(self, dxl_id, min_params=0):
         """Wait for one status from dxl_id with at least min_params parameters; True if it came without an
-        error number."""
-        start = self.clock.ticks_us()
+        error number (the error byte is kept in last_status_error either way)."""
+        clock = self.clock
+        start = clock.ticks_us()
         rx = self.rx
+        port = self.port
         while True:
-            self._drain()
+            n = rx.fill(port)
             while rx.poll_packet() > 0:
                 if rx.instruction == INST_STATUS and rx.id == dxl_id and rx.params_len >= min_params:
+                    self.last_status_error = rx.error
                     if rx.error & 0x7F:
                         self.last_error = ERROR_NAMES[rx.error & 0x7F]
                         return False
                     return True
-            left = self.timeout_us - self.clock.ticks_diff(self.clock.ticks_us(), start)
-            if left <= 0 or not self.port.wait(left):
+            if n:
+                continue
+            left = self.timeout_us - clock.ticks_diff(clock.ticks_us(), start)
+            if left <= 0 or not port.wait(left):
                 self.timeouts += 1
                 self.last_error = "timeout"
+                self.last_status_error = -1
                 return False
 
     def write_checked(self, dxl_id, address, value, size):
@@ -169,45 +226,107 @@ class ServoMaster:
                 return True
         return False
 
+    def _write_bytes_checked(self, dxl_id, address, data):
+        for _ in range(self.retries + 1):
+            self._send(self.enc.write_bytes(dxl_id, address, data, len(data)))
+            if self._status_ok(dxl_id):
+                return True
+        return False
+
+    def read_u8(self, dxl_id, address):
+        """One READ of a byte; -1 if no clean answer."""
+        for _ in range(self.retries + 1):
+            self._send(self.enc.read(dxl_id, address, 1))
+            if self._status_ok(dxl_id, 1):
+                return self.rx.param_u8(0)
+        return -1
+
+    def _failure(self, k, what):
+        """The reason a start-up step failed: the servo's hardware error bits when it has some (a servo with a
+        hardware error refuses torque with Result Fail and sets the alert bit), else the status error."""
+        dxl_id = self.ids[k]
+        why = self.last_error
+        if self.last_status_error >= 0 and (self.last_status_error & ALERT_BIT
+                                            or self.last_status_error & 0x7F == ERR_RESULT_FAIL):
+            bits = self.read_u8(dxl_id, ADDR_HARDWARE_ERROR_STATUS)
+            if bits > 0:
+                self.hw_error[k] = bits
+                return "servo " + str(dxl_id) + ": hardware error " + hw_error_text(bits) + " (" + what + ")"
+        return "servo " + str(dxl_id) + ": " + what + " failed: " + why
+
     # -- start-up ----------------------------------------------------------------------------------------
     def startup(self):
-        """Ping both servos, check the model, set Return Delay Time, homing, velocity mode, torque on.
-        Returns None or a one-line reason."""
+        """Ping both servos, check the model and set each up (setup()). None or a one-line reason."""
         for k in range(self.n):
-            dxl_id = self.ids[k]
-            model = -1
-            for _ in range(3):
-                self._send(self.enc.ping(dxl_id))
-                if self._status_ok(dxl_id, 3):
-                    model = self.rx.param_u16(0)
-                    break
-            if model < 0:
-                return "servo " + str(dxl_id) + ": no answer to ping"
-            if model != MODEL_NUMBER:
-                return "servo " + str(dxl_id) + ": model " + str(model) + ", expected " + str(MODEL_NUMBER)
-            steps = (
-                (ADDR_TORQUE_ENABLE, 0, 1),
-                (ADDR_STATUS_RETURN_LEVEL, 2, 1),  # a status for every instruction: writes are confirmed
-                (ADDR_RETURN_DELAY_TIME, 0, 1),
-                (ADDR_HOMING_OFFSET, MOTOR2_HOMING_OFFSET if k == 1 else 0, 4),
-                (ADDR_OPERATING_MODE, MODE_VELOCITY, 1),
-                (ADDR_GOAL_VELOCITY, 0, 4),
-                (ADDR_TORQUE_ENABLE, 1, 1),
-            )
-            for address, value, size in steps:
-                if not self.write_checked(dxl_id, address, value, size):
-                    return "servo " + str(dxl_id) + ": write " + str(address) + " failed: " + self.last_error
-            self.mode[k] = MODE_VELOCITY
+            error = self.setup(k, MODE_VELOCITY)
+            if error is not None:
+                return error
         return None
 
-    def arm_watchdog(self):
-        """Arm each servo's Bus Watchdog (after 0, which clears one that tripped and now refuses goals): from
-        here on the firmware must talk to the servos at least every 500 ms, or they stop by themselves."""
-        for k in range(self.n):
-            for value in (0, BUS_WATCHDOG_20MS):
-                if not self.write_checked(self.ids[k], ADDR_BUS_WATCHDOG, value, 1):
-                    return "servo " + str(self.ids[k]) + ": bus watchdog: " + self.last_error
+    def setup(self, k, mode):
+        """Ping servo k, check its model, then torque off, Status Return Level 2, Return Delay Time 0, homing,
+        `mode`, the indirect map of the cyclic read, goal 0 (velocity mode), torque on. None or a reason."""
+        dxl_id = self.ids[k]
+        model = -1
+        for _ in range(3):
+            self._send(self.enc.ping(dxl_id))
+            if self._status_ok(dxl_id, 3):
+                model = self.rx.param_u16(0)
+                break
+        if model < 0:
+            return "servo " + str(dxl_id) + ": no answer to ping"
+        if model != MODEL_NUMBER:
+            return "servo " + str(dxl_id) + ": model " + str(model) + ", expected " + str(MODEL_NUMBER)
+        steps = (
+            (ADDR_TORQUE_ENABLE, 0, 1, "torque off"),
+            (ADDR_STATUS_RETURN_LEVEL, 2, 1, "status return level"),  # a status for every instruction
+            (ADDR_RETURN_DELAY_TIME, 0, 1, "return delay time"),
+            (ADDR_HOMING_OFFSET, MOTOR2_HOMING_OFFSET if k == 1 else 0, 4, "homing offset"),
+            (ADDR_OPERATING_MODE, mode, 1, "operating mode"),
+        )
+        for address, value, size, what in steps:
+            if not self.write_checked(dxl_id, address, value, size):
+                return self._failure(k, what)
+        if not self._write_bytes_checked(dxl_id, ADDR_INDIRECT_ADDRESS_1, self._map):
+            return self._failure(k, "indirect map")
+        if mode == MODE_VELOCITY and not self.write_checked(dxl_id, ADDR_GOAL_VELOCITY, 0, 4):
+            return self._failure(k, "goal velocity")
+        if not self.write_checked(dxl_id, ADDR_TORQUE_ENABLE, 1, 1):
+            return self._failure(k, "torque on")
+        self.mode[k] = mode
         return None
+
+    def arm_watchdog(self, k=-1):
+        """Arm the Bus Watchdog of servo k (all with -1), after writing 0, which clears one that ran out and now
+        refuses goals: from here on the firmware must talk to the servos at least every 500 ms, or they stop
+        by themselves. None or a reason."""
+        for j in range(self.n):
+            if k >= 0 and j != k:
+                continue
+            for value in (0, BUS_WATCHDOG_20MS):
+                if not self.write_checked(self.ids[j], ADDR_BUS_WATCHDOG, value, 1):
+                    return self._failure(j, "bus watchdog")
+        return None
+
+    def recover(self, k):
+        """Set servo k up again from scratch in the mode it should be in (after a reboot, a brown-out, a tripped
+        watchdog): None or a reason."""
+        error = self.setup(k, self.mode[k])
+        if error is None:
+            error = self.arm_watchdog(k)
+        return error
+
+    def reboot(self, which):
+        """REBOOT the servos whose bit is set in `which` and wait for them to boot (~100 ms; a hardware error
+        stays until a reboot). Their state is unknown until the next read."""
+        clock = self.clock
+        for k in range(self.n):
+            if which & (1 << k):
+                self._send(self.enc.reboot(self.ids[k]))
+                self._status_ok(self.ids[k])
+                self.hw_error[k] = 0
+                self.fresh[k] = False
+        clock.sleep_until(clock.ticks_add(clock.ticks_us(), 300000))
 
     def set_mode(self, k, mode):
         """Operating Mode is in EEPROM: torque off, write, torque on (the servo sets its goal position to the
@@ -224,13 +343,18 @@ class ServoMaster:
     def _on_state(self, k):
         p = self.rx.packet
         o = self.rx.params_start
-        self.load[k] = i16(p, o)
-        self.vel[k] = i32(p, o + 2)
-        self.pos[k] = i32(p, o + 6)
+        self.load[k] = i16(p, o + _LOAD)
+        self.vel[k] = i32(p, o + _VEL)
+        self.pos[k] = i32(p, o + _POS)
+        self.torque[k] = p[o + _TORQUE]
+        self.hw_error[k] = p[o + _HW]
+        self.watchdog[k] = p[o + _WATCHDOG]
+        self.temperature_c[k] = p[o + _TEMP]
+        self.voltage_dv[k] = u16(p, o + _VOLTS)
         self.fresh[k] = True
 
     def request_state(self):
-        """Send the sync read of load, velocity and position (collect_state() takes the replies)."""
+        """Send the sync read of the cyclic state (collect_state() takes the replies)."""
         for k in range(self.n):
             self.fresh[k] = False
         self._request(self._req_state)
@@ -248,7 +372,7 @@ class ServoMaster:
         return False
 
     def read_state(self):
-        """One sync read of load, velocity and position from every servo (with retries)."""
+        """One sync read of the cyclic state from every servo (with retries)."""
         self.request_state()
         return self.collect_state()
 
@@ -267,7 +391,7 @@ class ServoMaster:
         b[23] = (goal2 >> 8) & 0xFF
         b[24] = (goal2 >> 16) & 0xFF
         b[25] = (goal2 >> 24) & 0xFF
-        if self.n != 2 or b.find(b"\xff\xff\xfd", 7, 26) >= 0:
+        if b.find(b"\xff\xff\xfd", 7, 26) >= 0:
             self._bw_values[0] = goal1_velocity
             self._bw_values[1] = goal2
             self._bw_addrs[1] = address2
@@ -277,17 +401,3 @@ class ServoMaster:
         b[26] = crc & 0xFF
         b[27] = crc >> 8
         self.port.send(b)
-
-    def _on_hw(self, k):
-        self.hw_error[k] = self.rx.param_u8(0)
-
-    def _on_voltage(self, k):
-        self.voltage_dv[k] = u16(self.rx.packet, self.rx.params_start)
-
-    def read_slow(self, which):
-        """Hardware Error Status (which = 0) or Present Input Voltage (1) of every servo."""
-        if which == 0:
-            self._request(self._req_hw)
-            return self._collect(self.n, self._on_hw, 1)
-        self._request(self._req_voltage)
-        return self._collect(self.n, self._on_voltage, 2)

@@ -1,26 +1,32 @@
 """fishlink codec for MicroPython: frame encoder and streaming receiver, allocation-free after init.
 
-Frame: A5 5A LEN SEQ MSGID PAYLOAD[LEN] CRC_L CRC_H; the CRC-16/BUYPASS covers LEN..PAYLOAD and then the
-message's CRC_EXTRA byte, so a peer built from another spec fails the CRC (as in MAVLink). The message
-classes (`firmware_py.gen.fishlink_msgs`) are generated from `protocol/fishlink.json`.
+Frame: A5 5A LEN FLAGS SEQ MSGID PAYLOAD[LEN] CRC_L CRC_H. FLAGS bit 0 (FROM_FISH) says which side sent the
+frame; the CRC-16/BUYPASS covers LEN..PAYLOAD and then the message's CRC_EXTRA byte, so a peer built from
+another spec fails the CRC (as in MAVLink). The message classes (`firmware_py.gen.fishlink_msgs`) are
+generated from `protocol/fishlink.json`; a u32 field is two attributes, `<name>_hi` and `<name>_lo`.
 
-    enc = LinkEncoder()
+    enc = LinkEncoder(from_fish=True)
     port.send(enc.encode(telemetry))      # a pre-sliced memoryview, valid until the next encode
-    rx = LinkReceiver()
-    rx.feed(chunk, k)
-    mid = rx.poll_message()
-    if mid == Command.MSG_ID:
-        rx.decode_into(command)
+    rx = LinkReceiver(from_fish=False)    # takes the host's frames; the fish's own (an echo) are refused
+    while rx.fill(port):                  # or rx.feed(chunk, k)
+        mid = rx.poll_message()
+        while mid >= 0:
+            if mid == Command.MSG_ID:
+                rx.decode_into(command)
+            mid = rx.poll_message()
 """
 
 from firmware_py.framing import FrameReceiver, crc16, crc16_byte
 from firmware_py.gen.fishlink_msgs import (
     CRC_EXTRA,
+    FRAME_FLAG_FROM_FISH,
+    HEADER_LEN,
     MAX_MSG_ID,
     MAX_PAYLOAD,
     MESSAGE_CLASSES,
     OVERHEAD,
     PAYLOAD_LEN,
+    SENDERS,
     SYNC0,
     SYNC1,
 )
@@ -49,25 +55,37 @@ def get_text(src):
     return bytes(src[:n]).decode()
 
 
-def set_fields(msg, **values):
-    """Set fields by name; ValueError naming an unknown field (allocates: not for the hot path)."""
-    for name in values:
-        if name not in msg.FIELDS:
-            raise ValueError(msg.NAME + "." + name + ": unknown field")
-    for name in values:
-        value = values[name]
-        current = getattr(msg, name)
-        if isinstance(current, bytearray):
-            set_text(current, value)
-        else:
-            setattr(msg, name, value)
-    return msg
+def get_field(msg, name):
+    """A field's value as the spec defines it: str for char[N], one int for a u32 (allocates: not for the hot
+    path; the firmware itself keeps u32 values as halves)."""
+    if name in msg.U32_FIELDS:
+        return (getattr(msg, name + "_hi") << 16) | getattr(msg, name + "_lo")
+    value = getattr(msg, name)
+    return get_text(value) if isinstance(value, bytearray) else value
+
+
+def set_field(msg, name, value):
+    """Set a field by its spec name (str for char[N], one int for a u32); ValueError names an unknown one."""
+    if name not in msg.FIELDS:
+        raise ValueError(msg.NAME + "." + name + ": unknown field")
+    if name in msg.U32_FIELDS:
+        if not isinstance(value, int) or value < 0 or value >> 32:
+            raise ValueError(msg.NAME + "." + name + ": not an integer in [0, 2**32)")
+        setattr(msg, name + "_hi", value >> 16)
+        setattr(msg, name + "_lo", value & 0xFFFF)
+        return
+    current = getattr(msg, name)
+    if isinstance(current, bytearray):
+        set_text(current, value)
+    else:
+        setattr(msg, name, value)
 
 
 class LinkEncoder:
-    """Encodes messages into one frame buffer; keeps the sender's sequence number."""
+    """Encodes messages into one frame buffer; keeps the sender's sequence number and direction flag."""
 
-    def __init__(self):
+    def __init__(self, from_fish=True):
+        self.flags = FRAME_FLAG_FROM_FISH if from_fish else 0
         self.buf = bytearray(OVERHEAD + MAX_PAYLOAD)
         mv = memoryview(self.buf)
         self._views = [None] * (MAX_MSG_ID + 1)
@@ -79,62 +97,88 @@ class LinkEncoder:
         """Frame `msg`; return a memoryview of the frame (valid until the next encode)."""
         b = self.buf
         n = msg.PAYLOAD_LEN
-        msg.pack_into(b, 5)
+        msg.pack_into(b, HEADER_LEN)
         b[0] = SYNC0
         b[1] = SYNC1
         b[2] = n
-        b[3] = self.seq
-        b[4] = msg.MSG_ID
-        crc = crc16_byte(crc16(b, 2, 5 + n), msg.CRC_EXTRA)
-        b[5 + n] = crc & 0xFF
-        b[6 + n] = crc >> 8
+        b[3] = self.flags
+        b[4] = self.seq
+        b[5] = msg.MSG_ID
+        crc = crc16_byte(crc16(b, 2, HEADER_LEN + n), msg.CRC_EXTRA)
+        b[HEADER_LEN + n] = crc & 0xFF
+        b[HEADER_LEN + n + 1] = crc >> 8
         self.seq = (self.seq + 1) & 0xFF
         return self._views[msg.MSG_ID]
 
 
+def _longest(from_fish):
+    """The longest frame the other side can send (what a receiver must hold)."""
+    bit = 2 if from_fish else 1
+    top = 0
+    for mid in range(MAX_MSG_ID + 1):
+        if SENDERS[mid] & bit and PAYLOAD_LEN[mid] > top:
+            top = PAYLOAD_LEN[mid]
+    return OVERHEAD + top
+
+
 class LinkReceiver(FrameReceiver):
-    """Streaming fishlink receiver. After poll_message() returns an id, `seq` is the frame's sequence
-    number and decode_into(msg) fills a message object. `lost_frames` counts sequence gaps."""
+    """Streaming fishlink receiver for the frames of one side (`from_fish`: the fish's, else the host's).
+    After poll_message() returns an id, `seq` is the frame's sequence number and decode_into(msg) fills a
+    message object. A header that side cannot send (a message it never sends, a reserved flag) is not a
+    frame; a valid frame from the other side (our own, echoed back) is counted in `foreign` and dropped,
+    its bytes in `garbage_bytes`. `lost_frames` counts sequence gaps."""
 
     SYNC = _SYNC
-    HEADER_LEN = 5
+    HEADER_LEN = HEADER_LEN
 
-    def __init__(self, capacity=2 * (OVERHEAD + MAX_PAYLOAD)):
-        FrameReceiver.__init__(self, capacity)
+    def __init__(self, from_fish=False, chunk=128):
+        # a header must name a message one of the two sides can send; the longest such frame must fit
+        FrameReceiver.__init__(self, max(_longest(True), _longest(False)), chunk)
+        self.want = FRAME_FLAG_FROM_FISH if from_fish else 0
         self.msg_id = -1
         self.seq = -1
         self.lost_frames = 0
+        self.foreign = 0
         self._last_seq = -1
 
     def frame_length(self, i):
         b = self.buf
-        mid = b[i + 4]
-        if mid > MAX_MSG_ID or PAYLOAD_LEN[mid] != b[i + 2]:
+        flags = b[i + 3]
+        mid = b[i + 5]
+        if flags & ~FRAME_FLAG_FROM_FISH or mid > MAX_MSG_ID or PAYLOAD_LEN[mid] != b[i + 2]:
+            return -1
+        if not SENDERS[mid] & (1 << flags):  # this message never comes from the side FLAGS names
             return -1
         return OVERHEAD + b[i + 2]
 
     def frame_ok(self, i, n):
         b = self.buf
-        crc = crc16_byte(crc16(b, i + 2, i + n - 2), CRC_EXTRA[b[i + 4]])
+        crc = crc16_byte(crc16(b, i + 2, i + n - 2), CRC_EXTRA[b[i + 5]])
         return (crc & 0xFF) == b[i + n - 2] and (crc >> 8) == b[i + n - 1]
 
     def poll_message(self, idle=False):
-        """Return the id of the next valid message, or -1 if there is none yet."""
-        if self.poll(idle) == 0:
-            return -1
+        """Return the id of the next valid message from the wanted side, or -1 if there is none yet."""
         b = self.buf
-        i = self.frame_start
-        seq = b[i + 3]
-        if self._last_seq >= 0:
-            self.lost_frames += (seq - self._last_seq - 1) & 0xFF
-        self._last_seq = seq
-        self.seq = seq
-        self.msg_id = b[i + 4]
-        return self.msg_id
+        while True:
+            n = self.poll(idle)
+            if n == 0:
+                return -1
+            i = self.frame_start
+            if b[i + 3] != self.want:
+                self.foreign += 1
+                self.garbage_bytes += n
+                continue
+            seq = b[i + 4]
+            if self._last_seq >= 0:
+                self.lost_frames += (seq - self._last_seq - 1) & 0xFF
+            self._last_seq = seq
+            self.seq = seq
+            self.msg_id = b[i + 5]
+            return self.msg_id
 
     def decode_into(self, msg):
         """Unpack the last message's payload into msg (of the class whose MSG_ID poll_message returned)."""
         if msg.MSG_ID != self.msg_id:
             raise ValueError("msg: wrong class for this frame")
-        msg.unpack_from(self.buf, self.frame_start + 5)
+        msg.unpack_from(self.buf, self.frame_start + HEADER_LEN)
         return msg

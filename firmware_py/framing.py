@@ -1,8 +1,11 @@
 """Framing shared by the DYNAMIXEL and fishlink codecs: table CRC-16 and a streaming frame receiver.
 
-No I/O and no allocation after construction: bytes go in with `feed()`, frames come out of `poll()`.
-The receiver keeps unconsumed bytes in one linear buffer, so that after a bad CRC it can rescan from the
-byte after the false start and recover a valid frame hidden inside a corrupt one.
+No allocation after construction. Bytes come in either straight from a port (`fill(port)`, one read into the
+receiver's own buffer: no copy) or by `feed()`; frames come out of `poll()`. Poll until it returns 0 before
+the next fill or feed: then at most one incomplete frame is held, so one read always fits and no byte is ever
+dropped for want of room. After a bad CRC the search resumes at the byte after the false start, and an
+incomplete candidate (a false header of a long frame) never holds back a complete valid frame behind it.
+Every byte that is not part of a delivered frame is counted in `garbage_bytes`.
 """
 
 from firmware_py.gen.dxl_consts import CRC16_TABLE
@@ -30,15 +33,23 @@ def crc16_byte(crc, byte):
 class FrameReceiver:
     """Finds frames in a byte stream; subclasses say what a header, a length and a valid frame are.
 
-    Counters: `frames`, `crc_errors` (candidates whose CRC failed), `garbage_bytes` (bytes dropped outside
-    any valid frame) and `overflows` (bytes dropped because the buffer was full).
+    `max_frame` is the longest frame the receiver accepts (a header claiming more is not a frame) and `chunk`
+    the room kept for one read on top of it. Counters: `frames`, `crc_errors` (complete candidates whose CRC
+    failed), `garbage_bytes` (every byte dropped outside a delivered frame) and `overflows` (bytes a feed() could
+    not take because the caller did not poll first: feed() returns how many it took).
     """
 
     HEADER_LEN = 1  # bytes needed before frame_length() can answer
+    SYNC = b"\x00"  # bytes every frame starts with
 
-    def __init__(self, capacity):
-        self.buf = bytearray(capacity)
-        self.capacity = capacity
+    def __init__(self, max_frame, chunk=64):
+        self.max_frame = max_frame
+        self.capacity = max_frame + chunk
+        self.chunk = chunk
+        self.buf = bytearray(self.capacity)
+        mv = memoryview(self.buf)
+        # where a read may start: after compaction fewer than max_frame bytes are held, so w <= max_frame
+        self._tails = [mv[k:] for k in range(max_frame + 1)]
         self.r = 0  # first unconsumed byte
         self.w = 0  # one past the last byte held
         self.frame_start = 0  # the last frame found is buf[frame_start:frame_start + frame_len]
@@ -49,11 +60,9 @@ class FrameReceiver:
         self.overflows = 0
 
     # -- hooks -------------------------------------------------------------------------------
-    SYNC = b"\x00"  # bytes every frame starts with
-
     def frame_length(self, i):
         """Total length of the frame whose header starts at i (HEADER_LEN bytes available), or -1 if the
-        header is impossible."""
+        header is impossible (or claims more than max_frame)."""
         raise NotImplementedError
 
     def frame_ok(self, i, n):
@@ -90,33 +99,41 @@ class FrameReceiver:
         """Number of bytes held but not yet resolved into frames or garbage."""
         return self.w - self.r
 
+    def _make_room(self, n):
+        """Compact so that n more bytes fit if they can; held bytes beyond one frame are given up from the
+        front (counted garbage), never the incoming ones."""
+        if self.capacity - self.w >= n:
+            return
+        self._compact()
+        while self.w > self.max_frame:  # the caller did not poll first: give up the oldest candidate
+            self.r = 1
+            self.garbage_bytes += 1
+            self._compact()
+
+    def fill(self, port):
+        """One read from `port` (an object with recv_into) straight into the buffer; the count read."""
+        self._make_room(self.chunk)
+        n = port.recv_into(self._tails[self.w])
+        self.w += n
+        return n
+
     def feed(self, data, n=-1, start=0):
-        """Append data[start:start + n] (to the end by default). A frame returned by poll() is invalid
-        afterwards. When the buffer is full the oldest bytes are dropped and counted in `overflows`."""
+        """Append data[start:start + n] (to its end by default); returns how many bytes it took, fewer only if
+        the caller did not poll() first (the rest is counted in `overflows`, the caller may feed it again).
+        A frame returned by poll() is invalid afterwards."""
         if n < 0:
             n = len(data) - start
+        self._make_room(n)
+        room = self.capacity - self.w
+        if n > room:
+            self.overflows += n - room
+            n = room
         buf = self.buf
-        if self.w + n > self.capacity:
-            self._compact()
-            room = self.capacity - self.w
-            if n > room:
-                drop = n - room
-                held = self.w - self.r
-                if drop <= held:
-                    self.r += drop
-                    self.overflows += drop
-                    self._compact()
-                else:
-                    # more than the whole buffer arrives: keep only its newest bytes
-                    self.overflows += drop
-                    self.r = 0
-                    self.w = 0
-                    start += drop - held
-                    n -= drop - held
         w = self.w
         for i in range(n):
             buf[w + i] = data[start + i]
         self.w = w + n
+        return n
 
     def _compact(self):
         r = self.r
@@ -128,6 +145,20 @@ class FrameReceiver:
             buf[i] = buf[r + i]
         self.r = 0
         self.w = n
+
+    def _complete_after(self, i, w):
+        """Start of the first complete valid frame after position i, or -1: a false header of a long frame
+        must not hold back the frames behind it."""
+        buf = self.buf
+        sync = self.SYNC
+        header = self.HEADER_LEN
+        j = buf.find(sync, i + 1, w)
+        while j >= 0 and w - j >= header:
+            n = self.frame_length(j)
+            if 0 < n <= w - j and self.frame_ok(j, n):
+                return j
+            j = buf.find(sync, j + 1, w)
+        return -1
 
     def poll(self, idle=False):
         """Return the length of the next valid frame (at buf[frame_start:]) or 0 if there is none yet.
@@ -160,13 +191,19 @@ class FrameReceiver:
                 self.r = i + 1
                 continue
             if w - i < n:
-                if n > self.capacity or idle:
+                if idle:
                     self.garbage_bytes += 1
                     self.r = i + 1
                     continue
-                return 0
+                j = self._complete_after(i, w)
+                if j < 0:
+                    return 0
+                self.garbage_bytes += j - i  # the false header and what followed it up to the frame
+                self.r = j
+                continue
             if not self.frame_ok(i, n):
                 self.crc_errors += 1
+                self.garbage_bytes += 1
                 self.r = i + 1
                 continue
             self.frame_start = i

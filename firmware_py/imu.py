@@ -25,10 +25,13 @@ class Bno055:
         self.heading_mrad = 0  # wrapped compass heading converted to CCW yaw, -pi..pi
         self.yaw_mrad = 0  # unwrapped CCW yaw
         self.yaw_rate_mradps = 0
-        self.calib = 0
-        self.ok = False
+        self.calib = 0  # CALIB_STAT: sys, gyro, accel, mag levels (2 bits each, 3 = calibrated)
+        self.ok = False  # the last read gave data
+        self.fresh = False  # this cycle's read gave data
         self.errors = 0
-        self.last_ok_us = 0
+        self.bad_data = 0  # replies whose values are out of the chip's range
+        self.heading_lsb = -1  # the raw values of the last good read (the health checks compare them)
+        self.gyro_lsb = 0
         self._have = False
         self._prev_heading_lsb = 0
         self._turns = 0
@@ -105,6 +108,7 @@ class Bno055:
 
     def request(self):
         """Ask for yaw rate and heading (collect() reads the answer): the bus work can overlap the wait."""
+        self.fresh = False
         self._request(_READ, _GYR_Z_AND_HEADING, 4)
 
     def collect(self):
@@ -119,6 +123,13 @@ class Bno055:
         if gz & 0x8000:
             gz -= 0x10000
         heading = rx[4] | (rx[5] << 8)  # 0..5759 (1/16 deg)
+        if heading >= 5760 or gz > 32000 or gz < -32000:  # not a heading; gyro beyond its 2000 dps range
+            self.errors += 1
+            self.bad_data += 1
+            self.ok = False
+            return False
+        self.heading_lsb = heading
+        self.gyro_lsb = gz
         self.yaw_rate_mradps = gz * MRAD_PER_LSB_NUM // MRAD_PER_LSB_DEN
         # unwrap: a jump of more than half a turn is a wrap
         if self._have:
@@ -136,5 +147,5 @@ class Bno055:
             yaw += FULL_TURN_MRAD
         self.heading_mrad = yaw
         self.ok = True
-        self.last_ok_us = self.clock.ticks_us()
+        self.fresh = True
         return True

@@ -1,5 +1,12 @@
 """The parameter table: one place for every tunable (name, type, default, min, max, unit, description),
-bounds enforced on set, saved to the board's filesystem and reloaded at boot."""
+bounds enforced on set, saved to the board's filesystem and reloaded at boot.
+
+Values travel in milli-units (PARAM_SET.value_milli): `set_milli` checks the bounds at that resolution (so
+THETA2_MAX = 1.5708 rad, sent as 1571, is its own maximum) and stores the value clamped into the SI bounds.
+Every parameter acts at once when set. A params file that cannot be read is reported (`load_errors`), moved
+aside to `<file>.bad` by the storage and never overwritten; entries out of range keep their default and are
+reported too.
+"""
 
 # type: "i" integer, "f" float, "b" bool (0/1)
 TABLE = (
@@ -18,6 +25,9 @@ TABLE = (
     ("FS_IMU_MS", "i", 500, 50, 10000, "ms", "IMU silence before the failsafe"),
     ("FS_BATT_MV", "i", 10500, 6000, 12600, "mV", "battery voltage below which the low-battery timer runs"),
     ("FS_BATT_MS", "i", 2000, 0, 60000, "ms", "time below FS_BATT_MV before the failsafe"),
+    ("FS_STALL_MS", "i", 300, 100, 5000, "ms", "a motor not following its goal this long has stopped obeying"),
+    ("IMU_FREEZE_MS", "i", 300, 50, 5000, "ms", "identical IMU output this long while the tail beats: frozen"),
+    ("IMU_DIST_MRAD", "i", 300, 50, 3142, "mrad", "magnetic heading vs integrated gyro beyond this: disturbed"),
     ("DXL_TIMEOUT_US", "i", 3000, 300, 50000, "us", "servo reply timeout"),
     ("DXL_RETRIES", "i", 1, 0, 5, "", "retries of a failed servo read within a cycle"),
     ("IMU_TIMEOUT_US", "i", 5000, 500, 50000, "us", "IMU reply timeout"),
@@ -25,6 +35,12 @@ TABLE = (
 
 INT, FLOAT, BOOL = 1, 2, 3  # fishlink PARAM_TYPE
 _TYPES = {"i": INT, "f": FLOAT, "b": BOOL}
+
+
+def to_milli(x):
+    """x * 1000 rounded half away from zero (as the host rounds)."""
+    v = x * 1000
+    return int(v + 0.5) if v >= 0 else -int(-v + 0.5)
 
 
 class Params:
@@ -36,15 +52,31 @@ class Params:
             self.index[row[0]] = k
             self.values.append(row[2])
         self.loaded = False
+        self.load_errors = []  # one line each: what was wrong with the params file
+        self.on_change = None  # called with no arguments after any value changed
         if storage is not None:
-            saved = storage.load()
-            if isinstance(saved, dict):
-                for name in saved:
-                    try:
-                        self.set(name, saved[name])
-                    except ValueError:
-                        pass  # a stale or bad entry: keep the default
-                self.loaded = True
+            self._load()
+
+    def _load(self):
+        saved, error = self.storage.load()
+        if error is not None:
+            self.load_errors.append(error)
+            return
+        if saved is None:
+            return
+        if not isinstance(saved, dict):
+            self.load_errors.append(self.storage.describe() + ": not a JSON object, defaults used")
+            self.storage.set_aside()
+            return
+        for name in saved:
+            try:
+                value = saved[name]
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError(name + ": not a number")
+                self.set(name, value)
+            except ValueError as exc:
+                self.load_errors.append(self.storage.describe() + ": " + str(exc) + ", default kept")
+        self.loaded = True
 
     def __len__(self):
         return len(TABLE)
@@ -56,22 +88,39 @@ class Params:
         """Index of a parameter, or -1."""
         return self.index.get(name, -1)
 
+    def bounds_milli(self, k):
+        """(lo, hi) of parameter k in the milli-units it travels in."""
+        row = TABLE[k]
+        return to_milli(row[3]), to_milli(row[4])
+
+    def set_milli(self, k, milli):
+        """Set parameter k from a value in milli-units, the bounds checked at that resolution; returns the
+        value stored (clamped into the SI bounds). ValueError naming the parameter if out of range."""
+        name, kind, _, lo, hi, _, _ = TABLE[k]
+        lo_m, hi_m = self.bounds_milli(k)
+        if milli < lo_m or milli > hi_m:
+            raise ValueError(name + ": outside [" + str(lo) + ", " + str(hi) + "]")
+        if kind == "f":
+            value = milli / 1000
+            value = lo if value < lo else hi if value > hi else value
+        else:
+            if milli % 1000:
+                raise ValueError(name + ": must be an integer")
+            value = milli // 1000
+        self.values[k] = value
+        if self.on_change is not None:
+            self.on_change()
+        return value
+
     def set(self, name, value):
-        """Set with bounds; ValueError (naming it) if unknown or out of range. Returns the stored value."""
+        """Set in SI units; ValueError (naming it) if unknown, not finite or out of range. Returns the value
+        stored."""
         k = self.index.get(name, -1)
         if k < 0:
             raise ValueError(name + ": unknown parameter")
-        _, kind, _, lo, hi, _, _ = TABLE[k]
-        if kind == "f":
-            value = float(value)
-        else:
-            if value != int(value):
-                raise ValueError(name + ": must be an integer")
-            value = int(value)
-        if value < lo or value > hi:
-            raise ValueError(name + ": outside [" + str(lo) + ", " + str(hi) + "]")
-        self.values[k] = value
-        return value
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ValueError(name + ": not a finite number")
+        return self.set_milli(k, to_milli(value))
 
     def save(self):
         if self.storage is None:
@@ -81,9 +130,20 @@ class Params:
             out[row[0]] = self.values[k]
         self.storage.save(out)
 
+    def reload(self):
+        """Back to the saved values (defaults where none is saved); errors as at boot."""
+        self.reset()
+        self.load_errors = []
+        if self.storage is not None:
+            self._load()
+        if self.on_change is not None:
+            self.on_change()
+
     def reset(self):
         for k, row in enumerate(TABLE):
             self.values[k] = row[2]
+        if self.on_change is not None:
+            self.on_change()
 
     def describe(self, k):
         """(name, fishlink type, value, min, max, default, unit) of parameter k."""

@@ -36,7 +36,8 @@ def percentile(values, q):
 
 
 def main(cycles):
-    from firmware_py.app import MODE_SYMMETRIC, Fish
+    from firmware_py.app import Fish
+    from firmware_py.modes import MODE_SYMMETRIC
 
     mem_alloc = getattr(gc, "mem_alloc", None)
     if mem_alloc is None:  # CPython: timing only
@@ -47,12 +48,11 @@ def main(cycles):
     hal = FakeHal()
     fish = Fish(hal, {"servo_ids": [1, 2]})
     fish.boot()
-    fish.freq_hz = 1.0
-    fish.enter(MODE_SYMMETRIC)
-    fish.host_seen = True
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
     clock = hal.clock
+    link = fish.link
     for _ in range(200):  # warm up: first calls fill caches
-        fish.last_host_us = clock.ticks_us()
+        link.host_silent_ms = 0  # a host that is there (the fake link is silent)
         fish.step(0.01)
     from array import array
 
@@ -61,7 +61,7 @@ def main(cycles):
     gc.collect()
     heap_start = mem_alloc()
     for k in range(cycles):
-        fish.last_host_us = clock.ticks_us()
+        link.host_silent_ms = 0
         a0 = mem_alloc()
         t0 = clock.ticks_us()
         fish.step(0.01)  # ends with gc.collect(), as in the loop
@@ -84,7 +84,7 @@ def main(cycles):
     print("alloc_bytes_per_cycle_max", max(allocs))
     print("heap_growth_bytes", heap_end - heap_start)
     print("heap_in_use_bytes", heap_end)
-    print("mode", fish.mode, "faults", fish.fault_latched, "link_bytes", hal.ports["link"].sent)
+    print("mode", fish.scheduler.mode, "faults", fish.failsafe.flags(), "link_bytes", hal.ports["link"].sent)
     return 0
 
 

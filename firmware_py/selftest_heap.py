@@ -14,6 +14,27 @@ from firmware_py.gen.dxl_consts import ADDR_GOAL_VELOCITY, ADDR_PRESENT_LOAD, AD
 from firmware_py.gen.fishlink_msgs import Command, HeadingSample, StatusText, Telemetry
 
 
+class _Port:
+    """Serves bytes to fill() the way a UART driver does (recv_into a buffer)."""
+
+    def __init__(self):
+        self.data = bytearray(64)
+        self.n = 0
+
+    def load(self, frame):
+        n = len(frame)
+        for i in range(n):
+            self.data[i] = frame[i]
+        self.n = n
+
+    def recv_into(self, buf):
+        n = self.n if self.n < len(buf) else len(buf)
+        for i in range(n):
+            buf[i] = self.data[i]
+        self.n = 0
+        return n
+
+
 class Rig:
     """Every buffer and object the checks use, made before the heap is locked."""
 
@@ -30,8 +51,11 @@ class Rig:
         self.fast = bytes.fromhex("fffffd00fe19005500016400000000080000970400029cffffff00f0ffff1b80")
         self.fast_lens = [8, 8]
         self.garbage = bytearray(b"\x00\xff\xff\xfd\x00\x01\x30\x00\x55\x13\x37")
-        self.link = LinkEncoder()
-        self.link_rx = LinkReceiver()
+        self.link = LinkEncoder(from_fish=True)
+        self.host = LinkEncoder(from_fish=False)
+        self.link_rx = LinkReceiver(from_fish=False)
+        self.false_header = bytes((0xA5, 0x5A, 24, 0, 0, 4))  # PARAM_SET's header, then silence
+        self.port = _Port()
         self.tel = Telemetry()
         self.cmd = Command()
         self.cmd_in = Command()
@@ -77,13 +101,18 @@ def run(rig, rounds):
         if i32(rx.packet, off) != -100:
             raise SystemExit("fast reply data wrong")
         # fishlink
-        rig.tel.cycle = k
+        rig.tel.cycle_lo = k
         rig.tel.theta1_mrad = -k
         frame = rig.link.encode(rig.tel)
+        rig.link_rx.feed(frame)  # our own frame echoed back: dropped as foreign
+        if rig.link_rx.poll_message() != -1:
+            raise SystemExit("echo taken as a host frame")
         rig.link.encode(rig.sample)
         rig.link.encode(rig.text)
-        cmd_frame = rig.link.encode(rig.cmd)
-        rig.link_rx.feed(cmd_frame)
+        cmd_frame = rig.host.encode(rig.cmd)
+        rig.link_rx.feed(rig.false_header)  # a false header of a longer frame must not hold it back
+        rig.port.load(cmd_frame)
+        rig.link_rx.fill(rig.port)
         if rig.link_rx.poll_message() != 1:
             raise SystemExit("command decode failed")
         rig.link_rx.decode_into(rig.cmd_in)
@@ -102,7 +131,7 @@ def main():
         print("heap_lock: allocation in the framing path")
         raise
     micropython.heap_unlock()
-    print("heap_lock: 200 rounds of 17 codec operations, 0 allocations")
+    print("heap_lock: 200 rounds of 20 codec operations, 0 allocations")
     return 0
 
 

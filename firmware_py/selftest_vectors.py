@@ -8,7 +8,7 @@ import json
 import sys
 
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_text, set_text
+from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
 from firmware_py.framing import crc16
 from firmware_py.gen.fishlink_msgs import MESSAGE_CLASSES
 
@@ -37,7 +37,7 @@ def load(vector_dir, name):
 
 def dxl_vectors(vectors):
     enc = InstructionEncoder(256)
-    rx = Dxl2Receiver(512)
+    rx = Dxl2Receiver(512, 512)
     for v in vectors:
         name = v["name"]
         if v["kind"] == "crc_check":
@@ -73,51 +73,75 @@ def dxl_vectors(vectors):
         check(name + " (encode)", bytes(enc.buf[:n]) == wire, "encoded " + bytes(enc.buf[:n]).hex())
 
 
+def _class(name):
+    for c in MESSAGE_CLASSES:
+        if c.NAME == name:
+            return c
+    return None
+
+
 def fishlink_vectors(vectors):
-    enc = LinkEncoder()
-    rx = LinkReceiver()
-    by_id = {}
-    for cls in MESSAGE_CLASSES:
-        by_id[cls.MSG_ID] = cls
     for v in vectors:
         name = v["name"]
         wire = unhex(v["wire"])
-        cls = None
-        for c in MESSAGE_CLASSES:
-            if c.NAME == v["message"]:
-                cls = c
-        # decode
-        rx.reset()
+        cls = _class(v["message"])
+        from_fish = v["sender"] == "FISH"
+        # decode, by a receiver of that side's frames
+        rx = LinkReceiver(from_fish)
         rx.feed(wire)
         mid = rx.poll_message()
         ok = mid == cls.MSG_ID and rx.seq == v["seq"]
         if ok:
             msg = rx.decode_into(cls())
             for key in v["fields"]:
-                value = getattr(msg, key)
-                if isinstance(value, bytearray):
-                    value = get_text(value)
+                value = get_field(msg, key)
                 if value != v["fields"][key]:
                     ok = False
                     _failures.append(name + ": field " + key + " = " + str(value))
         check(name + " (decode)", ok, "decoded differently")
+        # a receiver of the other side's frames drops it as foreign
+        other = LinkReceiver(not from_fish)
+        other.feed(wire)
+        check(name + " (other side)", other.poll_message() < 0 and other.foreign == 1, "not dropped as foreign")
         # encode
         msg = cls()
         for key in v["fields"]:
-            current = getattr(msg, key)
-            if isinstance(current, bytearray):
-                set_text(current, v["fields"][key])
-            else:
-                setattr(msg, key, v["fields"][key])
+            set_field(msg, key, v["fields"][key])
+        enc = LinkEncoder(from_fish)
         enc.seq = v["seq"]
         frame = bytes(enc.encode(msg))
         check(name + " (encode)", frame == wire, "encoded " + frame.hex())
+
+
+def fishlink_streams(vectors):
+    for v in vectors:
+        stream = unhex(v["stream"])
+        for step in (len(stream), 1, 5):  # whole, a byte at a time, odd chunks
+            rx = LinkReceiver(v["receiver"] == "FISH")
+            got = []
+            for i in range(0, len(stream), step):
+                rx.feed(stream, min(step, len(stream) - i), i)
+                mid = rx.poll_message()
+                while mid >= 0:
+                    got.append((_class_name(mid), rx.seq))
+                    mid = rx.poll_message()
+            want = [(e["message"], e["seq"]) for e in v["expect"]]
+            check(v["name"] + " (chunks of " + str(step) + ")", got == want and rx.foreign == v["foreign"],
+                  "found " + str(got) + ", foreign " + str(rx.foreign))
+
+
+def _class_name(mid):
+    for c in MESSAGE_CLASSES:
+        if c.MSG_ID == mid:
+            return c.NAME
+    return "?"
 
 
 def main(vector_dir):
     for name in ("dxl_emanual", "dxl_stuffing", "dxl_xc430"):
         dxl_vectors(load(vector_dir, name))
     fishlink_vectors(load(vector_dir, "fishlink"))
+    fishlink_streams(load(vector_dir, "fishlink_streams"))
     for line in _failures:
         print("FAIL", line)
     print("vectors:", _checked[0], "checked,", len(_failures), "failed")

@@ -25,7 +25,7 @@ DATA_LENGTH_ERROR = ERR["DATA_LENGTH_ERROR"]
 DATA_LIMIT_ERROR = ERR["DATA_LIMIT_ERROR"]
 ACCESS_ERROR = ERR["ACCESS_ERROR"]
 
-INDIRECT_BLOCKS = ((168, 224, 28), (578, 634, 28))  # (first address item, first data item, count)
+INDIRECT_BLOCKS = tuple((b["address_first"], b["data_first"], b["count"]) for b in SPEC["indirect"]["blocks"])
 TABLE_SIZE = 662
 GOAL_ITEMS = ("GOAL_PWM", "GOAL_VELOCITY", "GOAL_POSITION")
 

@@ -71,7 +71,7 @@ def protocol_decode(hex_bytes: tuple[str, ...]) -> None:
     """Decode DYNAMIXEL 2.0 and fishlink frames found in HEX_BYTES (e.g. 'FF FF FD 00 01 03 00 01 19 4E')."""
     data = _parse_hex(" ".join(hex_bytes))
     dxl_stream = dxl.stream_decoder()
-    link_stream = fishlink.LinkStream()
+    link_stream = fishlink.LinkStream(sender=None)
     found = 0
     for packet in dxl_stream.feed(data) + dxl_stream.flush():
         found += 1
@@ -81,7 +81,7 @@ def protocol_decode(hex_bytes: tuple[str, ...]) -> None:
         click.echo(f"{line} params={packet.params.hex(' ')}")
     for msg in link_stream.feed(data) + link_stream.flush():
         found += 1
-        click.echo(f"LINK seq={msg.seq} {msg.name} {dict(msg.fields)}")
+        click.echo(f"LINK seq={msg.seq} {msg.name} {dict(msg.fields)} from the {msg.sender.lower()}")
     if not found:
         raise CliError(f"no valid frame in {len(data)} bytes")
 
@@ -143,8 +143,14 @@ def host_vector_check() -> tuple[int, int]:
     for v in protocol.vectors("fishlink"):
         checked += 1
         msg = fishlink.decode_frame(bytes.fromhex(v["wire"]))
-        frame = fishlink.encode(v["message"], seq=v["seq"], **v["fields"])
-        if dict(msg.fields) != v["fields"] or frame.hex(" ").upper() != v["wire"]:
+        frame = fishlink.encode(v["message"], seq=v["seq"], sender=v["sender"], **v["fields"])
+        if dict(msg.fields) != v["fields"] or msg.sender != v["sender"] or frame.hex(" ").upper() != v["wire"]:
+            failed += 1
+    for v in protocol.vectors("fishlink_streams"):
+        checked += 1
+        stream = fishlink.LinkStream(sender=v["receiver"])
+        got = [{"message": m.name, "seq": m.seq} for m in stream.feed(bytes.fromhex(v["stream"]))]
+        if got != v["expect"] or stream.foreign != v["foreign"]:
             failed += 1
     return checked, failed
 

@@ -33,6 +33,9 @@ REASONS = {v: k for k, v in fishlink.ENUMS["REASON"].items()}
 RESULTS = {v: k for k, v in fishlink.ENUMS["RESULT"].items()}
 
 
+_TIME_RESOLUTION_S = 1e-6  # what is left of a wait below this is no time at all (sim time is in whole us)
+
+
 class FishError(Exception):
     """Base class of the SDK's errors."""
 
@@ -299,7 +302,7 @@ class Fish:
     def wait(self, seconds: float) -> None:
         """Let `seconds` of the fish's time pass (sim time for sim://), handling messages meanwhile."""
         end = self.link.now_s() + seconds
-        while self.link.now_s() < end:
+        while end - self.link.now_s() > _TIME_RESOLUTION_S:  # sim time moves in whole microseconds
             if isinstance(self.link, SimLink):
                 self.link.advance(min(0.1, end - self.link.now_s()))
             self._pump(min(0.05, max(0.0, end - self.link.now_s())))

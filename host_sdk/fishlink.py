@@ -1,13 +1,14 @@
 """fishlink on the host: one `construct` structure per message, built from `protocol/fishlink.json`.
 
-    frame = encode("COMMAND", seq=3, token=7, command="SWIM", freq_mhz=1000)
-    stream = LinkStream()
+    frame = encode("COMMAND", seq=3, token=7, command="SWIM", freq_mhz=1000)   # from the host
+    stream = LinkStream(sender="HOST")                                         # what the fish hears
     for msg in stream.feed(frame):
-        msg.name, msg.seq, msg.freq_mhz
+        msg.name, msg.seq, msg.freq_mhz, msg.sender
 
-Frame: A5 5A LEN SEQ MSGID PAYLOAD CRC_L CRC_H. The CRC-16/BUYPASS (crcmod) covers LEN..PAYLOAD and then
-the message's CRC_EXTRA byte, which is not sent: a peer built from a different message definition fails
-the CRC. Enum fields take and give names (`mode="HEADING"`) as well as numbers.
+Frame: A5 5A LEN FLAGS SEQ MSGID PAYLOAD CRC_L CRC_H. FLAGS bit 0 (FROM_FISH) says which side sent it. The
+CRC-16/BUYPASS (crcmod) covers LEN..PAYLOAD and then the message's CRC_EXTRA byte, which is not sent: a peer
+built from a different message definition fails the CRC. Enum fields take and give names (`mode="HEADING"`)
+as well as numbers.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from host_sdk.framing import CrcMismatchError, DecoderCounters, StreamDecoder
 SPEC = protocol.fishlink()
 SYNC = bytes(SPEC["framing"]["sync"])
 OVERHEAD: int = SPEC["framing"]["overhead"]
+HEADER_LEN: int = SPEC["framing"]["header_len"]
 SPEC_HASH: int = SPEC["spec_hash"]
 VERSION: tuple[int, int] = tuple(SPEC["version"])  # type: ignore[assignment]
 ENUMS: dict[str, dict[str, int]] = SPEC["enums"]
@@ -88,9 +90,13 @@ class _Unpacker:
 
 _UNPACKERS = {name: _Unpacker(m) for name, m in MESSAGES.items()}
 
+FROM_FISH: int = ENUMS["FRAME_FLAG"]["FROM_FISH"]
+SENDERS = ("HOST", "FISH")  # by the FROM_FISH bit
+
 FRAME = cs.Struct(
     "sync" / cs.Const(SYNC),
     "length" / cs.Int8ul,
+    "flags" / cs.Int8ul,
     "seq" / cs.Int8ul,
     "msg_id" / cs.Int8ul,
     "payload" / cs.Bytes(cs.this.length),
@@ -100,23 +106,25 @@ FRAME = cs.Struct(
 
 
 class Message:
-    """A decoded message: its name, its fields (char fields as str) and the frame's sequence number.
-    Fields read as attributes too (`msg.freq_mhz`), except a field called like the message's own `name`,
-    `fields` or `seq`: use `msg.fields["name"]` for PARAM_VALUE's parameter name."""
+    """A decoded message: its name, its fields (char fields as str), the frame's sequence number and who sent
+    it ("HOST" or "FISH", from FLAGS). Fields read as attributes too (`msg.freq_mhz`), except a field called
+    like the message's own `name`, `fields`, `seq` or `sender`: use `msg.fields["name"]` for PARAM_VALUE's."""
 
-    __slots__ = ("name", "fields", "seq")
+    __slots__ = ("name", "fields", "seq", "sender")
 
-    def __init__(self, name: str, fields: Mapping[str, Any], seq: int = 0):
+    def __init__(self, name: str, fields: Mapping[str, Any], seq: int = 0, sender: str = "FISH"):
         self.name = name
         self.fields = fields
         self.seq = seq
+        self.sender = sender
 
     def __eq__(self, other: object) -> bool:
-        return (isinstance(other, Message) and (self.name, self.seq) == (other.name, other.seq)
+        return (isinstance(other, Message)
+                and (self.name, self.seq, self.sender) == (other.name, other.seq, other.sender)
                 and dict(self.fields) == dict(other.fields))
 
     def __repr__(self) -> str:
-        return f"Message(name={self.name!r}, fields={dict(self.fields)!r}, seq={self.seq})"
+        return f"Message(name={self.name!r}, fields={dict(self.fields)!r}, seq={self.seq}, sender={self.sender!r})"
 
     @property
     def msg_id(self) -> int:
@@ -196,14 +204,27 @@ def _check_fields(message: dict[str, Any], values: Mapping[str, Any]) -> dict[st
     return out
 
 
-def encode(message_name: str | int, /, *, seq: int = 0, **values: Any) -> bytes:
-    """One frame of message `message_name` (name or id); missing fields are 0 (or "").
-    ValueError names a bad field."""
+def _sender_flag(message: dict[str, Any], sender: str | None) -> int:
+    if sender is None:
+        sender = "FISH" if message["from"] == "fish" else "HOST"
+    if sender not in SENDERS:
+        raise ValueError(f"sender: {sender!r} is not HOST or FISH")
+    flag = SENDERS.index(sender)
+    if flag not in message["senders"]:
+        raise ValueError(f"{message['name']}: only the {message['from']} sends it, not the {sender.lower()}")
+    return flag
+
+
+def encode(message_name: str | int, /, *, seq: int = 0, sender: str | None = None, **values: Any) -> bytes:
+    """One frame of message `message_name` (name or id) from `sender` ("HOST" or "FISH"; by default the side
+    the spec says sends it, the host for HEARTBEAT); missing fields are 0 (or ""). ValueError names a bad
+    field."""
     message = _message(message_name)
     if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 255:
         raise ValueError(f"seq: {seq!r} is not 0..255")
+    flags = _sender_flag(message, sender)
     payload = PAYLOADS[message["name"]].build(_check_fields(message, values))
-    body = bytes((len(payload), seq, message["id"])) + payload
+    body = bytes((len(payload), flags, seq, message["id"])) + payload
     crc = crc_of(body, message["crc_extra"])
     return SYNC + body + bytes((crc & 0xFF, crc >> 8))
 
@@ -213,21 +234,25 @@ def decode_frame(frame: bytes | bytearray | memoryview) -> Message:
     frame = bytes(frame)
     if len(frame) < OVERHEAD or frame[:2] != SYNC:
         raise ValueError("frame: no sync, or too short")
-    length, msg_id = frame[2], frame[4]
+    length, msg_id = frame[2], frame[5]
     if len(frame) != OVERHEAD + length:
         raise ValueError(f"frame: LEN says {OVERHEAD + length} bytes, got {len(frame)}")
     message = _message(msg_id)
     if length != message["payload_size"]:
         raise ValueError(f"frame: {message['name']} has {message['payload_size']} payload bytes, LEN is {length}")
+    if frame[3] & ~FROM_FISH or (frame[3] & FROM_FISH) not in message["senders"]:
+        raise ValueError(f"frame: FLAGS 0x{frame[3]:02X} is not a {message['name']} frame (reserved bit, or the "
+                         f"wrong sender)")
     return _checked_message(frame)
 
 
 def _checked_message(frame: bytes) -> Message:
     """A frame of a known message with the right length: check the CRC, unpack."""
-    message = MESSAGES_BY_ID[frame[4]]
+    message = MESSAGES_BY_ID[frame[5]]
     if crc16(message["crc_extra_byte"], crc16(frame[2:-2])) != frame[-2] | (frame[-1] << 8):
         raise CrcMismatchError("frame: bad CRC")
-    return Message(message["name"], _UNPACKERS[message["name"]].unpack(frame[5:-2]), frame[3])
+    return Message(message["name"], _UNPACKERS[message["name"]].unpack(frame[HEADER_LEN:-2]), frame[4],
+                   SENDERS[frame[3] & FROM_FISH])
 
 
 def parse_frame(frame: bytes) -> Message:
@@ -237,19 +262,23 @@ def parse_frame(frame: bytes) -> Message:
     if crc_of(bytes(frame)[2:-2], message["crc_extra"]) != c.crc:
         raise ValueError("frame: bad CRC")
     fields = PAYLOADS[message["name"]].parse(c.payload)
-    return Message(message["name"], {k: v for k, v in fields.items() if k != "_io"}, c.seq)
+    return Message(message["name"], {k: v for k, v in fields.items() if k != "_io"}, c.seq,
+                   SENDERS[c.flags & FROM_FISH])
 
 
 class FishlinkFramer:
-    """fishlink framing for StreamDecoder."""
+    """fishlink framing for StreamDecoder: a header of a message its FLAGS side never sends, or with a
+    reserved flag, is not a frame."""
 
     sync = SYNC
-    header_len = 5
-    max_frame_len = OVERHEAD + 255
+    header_len = HEADER_LEN
+    max_frame_len = OVERHEAD + max(m["payload_size"] for m in MESSAGES.values())
 
     def frame_length(self, buf: bytearray, i: int) -> int:
-        message = MESSAGES_BY_ID.get(buf[i + 4])
-        if message is None or message["payload_size"] != buf[i + 2]:
+        message = MESSAGES_BY_ID.get(buf[i + 5])
+        flags = buf[i + 3]
+        if (message is None or message["payload_size"] != buf[i + 2] or flags & ~FROM_FISH
+                or flags not in message["senders"]):
             return -1
         return OVERHEAD + buf[i + 2]
 
@@ -259,10 +288,14 @@ class FishlinkFramer:
 
 @dataclass
 class LinkStream:
-    """Bytes in, Messages out, with counters: frames, crc_errors, garbage_bytes, lost_frames (sequence gaps)."""
+    """Bytes in, Messages from `sender` out ("FISH": what a host hears, the default; "HOST": what a fish
+    hears), with counters: frames, crc_errors, garbage_bytes, lost_frames (sequence gaps), and `foreign`:
+    valid frames from the other side (our own, echoed back), dropped."""
 
+    sender: str | None = "FISH"  # None: both sides (a tool decoding a capture)
     decoder: StreamDecoder[Message] = field(default_factory=lambda: StreamDecoder(FishlinkFramer()))
     lost_frames: int = 0
+    foreign: int = 0
     _last_seq: int | None = None
 
     @property
@@ -276,8 +309,13 @@ class LinkStream:
         return self._account(self.decoder.flush())
 
     def _account(self, messages: list[Message]) -> list[Message]:
+        out = []
         for msg in messages:
+            if self.sender is not None and msg.sender != self.sender:
+                self.foreign += 1
+                continue
             if self._last_seq is not None:
                 self.lost_frames += (msg.seq - self._last_seq - 1) & 0xFF
             self._last_seq = msg.seq
-        return messages
+            out.append(msg)
+        return out

@@ -2,7 +2,8 @@
 
 A framer knows one wire format and does no I/O; `StreamDecoder` owns the buffer: bytes in, frames out,
 with counters. After a bad CRC it rescans from the byte after the false start, so a valid frame that a
-corrupt header swallowed is still found.
+corrupt header swallowed is still found, and an incomplete candidate (a false header of a long frame) never
+holds back a complete valid frame behind it.
 """
 
 from __future__ import annotations
@@ -72,6 +73,21 @@ class StreamDecoder(Generic[T]):
     def flush(self) -> list[T]:
         return self._drain(idle=True)
 
+    def _complete_after(self, buf: bytearray, i: int, end: int) -> int:
+        """Start of the first complete frame with a good CRC after position i, or -1."""
+        framer = self.framer
+        j = buf.find(framer.sync, i + 1, end)
+        while j >= 0 and end - j >= framer.header_len:
+            n = framer.frame_length(buf, j)
+            if 0 < n <= end - j:
+                try:
+                    framer.check_and_decode(bytes(buf[j : j + n]))
+                    return j
+                except ValueError:  # CrcMismatchError included
+                    pass
+            j = buf.find(framer.sync, j + 1, end)
+        return -1
+
     def _drain(self, idle: bool) -> list[T]:
         buf = self._buf
         framer = self.framer
@@ -114,11 +130,17 @@ class StreamDecoder(Generic[T]):
                     counters.garbage_bytes += 1
                     pos = i + 1
                     continue
-                break
+                j = self._complete_after(buf, i, end)
+                if j < 0:
+                    break
+                counters.garbage_bytes += j - i  # a false header of a long frame: the frame behind it wins
+                pos = j
+                continue
             try:
                 decoded = check_and_decode(bytes(buf[i : i + n]))
             except CrcMismatchError:
                 counters.crc_errors += 1
+                counters.garbage_bytes += 1
                 if self.on_bad_crc is not None:
                     self.on_bad_crc(bytes(buf[i : i + n]))
                 pos = i + 1

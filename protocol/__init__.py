@@ -89,7 +89,8 @@ def _message_crc_extra(message: dict[str, Any]) -> int:
 @cache
 def fishlink() -> dict[str, Any]:
     """The fishlink spec with derived values: per message `crc_extra`, `payload_size`, `struct_format`,
-    `field_list` (dicts), plus `by_id`, `by_name`, `spec_hash` and `version_text`."""
+    `field_list` (dicts) and `senders` (the FRAME_FLAG FROM_FISH values it may carry: (0,), (1,) or (0, 1)),
+    plus `by_id`, `by_name`, `spec_hash` and `version_text`."""
     spec = json.loads(spec_text("fishlink.json"))
     major, minor = spec["version"]
     by_id: dict[int, dict[str, Any]] = {}
@@ -107,19 +108,22 @@ def fishlink() -> dict[str, Any]:
             size += fsize
         if size > spec["framing"]["max_payload"]:
             raise ValueError(f"message {message['name']} payload is {size} bytes, over the maximum")
+        if message["from"] not in ("host", "fish", "both"):
+            raise ValueError(f"message {message['name']}: 'from' must be host, fish or both")
         if message["id"] in by_id or message["name"] in by_name:
             raise ValueError(f"duplicate message {message['id']} {message['name']}")
         message["field_list"] = fields
         message["payload_size"] = size
         message["struct_format"] = fmt
         message["crc_extra"] = _message_crc_extra(message)
+        message["senders"] = {"host": (0,), "fish": (1,), "both": (0, 1)}[message["from"]]
         by_id[message["id"]] = message
         by_name[message["name"]] = message
     spec["by_id"] = by_id
     spec["by_name"] = by_name
     text = f"fishlink {major}.{minor}"
     for mid in sorted(by_id):
-        text += f";{mid} {by_id[mid]['name']} {by_id[mid]['crc_extra']}"
+        text += f";{mid} {by_id[mid]['name']} {by_id[mid]['crc_extra']} {by_id[mid]['from']}"
     for ename in sorted(spec["enums"]):
         members = ",".join(f"{k}={v}" for k, v in spec["enums"][ename].items())
         text += f";{ename} {members}"

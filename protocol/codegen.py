@@ -76,9 +76,13 @@ def gen_dxl() -> str:
         + ", ".join(["'OK'"] + [repr(e["name"]) for e in sorted(spec["errors"], key=lambda e: e["code"])])
         + ")"
     )
-    out.append("\n# Hardware Error Status bits")
+    out.append("\n# Hardware Error Status bits, and their names by bit number")
     for bit in spec["hardware_error_bits"]:
         out.append(f"HW_ERR_{bit['name']} = const({1 << bit['bit']})")
+    names = [""] * 8
+    for bit in spec["hardware_error_bits"]:
+        names[bit["bit"]] = bit["name"]
+    out.append(f"HW_ERROR_NAMES = {tuple(names)!r}")
     out.append("\n# operating modes")
     for mode in spec["operating_modes"]:
         out.append(f"MODE_{mode['name']} = const({mode['value']})")
@@ -92,6 +96,11 @@ def gen_dxl() -> str:
     for item in spec["control_table"]:
         out.append(f"ADDR_{item['name']} = const({item['address']})")
         out.append(f"SIZE_{item['name']} = const({item['size']})")
+    out.append("\n# indirect addressing: the first block (Indirect Address n at ADDR_INDIRECT_ADDRESS_1 + 2 (n - 1))")
+    block = spec["indirect"]["blocks"][0]
+    out.append(f"ADDR_INDIRECT_ADDRESS_1 = const({block['address_first']})")
+    out.append(f"ADDR_INDIRECT_DATA_1 = const({block['data_first']})")
+    out.append(f"INDIRECT_COUNT = const({block['count']})")
     out.append("\n# CRC-16/BUYPASS table, MSB first")
     out.append("CRC16_TABLE = " + _tuple_literal(crc16_table(spec["crc"]["poly"])))
     return "\n".join(out) + "\n"
@@ -114,6 +123,18 @@ def _gen_pack(field: dict, off: int, msg_name: str) -> list[str]:
         lines.append(f"            b[o + {off} + i] = s[i]")
         return lines
     size, signed, _ = FIELD_TYPES[base]
+    if base == "u32":
+        # two 16-bit halves: a u32 is never a boxed integer on a 32-bit board (small ints stop at 2**30)
+        lines.append(f"        h = self.{name}_hi")
+        lines.append(f"        v = self.{name}_lo")
+        lines.append("        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 "
+                     "or v < 0:")
+        lines.append(f"            raise ValueError('{msg_name}.{name}: _hi and _lo must be integers in [0, 65535]')")
+        lines.append(f"        b[o + {off}] = v & 255")
+        lines.append(f"        b[o + {off + 1}] = v >> 8")
+        lines.append(f"        b[o + {off + 2}] = h & 255")
+        lines.append(f"        b[o + {off + 3}] = h >> 8")
+        return lines
     lo = -(1 << (8 * size - 1)) if signed else 0
     hi = (1 << (8 * size - 1)) - 1 if signed else (1 << (8 * size)) - 1
     lines.append(f"        v = self.{name}")
@@ -137,6 +158,9 @@ def _gen_unpack(field: dict, off: int) -> list[str]:
         n = field["size"]
         return [f"        s = self.{name}", f"        for i in range({n}):", f"            s[i] = b[o + {off} + i]"]
     size, signed, _ = FIELD_TYPES[base]
+    if base == "u32":
+        return [f"        self.{name}_lo = b[o + {off}] | (b[o + {off + 1}] << 8)",
+                f"        self.{name}_hi = b[o + {off + 2}] | (b[o + {off + 3}] << 8)"]
     terms = [f"b[o + {off}]"] + [f"(b[o + {off + k}] << {8 * k})" for k in range(1, size)]
     expr = " | ".join(terms)
     if not signed:
@@ -165,10 +189,13 @@ def gen_fishlink() -> str:
     out.append("\n# framing")
     out.append(f"VERSION_MAJOR = const({major})")
     out.append(f"VERSION_MINOR = const({minor})")
-    out.append(f"SPEC_HASH = {spec['spec_hash']}  # 0x{spec['spec_hash']:08X}")
+    out.append(f"SPEC_HASH = {spec['spec_hash']}  # 0x{spec['spec_hash']:08X}; boxed on a 32-bit board: use the halves")
+    out.append(f"SPEC_HASH_HI = const({spec['spec_hash'] >> 16})")
+    out.append(f"SPEC_HASH_LO = const({spec['spec_hash'] & 0xFFFF})")
     out.append(f"SYNC0 = const({framing['sync'][0]})")
     out.append(f"SYNC1 = const({framing['sync'][1]})")
     out.append(f"OVERHEAD = const({framing['overhead']})")
+    out.append(f"HEADER_LEN = const({framing['header_len']})")
     out.append(f"MAX_PAYLOAD = const({framing['max_payload']})")
     out.append("\n# enums")
     for ename in sorted(spec["enums"]):
@@ -184,6 +211,11 @@ def gen_fishlink() -> str:
     out.append(f"MAX_MSG_ID = const({max_id})")
     out.append(f"PAYLOAD_LEN = {tuple(lens)!r}")
     out.append(f"CRC_EXTRA = {tuple(extras)!r}")
+    senders = [0] * (max_id + 1)
+    for mid, msg in spec["by_id"].items():
+        senders[mid] = sum(1 << s for s in msg["senders"])
+    out.append("# bit k set: the message may come with FRAME_FLAG_FROM_FISH = k (bit 0 the host, bit 1 the fish)")
+    out.append(f"SENDERS = {tuple(senders)!r}")
     for mid in sorted(spec["by_id"]):
         msg = spec["by_id"][mid]
         cls = _class_name(msg["name"])
@@ -196,11 +228,17 @@ def gen_fishlink() -> str:
         out.append(f"    PAYLOAD_LEN = {msg['payload_size']}")
         out.append(f"    CRC_EXTRA = {msg['crc_extra']}")
         out.append("    FIELDS = (" + "".join(f"{f['name']!r}, " for f in msg["field_list"]).rstrip() + ")")
+        wide = [f["name"] for f in msg["field_list"] if f["base"] == "u32"]
+        out.append("    U32_FIELDS = (" + "".join(f"{n!r}, " for n in wide).rstrip() + ")  # stored as _hi, _lo")
         out.append("")
         out.append("    def __init__(self):")
         if not msg["field_list"]:
             out.append("        pass")
         for f in msg["field_list"]:
+            if f["base"] == "u32":
+                out.append(f"        self.{f['name']}_hi = 0")
+                out.append(f"        self.{f['name']}_lo = 0")
+                continue
             init = f"bytearray({f['size']})" if f["base"] == "char" else "0"
             out.append(f"        self.{f['name']} = {init}")
         out.append("")

@@ -271,13 +271,12 @@ def xc430_vectors() -> list[dict[str, Any]]:
 # -- fishlink -------------------------------------------------------------------------------------
 SAMPLE_FIELDS: dict[str, dict[str, Any]] = {
     "HEARTBEAT": {
-        "spec_version_major": 1,
-        "spec_version_minor": 0,
+        "spec_version_major": "MAJOR",
+        "spec_version_minor": "MINOR",
         "spec_hash": "SPEC_HASH",
-        "uptime_ms": 123456,
+        "uptime_ms": 4294967295,
         "mode": 3,
         "fault_flags": 0,
-        "sender": 2,
     },
     "COMMAND": {"token": 513, "command": 4, "freq_mhz": 1000, "theta2_mrad": 0, "target_mrad": -1710},
     "COMMAND_ACK": {
@@ -321,14 +320,19 @@ SAMPLE_FIELDS: dict[str, dict[str, Any]] = {
         "sample_heading_mrad": -1560,
         "theta2_cmd_mrad": -1571,
         "freq_mhz": 1000,
+        "freq_meas_mhz": -987,
         "phase_error_mrad": -28,
         "dxl_errors": 65535,
         "imu_errors": 2,
         "link_errors": 3,
+        "link_discarded": 40000,
         "loop_overruns": 4,
         "cycle_us": 85,
         "hw_error1": 32,
         "hw_error2": 0,
+        "servo_state": 7,
+        "imu_health": 3,
+        "imu_calib": 0x3C,
     },
     "HEADING_SAMPLE": {
         "time_ms": 8300,
@@ -336,41 +340,98 @@ SAMPLE_FIELDS: dict[str, dict[str, Any]] = {
         "heading_mrad": -1560,
         "heading_avg_mrad": -1702,
         "target_mrad": -1710,
-        "theta2_cmd_mrad": -300,
+        "theta2_target_mrad": -300,
         "error_mrad": -150,
     },
     "STATUS_TEXT": {"severity": 4, "text": "failsafe: host link silent for 1000 ms"},
 }
 
 
+def _fishlink_frame(spec: dict[str, Any], message: dict[str, Any], seq: int, flags: int,
+                   fields: dict[str, Any]) -> bytes:
+    """One frame built plainly: struct for the payload, the bitwise CRC."""
+    values = []
+    for f in message["field_list"]:
+        value = fields[f["name"]]
+        values.append(value.encode("ascii") if f["base"] == "char" else value)
+    payload = struct.pack(message["struct_format"], *values)
+    body = bytes((len(payload), flags, seq, message["id"])) + payload
+    crc = crc16_buypass(bytes((message["crc_extra"],)), crc16_buypass(body))
+    return bytes(spec["framing"]["sync"]) + body + struct.pack("<H", crc)
+
+
+def _sample(spec: dict[str, Any], name: str) -> dict[str, Any]:
+    fields = dict(SAMPLE_FIELDS[name])
+    derived = {"SPEC_HASH": spec["spec_hash"], "MAJOR": spec["version"][0], "MINOR": spec["version"][1]}
+    for key, value in derived.items():
+        for f, v in fields.items():
+            if v == key:
+                fields[f] = value
+    return fields
+
+
 def fishlink_vectors() -> list[dict[str, Any]]:
+    """One frame of every message from each side that sends it (FLAGS bit 0 = FROM_FISH)."""
     spec = fishlink()
     out = []
     for mid in sorted(spec["by_id"]):
         message = spec["by_id"][mid]
-        fields = dict(SAMPLE_FIELDS[message["name"]])
-        if fields.get("spec_hash") == "SPEC_HASH":
-            fields["spec_hash"] = spec["spec_hash"]
-        values = []
-        for f in message["field_list"]:
-            value = fields[f["name"]]
-            values.append(value.encode("ascii") if f["base"] == "char" else value)
-        payload = struct.pack(message["struct_format"], *values)
-        seq = (mid * 37 + 250) & 0xFF  # exercise sequence numbers near the wrap
-        body = bytes((len(payload), seq, mid)) + payload
-        crc = crc16_buypass(bytes((message["crc_extra"],)), crc16_buypass(body))
-        frame = bytes(spec["framing"]["sync"]) + body + struct.pack("<H", crc)
-        out.append(
-            {
-                "name": f"fishlink_{message['name'].lower()}",
-                "message": message["name"],
-                "seq": seq,
-                "fields": fields,
-                "crc_extra": message["crc_extra"],
-                "wire": _hex(frame),
-                "source": "built plainly in protocol/gen_vectors.py (struct + bitwise CRC) from protocol/fishlink.json",
-            }
-        )
+        fields = _sample(spec, message["name"])
+        for flags in message["senders"]:
+            sender = ("HOST", "FISH")[flags]
+            seq = (mid * 37 + 250 + 101 * flags) & 0xFF  # exercise sequence numbers near the wrap
+            frame = _fishlink_frame(spec, message, seq, flags, fields)
+            suffix = f"_from_{sender.lower()}" if len(message["senders"]) > 1 else ""
+            out.append(
+                {
+                    "name": f"fishlink_{message['name'].lower()}{suffix}",
+                    "message": message["name"],
+                    "sender": sender,
+                    "seq": seq,
+                    "fields": fields,
+                    "crc_extra": message["crc_extra"],
+                    "wire": _hex(frame),
+                    "source": "built plainly in protocol/gen_vectors.py (struct + bitwise CRC) from "
+                    "protocol/fishlink.json",
+                }
+            )
+    return out
+
+
+def fishlink_stream_vectors() -> list[dict[str, Any]]:
+    """Byte streams with what a receiver of one side's frames must find in them: resync after garbage and bad
+    CRCs, a false header of a long frame that must not hold back the frame behind it, headers no side may send,
+    and a frame from the receiver's own side (an echo), which is dropped and counted."""
+    spec = fishlink()
+    m = spec["by_name"]
+    cmd = _fishlink_frame(spec, m["COMMAND"], 7, 0, _sample(spec, "COMMAND"))
+    beat = _fishlink_frame(spec, m["HEARTBEAT"], 8, 0, _sample(spec, "HEARTBEAT"))
+    beat_fish = _fishlink_frame(spec, m["HEARTBEAT"], 200, 1, _sample(spec, "HEARTBEAT"))
+    tel = _fishlink_frame(spec, m["TELEMETRY"], 201, 1, _sample(spec, "TELEMETRY"))
+    sync = bytes(spec["framing"]["sync"])
+    tel_id, tel_len = m["TELEMETRY"]["id"], m["TELEMETRY"]["payload_size"]
+    set_id, set_len = m["PARAM_SET"]["id"], m["PARAM_SET"]["payload_size"]
+    bad_crc = bytearray(cmd)
+    bad_crc[-1] ^= 0x40
+    cases = [
+        ("garbage_then_frames", "HOST", b"\x00\xa5\x13\x5a" + cmd + b"\xa5" + beat, [("COMMAND", 7), ("HEARTBEAT", 8)]),
+        ("bad_crc_then_frame", "HOST", bytes(bad_crc) + cmd, [("COMMAND", 7)]),
+        # a false header of PARAM_SET (32 bytes) followed by a 17-byte COMMAND and silence
+        ("false_long_header_then_frame", "HOST", sync + bytes((set_len, 0, 0, set_id)) + cmd, [("COMMAND", 7)]),
+        # TELEMETRY is never sent by the host, and FLAGS 0x02 is reserved: neither is a header
+        ("impossible_headers", "HOST", sync + bytes((tel_len, 0, 0, tel_id)) + sync + bytes((9, 2, 0, 1)) + cmd,
+         [("COMMAND", 7)]),
+        # the fish's own frames echoed into its input: valid, but from the wrong side
+        ("echo_is_foreign", "HOST", beat_fish + cmd + tel, [("COMMAND", 7)]),
+        ("host_hears_the_fish", "FISH", cmd + tel + beat_fish, [("TELEMETRY", 201), ("HEARTBEAT", 200)]),
+    ]
+    out = []
+    for name, receiver, stream, expect in cases:
+        foreign = sum(1 for frame in (cmd, beat, beat_fish, tel) if frame in stream
+                      and (frame[3] & 1) != (receiver == "FISH"))
+        out.append({"name": f"fishlink_stream_{name}", "receiver": receiver, "stream": _hex(stream),
+                    "expect": [{"message": msg, "seq": seq} for msg, seq in expect], "foreign": foreign,
+                    "source": "built plainly in protocol/gen_vectors.py"})
     return out
 
 
@@ -383,6 +444,7 @@ def main() -> int:
         "dxl_stuffing": stuffing_vectors(),
         "dxl_xc430": xc430_vectors(),
         "fishlink": fishlink_vectors(),
+        "fishlink_streams": fishlink_stream_vectors(),
     }
     for name, vectors in files.items():
         (VECTOR_DIR / f"{name}.json").write_text(json.dumps(vectors, indent=1) + "\n")

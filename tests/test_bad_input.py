@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, set_fields, set_text
+from firmware_py.fishlink import LinkEncoder, set_field, set_text
 from firmware_py.gen.fishlink_msgs import Command, CommandAck, Telemetry
 from host_sdk import dxl, fishlink
 
@@ -59,14 +59,17 @@ def test_firmware_fishlink_pack_names_the_bad_field(field, value):
 
 def test_firmware_fishlink_other_errors():
     with pytest.raises(ValueError, match="COMMAND.speed"):
-        set_fields(Command(), speed=1)
+        set_field(Command(), "speed", 1)
     with pytest.raises(ValueError, match="text"):
         set_text(CommandAck().detail, "x" * 41)
     tel = Telemetry()
-    tel.time_ms = 2**32
+    with pytest.raises(ValueError, match="TELEMETRY.time_ms"):
+        set_field(tel, "time_ms", 2**32)
+    tel.time_ms_hi = 65536  # a u32 is two 16-bit halves in the firmware
     with pytest.raises(ValueError, match="TELEMETRY.time_ms"):
         LinkEncoder().encode(tel)
-    tel.time_ms = 2**32 - 1
+    set_field(tel, "time_ms", 2**32 - 1)
+    assert (tel.time_ms_hi, tel.time_ms_lo) == (65535, 65535)
     LinkEncoder().encode(tel)  # the largest u32 is fine
 
 
@@ -124,7 +127,7 @@ def test_corrupt_frames_are_counted_and_skipped():
     stream = dxl.stream_decoder()
     out = stream.feed(b"\xff\xff" + bytes(bad) + good)
     assert [p.id for p in out] == [1]
-    assert stream.counters.crc_errors == 1 and stream.counters.garbage_bytes == 2 + len(bad) - 1
+    assert stream.counters.crc_errors == 1 and stream.counters.garbage_bytes == 2 + len(bad)  # every byte
     rx = Dxl2Receiver()
     rx.feed(b"\xff\xff" + bytes(bad) + good)
     assert rx.poll_packet() and rx.id == 1 and rx.crc_errors == 1

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
 import pytest
 
+import protocol
 from host_sdk import cli, dxl, fishlink
 
 
@@ -18,9 +20,13 @@ def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 def test_protocol_check_runs_every_implementation():
     proc = run_cli("protocol", "check")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "host (CPython, construct + crcmod): 52 vectors, 0 failed" in proc.stdout
-    assert "firmware (micropython): vectors: 143 checked, 0 failed" in proc.stdout
-    assert "firmware (cpython): vectors: 143 checked, 0 failed" in proc.stdout
+    host = sum(1 for name in ("dxl_emanual", "dxl_stuffing", "dxl_xc430") for v in protocol.vectors(name)
+               if v["kind"] != "crc_check")
+    host += len(protocol.vectors("fishlink")) + len(protocol.vectors("fishlink_streams"))
+    assert f"host (CPython, construct + crcmod): {host} vectors, 0 failed" in proc.stdout
+    for runtime in ("micropython", "cpython"):
+        checked = re.search(rf"firmware \({runtime}\): vectors: (\d+) checked, 0 failed", proc.stdout)
+        assert checked and int(checked.group(1)) >= 2 * host, proc.stdout  # each vector decoded and encoded
 
 
 @pytest.mark.parametrize(

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from firmware_py import params as firmware_params
 from hil_sim.plant import metrics
 from hil_sim.sil import LockstepSil
 from host_sdk import fishlink
@@ -46,7 +47,7 @@ def swim(tmp_path_factory):
 
 def test_boot_heartbeat_and_spec_hash(swim):
     beats = swim.messages("HEARTBEAT")
-    assert beats and all(b.spec_hash == fishlink.SPEC_HASH and b.sender == 2 for b in beats)
+    assert beats and all(b.spec_hash == fishlink.SPEC_HASH and b.sender == "FISH" for b in beats)
     assert "crankfish firmware ready" in [m.text for m in swim.messages("STATUS_TEXT")]
 
 
@@ -221,7 +222,8 @@ def test_parameters_get_set_list_save_and_reload(tmp_path):
         assert (got[3].result, got[3].reason) == (REJECTED, REASON["OUT_OF_RANGE"]) and "HDG_KP" in got[3].detail
         assert (got[4].result, got[4].reason) == (REJECTED, REASON["UNKNOWN_PARAM"])
         listed = [v for v in values if v.token == 5]
-        assert len(listed) == listed[0].count == 18 and len({v.fields["name"] for v in listed}) == 18
+        n = len(firmware_params.TABLE)
+        assert len(listed) == listed[0].count == n and len({v.fields["name"] for v in listed}) == n
         assert got[6].result == ACCEPTED
         saved = json.loads((tmp_path / "a" / "params.json").read_text())
         assert saved["HDG_KP"] == 3.5

@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, assume, given, settings
 
 import protocol
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_text, set_fields
+from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
 from firmware_py.gen import fishlink_msgs
 from host_sdk import dxl, fishlink
 
@@ -23,17 +23,28 @@ stuffy_bytes = (
 dxl_ids = st.one_of(st.integers(0, 252), st.just(254))
 
 
+def _feed_in_chunks(rx, data: bytes, step: int, drain) -> None:
+    """Feed a firmware receiver as the firmware does: a chunk (as much of it as fits), then every frame."""
+    for i in range(0, len(data), step):
+        chunk = data[i : i + step]
+        taken = 0
+        while taken < len(chunk):
+            taken += rx.feed(chunk, len(chunk) - taken, taken)
+            drain(False)
+    drain(True)
+
+
 # -- DYNAMIXEL --------------------------------------------------------------------------------------
 def _firmware_decode(data: bytes, chunk: int = 0) -> list[tuple]:
     rx = Dxl2Receiver(512)
     out = []
-    step = chunk or max(1, len(data))
-    for i in range(0, len(data), step):
-        rx.feed(data[i : i + step])
-        while (m := rx.poll_packet()) > 0:
+
+    def drain(idle):
+        while (m := rx.poll_packet(idle)) > 0:
             out.append(_fw_tuple(rx, m))
-    while (m := rx.poll_packet(idle=True)) > 0:
-        out.append(_fw_tuple(rx, m))
+
+    _feed_in_chunks(rx, data, chunk or max(1, len(data)), drain)
+    assert rx.overflows == 0 or chunk == 0
     return out
 
 
@@ -121,43 +132,43 @@ def _field_strategy(f):
     return st.integers(0, (1 << (8 * size)) - 1)
 
 
+SIDES = ("HOST", "FISH")
+
+
 @st.composite
-def link_messages(draw):
-    message = draw(st.sampled_from(LINK["messages"]))
+def link_messages(draw, sender=None):
+    """(name, seq, fields, sender) of a message the sender may send (any side if None)."""
+    side = sender or draw(st.sampled_from(SIDES))
+    message = draw(st.sampled_from([m for m in LINK["messages"] if SIDES.index(side) in m["senders"]]))
     fields = {f["name"]: draw(_field_strategy(f)) for f in message["field_list"]}
-    return message["name"], draw(st.integers(0, 255)), fields
+    return message["name"], draw(st.integers(0, 255)), fields, side
 
 
-def _firmware_frame(name, seq, fields):
-    enc = LinkEncoder()
+def _firmware_frame(name, seq, fields, sender):
+    enc = LinkEncoder(sender == "FISH")
     enc.seq = seq
-    return bytes(enc.encode(set_fields(CLASSES[name](), **fields)))
+    msg = CLASSES[name]()
+    for key, value in fields.items():
+        set_field(msg, key, value)
+    return bytes(enc.encode(msg))
 
 
-def _firmware_link_decode(data: bytes, chunk: int = 0) -> list[tuple]:
-    rx = LinkReceiver()
+def _firmware_link_decode(data: bytes, chunk: int = 0, sender: str = "FISH") -> list[tuple]:
+    rx = LinkReceiver(sender == "FISH")
     out = []
-    step = chunk or max(1, len(data))
 
     def drain(idle):
         while (mid := rx.poll_message(idle)) >= 0:
             cls = fishlink_msgs.MESSAGE_CLASSES[mid]
             msg = rx.decode_into(cls())
-            values = {}
-            for key in cls.FIELDS:
-                v = getattr(msg, key)
-                values[key] = get_text(v) if isinstance(v, bytearray) else v
-            out.append((cls.NAME, rx.seq, values))
+            out.append((cls.NAME, rx.seq, {key: get_field(msg, key) for key in cls.FIELDS}))
 
-    for i in range(0, len(data), step):
-        rx.feed(data[i : i + step])
-        drain(False)
-    drain(True)
+    _feed_in_chunks(rx, data, chunk or max(1, len(data)), drain)
     return out
 
 
-def _host_link_decode(data: bytes, chunk: int = 0) -> list[tuple]:
-    stream = fishlink.LinkStream()
+def _host_link_decode(data: bytes, chunk: int = 0, sender: str = "FISH") -> list[tuple]:
+    stream = fishlink.LinkStream(sender=sender)
     out = []
     step = chunk or max(1, len(data))
     for i in range(0, len(data), step):
@@ -166,27 +177,44 @@ def _host_link_decode(data: bytes, chunk: int = 0) -> list[tuple]:
     return [(m.name, m.seq, dict(m.fields)) for m in out]
 
 
+def _encode(name, seq, fields, sender):
+    return fishlink.encode(name, seq=seq, sender=sender, **fields)
+
+
 @SETTINGS
 @given(link_messages())
 def test_fishlink_messages_agree_both_ways(message):
-    name, seq, fields = message
-    host = fishlink.encode(name, seq=seq, **fields)
-    assert _firmware_frame(name, seq, fields) == host
-    assert _firmware_link_decode(host) == [(name, seq, fields)]
+    name, seq, fields, sender = message
+    host = _encode(name, seq, fields, sender)
+    assert _firmware_frame(name, seq, fields, sender) == host
+    assert _firmware_link_decode(host, sender=sender) == [(name, seq, fields)]
     decoded = fishlink.decode_frame(host)
-    assert (decoded.name, decoded.seq, dict(decoded.fields)) == (name, seq, fields)
+    assert (decoded.name, decoded.seq, decoded.sender, dict(decoded.fields)) == (name, seq, sender, fields)
     assert fishlink.parse_frame(host) == decoded  # the struct fast path agrees with the construct structure
 
 
 @SETTINGS
-@given(st.lists(link_messages(), min_size=1, max_size=6), st.data())
-def test_fishlink_any_split_gives_the_same_frames(messages, data):
-    stream = b"".join(fishlink.encode(n, seq=s, **f) for n, s, f in messages)
+@given(st.sampled_from(SIDES), st.data())
+def test_fishlink_any_split_gives_the_same_frames(side, data):
+    messages = data.draw(st.lists(link_messages(side), min_size=1, max_size=6))
+    stream = b"".join(_encode(*m) for m in messages)
     chunk = data.draw(st.integers(1, len(stream)))
-    expected = [(n, s, f) for n, s, f in messages]
-    assert _host_link_decode(stream, chunk) == expected
-    assert _firmware_link_decode(stream, chunk) == expected
-    assert _firmware_link_decode(stream, 1) == expected
+    expected = [(n, s, f) for n, s, f, _ in messages]
+    assert _host_link_decode(stream, chunk, side) == expected
+    assert _firmware_link_decode(stream, chunk, side) == expected
+    assert _firmware_link_decode(stream, 1, side) == expected
+
+
+@SETTINGS
+@given(st.lists(link_messages(), min_size=1, max_size=8), st.integers(1, 40))
+def test_each_side_takes_exactly_the_other_sides_frames(messages, chunk):
+    """A stream that mixes both sides' frames (a fish hearing its own echo): each receiver gets the frames of
+    the side it listens to, in order, and counts the others as foreign."""
+    stream = b"".join(_encode(*m) for m in messages)
+    for side in SIDES:
+        expected = [(n, s, f) for n, s, f, who in messages if who == side]
+        assert _host_link_decode(stream, chunk, side) == expected
+        assert _firmware_link_decode(stream, chunk, side) == expected
 
 
 @SETTINGS
@@ -219,12 +247,12 @@ def test_random_bytes_never_break_the_decoders(data, chunk):
     host_dxl = _host_decode(data, chunk)
     fw_dxl = _firmware_decode(data, chunk)
     assert host_dxl == fw_dxl
-    host_link = _host_link_decode(data, chunk)
-    assert host_link == _firmware_link_decode(data, chunk)
+    for side in SIDES:
+        assert _host_link_decode(data, chunk, side) == _firmware_link_decode(data, chunk, side)
 
 
 def _frames(draw_messages):
-    return b"".join(fishlink.encode(n, seq=s, **f) for n, s, f in draw_messages)
+    return b"".join(_encode(*m) for m in draw_messages)
 
 
 @SETTINGS
@@ -236,11 +264,12 @@ def test_bit_flips_and_truncation_never_yield_a_bad_frame(messages, data):
         stream[bit // 8] ^= 1 << (bit % 8)
     cut = data.draw(st.integers(0, len(stream)))
     stream = bytes(stream[:cut])
-    decoded = _host_link_decode(stream)
-    assert decoded == _firmware_link_decode(stream)
-    for name, seq, fields in decoded:
-        # whatever came out is a frame whose CRC is right (re-encoding gives bytes present in the input)
-        assert fishlink.encode(name, seq=seq, **fields) in stream
+    for side in SIDES:
+        decoded = _host_link_decode(stream, 0, side)
+        assert decoded == _firmware_link_decode(stream, 0, side)
+        for name, seq, fields in decoded:
+            # whatever came out is a frame whose CRC is right (re-encoding gives bytes present in the input)
+            assert _encode(name, seq, fields, side) in stream
 
 
 @SETTINGS
@@ -262,14 +291,14 @@ def test_dxl_bit_flips_never_yield_a_bad_packet(statuses, data):
 @SETTINGS
 @given(link_messages(), st.binary(max_size=300), st.binary(max_size=300))
 def test_a_valid_fishlink_frame_in_garbage_is_always_recovered(message, before, after):
-    name, seq, fields = message
-    frame = fishlink.encode(name, seq=seq, **fields)
+    name, seq, fields, side = message
+    frame = _encode(name, seq, fields, side)
     stream = before + frame + after
     # the (astronomically rare) case where garbage holds another CRC-valid frame overlapping ours
     assume(frame not in before[1:] + frame[:-1])
-    assert (name, seq, fields) in _host_link_decode(stream)
-    assert (name, seq, fields) in _firmware_link_decode(stream)
-    assert (name, seq, fields) in _firmware_link_decode(stream, 7)
+    assert (name, seq, fields) in _host_link_decode(stream, 0, side)
+    assert (name, seq, fields) in _firmware_link_decode(stream, 0, side)
+    assert (name, seq, fields) in _firmware_link_decode(stream, 7, side)
 
 
 @SETTINGS
@@ -284,17 +313,17 @@ def test_a_valid_dxl_packet_in_garbage_is_always_recovered(dxl_id, error, data, 
 
 
 def test_counters_account_for_garbage_and_bad_crcs():
-    frame = fishlink.encode("HEARTBEAT", seq=1, mode="IDLE")
-    bad = bytearray(fishlink.encode("HEARTBEAT", seq=2))
+    frame = fishlink.encode("HEARTBEAT", seq=1, mode="IDLE", sender="FISH")
+    bad = bytearray(fishlink.encode("HEARTBEAT", seq=2, sender="FISH"))
     bad[-1] ^= 0xFF
-    lost = fishlink.encode("HEARTBEAT", seq=5)
+    lost = fishlink.encode("HEARTBEAT", seq=5, sender="FISH")
     stream = fishlink.LinkStream()
     out = stream.feed(b"\x00\x01\x02" + frame + bytes(bad) + lost)
     assert [m.seq for m in out] == [1, 5]
     assert stream.counters.crc_errors == 1
-    assert stream.counters.garbage_bytes == 3 + len(bad) - 1  # the bad frame's other bytes are garbage
+    assert stream.counters.garbage_bytes == 3 + len(bad)  # every byte not in a delivered frame is counted
     assert stream.lost_frames == 3  # 2, 3 and 4 never arrived
-    rx = LinkReceiver()
+    rx = LinkReceiver(from_fish=True)
     rx.feed(b"\x00\x01\x02" + frame + bytes(bad) + lost)
     seqs = []
     while rx.poll_message() >= 0:
@@ -303,10 +332,46 @@ def test_counters_account_for_garbage_and_bad_crcs():
     assert rx.garbage_bytes == stream.counters.garbage_bytes
 
 
-def test_firmware_receiver_overflow_keeps_the_newest_bytes():
-    rx = Dxl2Receiver(64)
-    rx.feed(b"\x00" * 200)
-    assert rx.overflows == 136 and rx.pending() == 64
+def test_firmware_receiver_takes_what_fits_and_loses_nothing():
+    """A feed larger than the room takes what fits and says how much (the rest is the caller's, counted in
+    `overflows`); after a poll the rest fits, and every byte ends up in a frame or counted as garbage."""
+    rx = Dxl2Receiver(64, 64)
+    assert rx.feed(b"\x00" * 200) == 128 and rx.overflows == 72
     ping = dxl.encode_ping(3)
-    rx.feed(ping)
-    assert rx.poll_packet() and rx.id == 3
+    assert rx.poll_packet() == 0 and rx.garbage_bytes == 128
+    data = b"\x00" * 72 + ping
+    assert rx.feed(data) == len(data)
+    assert rx.poll_packet() and rx.id == 3 and rx.garbage_bytes == 200
+
+
+class _Uart:
+    """Serves a byte string to fill() in reads of whatever the buffer takes."""
+
+    def __init__(self, data: bytes):
+        self.data = data
+
+    def recv_into(self, buf) -> int:
+        n = min(len(buf), len(self.data))
+        buf[:n] = self.data[:n]
+        self.data = self.data[n:]
+        return n
+
+
+@SETTINGS
+@given(st.lists(st.one_of(link_messages("HOST"), st.binary(max_size=90)), max_size=30))
+def test_fill_from_a_port_never_drops_a_byte(parts):
+    """Frames and garbage read straight from a port: every frame found, every other byte counted, no overflow."""
+    data = b"".join(_encode(*p) if isinstance(p, tuple) else p for p in parts)
+    rx = LinkReceiver(from_fish=False)
+    port = _Uart(data)
+    found = []
+    while rx.fill(port):
+        while rx.poll_message() >= 0:
+            found.append(rx.frame_len)
+    while rx.poll_message(True) >= 0:
+        found.append(rx.frame_len)
+    assert rx.overflows == 0
+    assert sum(found) + rx.garbage_bytes + rx.pending() == len(data)
+    frames = [_encode(*p) for p in parts if isinstance(p, tuple)]
+    assume(not any(f in g for f in frames for g in parts if isinstance(g, bytes)))  # garbage holding a frame
+    assert found == [len(f) for f in frames]

@@ -9,6 +9,7 @@ import sys
 import pytest
 
 import host_sdk
+from firmware_py import params as firmware_params
 from hil_sim import scenario
 from host_sdk import client, fishlink
 
@@ -48,7 +49,8 @@ def test_parameters_through_the_sdk(fish):
     with pytest.raises(client.CommandRejectedError, match="UNKNOWN_PARAM"):
         fish.params.get("NO_SUCH")
     table = fish.params.list()
-    assert len(table) == 18 and table["LOOP_HZ"]["value"] == 100 and table["LOOP_HZ"]["unit"] == "Hz"
+    assert len(table) == len(firmware_params.TABLE) and table["LOOP_HZ"]["value"] == 100
+    assert table["LOOP_HZ"]["unit"] == "Hz"
 
 
 def test_rejected_commands_raise_with_the_firmware_reason(fish):

@@ -7,7 +7,7 @@ import pytest
 
 import protocol
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_text, set_fields
+from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
 from firmware_py.gen import fishlink_msgs
 from host_sdk import dxl, fishlink
 
@@ -20,6 +20,7 @@ DXL_VECTORS = [
     if v["kind"] != "crc_check"
 ]
 LINK_VECTORS = protocol.vectors("fishlink")
+STREAM_VECTORS = protocol.vectors("fishlink_streams")
 CLASSES = {cls.NAME: cls for cls in fishlink_msgs.MESSAGE_CLASSES}
 
 
@@ -33,6 +34,11 @@ def test_vector_files_cover_what_the_issue_asks_for():
     assert len([v for v in DXL_VECTORS if v["source"].startswith("ROBOTIS")]) == 26  # every e-Manual packet
     assert {"backup_id1_restore", "fast_bulk_read_ids_3_7_4"} <= names  # the two errata, corrected
     assert {v["message"] for v in LINK_VECTORS} == set(CLASSES)  # one frame per fishlink message
+    both = {m["name"] for m in protocol.fishlink()["messages"] if m["from"] == "both"}
+    assert {(v["message"], v["sender"]) for v in LINK_VECTORS if v["message"] in both} == {
+        (name, side) for name in both for side in ("HOST", "FISH")}  # and one from each side where both send it
+    kinds = {v["name"].removeprefix("fishlink_stream_") for v in STREAM_VECTORS}
+    assert {"false_long_header_then_frame", "echo_is_foreign", "impossible_headers"} <= kinds
 
 
 @pytest.mark.parametrize("v", DXL_VECTORS, ids=lambda v: v["name"])
@@ -203,28 +209,52 @@ def test_emanual_errata_printed_crc_is_rejected(name):
 @pytest.mark.parametrize("v", LINK_VECTORS, ids=lambda v: v["name"])
 def test_fishlink_vector_host(v):
     wire = bytes.fromhex(v["wire"])
-    assert fishlink.encode(v["message"], seq=v["seq"], **v["fields"]) == wire
+    assert fishlink.encode(v["message"], seq=v["seq"], sender=v["sender"], **v["fields"]) == wire
     for decode in (fishlink.decode_frame, fishlink.parse_frame):
         msg = decode(wire)
-        assert (msg.name, msg.seq, dict(msg.fields)) == (v["message"], v["seq"], v["fields"])
+        assert (msg.name, msg.seq, msg.sender, dict(msg.fields)) == (v["message"], v["seq"], v["sender"], v["fields"])
+    other = fishlink.LinkStream(sender="HOST" if v["sender"] == "FISH" else "FISH")
+    assert other.feed(wire) == [] and other.foreign == 1
 
 
 @pytest.mark.parametrize("v", LINK_VECTORS, ids=lambda v: v["name"])
 def test_fishlink_vector_firmware_on_cpython(v):
     wire = bytes.fromhex(v["wire"])
     cls = CLASSES[v["message"]]
-    rx = LinkReceiver()
+    from_fish = v["sender"] == "FISH"
+    rx = LinkReceiver(from_fish)
     for i in range(len(wire)):
         rx.feed(wire, 1, i)
         mid = rx.poll_message()
     assert mid == cls.MSG_ID and rx.seq == v["seq"]
     msg = rx.decode_into(cls())
     for key, value in v["fields"].items():
-        got = getattr(msg, key)
-        assert (get_text(got) if isinstance(got, bytearray) else got) == value, key
-    enc = LinkEncoder()
+        assert get_field(msg, key) == value, key
+    enc = LinkEncoder(from_fish)
     enc.seq = v["seq"]
-    assert bytes(enc.encode(set_fields(cls(), **v["fields"]))) == wire
+    msg = cls()
+    for key, value in v["fields"].items():
+        set_field(msg, key, value)
+    assert bytes(enc.encode(msg)) == wire
+
+
+@pytest.mark.parametrize("step", [1, 4, 1000])
+@pytest.mark.parametrize("v", STREAM_VECTORS, ids=lambda v: v["name"])
+def test_fishlink_stream_vectors_in_both_codecs(v, step):
+    stream = bytes.fromhex(v["stream"])
+    want = [(e["message"], e["seq"]) for e in v["expect"]]
+    host = fishlink.LinkStream(sender=v["receiver"])
+    got = [(m.name, m.seq) for i in range(0, len(stream), step) for m in host.feed(stream[i : i + step])]
+    assert got == want and host.foreign == v["foreign"]
+    rx = LinkReceiver(v["receiver"] == "FISH")
+    got = []
+    for i in range(0, len(stream), step):
+        rx.feed(stream[i : i + step])
+        mid = rx.poll_message()
+        while mid >= 0:
+            got.append((fishlink.MESSAGES_BY_ID[mid]["name"], rx.seq))
+            mid = rx.poll_message()
+    assert got == want and rx.foreign == v["foreign"]
 
 
 def test_every_vector_under_the_micropython_unix_port():

@@ -50,12 +50,13 @@ ERR_DATA_LIMIT_ERROR = const(6)
 ERR_ACCESS_ERROR = const(7)
 ERROR_NAMES = ('OK', 'RESULT_FAIL', 'INSTRUCTION_ERROR', 'CRC_ERROR', 'DATA_RANGE_ERROR', 'DATA_LENGTH_ERROR', 'DATA_LIMIT_ERROR', 'ACCESS_ERROR')
 
-# Hardware Error Status bits
+# Hardware Error Status bits, and their names by bit number
 HW_ERR_INPUT_VOLTAGE = const(1)
 HW_ERR_OVERHEATING = const(4)
 HW_ERR_MOTOR_ENCODER = const(8)
 HW_ERR_ELECTRICAL_SHOCK = const(16)
 HW_ERR_OVERLOAD = const(32)
+HW_ERROR_NAMES = ('INPUT_VOLTAGE', '', 'OVERHEATING', 'MOTOR_ENCODER', 'ELECTRICAL_SHOCK', 'OVERLOAD', '', '')
 
 # operating modes
 MODE_VELOCITY = const(1)
@@ -172,6 +173,11 @@ ADDR_PRESENT_TEMPERATURE = const(146)
 SIZE_PRESENT_TEMPERATURE = const(1)
 ADDR_BACKUP_READY = const(147)
 SIZE_BACKUP_READY = const(1)
+
+# indirect addressing: the first block (Indirect Address n at ADDR_INDIRECT_ADDRESS_1 + 2 (n - 1))
+ADDR_INDIRECT_ADDRESS_1 = const(168)
+ADDR_INDIRECT_DATA_1 = const(224)
+INDIRECT_COUNT = const(28)
 
 # CRC-16/BUYPASS table, MSB first
 CRC16_TABLE = (

@@ -12,12 +12,15 @@ except ImportError:  # CPython
 
 
 # framing
-VERSION_MAJOR = const(1)
+VERSION_MAJOR = const(2)
 VERSION_MINOR = const(0)
-SPEC_HASH = 196472017  # 0x0BB5ECD1
+SPEC_HASH = 729708085  # 0x2B7E7635; boxed on a 32-bit board: use the halves
+SPEC_HASH_HI = const(11134)
+SPEC_HASH_LO = const(30261)
 SYNC0 = const(165)
 SYNC1 = const(90)
-OVERHEAD = const(7)
+OVERHEAD = const(8)
+HEADER_LEN = const(6)
 MAX_PAYLOAD = const(255)
 
 # enums
@@ -34,6 +37,15 @@ FAULT_SERVO_HW = const(4)
 FAULT_IMU_LOSS = const(8)
 FAULT_LOW_BATTERY = const(16)
 FAULT_WATCHDOG = const(32)
+FAULT_SERVO_STOPPED = const(64)
+FAULT_IMU_FROZEN = const(128)
+FAULT_MAG_DISTURBED = const(256)
+FRAME_FLAG_FROM_FISH = const(1)
+IMU_HEALTH_OK = const(0)
+IMU_HEALTH_NOT_READY = const(1)
+IMU_HEALTH_NO_DATA = const(2)
+IMU_HEALTH_FROZEN = const(3)
+IMU_HEALTH_MAG_DISTURBED = const(4)
 MODE_IDLE = const(0)
 MODE_SYMMETRIC = const(1)
 MODE_ASYMMETRIC = const(2)
@@ -56,12 +68,15 @@ REASON_STORAGE_ERROR = const(7)
 REASON_NOT_IN_FAILSAFE = const(8)
 REASON_FAULT_PRESENT = const(9)
 REASON_BUSY = const(10)
+REASON_SPEC_MISMATCH = const(11)
 RESULT_ACCEPTED = const(0)
 RESULT_REJECTED = const(1)
 RESULT_UNSUPPORTED = const(2)
 RESULT_FAILED = const(3)
-SENDER_HOST = const(1)
-SENDER_FISH = const(2)
+SERVO_STATE_TORQUE_ON_1 = const(1)
+SERVO_STATE_TORQUE_ON_2 = const(2)
+SERVO_STATE_WATCHDOG_TRIPPED_1 = const(4)
+SERVO_STATE_WATCHDOG_TRIPPED_2 = const(8)
 SEVERITY_EMERGENCY = const(0)
 SEVERITY_ALERT = const(1)
 SEVERITY_CRITICAL = const(2)
@@ -73,30 +88,34 @@ SEVERITY_DEBUG = const(7)
 
 # per message id: payload length (-1 unknown) and CRC_EXTRA
 MAX_MSG_ID = const(10)
-PAYLOAD_LEN = (14, 9, 46, 20, 24, 2, 3, 47, 49, 18, 51)
-CRC_EXTRA = (178, 158, 120, 46, 73, 48, 81, 225, 71, 138, 234)
+PAYLOAD_LEN = (13, 9, 46, 20, 24, 2, 3, 47, 56, 18, 51)
+CRC_EXTRA = (1, 158, 120, 46, 73, 48, 81, 225, 208, 76, 234)
+# bit k set: the message may come with FRAME_FLAG_FROM_FISH = k (bit 0 the host, bit 1 the fish)
+SENDERS = (3, 1, 2, 1, 1, 1, 1, 2, 2, 2, 2)
 
 
 class Heartbeat:
-    """HEARTBEAT (id 0, 14 bytes): sent at 1 Hz by both ends; the receiver refuses a peer whose spec_hash differs."""
+    """HEARTBEAT (id 0, 13 bytes): sent at 1 Hz by both ends (FLAGS says which); the fish refuses commands from a host whose spec_hash differs, the host refuses such a fish."""
 
     MSG_ID = 0
     NAME = 'HEARTBEAT'
-    PAYLOAD_LEN = 14
-    CRC_EXTRA = 178
-    FIELDS = ('spec_version_major', 'spec_version_minor', 'spec_hash', 'uptime_ms', 'mode', 'fault_flags', 'sender',)
+    PAYLOAD_LEN = 13
+    CRC_EXTRA = 1
+    FIELDS = ('spec_version_major', 'spec_version_minor', 'spec_hash', 'uptime_ms', 'mode', 'fault_flags',)
+    U32_FIELDS = ('spec_hash', 'uptime_ms',)  # stored as _hi, _lo
 
     def __init__(self):
         self.spec_version_major = 0
         self.spec_version_minor = 0
-        self.spec_hash = 0
-        self.uptime_ms = 0
+        self.spec_hash_hi = 0
+        self.spec_hash_lo = 0
+        self.uptime_ms_hi = 0
+        self.uptime_ms_lo = 0
         self.mode = 0
         self.fault_flags = 0
-        self.sender = 0
 
     def pack_into(self, b, o):
-        """Write the payload at b[o:o + 14]; ValueError names a bad field."""
+        """Write the payload at b[o:o + 13]; ValueError names a bad field."""
         v = self.spec_version_major
         if not isinstance(v, int) or v < 0 or v > 255:
             raise ValueError('HEARTBEAT.spec_version_major: not an integer in [0, 255]')
@@ -105,20 +124,22 @@ class Heartbeat:
         if not isinstance(v, int) or v < 0 or v > 255:
             raise ValueError('HEARTBEAT.spec_version_minor: not an integer in [0, 255]')
         b[o + 1] = v & 255
-        v = self.spec_hash
-        if not isinstance(v, int) or (v >> 16) < 0 or (v >> 16) > 65535:
-            raise ValueError('HEARTBEAT.spec_hash: not an integer in [0, 4294967295]')
+        h = self.spec_hash_hi
+        v = self.spec_hash_lo
+        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+            raise ValueError('HEARTBEAT.spec_hash: _hi and _lo must be integers in [0, 65535]')
         b[o + 2] = v & 255
-        b[o + 3] = (v >> 8) & 255
-        b[o + 4] = (v >> 16) & 255
-        b[o + 5] = (v >> 24) & 255
-        v = self.uptime_ms
-        if not isinstance(v, int) or (v >> 16) < 0 or (v >> 16) > 65535:
-            raise ValueError('HEARTBEAT.uptime_ms: not an integer in [0, 4294967295]')
+        b[o + 3] = v >> 8
+        b[o + 4] = h & 255
+        b[o + 5] = h >> 8
+        h = self.uptime_ms_hi
+        v = self.uptime_ms_lo
+        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+            raise ValueError('HEARTBEAT.uptime_ms: _hi and _lo must be integers in [0, 65535]')
         b[o + 6] = v & 255
-        b[o + 7] = (v >> 8) & 255
-        b[o + 8] = (v >> 16) & 255
-        b[o + 9] = (v >> 24) & 255
+        b[o + 7] = v >> 8
+        b[o + 8] = h & 255
+        b[o + 9] = h >> 8
         v = self.mode
         if not isinstance(v, int) or v < 0 or v > 255:
             raise ValueError('HEARTBEAT.mode: not an integer in [0, 255]')
@@ -128,20 +149,17 @@ class Heartbeat:
             raise ValueError('HEARTBEAT.fault_flags: not an integer in [0, 65535]')
         b[o + 11] = v & 255
         b[o + 12] = (v >> 8) & 255
-        v = self.sender
-        if not isinstance(v, int) or v < 0 or v > 255:
-            raise ValueError('HEARTBEAT.sender: not an integer in [0, 255]')
-        b[o + 13] = v & 255
 
     def unpack_from(self, b, o):
-        """Read the payload from b[o:o + 14] into this object."""
+        """Read the payload from b[o:o + 13] into this object."""
         self.spec_version_major = b[o + 0]
         self.spec_version_minor = b[o + 1]
-        self.spec_hash = b[o + 2] | (b[o + 3] << 8) | (b[o + 4] << 16) | (b[o + 5] << 24)
-        self.uptime_ms = b[o + 6] | (b[o + 7] << 8) | (b[o + 8] << 16) | (b[o + 9] << 24)
+        self.spec_hash_lo = b[o + 2] | (b[o + 3] << 8)
+        self.spec_hash_hi = b[o + 4] | (b[o + 5] << 8)
+        self.uptime_ms_lo = b[o + 6] | (b[o + 7] << 8)
+        self.uptime_ms_hi = b[o + 8] | (b[o + 9] << 8)
         self.mode = b[o + 10]
         self.fault_flags = b[o + 11] | (b[o + 12] << 8)
-        self.sender = b[o + 13]
 
 
 class Command:
@@ -152,6 +170,7 @@ class Command:
     PAYLOAD_LEN = 9
     CRC_EXTRA = 158
     FIELDS = ('token', 'command', 'freq_mhz', 'theta2_mrad', 'target_mrad',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.token = 0
@@ -206,6 +225,7 @@ class CommandAck:
     PAYLOAD_LEN = 46
     CRC_EXTRA = 120
     FIELDS = ('token', 'request_msg_id', 'command', 'result', 'reason', 'detail',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.token = 0
@@ -264,6 +284,7 @@ class ParamGet:
     PAYLOAD_LEN = 20
     CRC_EXTRA = 46
     FIELDS = ('token', 'index', 'name',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.token = 0
@@ -306,6 +327,7 @@ class ParamSet:
     PAYLOAD_LEN = 24
     CRC_EXTRA = 73
     FIELDS = ('token', 'index', 'name', 'value_milli',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.token = 0
@@ -360,6 +382,7 @@ class ParamList:
     PAYLOAD_LEN = 2
     CRC_EXTRA = 48
     FIELDS = ('token',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.token = 0
@@ -385,6 +408,7 @@ class ParamStore:
     PAYLOAD_LEN = 3
     CRC_EXTRA = 81
     FIELDS = ('token', 'action',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.token = 0
@@ -416,6 +440,7 @@ class ParamValue:
     PAYLOAD_LEN = 47
     CRC_EXTRA = 225
     FIELDS = ('token', 'index', 'count', 'name', 'type', 'value_milli', 'min_milli', 'max_milli', 'default_milli', 'unit',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.token = 0
@@ -520,17 +545,20 @@ class ParamValue:
 
 
 class Telemetry:
-    """TELEMETRY (id 8, 49 bytes): the fish's state, at the telemetry rate."""
+    """TELEMETRY (id 8, 56 bytes): the fish's state as measured (servo present values, IMU), at the telemetry rate."""
 
     MSG_ID = 8
     NAME = 'TELEMETRY'
-    PAYLOAD_LEN = 49
-    CRC_EXTRA = 71
-    FIELDS = ('time_ms', 'cycle', 'mode', 'fault_flags', 'theta1_mrad', 'theta2_mrad', 'omega1_mradps', 'omega2_mradps', 'load1_permille', 'load2_permille', 'voltage_mv', 'heading_mrad', 'yaw_rate_mradps', 'sample_heading_mrad', 'theta2_cmd_mrad', 'freq_mhz', 'phase_error_mrad', 'dxl_errors', 'imu_errors', 'link_errors', 'loop_overruns', 'cycle_us', 'hw_error1', 'hw_error2',)
+    PAYLOAD_LEN = 56
+    CRC_EXTRA = 208
+    FIELDS = ('time_ms', 'cycle', 'mode', 'fault_flags', 'theta1_mrad', 'theta2_mrad', 'omega1_mradps', 'omega2_mradps', 'load1_permille', 'load2_permille', 'voltage_mv', 'heading_mrad', 'yaw_rate_mradps', 'sample_heading_mrad', 'theta2_cmd_mrad', 'freq_mhz', 'freq_meas_mhz', 'phase_error_mrad', 'dxl_errors', 'imu_errors', 'link_errors', 'link_discarded', 'loop_overruns', 'cycle_us', 'hw_error1', 'hw_error2', 'servo_state', 'imu_health', 'imu_calib',)
+    U32_FIELDS = ('time_ms', 'cycle',)  # stored as _hi, _lo
 
     def __init__(self):
-        self.time_ms = 0
-        self.cycle = 0
+        self.time_ms_hi = 0
+        self.time_ms_lo = 0
+        self.cycle_hi = 0
+        self.cycle_lo = 0
         self.mode = 0
         self.fault_flags = 0
         self.theta1_mrad = 0
@@ -545,31 +573,38 @@ class Telemetry:
         self.sample_heading_mrad = 0
         self.theta2_cmd_mrad = 0
         self.freq_mhz = 0
+        self.freq_meas_mhz = 0
         self.phase_error_mrad = 0
         self.dxl_errors = 0
         self.imu_errors = 0
         self.link_errors = 0
+        self.link_discarded = 0
         self.loop_overruns = 0
         self.cycle_us = 0
         self.hw_error1 = 0
         self.hw_error2 = 0
+        self.servo_state = 0
+        self.imu_health = 0
+        self.imu_calib = 0
 
     def pack_into(self, b, o):
-        """Write the payload at b[o:o + 49]; ValueError names a bad field."""
-        v = self.time_ms
-        if not isinstance(v, int) or (v >> 16) < 0 or (v >> 16) > 65535:
-            raise ValueError('TELEMETRY.time_ms: not an integer in [0, 4294967295]')
+        """Write the payload at b[o:o + 56]; ValueError names a bad field."""
+        h = self.time_ms_hi
+        v = self.time_ms_lo
+        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+            raise ValueError('TELEMETRY.time_ms: _hi and _lo must be integers in [0, 65535]')
         b[o + 0] = v & 255
-        b[o + 1] = (v >> 8) & 255
-        b[o + 2] = (v >> 16) & 255
-        b[o + 3] = (v >> 24) & 255
-        v = self.cycle
-        if not isinstance(v, int) or (v >> 16) < 0 or (v >> 16) > 65535:
-            raise ValueError('TELEMETRY.cycle: not an integer in [0, 4294967295]')
+        b[o + 1] = v >> 8
+        b[o + 2] = h & 255
+        b[o + 3] = h >> 8
+        h = self.cycle_hi
+        v = self.cycle_lo
+        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+            raise ValueError('TELEMETRY.cycle: _hi and _lo must be integers in [0, 65535]')
         b[o + 4] = v & 255
-        b[o + 5] = (v >> 8) & 255
-        b[o + 6] = (v >> 16) & 255
-        b[o + 7] = (v >> 24) & 255
+        b[o + 5] = v >> 8
+        b[o + 6] = h & 255
+        b[o + 7] = h >> 8
         v = self.mode
         if not isinstance(v, int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.mode: not an integer in [0, 255]')
@@ -639,49 +674,73 @@ class Telemetry:
             raise ValueError('TELEMETRY.freq_mhz: not an integer in [0, 65535]')
         b[o + 33] = v & 255
         b[o + 34] = (v >> 8) & 255
+        v = self.freq_meas_mhz
+        if not isinstance(v, int) or v < -32768 or v > 32767:
+            raise ValueError('TELEMETRY.freq_meas_mhz: not an integer in [-32768, 32767]')
+        b[o + 35] = v & 255
+        b[o + 36] = (v >> 8) & 255
         v = self.phase_error_mrad
         if not isinstance(v, int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.phase_error_mrad: not an integer in [-32768, 32767]')
-        b[o + 35] = v & 255
-        b[o + 36] = (v >> 8) & 255
+        b[o + 37] = v & 255
+        b[o + 38] = (v >> 8) & 255
         v = self.dxl_errors
         if not isinstance(v, int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.dxl_errors: not an integer in [0, 65535]')
-        b[o + 37] = v & 255
-        b[o + 38] = (v >> 8) & 255
+        b[o + 39] = v & 255
+        b[o + 40] = (v >> 8) & 255
         v = self.imu_errors
         if not isinstance(v, int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.imu_errors: not an integer in [0, 65535]')
-        b[o + 39] = v & 255
-        b[o + 40] = (v >> 8) & 255
+        b[o + 41] = v & 255
+        b[o + 42] = (v >> 8) & 255
         v = self.link_errors
         if not isinstance(v, int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.link_errors: not an integer in [0, 65535]')
-        b[o + 41] = v & 255
-        b[o + 42] = (v >> 8) & 255
+        b[o + 43] = v & 255
+        b[o + 44] = (v >> 8) & 255
+        v = self.link_discarded
+        if not isinstance(v, int) or v < 0 or v > 65535:
+            raise ValueError('TELEMETRY.link_discarded: not an integer in [0, 65535]')
+        b[o + 45] = v & 255
+        b[o + 46] = (v >> 8) & 255
         v = self.loop_overruns
         if not isinstance(v, int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.loop_overruns: not an integer in [0, 65535]')
-        b[o + 43] = v & 255
-        b[o + 44] = (v >> 8) & 255
+        b[o + 47] = v & 255
+        b[o + 48] = (v >> 8) & 255
         v = self.cycle_us
         if not isinstance(v, int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.cycle_us: not an integer in [0, 65535]')
-        b[o + 45] = v & 255
-        b[o + 46] = (v >> 8) & 255
+        b[o + 49] = v & 255
+        b[o + 50] = (v >> 8) & 255
         v = self.hw_error1
         if not isinstance(v, int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.hw_error1: not an integer in [0, 255]')
-        b[o + 47] = v & 255
+        b[o + 51] = v & 255
         v = self.hw_error2
         if not isinstance(v, int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.hw_error2: not an integer in [0, 255]')
-        b[o + 48] = v & 255
+        b[o + 52] = v & 255
+        v = self.servo_state
+        if not isinstance(v, int) or v < 0 or v > 255:
+            raise ValueError('TELEMETRY.servo_state: not an integer in [0, 255]')
+        b[o + 53] = v & 255
+        v = self.imu_health
+        if not isinstance(v, int) or v < 0 or v > 255:
+            raise ValueError('TELEMETRY.imu_health: not an integer in [0, 255]')
+        b[o + 54] = v & 255
+        v = self.imu_calib
+        if not isinstance(v, int) or v < 0 or v > 255:
+            raise ValueError('TELEMETRY.imu_calib: not an integer in [0, 255]')
+        b[o + 55] = v & 255
 
     def unpack_from(self, b, o):
-        """Read the payload from b[o:o + 49] into this object."""
-        self.time_ms = b[o + 0] | (b[o + 1] << 8) | (b[o + 2] << 16) | (b[o + 3] << 24)
-        self.cycle = b[o + 4] | (b[o + 5] << 8) | (b[o + 6] << 16) | (b[o + 7] << 24)
+        """Read the payload from b[o:o + 56] into this object."""
+        self.time_ms_lo = b[o + 0] | (b[o + 1] << 8)
+        self.time_ms_hi = b[o + 2] | (b[o + 3] << 8)
+        self.cycle_lo = b[o + 4] | (b[o + 5] << 8)
+        self.cycle_hi = b[o + 6] | (b[o + 7] << 8)
         self.mode = b[o + 8]
         self.fault_flags = b[o + 9] | (b[o + 10] << 8)
         v = b[o + 11] | (b[o + 12] << 8)
@@ -707,14 +766,20 @@ class Telemetry:
         self.theta2_cmd_mrad = v - 65536 if v & 32768 else v
         self.freq_mhz = b[o + 33] | (b[o + 34] << 8)
         v = b[o + 35] | (b[o + 36] << 8)
+        self.freq_meas_mhz = v - 65536 if v & 32768 else v
+        v = b[o + 37] | (b[o + 38] << 8)
         self.phase_error_mrad = v - 65536 if v & 32768 else v
-        self.dxl_errors = b[o + 37] | (b[o + 38] << 8)
-        self.imu_errors = b[o + 39] | (b[o + 40] << 8)
-        self.link_errors = b[o + 41] | (b[o + 42] << 8)
-        self.loop_overruns = b[o + 43] | (b[o + 44] << 8)
-        self.cycle_us = b[o + 45] | (b[o + 46] << 8)
-        self.hw_error1 = b[o + 47]
-        self.hw_error2 = b[o + 48]
+        self.dxl_errors = b[o + 39] | (b[o + 40] << 8)
+        self.imu_errors = b[o + 41] | (b[o + 42] << 8)
+        self.link_errors = b[o + 43] | (b[o + 44] << 8)
+        self.link_discarded = b[o + 45] | (b[o + 46] << 8)
+        self.loop_overruns = b[o + 47] | (b[o + 48] << 8)
+        self.cycle_us = b[o + 49] | (b[o + 50] << 8)
+        self.hw_error1 = b[o + 51]
+        self.hw_error2 = b[o + 52]
+        self.servo_state = b[o + 53]
+        self.imu_health = b[o + 54]
+        self.imu_calib = b[o + 55]
 
 
 class HeadingSample:
@@ -723,34 +788,39 @@ class HeadingSample:
     MSG_ID = 9
     NAME = 'HEADING_SAMPLE'
     PAYLOAD_LEN = 18
-    CRC_EXTRA = 138
-    FIELDS = ('time_ms', 'sample_count', 'heading_mrad', 'heading_avg_mrad', 'target_mrad', 'theta2_cmd_mrad', 'error_mrad',)
+    CRC_EXTRA = 76
+    FIELDS = ('time_ms', 'sample_count', 'heading_mrad', 'heading_avg_mrad', 'target_mrad', 'theta2_target_mrad', 'error_mrad',)
+    U32_FIELDS = ('time_ms', 'sample_count',)  # stored as _hi, _lo
 
     def __init__(self):
-        self.time_ms = 0
-        self.sample_count = 0
+        self.time_ms_hi = 0
+        self.time_ms_lo = 0
+        self.sample_count_hi = 0
+        self.sample_count_lo = 0
         self.heading_mrad = 0
         self.heading_avg_mrad = 0
         self.target_mrad = 0
-        self.theta2_cmd_mrad = 0
+        self.theta2_target_mrad = 0
         self.error_mrad = 0
 
     def pack_into(self, b, o):
         """Write the payload at b[o:o + 18]; ValueError names a bad field."""
-        v = self.time_ms
-        if not isinstance(v, int) or (v >> 16) < 0 or (v >> 16) > 65535:
-            raise ValueError('HEADING_SAMPLE.time_ms: not an integer in [0, 4294967295]')
+        h = self.time_ms_hi
+        v = self.time_ms_lo
+        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+            raise ValueError('HEADING_SAMPLE.time_ms: _hi and _lo must be integers in [0, 65535]')
         b[o + 0] = v & 255
-        b[o + 1] = (v >> 8) & 255
-        b[o + 2] = (v >> 16) & 255
-        b[o + 3] = (v >> 24) & 255
-        v = self.sample_count
-        if not isinstance(v, int) or (v >> 16) < 0 or (v >> 16) > 65535:
-            raise ValueError('HEADING_SAMPLE.sample_count: not an integer in [0, 4294967295]')
+        b[o + 1] = v >> 8
+        b[o + 2] = h & 255
+        b[o + 3] = h >> 8
+        h = self.sample_count_hi
+        v = self.sample_count_lo
+        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+            raise ValueError('HEADING_SAMPLE.sample_count: _hi and _lo must be integers in [0, 65535]')
         b[o + 4] = v & 255
-        b[o + 5] = (v >> 8) & 255
-        b[o + 6] = (v >> 16) & 255
-        b[o + 7] = (v >> 24) & 255
+        b[o + 5] = v >> 8
+        b[o + 6] = h & 255
+        b[o + 7] = h >> 8
         v = self.heading_mrad
         if not isinstance(v, int) or v < -32768 or v > 32767:
             raise ValueError('HEADING_SAMPLE.heading_mrad: not an integer in [-32768, 32767]')
@@ -766,9 +836,9 @@ class HeadingSample:
             raise ValueError('HEADING_SAMPLE.target_mrad: not an integer in [-32768, 32767]')
         b[o + 12] = v & 255
         b[o + 13] = (v >> 8) & 255
-        v = self.theta2_cmd_mrad
+        v = self.theta2_target_mrad
         if not isinstance(v, int) or v < -32768 or v > 32767:
-            raise ValueError('HEADING_SAMPLE.theta2_cmd_mrad: not an integer in [-32768, 32767]')
+            raise ValueError('HEADING_SAMPLE.theta2_target_mrad: not an integer in [-32768, 32767]')
         b[o + 14] = v & 255
         b[o + 15] = (v >> 8) & 255
         v = self.error_mrad
@@ -779,8 +849,10 @@ class HeadingSample:
 
     def unpack_from(self, b, o):
         """Read the payload from b[o:o + 18] into this object."""
-        self.time_ms = b[o + 0] | (b[o + 1] << 8) | (b[o + 2] << 16) | (b[o + 3] << 24)
-        self.sample_count = b[o + 4] | (b[o + 5] << 8) | (b[o + 6] << 16) | (b[o + 7] << 24)
+        self.time_ms_lo = b[o + 0] | (b[o + 1] << 8)
+        self.time_ms_hi = b[o + 2] | (b[o + 3] << 8)
+        self.sample_count_lo = b[o + 4] | (b[o + 5] << 8)
+        self.sample_count_hi = b[o + 6] | (b[o + 7] << 8)
         v = b[o + 8] | (b[o + 9] << 8)
         self.heading_mrad = v - 65536 if v & 32768 else v
         v = b[o + 10] | (b[o + 11] << 8)
@@ -788,7 +860,7 @@ class HeadingSample:
         v = b[o + 12] | (b[o + 13] << 8)
         self.target_mrad = v - 65536 if v & 32768 else v
         v = b[o + 14] | (b[o + 15] << 8)
-        self.theta2_cmd_mrad = v - 65536 if v & 32768 else v
+        self.theta2_target_mrad = v - 65536 if v & 32768 else v
         v = b[o + 16] | (b[o + 17] << 8)
         self.error_mrad = v - 65536 if v & 32768 else v
 
@@ -801,6 +873,7 @@ class StatusText:
     PAYLOAD_LEN = 51
     CRC_EXTRA = 234
     FIELDS = ('severity', 'text',)
+    U32_FIELDS = ()  # stored as _hi, _lo
 
     def __init__(self):
         self.severity = 0

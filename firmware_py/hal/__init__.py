@@ -2,7 +2,8 @@
 
 `make_hal(config)` returns an object with `clock`, `open_port(name)` and `storage`, chosen by the board
 config: `"hal": "board"` (machine.UART + direction pin, time.ticks_*), `"unix"` (pty paths, real time) or
-`"lockstep"` (pty paths, time owned by the simulator over a pair of FIFOs, "clock_fifos").
+`"lockstep"` (pty paths, time owned by the simulator over a pair of FIFOs, "clock_fifos"). On the last two,
+`"clock_offset_us"` starts the 30-bit tick counter that far along its circle (tests cross the wrap).
 """
 
 
@@ -30,10 +31,11 @@ def make_hal(config):
         return Hal(clock, lambda name: board.UartPort(ports[name], clock), storage)
     from firmware_py.hal import unix
 
+    offset = config.get("clock_offset_us", 0)  # tests: start the tick counter just before its wrap
     if kind == "lockstep":
-        clock = unix.LockstepClock(config["clock_fifos"])
+        clock = unix.LockstepClock(config["clock_fifos"], offset)
     elif kind == "unix":
-        clock = unix.SystemClock()
+        clock = unix.SystemClock(offset)
     else:
         raise ValueError("hal: must be board, unix or lockstep")
     return Hal(clock, lambda name: unix.PtyPort(ports[name]["path"], clock), FileStorage(config))

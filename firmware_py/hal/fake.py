@@ -66,22 +66,18 @@ class FakePort:
 
 
 class FakeServos(FakePort):
+    """Two servos in velocity mode, motor 1 (and motor 2 with it) turning at about 1 Hz: torque on, Bus Watchdog
+    armed, 12.6 V; they answer the firmware's cyclic indirect read (ServoMaster.STATE_ITEMS)."""
+
     def __init__(self):
         FakePort.__init__(self)
         enc = InstructionEncoder(128)
-        state = bytearray(10)  # load, velocity, position
-        n1 = enc.status(1, 0, state, 10)
+        # load 0, velocity 262 (1 Hz), position 0, torque 1, hardware error 0, watchdog 25, mode 1, 12.6 V
+        state = bytes((0, 0, 6, 1, 0, 0, 0, 0, 0, 0, 1, 0, 25, 1, 126, 0))
+        n1 = enc.status(1, 0, state, 16)
         a = bytes(enc.buf[:n1])
-        n2 = enc.status(2, 0, state, 10)
+        n2 = enc.status(2, 0, state, 16)
         self.state_reply = a + bytes(enc.buf[:n2])
-        n1 = enc.status(1, 0, b"\x00", 1)
-        a = bytes(enc.buf[:n1])
-        n2 = enc.status(2, 0, b"\x00", 1)
-        self.hw_reply = a + bytes(enc.buf[:n2])
-        n1 = enc.status(1, 0, b"\x7e\x00", 2)
-        a = bytes(enc.buf[:n1])
-        n2 = enc.status(2, 0, b"\x7e\x00", 2)
-        self.volt_reply = a + bytes(enc.buf[:n2])
         self.ping = [None, None, None]
         self.empty = [None, None, None]
         for dxl_id in (1, 2):
@@ -95,26 +91,20 @@ class FakeServos(FakePort):
         self.sent += 1
         inst = data[7]
         if inst == INST_SYNC_READ:
-            address = data[8]
-            if address == 126:
-                # motor 1 turns at about 1 Hz: 41 pulses per 10 ms cycle
-                self.pos1 += 41
-                p = self.pos1
-                r = self.state_reply
-                self._load(r, len(r))
-                b = self.buf
-                b[15] = p & 0xFF
-                b[16] = (p >> 8) & 0xFF
-                b[17] = (p >> 16) & 0xFF
-                b[18] = (p >> 24) & 0xFF
-                # the CRC is now wrong for that packet: recompute it in place
-                crc = crc16(b, 0, 19)
-                b[19] = crc & 0xFF
-                b[20] = crc >> 8
-            elif address == 70:
-                self._load(self.hw_reply, len(self.hw_reply))
-            else:
-                self._load(self.volt_reply, len(self.volt_reply))
+            # motor 1 turns at about 1 Hz: 41 pulses per 10 ms cycle (motor 2 with it)
+            self.pos1 += 41
+            p = self.pos1
+            r = self.state_reply
+            self._load(r, len(r))
+            b = self.buf
+            for start in (0, 27):
+                b[start + 15] = p & 0xFF
+                b[start + 16] = (p >> 8) & 0xFF
+                b[start + 17] = (p >> 16) & 0xFF
+                b[start + 18] = (p >> 24) & 0xFF
+                crc = crc16(b, start, start + 25)  # the CRC is now wrong for that packet: recompute it in place
+                b[start + 25] = crc & 0xFF
+                b[start + 26] = crc >> 8
         elif inst == INST_PING:
             r = self.ping[data[4]]
             self._load(r, len(r))
@@ -124,9 +114,13 @@ class FakeServos(FakePort):
 
 
 class FakeImu(FakePort):
+    """A BNO055 whose heading jitters by one LSB (1/16 deg) from read to read with the gyro at 0: a live sensor
+    (not frozen) that agrees with its gyro (not disturbed), whatever the time between reads."""
+
     def __init__(self):
         FakePort.__init__(self)
-        self.read4 = bytes((0xBB, 4, 0x10, 0x00, 0x40, 0x01))
+        self.read4 = bytearray((0xBB, 4, 0x00, 0x00, 0x40, 0x01))
+        self.heading = 0x140
         self.chip = bytes((0xBB, 1, 0xA0))
         self.calib = bytes((0xBB, 1, 0xFF))
         self.ack = bytes((0xEE, 0x01))
@@ -135,6 +129,9 @@ class FakeImu(FakePort):
         self.sent += 1
         if data[1] == 0x01:
             if data[3] == 4:
+                self.heading ^= 1
+                self.read4[4] = self.heading & 0xFF
+                self.read4[5] = self.heading >> 8
                 r = self.read4
             elif data[2] == 0x00:
                 r = self.chip
@@ -154,6 +151,12 @@ class FakeLink(FakePort):
 
 class FakeStorage:
     def load(self):
+        return None, None
+
+    def describe(self):
+        return "no params file"
+
+    def set_aside(self):
         return None
 
     def save(self, values):

@@ -1,20 +1,51 @@
-"""Parameters as a small JSON file (host filesystem, or a board's flash), written atomically."""
+"""Parameters as a small JSON file (host filesystem, or a board's flash), written atomically. A file that
+cannot be read as JSON is moved aside to `<file>.bad` (never overwritten by the next save) and reported."""
 
 import json
 import os
+
+MAX_FILE_BYTES = 4096  # a params file is a few hundred bytes: anything larger is not ours
 
 
 class FileStorage:
     def __init__(self, config, default_path="crankfish_params.json"):
         self.path = config.get("params_file", default_path)
 
+    def describe(self):
+        return "params file " + self.path
+
     def load(self):
-        """The saved values, or None if there is no (readable) file."""
+        """(values, None), (None, None) if there is no file, or (None, error) if it is unreadable (then it has
+        been moved aside)."""
         try:
-            with open(self.path) as f:
-                return json.load(f)
-        except (OSError, ValueError):
+            f = open(self.path)
+        except OSError:
+            return None, None
+        try:
+            text = f.read(MAX_FILE_BYTES + 1)
+        except OSError as exc:
+            f.close()
+            return None, self.describe() + ": cannot read it (" + str(exc) + "), defaults used"
+        f.close()
+        if len(text) > MAX_FILE_BYTES:
+            return None, self._bad("larger than " + str(MAX_FILE_BYTES) + " bytes")
+        try:
+            return json.loads(text), None
+        except ValueError as exc:
+            return None, self._bad("not valid JSON (" + str(exc) + ")")
+
+    def _bad(self, why):
+        kept = self.set_aside()
+        return self.describe() + ": " + why + ", defaults used" + (", kept as " + kept if kept else "")
+
+    def set_aside(self):
+        """Rename the file to <file>.bad; the new name, or None if that failed."""
+        bad = self.path + ".bad"
+        try:
+            os.rename(self.path, bad)
+        except OSError:
             return None
+        return bad
 
     def save(self, values):
         tmp = self.path + ".tmp"

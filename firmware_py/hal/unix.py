@@ -36,9 +36,11 @@ def make_raw(fd):
 
 
 class SystemClock:
-    """Wall time in microseconds on a 30-bit circle (as on a 32-bit board, so wrap bugs show here too)."""
+    """Wall time in microseconds on a 30-bit circle (as on a 32-bit board, so wrap bugs show here too);
+    `offset_us` shifts the counter (a test starts it just before the wrap)."""
 
-    def __init__(self):
+    def __init__(self, offset_us=0):
+        self.offset_us = offset_us
         if _MICROPYTHON:
             self._t0 = time.ticks_us()
         else:
@@ -46,8 +48,8 @@ class SystemClock:
 
     def ticks_us(self):
         if _MICROPYTHON:
-            return time.ticks_diff(time.ticks_us(), self._t0) & _MASK
-        return (time.monotonic_ns() // 1000 - self._t0) & _MASK
+            return (time.ticks_diff(time.ticks_us(), self._t0) + self.offset_us) & _MASK
+        return (time.monotonic_ns() // 1000 - self._t0 + self.offset_us) & _MASK
 
     ticks_diff = staticmethod(ticks_diff)
     ticks_add = staticmethod(ticks_add)
@@ -78,8 +80,9 @@ class LockstepClock:
     The channel is a pair of FIFOs (requests to the simulator, replies from it; the simulator holds both
     open, so these opens do not block): a pipe write costs a microsecond, a pty write fifteen."""
 
-    def __init__(self, paths):
+    def __init__(self, paths, offset_us=0):
         request_path, reply_path = paths
+        self.offset_us = offset_us  # the tick counter reads sim time + offset (a test crosses the wrap)
         if _MICROPYTHON:
             self._out = open(request_path, "wb")
             self._in = open(reply_path, "rb")
@@ -100,7 +103,7 @@ class LockstepClock:
         return self._wall.ticks_us()
 
     def ticks_us(self):
-        return self.now_us & _MASK
+        return (self.now_us + self.offset_us) & _MASK
 
     ticks_diff = staticmethod(ticks_diff)
     ticks_add = staticmethod(ticks_add)

@@ -1,0 +1,121 @@
+"""COMMAND handling: each command checked against the mode, its ranges and the fish's health, then acted on
+and acknowledged with a result, a reason and a detail text. STOP is accepted in every mode and from every host
+(it only ever makes the fish safer): in FAILSAFE it stops propulsion and the fault stays latched."""
+
+from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.modes import (
+    LEGAL,
+    MODE_ASYMMETRIC,
+    MODE_FAILSAFE,
+    MODE_HEADING,
+    MODE_IDLE,
+    MODE_NAMES,
+    MODE_SYMMETRIC,
+    SWIMMING,
+)
+
+CMD_TO_MODE = {fl.CMD_IDLE: MODE_IDLE, fl.CMD_STOP: MODE_IDLE, fl.CMD_SWIM: MODE_SYMMETRIC,
+               fl.CMD_TURN: MODE_ASYMMETRIC, fl.CMD_HOLD_HEADING: MODE_HEADING}
+_RID = fl.Command.MSG_ID
+
+
+class CommandHandler:
+    def __init__(self, outbox, scheduler, failsafe, supervisor, imu_monitor, master, params):
+        self.outbox = outbox
+        self.scheduler = scheduler
+        self.failsafe = failsafe
+        self.supervisor = supervisor
+        self.imu_monitor = imu_monitor
+        self.master = master
+        self.params = params
+        self.boot_error = None  # set by the boot when the servos never came up
+        self.long_work = False  # this cycle did slow work on purpose (a servo reboot): not a stuck loop
+
+    def _ack(self, c, result, reason, detail):
+        self.outbox.ack(c.token, _RID, c.command, result, reason, detail)
+
+    def on_command(self, c, spec_ok):
+        cmd = c.command
+        if cmd == fl.CMD_STOP:
+            failsafe = self.scheduler.mode == MODE_FAILSAFE
+            self.scheduler.stop()
+            self._ack(c, fl.RESULT_ACCEPTED, fl.REASON_NONE,
+                      "stopped; failsafe stays latched" if failsafe else "IDLE")
+            return
+        if not spec_ok:
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_SPEC_MISMATCH, "host speaks another fishlink spec")
+            return
+        if cmd == fl.CMD_CLEAR_FAULT:
+            self._clear_fault(c)
+            return
+        if cmd == fl.CMD_REBOOT:
+            self._ack(c, fl.RESULT_UNSUPPORTED, fl.REASON_UNKNOWN_COMMAND, "reboot: not on this HAL")
+            return
+        target = CMD_TO_MODE.get(cmd, -1)
+        if target < 0:
+            self._ack(c, fl.RESULT_UNSUPPORTED, fl.REASON_UNKNOWN_COMMAND, "unknown command")
+            return
+        mode = self.scheduler.mode
+        if target not in LEGAL[mode]:
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAILSAFE_ACTIVE if mode == MODE_FAILSAFE
+                      else fl.REASON_ILLEGAL_TRANSITION, MODE_NAMES[mode] + " -> " + MODE_NAMES[target])
+            return
+        freq_max_mhz = int(self.params.get("FREQ_MAX") * 1000 + 0.5)
+        if target in SWIMMING and not 0 < c.freq_mhz <= freq_max_mhz:
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE,
+                      "freq_hz must be in (0, " + str(self.params.get("FREQ_MAX")) + "]")
+            return
+        if target == MODE_ASYMMETRIC and abs(c.theta2_mrad) > int(self.params.get("THETA2_MAX") * 1000 + 0.5):
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE, "theta2 beyond THETA2_MAX")
+            return
+        if target == MODE_HEADING and not self.imu_monitor.trusted():
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT, "no trusted IMU heading")
+            return
+        self.scheduler.command(target, c.freq_mhz / 1000, c.theta2_mrad / 1000, c.target_mrad / 1000)
+        self._ack(c, fl.RESULT_ACCEPTED, fl.REASON_NONE, MODE_NAMES[target])
+
+    def _clear_fault(self, c):
+        fs = self.failsafe
+        if self.scheduler.mode != MODE_FAILSAFE:
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_NOT_IN_FAILSAFE, "not in failsafe")
+            return
+        if fs.active & fl.FAULT_SERVO_HW and not self.recover_hardware():
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT, "servo hardware error persists after reboot")
+            return
+        if fs.active & fl.FAULT_SERVO_STOPPED or self.supervisor.stopped:
+            self.long_work = True
+            if not self.supervisor.clear():
+                self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT, "servo still not obeying")
+                return
+            fs.active &= ~fl.FAULT_SERVO_STOPPED
+        present = fs.active & ~(fl.FAULT_SERVO_HW | fl.FAULT_SERVO_STOPPED | fl.FAULT_WATCHDOG)
+        if present:
+            self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT, "fault still present: " + fs.describe(present))
+            return
+        if self.boot_error is not None:
+            self.long_work = True
+            if self.master.startup() is not None or self.master.arm_watchdog() is not None:
+                self._ack(c, fl.RESULT_FAILED, fl.REASON_FAULT_PRESENT, "servos still not answering")
+                return
+            self.boot_error = None
+            self.supervisor.enabled = True
+        fs.clear()
+        self.scheduler.enter(MODE_IDLE)
+        self._ack(c, fl.RESULT_ACCEPTED, fl.REASON_NONE, "failsafe cleared")
+
+    def recover_hardware(self):
+        """A servo's hardware error stays until it reboots: reboot the ones with an error, set them up again,
+        and read the state back. True when every servo is clean."""
+        m = self.master
+        self.long_work = True
+        faulty = 0
+        for k in range(m.n):
+            if m.hw_error[k] & 0xFF:
+                faulty |= 1 << k
+        m.reboot(faulty)
+        if m.startup() is not None or m.arm_watchdog() is not None or not m.read_state():
+            return False
+        if (m.hw_error[0] | m.hw_error[1]) & 0xFF:
+            return False
+        self.failsafe.active &= ~fl.FAULT_SERVO_HW
+        return True

@@ -1,0 +1,114 @@
+"""The failsafe monitor: which faults are present, which of them put the fish in FAILSAFE, and what stays
+latched. Every timer is an age in milliseconds that saturates (firmware_py.timebase), so a fault never clears
+itself by a clock wrapping around.
+
+| fault          | present while                                        | trips FAILSAFE in         |
+| LINK_LOSS      | no frame from the host for FS_LINK_MS, swimming      | swimming modes            |
+| SERVO_COMM     | FS_SERVO_MISS servo reads in a row failed            | every mode                |
+| SERVO_HW       | a servo reports Hardware Error Status bits           | every mode                |
+| IMU_LOSS       | no good IMU read for FS_IMU_MS                       | swimming modes            |
+| LOW_BATTERY    | the measured voltage below FS_BATT_MV for FS_BATT_MS | every mode                |
+| WATCHDOG       | (set by the loop: a cycle took 10 periods)           | every mode                |
+| SERVO_STOPPED  | a servo stopped obeying and could not be re-armed    | every mode                |
+| IMU_FROZEN     | identical IMU output while the tail beats            | HEADING (steers by it)    |
+| MAG_DISTURBED  | magnetic heading disagrees with the gyro             | HEADING                   |
+
+A trip latches its bit until CLEAR_FAULT, which is accepted only when nothing is present any more.
+"""
+
+from firmware_py.dxl_master import hw_error_text
+from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.modes import MODE_HEADING, SWIMMING
+from firmware_py.timebase import age_add
+
+ANY_MODE = fl.FAULT_SERVO_COMM | fl.FAULT_SERVO_HW | fl.FAULT_LOW_BATTERY | fl.FAULT_WATCHDOG | fl.FAULT_SERVO_STOPPED
+SWIMMING_ONLY = fl.FAULT_LINK_LOSS | fl.FAULT_IMU_LOSS
+HEADING_ONLY = fl.FAULT_IMU_FROZEN | fl.FAULT_MAG_DISTURBED
+_ORDER = (fl.FAULT_SERVO_HW, fl.FAULT_SERVO_STOPPED, fl.FAULT_SERVO_COMM, fl.FAULT_LOW_BATTERY, fl.FAULT_IMU_LOSS,
+          fl.FAULT_IMU_FROZEN, fl.FAULT_MAG_DISTURBED, fl.FAULT_LINK_LOSS, fl.FAULT_WATCHDOG)
+
+
+class FailsafeMonitor:
+    def __init__(self, params, master, imu_monitor, supervisor):
+        self.params = params
+        self.master = master
+        self.imu_monitor = imu_monitor
+        self.supervisor = supervisor
+        self.latched = 0
+        self.active = 0
+        self.batt_low_ms = 0
+        self.voltage_mv = 0
+        self.cause = ""  # the text of the last trip
+
+    def flags(self):
+        return self.latched | self.active
+
+    def check(self, step_ms, mode, host_silent_ms, servo_stopped):
+        """This cycle's present faults; returns the bits that newly trip FAILSAFE (0: nothing new)."""
+        p = self.params
+        m = self.master
+        active = servo_stopped
+        if m.consecutive_failures >= p.get("FS_SERVO_MISS"):
+            active |= fl.FAULT_SERVO_COMM
+        if (m.hw_error[0] | m.hw_error[1]) & 0xFF:
+            active |= fl.FAULT_SERVO_HW
+        active |= self.imu_monitor.faults()
+        volts = m.voltage_dv[0] * 100
+        self.voltage_mv = volts
+        if 0 < volts < p.get("FS_BATT_MV"):
+            self.batt_low_ms = age_add(self.batt_low_ms, step_ms)
+            if self.batt_low_ms >= p.get("FS_BATT_MS"):
+                active |= fl.FAULT_LOW_BATTERY
+        else:
+            self.batt_low_ms = 0
+        swimming = mode in SWIMMING
+        if swimming and host_silent_ms > p.get("FS_LINK_MS"):
+            active |= fl.FAULT_LINK_LOSS
+        active |= self.active & fl.FAULT_WATCHDOG  # the loop sets it; it stays until cleared
+        self.active = active
+        trips = active & ANY_MODE
+        if swimming:
+            trips |= active & SWIMMING_ONLY
+        if mode == MODE_HEADING:
+            trips |= active & HEADING_ONLY
+        new = trips & ~self.latched
+        if new:
+            self.latched |= trips
+            self.cause = self.describe(new)
+        return new
+
+    def watchdog(self):
+        """The loop saw a cycle take too long."""
+        self.active |= fl.FAULT_WATCHDOG
+
+    def describe(self, bits):
+        """One line for the first fault in `bits` (allocates: on a trip only)."""
+        for bit in _ORDER:
+            if bits & bit:
+                if bit == fl.FAULT_SERVO_HW:
+                    m = self.master
+                    for k in range(m.n):
+                        if m.hw_error[k] & 0xFF:
+                            return ("servo hardware error (servo " + str(m.ids[k]) + ": "
+                                    + hw_error_text(m.hw_error[k] & 0xFF) + ")")
+                if bit == fl.FAULT_SERVO_STOPPED:
+                    return self.supervisor.cause
+                if bit == fl.FAULT_LOW_BATTERY:
+                    return "low battery " + str(self.voltage_mv) + " mV"
+                return _NAMES[bit]
+        return "fault " + str(bits)
+
+    def clear(self):
+        """CLEAR_FAULT, once the caller has checked nothing is present: unlatch everything."""
+        self.latched = 0
+        self.active &= ~fl.FAULT_WATCHDOG
+
+
+_NAMES = {
+    fl.FAULT_LINK_LOSS: "link lost",
+    fl.FAULT_SERVO_COMM: "servo comm lost",
+    fl.FAULT_IMU_LOSS: "IMU lost",
+    fl.FAULT_WATCHDOG: "loop watchdog",
+    fl.FAULT_IMU_FROZEN: "IMU frozen",
+    fl.FAULT_MAG_DISTURBED: "heading disturbed (magnetic)",
+}

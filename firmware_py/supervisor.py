@@ -1,0 +1,104 @@
+"""The servo supervisor: state reported is state measured. Each cycle it compares what the servos read back
+(Torque Enable, Bus Watchdog, Operating Mode, Present Velocity and Position) with what they were told. A servo
+that stopped obeying (its Bus Watchdog ran out after a stall of the board, its torque is off after a reboot or a
+brown-out, or it does not follow its goal for FS_STALL_MS: a jam) is set up again once; if
+that fails, or it stops obeying again within REARM_WINDOW_MS, it is reported stopped (FAULT SERVO_STOPPED, the
+fish goes to FAILSAFE) with the cause. Hardware errors are not its business: the failsafe monitor trips on them
+(a servo with a hardware error needs a reboot and CLEAR_FAULT)."""
+
+from firmware_py.dxl_master import WATCHDOG_TRIPPED
+from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.gen.dxl_consts import MODE_POSITION, MODE_VELOCITY
+from firmware_py.timebase import AGE_MAX_MS, age_add
+
+REARM_WINDOW_MS = 10000  # a second stop within this long after a re-arm is a fault, not a hiccup
+MIN_GOAL_LSB = 20  # below this Goal Velocity (0.08 Hz) a motor standing still is not disobeying
+FOLLOW_FRACTION = 4  # turning at less than a quarter of the goal velocity is not following it
+POSITION_SLACK = 300  # pulses (0.46 rad) a position-mode servo may lag its goal
+
+
+class ServoSupervisor:
+    def __init__(self, master, outbox, params):
+        self.master = master
+        self.outbox = outbox
+        self.params = params
+        n = master.n
+        self.stall_ms = [0] * n
+        self.since_rearm_ms = [AGE_MAX_MS] * n
+        self.rearms = 0
+        self.stopped = 0  # bit k: servo k stopped obeying and could not be re-armed
+        self.cause = ""
+        self.enabled = False  # from the end of a clean boot
+        self.recovered = False  # this cycle did a (long) re-arm
+
+    def _problem(self, k, goal):
+        """Why servo k is not doing what it was told, or None; `goal` is its goal register this cycle."""
+        m = self.master
+        if m.torque[k] != 1:
+            return "torque off (rebooted or browned out)"
+        if m.watchdog[k] == WATCHDOG_TRIPPED:
+            return "bus watchdog ran out"
+        if self.stall_ms[k] >= self.params.get("FS_STALL_MS"):
+            return "not following its goal " + str(goal) + " (jammed?)"
+        return None
+
+    def _following(self, k, goal):
+        m = self.master
+        if m.mode[k] == MODE_VELOCITY:
+            if -MIN_GOAL_LSB < goal < MIN_GOAL_LSB:
+                return True
+            v = m.vel[k]
+            return (v > 0) == (goal > 0) and FOLLOW_FRACTION * (v if v > 0 else -v) >= (goal if goal > 0 else -goal)
+        if m.mode[k] == MODE_POSITION:
+            d = m.pos[k] - goal
+            return -POSITION_SLACK <= d <= POSITION_SLACK
+        return True
+
+    def check(self, step_ms, goal1, goal2):
+        """After this cycle's state read, with the goals of the last write. Returns FAULT_SERVO_STOPPED if a
+        servo is (newly or still) stopped, else 0."""
+        self.recovered = False
+        if not self.enabled:
+            return self.stopped and fl.FAULT_SERVO_STOPPED
+        m = self.master
+        for k in range(m.n):
+            self.since_rearm_ms[k] = age_add(self.since_rearm_ms[k], step_ms)
+            if self.stopped & (1 << k) or not m.fresh[k] or m.hw_error[k] & 0xFF:
+                continue
+            goal = goal1 if k == 0 else goal2
+            if self._following(k, goal):
+                self.stall_ms[k] = 0
+            else:
+                self.stall_ms[k] = age_add(self.stall_ms[k], step_ms)
+            why = self._problem(k, goal)
+            if why is not None:
+                self._stopped(k, why)
+        return fl.FAULT_SERVO_STOPPED if self.stopped else 0
+
+    def _stopped(self, k, why):
+        m = self.master
+        name = "servo " + str(m.ids[k])
+        if self.since_rearm_ms[k] >= REARM_WINDOW_MS:
+            self.outbox.text(fl.SEVERITY_WARNING, name + ": " + why + ": re-arming")
+            self.recovered = True
+            self.rearms += 1
+            self.since_rearm_ms[k] = 0
+            self.stall_ms[k] = 0
+            error = m.recover(k)
+            if error is None:
+                return
+            why = why + "; re-arm: " + error
+        self.stopped |= 1 << k
+        self.cause = name + " stopped: " + why
+
+    def clear(self):
+        """CLEAR_FAULT: set the stopped servos up again; True if none is left stopped."""
+        m = self.master
+        for k in range(m.n):
+            if self.stopped & (1 << k):
+                self.recovered = True
+                if m.recover(k) is None:
+                    self.stopped &= ~(1 << k)
+                    self.stall_ms[k] = 0
+                    self.since_rearm_ms[k] = AGE_MAX_MS
+        return not self.stopped

@@ -1,0 +1,107 @@
+"""What the fish reports: TELEMETRY at TELEM_HZ, HEARTBEAT at 1 Hz, a HEADING_SAMPLE at each theta1 = 0
+crossing. Everything reported is measured (the servos' present values and their Torque Enable and Bus
+Watchdog as read back, the IMU's health and calibration), except the fields named as commands; times are the
+uptime (u32 ms since boot, wraps at 2**32), built from its 16-bit halves."""
+
+from firmware_py.control import wrap_rad
+from firmware_py.dxl_master import WATCHDOG_TRIPPED
+from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.modes import LSB_PER_RADPS
+from firmware_py.timebase import age_add
+
+
+def mrad(x_rad):
+    """Radians to an i16 of milliradians, saturated."""
+    v = int(round(x_rad * 1000))
+    return -32768 if v < -32768 else 32767 if v > 32767 else v
+
+
+class TelemetryPublisher:
+    def __init__(self, fish):
+        self.fish = fish
+        self.m_tel = fl.Telemetry()
+        self.m_hb = fl.Heartbeat()
+        self.m_sample = fl.HeadingSample()
+        self.m_hb.spec_version_major = fl.VERSION_MAJOR
+        self.m_hb.spec_version_minor = fl.VERSION_MINOR
+        self.m_hb.spec_hash_hi = fl.SPEC_HASH_HI
+        self.m_hb.spec_hash_lo = fl.SPEC_HASH_LO
+        self._telem_ms = 1 << 20  # due at once
+        self._beat_ms = 1 << 20
+
+    def tick(self, step_ms):
+        f = self.fish
+        telem_hz = f.params.get("TELEM_HZ")
+        self._telem_ms = age_add(self._telem_ms, step_ms)
+        self._beat_ms = age_add(self._beat_ms, step_ms)
+        if telem_hz and self._telem_ms >= 1000 // telem_hz:
+            self._telem_ms = 0
+            self.send_telemetry()
+        if self._beat_ms >= 1000:
+            self._beat_ms = 0
+            hb = self.m_hb
+            hb.uptime_ms_hi = f.uptime.hi
+            hb.uptime_ms_lo = f.uptime.lo
+            hb.mode = f.scheduler.mode
+            hb.fault_flags = f.failsafe.flags()
+            f.outbox.send(hb)
+
+    def heading_sample(self, now_ticks):
+        """The sampler just saw a crossing: publish it (time: the interpolated crossing instant)."""
+        f = self.fish
+        s = f.scheduler.sampler
+        e = self.m_sample
+        ago_ms = f.clock.ticks_diff(now_ticks, s.time_us) // 1000
+        f.uptime.stamp(ago_ms if 0 <= ago_ms < 65536 else 0)
+        e.time_ms_hi = f.uptime.stamp_hi
+        e.time_ms_lo = f.uptime.stamp_lo
+        e.sample_count_hi = (s.count >> 16) & 0xFFFF
+        e.sample_count_lo = s.count & 0xFFFF
+        e.heading_mrad = mrad(wrap_rad(s.heading_mrad / 1000.0))
+        e.heading_avg_mrad = mrad(wrap_rad(s.average_mrad / 1000.0))
+        sch = f.scheduler
+        e.target_mrad = mrad(sch.heading_target_rad)
+        e.theta2_target_mrad = mrad(sch.controller.theta2_target_rad)
+        e.error_mrad = mrad(wrap_rad(sch.heading_target_rad - f.sample_psi_rad))
+        f.outbox.send(e)
+
+    def send_telemetry(self):
+        f = self.fish
+        t = self.m_tel
+        m = f.master
+        sch = f.scheduler
+        imu = f.imu
+        t.time_ms_hi = f.uptime.hi
+        t.time_ms_lo = f.uptime.lo
+        t.cycle_hi = f.cycles_hi
+        t.cycle_lo = f.cycles_lo
+        t.mode = sch.mode
+        t.fault_flags = f.failsafe.flags()
+        t.theta1_mrad = mrad(wrap_rad(sch.theta(0)))
+        t.theta2_mrad = mrad(wrap_rad(sch.theta(1)))
+        t.omega1_mradps = mrad(m.vel[0] / LSB_PER_RADPS)
+        t.omega2_mradps = mrad(m.vel[1] / LSB_PER_RADPS)
+        t.load1_permille = m.load[0]
+        t.load2_permille = m.load[1]
+        t.voltage_mv = f.failsafe.voltage_mv
+        t.heading_mrad = imu.heading_mrad
+        t.yaw_rate_mradps = max(-32768, min(32767, imu.yaw_rate_mradps))
+        t.sample_heading_mrad = mrad(wrap_rad(sch.sampler.heading_mrad / 1000.0))
+        t.theta2_cmd_mrad = mrad(sch.theta2_cmd_rad)
+        t.freq_mhz = int(round(sch.freq_hz * 1000))
+        v = m.vel[0] * 229 // 60  # Present Velocity (0.229 rpm) in mHz of the tail beat
+        t.freq_meas_mhz = -32768 if v < -32768 else 32767 if v > 32767 else v
+        t.phase_error_mrad = mrad(sch.phase_error_rad)
+        t.dxl_errors = (m.timeouts + m.errors + m.stale + m.rx.crc_errors) & 0xFFFF
+        t.imu_errors = imu.errors & 0xFFFF
+        t.link_errors = f.link.rx.crc_errors & 0xFFFF
+        t.link_discarded = f.link.discarded() & 0xFFFF
+        t.loop_overruns = f.overruns & 0xFFFF
+        t.cycle_us = min(f.cycle_us, 65535)
+        t.hw_error1 = m.hw_error[0] & 0xFF
+        t.hw_error2 = m.hw_error[1] & 0xFF
+        t.servo_state = ((m.torque[0] == 1) | ((m.torque[1] == 1) << 1)
+                         | ((m.watchdog[0] == WATCHDOG_TRIPPED) << 2) | ((m.watchdog[1] == WATCHDOG_TRIPPED) << 3))
+        t.imu_health = f.imu_monitor.health
+        t.imu_calib = imu.calib
+        f.outbox.send(t)
