@@ -4,9 +4,16 @@ made once; the cyclic path allocates nothing.
 
 The cyclic read goes through Indirect Data 1-16 (address 224): at start-up each servo's Indirect Address 1-16
 is pointed at Present Load, Velocity and Position, Torque Enable, Hardware Error Status, Bus Watchdog, Present
-Temperature and Present Input Voltage (Indirect Address takes RAM items only: 64..661), so one sync read a
-cycle says what each servo really does (its torque, its watchdog), not what it was told. A servo that rebooted
-has lost that mapping (RAM defaults): its read then gives Torque Enable 0, which the supervisor acts on.
+Temperature, Present Input Voltage and Realtime Tick (Indirect Address takes RAM items only: 64..661), so one
+sync read a cycle says what each servo really does (its torque, its watchdog), not what it was told. A servo
+that rebooted has lost that mapping (RAM defaults): its read then gives Torque Enable 0, which the supervisor
+acts on.
+
+Replies are timed by the servo's own clock: Realtime Tick is the servo's millisecond counter when it took the
+instruction, so (request time - tick) is the same for every fresh answer. A reply that came after its timeout
+and is taken for the answer to a later, identical read (DynamixelSDK's weakness) carries an older tick: more
+than LATE_MS older than the freshest seen, it is stale, counted and dropped. So a read is either fresh or
+failed, and no state older than the timeout is ever acted on.
 """
 
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i16, i32, u16
@@ -25,6 +32,7 @@ from firmware_py.gen.dxl_consts import (
     ADDR_PRESENT_POSITION,
     ADDR_PRESENT_TEMPERATURE,
     ADDR_PRESENT_VELOCITY,
+    ADDR_REALTIME_TICK,
     ADDR_RETURN_DELAY_TIME,
     ADDR_STATUS_RETURN_LEVEL,
     ADDR_TORQUE_ENABLE,
@@ -48,9 +56,12 @@ STATE_ITEMS = (
     (ADDR_BUS_WATCHDOG, 1),
     (ADDR_PRESENT_TEMPERATURE, 1),
     (ADDR_PRESENT_INPUT_VOLTAGE, 2),
+    (ADDR_REALTIME_TICK, 2),
 )
-STATE_LEN = 16  # bytes per servo; offsets below
-_LOAD, _VEL, _POS, _TORQUE, _HW, _WATCHDOG, _TEMP, _VOLTS = 0, 2, 6, 10, 11, 12, 13, 14
+STATE_LEN = 18  # bytes per servo; offsets below
+_LOAD, _VEL, _POS, _TORQUE, _HW, _WATCHDOG, _TEMP, _VOLTS, _TICK = 0, 2, 6, 10, 11, 12, 13, 14, 16
+LATE_MS = 2  # a reply whose tick is older than this (beyond the freshest seen) answered an earlier read
+TICK_MASK = 0x7FFF  # Realtime Tick counts ms modulo 32768
 MOTOR2_HOMING_OFFSET = 2048  # theta2 = 0 at register 2048: +-90 deg never crosses 0/4095 in position mode
 BUS_WATCHDOG_20MS = 25  # the servos stop on their own after 500 ms without an instruction (a hung board)
 WATCHDOG_TRIPPED = 255  # what Bus Watchdog reads after it ran out (goal writes are then refused)
@@ -101,6 +112,12 @@ class ServoMaster:
         self.temperature_c = [0] * self.n  # Present Temperature
         self.mode = [MODE_VELOCITY] * self.n  # the mode this master set
         self.fresh = [False] * self.n
+        self.tick_offset = [-1] * self.n  # (request ms - Realtime Tick) of the freshest reply, -1 unknown
+        self._drift = [0] * self.n
+        self.late = 0  # state replies that answered an earlier read (too old), dropped
+        self._req_ms = 0  # this master's own ms counter (mod 32768) at the last state request
+        self._ms_us = 0
+        self._ms_tick = clock.ticks_us()
         self._seen = [False] * self.n
         self._bw_ids = bytearray(ids)
         self._bw_addrs = [ADDR_GOAL_VELOCITY] * self.n
@@ -173,14 +190,14 @@ class ServoMaster:
                 if rx.params_len != nparams and not rx.error & 0x7F:
                     self.stale += 1
                     continue
-                seen[k] = True
-                got += 1
-                if rx.error & ALERT_BIT:
-                    self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the state read gives the bits
                 if rx.error & 0x7F:
                     self.errors += 1
-                else:
-                    handler(k)
+                elif not handler(k):
+                    continue  # not an answer to this request: keep waiting for the real one
+                if rx.error & ALERT_BIT:
+                    self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the state read gives the bits
+                seen[k] = True
+                got += 1
             if got >= count:
                 break
             if n:
@@ -267,6 +284,7 @@ class ServoMaster:
         """Ping servo k, check its model, then torque off, Status Return Level 2, Return Delay Time 0, homing,
         `mode`, the indirect map of the cyclic read, goal 0 (velocity mode), torque on. None or a reason."""
         dxl_id = self.ids[k]
+        self.tick_offset[k] = -1  # a servo set up again may have rebooted: its clock starts again
         model = -1
         for _ in range(3):
             self._send(self.enc.ping(dxl_id))
@@ -310,7 +328,9 @@ class ServoMaster:
 
     def recover(self, k):
         """Set servo k up again from scratch in the mode it should be in (after a reboot, a brown-out, a tripped
-        watchdog): None or a reason."""
+        watchdog): None or a reason. The watchdog is cleared first: while it reads 255 goals are refused."""
+        if not self.write_checked(self.ids[k], ADDR_BUS_WATCHDOG, 0, 1):
+            return self._failure(k, "bus watchdog")
         error = self.setup(k, self.mode[k])
         if error is None:
             error = self.arm_watchdog(k)
@@ -330,19 +350,51 @@ class ServoMaster:
 
     def set_mode(self, k, mode):
         """Operating Mode is in EEPROM: torque off, write, torque on (the servo sets its goal position to the
-        present one at torque-on, so nothing jumps)."""
+        present one at torque-on, so nothing jumps). If the servo does not confirm (its replies are lost: the
+        failsafe for lost servo comms comes through here), the three writes go out once more unconfirmed, as
+        a servo that still hears the bus obeys them; False then, the mode taken as set."""
         dxl_id = self.ids[k]
         ok = self.write_checked(dxl_id, ADDR_TORQUE_ENABLE, 0, 1)
         ok = ok and self.write_checked(dxl_id, ADDR_OPERATING_MODE, mode, 1)
         ok = ok and self.write_checked(dxl_id, ADDR_TORQUE_ENABLE, 1, 1)
-        if ok:
-            self.mode[k] = mode
+        if not ok:
+            for address, value in ((ADDR_TORQUE_ENABLE, 0), (ADDR_OPERATING_MODE, mode), (ADDR_TORQUE_ENABLE, 1)):
+                self._send(self.enc.write(dxl_id, address, value, 1))
+                self.port.wait(self.timeout_us)  # the status, if any, is flushed before the next write
+        self.mode[k] = mode
         return ok
 
     # -- cyclic ------------------------------------------------------------------------------------------------
+    def _fresh(self, k, tick, torque):
+        """Is a state reply with this Realtime Tick the answer to the last request (not an earlier one)?"""
+        if not torque:
+            return True  # a servo that rebooted reads all zeros (tick included): the supervisor must see it
+        d = (self._req_ms - tick) & TICK_MASK
+        off = self.tick_offset[k]
+        if off < 0:
+            self.tick_offset[k] = d
+            return True
+        diff = (d - off) & TICK_MASK
+        if diff >= 16384:
+            diff -= 32768
+        if diff > LATE_MS:
+            self.late += 1
+            return False
+        if diff < 0:
+            self.tick_offset[k] = d
+            self._drift[k] = 0
+        elif diff > 0:  # the two clocks drift apart slowly: follow once it is consistent
+            self._drift[k] += 1
+            if self._drift[k] >= 16:
+                self.tick_offset[k] = (off + 1) & TICK_MASK
+                self._drift[k] = 0
+        return True
+
     def _on_state(self, k):
         p = self.rx.packet
         o = self.rx.params_start
+        if not self._fresh(k, u16(p, o + _TICK), p[o + _TORQUE]):
+            return False
         self.load[k] = i16(p, o + _LOAD)
         self.vel[k] = i32(p, o + _VEL)
         self.pos[k] = i32(p, o + _POS)
@@ -352,11 +404,25 @@ class ServoMaster:
         self.temperature_c[k] = p[o + _TEMP]
         self.voltage_dv[k] = u16(p, o + _VOLTS)
         self.fresh[k] = True
+        return True
+
+    def _stamp(self):
+        """This master's ms counter (mod 32768, from wrap-safe tick differences) at a state request."""
+        clock = self.clock
+        now = clock.ticks_us()
+        d = clock.ticks_diff(now, self._ms_tick)
+        self._ms_tick = now
+        if d > 0:
+            us = self._ms_us + d
+            ms = us // 1000
+            self._ms_us = us - ms * 1000
+            self._req_ms = (self._req_ms + ms) & TICK_MASK
 
     def request_state(self):
         """Send the sync read of the cyclic state (collect_state() takes the replies)."""
         for k in range(self.n):
             self.fresh[k] = False
+        self._stamp()
         self._request(self._req_state)
 
     def collect_state(self):
@@ -364,6 +430,7 @@ class ServoMaster:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.retried += 1
+                self._stamp()
                 self._request(self._req_state)
             if self._collect(self.n, self._on_state, STATE_LEN):
                 self.consecutive_failures = 0

@@ -55,7 +55,7 @@ class ImuMonitor:
                 self._have = False
             self._set_health()
             return
-        gap = self.silent_ms
+        gap = self.silent_ms if self.silent_ms > step_ms else step_ms  # a stalled loop is a gap too
         self.silent_ms = 0
         self.seen = True
         # frozen: the same raw output while the head must be moving

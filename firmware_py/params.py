@@ -21,7 +21,7 @@ TABLE = (
     ("PHASE_KP", "f", 3.0, 0.0, 20.0, "1/s", "symmetric mode: motor-2 speed correction per rad of phase error"),
     ("FREQ_MAX", "f", 1.6, 0.1, 1.7, "Hz", "highest accepted tail-beat frequency"),
     ("FS_LINK_MS", "i", 3000, 100, 60000, "ms", "host-link silence (while swimming) before the failsafe"),
-    ("FS_SERVO_MISS", "i", 10, 1, 1000, "", "consecutive failed servo reads before the failsafe"),
+    ("FS_SERVO_MISS", "i", 25, 1, 1000, "", "consecutive failed servo reads before the failsafe (> a reboot)"),
     ("FS_IMU_MS", "i", 500, 50, 10000, "ms", "IMU silence before the failsafe"),
     ("FS_BATT_MV", "i", 10500, 6000, 12600, "mV", "battery voltage below which the low-battery timer runs"),
     ("FS_BATT_MS", "i", 2000, 0, 60000, "ms", "time below FS_BATT_MV before the failsafe"),

@@ -92,7 +92,7 @@ class TelemetryPublisher:
         v = m.vel[0] * 229 // 60  # Present Velocity (0.229 rpm) in mHz of the tail beat
         t.freq_meas_mhz = -32768 if v < -32768 else 32767 if v > 32767 else v
         t.phase_error_mrad = mrad(sch.phase_error_rad)
-        t.dxl_errors = (m.timeouts + m.errors + m.stale + m.rx.crc_errors) & 0xFFFF
+        t.dxl_errors = (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF
         t.imu_errors = imu.errors & 0xFFFF
         t.link_errors = f.link.rx.crc_errors & 0xFFFF
         t.link_discarded = f.link.discarded() & 0xFFFF

@@ -34,6 +34,14 @@ PARAMS: tuple[SimParam, ...] = (
     SimParam("SIM_DXL1_STALL", 0, 0, 1, "", "1: servo ID 1's shaft is jammed", True),
     SimParam("SIM_DXL2_STALL", 0, 0, 1, "", "1: servo ID 2's shaft is jammed", True),
     SimParam("SIM_DXL_SEED", 0, 0, 2**31 - 1, "", "random seed of the bus faults", True),
+    SimParam("SIM_DXL1_BROWNOUT", 0, 0, 1, "", "1: servo ID 1 loses power a moment and reboots (once)", True),
+    SimParam("SIM_DXL2_BROWNOUT", 0, 0, 1, "", "1: servo ID 2 loses power a moment and reboots (once)", True),
+    # the fish's host link and its board
+    SimParam("SIM_LINK_GARBAGE_BPS", 0.0, 0.0, 1e6, "B/s", "random bytes per second into the fish's host link"),
+    SimParam("SIM_LINK_ECHO", 0, 0, 1, "", "1: the fish's own frames are echoed back into its input", True),
+    SimParam("SIM_LINK_SEED", 0, 0, 2**31 - 1, "", "random seed of the link garbage", True),
+    SimParam("SIM_FW_STALL_MS", 0.0, 0.0, 60000.0, "ms",
+             "the firmware gets no time for this long, once (at its next sleep; then this reads 0 again)"),
     # battery (3S LiPo, the servos report its voltage)
     SimParam("SIM_BATT_CAPACITY_MAH", 1800.0, 100.0, 20000.0, "mAh", "battery capacity"),
     SimParam("SIM_BATT_SOC", 1.0, 0.0, 1.0, "", "state of charge at start"),

@@ -80,6 +80,13 @@ class PtyLink(_Channel):
                 select.select([], [self.master], [], 0.01)
         return sent
 
+    def write_some(self, data: bytes) -> int:
+        """Write what the pty takes now, never waiting (a UART overruns the same way); the count written."""
+        try:
+            return os.write(self.master, data)
+        except BlockingIOError:
+            return 0
+
     def close(self) -> None:
         if self.closed:
             return

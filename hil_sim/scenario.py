@@ -1,12 +1,11 @@
-"""Scenarios (data files in hil_sim/scenarios/) run through the whole stack in lockstep: the host SDK's Fish
-calls, the firmware under the MicroPython unix port (or CPython), the device emulators and the plant;
-metrics from ground truth.
+"""Scenarios: data files run through the whole stack in lockstep (the host SDK's Fish calls, the firmware
+under the MicroPython unix port or CPython, the device emulators, the plant), judged against ground truth.
 
-A scenario file: `name`, `doc`, `kind` (forward, turn, heading, fault), `duration_s`, `window_s` (where the
-metrics are taken), `steps` (at `at_s`, a Fish call: SWIM freq_hz, TURN theta2_rad freq_hz, HOLD_HEADING
-target_rad freq_hz, STOP, CLEAR_FAULT), optional `firmware_params` (set with fish.params.set before the first
-step), `faults_at` (SIM_* parameters changed at `at_s`), `initial_pose` [x_m, y_m, psi_rad], `host_heartbeat`
-(false: the host goes silent) and, for faults, the expected `cause`.
+The format is documented in `hil_sim/scenarios/README.md`. Named scenarios ship in `hil_sim/scenarios/`
+(the paper's experiments and a few faults), the fault matrix in `hil_sim/scenarios/matrix/`; any other file
+runs by its path. A scenario's `expect` block says what must happen (a final mode and cause within so many
+seconds of the fault, or "keeps swimming" with a heading-error bound); `run()` returns the metrics with
+`passed`, `expected`, `observed` and a `timeline` sampled every 0.1 s.
 """
 
 from __future__ import annotations
@@ -23,17 +22,118 @@ from pathlib import Path
 import numpy as np
 
 from hil_sim import paper
+from hil_sim.params import SimParams
 from hil_sim.plant import metrics
+
+TICK_CIRCLE_US = 1 << 30  # the firmware's tick counter wraps here (30 bits of microseconds)
+KINDS = ("forward", "turn", "heading", "fault")
+COMMANDS = {"SWIM": ("freq_hz",), "TURN": ("theta2_rad", "freq_hz"), "HOLD_HEADING": ("target_rad", "freq_hz"),
+            "STOP": (), "CLEAR_FAULT": ()}
+KEYS = {"name", "doc", "kind", "duration_s", "window_s", "freq_hz", "steps", "firmware_params", "faults", "faults_at",
+        "initial_pose", "host_heartbeat", "cause", "clock_start_before_wrap_s", "expect"}
+EXPECT_KEYS = {"mode", "cause", "within_s", "from_s", "keeps_swimming", "heading_error_rad", "flags"}
+RESULTS = ("ACCEPTED", "REJECTED", "UNSUPPORTED", "FAILED")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be run, with the reason."""
 
 
 def names() -> list[str]:
+    """The named scenarios (hil_sim/scenarios/*.json)."""
     return sorted(p.name[:-5] for p in resources.files("hil_sim.scenarios").iterdir() if p.name.endswith(".json"))
 
 
-def load(name: str) -> dict:
-    if name not in names():
-        raise ValueError(f"scenario: {name!r} is not one of {', '.join(names())}")
-    return json.loads(resources.files("hil_sim.scenarios").joinpath(f"{name}.json").read_text())
+def matrix_paths() -> list[Path]:
+    """The fault matrix: every case in hil_sim/scenarios/matrix/, in name order."""
+    folder = resources.files("hil_sim.scenarios").joinpath("matrix")
+    return sorted(Path(str(p)) for p in folder.iterdir() if p.name.endswith(".json"))
+
+
+def load(ref: str | Path) -> dict:
+    """A scenario by name, or from a file path; validated (ScenarioError says what is wrong)."""
+    text_ref = str(ref)
+    if text_ref in names():
+        text = resources.files("hil_sim.scenarios").joinpath(f"{text_ref}.json").read_text()
+        where = text_ref
+    elif text_ref.endswith(".json") or "/" in text_ref:
+        path = Path(text_ref)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+        where = str(path)
+    else:
+        raise ScenarioError(f"scenario: {text_ref!r} is not one of {', '.join(names())} nor a .json file")
+    try:
+        spec = json.loads(text)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: not valid JSON ({exc})") from None
+    validate(spec, where)
+    return spec
+
+
+def validate(spec: dict, where: str = "scenario") -> None:
+    def bad(why: str) -> ScenarioError:
+        return ScenarioError(f"{where}: {why}")
+
+    if not isinstance(spec, dict):
+        raise bad("not a JSON object")
+    unknown = set(spec) - KEYS
+    if unknown:
+        raise bad(f"unknown key {sorted(unknown)[0]!r} (known: {', '.join(sorted(KEYS))})")
+    for key in ("name", "kind", "duration_s", "steps"):
+        if key not in spec:
+            raise bad(f"missing key {key!r}")
+    if spec["kind"] not in KINDS:
+        raise bad(f"kind {spec['kind']!r} is not one of {', '.join(KINDS)}")
+    if not _number(spec["duration_s"]) or not 0 < spec["duration_s"] <= 3600:
+        raise bad("duration_s must be a number in (0, 3600]")
+    for k, step in enumerate(spec["steps"]):
+        if not isinstance(step, dict) or step.get("command") not in COMMANDS:
+            raise bad(f"steps[{k}]: command must be one of {', '.join(COMMANDS)}")
+        if not _number(step.get("at_s")) or not 0 <= step["at_s"] <= spec["duration_s"]:
+            raise bad(f"steps[{k}]: at_s must be a number within the duration")
+        for arg in COMMANDS[step["command"]]:
+            if not _number(step.get(arg)):
+                raise bad(f"steps[{k}]: {step['command']} needs a number {arg!r}")
+        if "expect" in step and step["expect"] not in RESULTS:
+            raise bad(f"steps[{k}]: expect must be one of {', '.join(RESULTS)}")
+    params = SimParams()
+    for k, item in enumerate(spec.get("faults_at", [])):
+        if not isinstance(item, dict) or not _number(item.get("at_s")) or not isinstance(item.get("fault"), str):
+            raise bad(f"faults_at[{k}]: needs at_s and fault (NAME=VALUE)")
+        _check_fault(params, item["fault"], f"{where}: faults_at[{k}]")
+    for k, text in enumerate(spec.get("faults", [])):
+        _check_fault(params, text, f"{where}: faults[{k}]")
+    if "clock_start_before_wrap_s" in spec:
+        v = spec["clock_start_before_wrap_s"]
+        if not _number(v) or not 0 < v < TICK_CIRCLE_US / 1e6:
+            raise bad("clock_start_before_wrap_s must be a number in (0, 1073.7)")
+    expect = spec.get("expect")
+    if expect is not None:
+        from host_sdk import fishlink
+
+        if not isinstance(expect, dict) or set(expect) - EXPECT_KEYS:
+            raise bad(f"expect: keys are {', '.join(sorted(EXPECT_KEYS))}")
+        if ("mode" in expect) == bool(expect.get("keeps_swimming")):
+            raise bad("expect: give either mode (with cause and within_s) or keeps_swimming")
+        if "mode" in expect and expect["mode"] not in fishlink.ENUMS["MODE"]:
+            raise bad(f"expect: mode {expect['mode']!r} is not a MODE")
+        for bit in ([expect["cause"]] if "cause" in expect else []) + list(expect.get("flags", [])):
+            if bit not in fishlink.ENUMS["FAULT"]:
+                raise bad(f"expect: {bit!r} is not a FAULT")
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_fault(params: SimParams, text: str, where: str) -> None:
+    try:
+        params.update([text])
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
 
 
 @dataclass
@@ -55,12 +155,16 @@ def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(x, np.ones(n) / n, mode="same")
 
 
+def _wrap(x):
+    return (x + math.pi) % (2 * math.pi) - math.pi
+
+
 def heading_figures(truth: dict, t_cmd: float, target: float, window: tuple[float, float]) -> dict:
     t, psi = truth["t"], truth["psi"]
     avg = _moving_average(psi, 1000)  # one tail beat at 1 Hz: the recoil wobble removed
     k0 = int(np.searchsorted(t, t_cmd))
     psi0 = float(np.mean(psi[max(0, k0 - 1000) : k0])) if k0 > 0 else float(psi[0])
-    step = (target - psi0 + math.pi) % (2 * math.pi) - math.pi  # the short way, as the controller turns
+    step = _wrap(target - psi0)  # the short way, as the controller turns
     progress = (avg - psi0) / step
     after = t > t_cmd + 0.5
     reached10, reached90 = progress[after] >= 0.1, progress[after] >= 0.9
@@ -71,9 +175,19 @@ def heading_figures(truth: dict, t_cmd: float, target: float, window: tuple[floa
     t10 = float(t[after][np.argmax(reached10)])
     t90 = float(t[after][np.argmax(reached90)])
     w = metrics.window(truth, *window)
-    error = (target - float(np.mean(w["psi"])) + math.pi) % (2 * math.pi) - math.pi
+    error = _wrap(target - float(np.mean(w["psi"])))
     return {"response_time_s": t90 - t_cmd, "rotation_speed_dps": math.degrees(0.8 * abs(step) / max(t90 - t10, 1e-3)),
             "steady_state_error_rad": error, "heading_step_rad": step}
+
+
+def fault_onset(spec: dict) -> float:
+    """When the fault of a scenario begins: expect.from_s, else its first faults_at, else its first step."""
+    expect = spec.get("expect") or {}
+    if "from_s" in expect:
+        return float(expect["from_s"])
+    if spec.get("faults_at"):
+        return float(min(f["at_s"] for f in spec["faults_at"]))
+    return float(spec["steps"][0]["at_s"]) if spec["steps"] else 0.0
 
 
 def fault_figures(result: Result, spec: dict) -> dict:
@@ -90,8 +204,128 @@ def fault_figures(result: Result, spec: dict) -> dict:
     if entered:
         w = metrics.window(result.truth, entered[0] + 1.5, result.truth["t"][-1])
         out["propulsion_stopped"] = bool(np.max(np.abs(w["omega1"])) < 0.5)
-        out["motor2_neutral"] = bool(np.max(np.abs((w["theta2"] + math.pi) % (2 * math.pi) - math.pi)) < 0.1)
+        out["motor2_neutral"] = bool(np.max(np.abs(_wrap(w["theta2"]))) < 0.1)
         out["held_until_end"] = all(msg.mode == failsafe for t, msg in result.telemetry if t >= entered[0])
+    return out
+
+
+def timeline(result: Result, step_s: float = 0.1) -> list[dict]:
+    """Every step_s: the fish's telemetry (mode, fault flags, motor-1 speed, heading) beside ground truth."""
+    from host_sdk import fishlink
+
+    truth = result.truth
+    if not len(truth["t"]) or not result.telemetry:
+        return []
+    modes = {v: k for k, v in fishlink.ENUMS["MODE"].items()}
+    tel_t = np.array([t for t, _ in result.telemetry])
+    out = []
+    t_end = float(truth["t"][-1])
+    k = 1
+    while k * step_s <= t_end + 1e-9:
+        t_s = round(k * step_s, 6)
+        k += 1
+        j = int(np.searchsorted(tel_t, t_s, side="right")) - 1
+        i = min(int(np.searchsorted(truth["t"], t_s)), len(truth["t"]) - 1)
+        if j < 0:
+            continue
+        m = result.telemetry[j][1]
+        out.append({"t_s": t_s, "mode": modes.get(m.mode, str(m.mode)), "fault_flags": m.fault_flags,
+                    "omega1_radps": m.omega1_mradps / 1000, "truth_omega1_radps": round(float(truth["omega1"][i]), 4),
+                    "heading_rad": m.heading_mrad / 1000, "truth_heading_rad": round(float(_wrap(truth["psi"][i])), 4)})
+    return out
+
+
+def _fault_names(bits: int) -> str:
+    from host_sdk import fishlink
+
+    return "|".join(k for k, v in fishlink.ENUMS["FAULT"].items() if bits & v) or "none"
+
+
+def evaluate(result: Result, spec: dict) -> dict:
+    """Judge a run against its scenario's `expect` block (and, always, that telemetry never reported a
+    swimming mode while motor 1 had stood still for a second, and that each step's expected result came).
+    Returns passed, expected, observed (one line each) and the details."""
+    from host_sdk import fishlink
+
+    expect = spec.get("expect") or {}
+    modes = fishlink.ENUMS["MODE"]
+    names = {v: k for k, v in modes.items()}
+    tel = result.telemetry
+    truth = result.truth
+    onset = fault_onset(spec)
+    out: dict = {"onset_s": onset}
+    failures = []
+    final = names.get(tel[-1][1].mode, "?") if tel else "none"
+    final_flags = tel[-1][1].fault_flags if tel else 0
+    out["final_mode"] = final
+    out["final_flags"] = _fault_names(final_flags)
+    if "mode" in expect:
+        target = modes[expect["mode"]]
+        reached = [t for t, m in tel if t >= onset and m.mode == target]
+        after = reached[0] - onset if reached else float("nan")
+        out["seconds_to_mode"] = round(after, 3)
+        expected = f"{expect['mode']}" + (f" {expect['cause']}" if "cause" in expect else "")
+        if "within_s" in expect:
+            expected += f" within {expect['within_s']:g} s"
+        observed = f"{final} {out['final_flags']}" + (f" after {after:.2f} s" if reached else "")
+        if final != expect["mode"]:
+            failures.append(f"final mode {final}")
+        if not reached or ("within_s" in expect and after > expect["within_s"]):
+            failures.append("too late" if reached else "never")
+        if "cause" in expect and reached:
+            bit = fishlink.ENUMS["FAULT"][expect["cause"]]
+            if not all(m.fault_flags & bit for t, m in tel if t >= reached[0] + 0.2):
+                failures.append(f"{expect['cause']} not reported")
+    else:
+        bound = expect.get("heading_error_rad")
+        expected = "keeps swimming" + (f", heading error <= {bound:g} rad" if bound is not None else "")
+        first = spec["steps"][0]["at_s"] if spec["steps"] else 0.0
+        failsafe = [t for t, m in tel if t > first and m.mode == modes["FAILSAFE"]]
+        last = metrics.window(truth, truth["t"][-1] - 1.0, truth["t"][-1])
+        omega = float(np.mean(np.abs(last["omega1"]))) if len(last["t"]) else 0.0
+        out["truth_omega1_last_s_radps"] = omega
+        observed = f"{final} {out['final_flags']}, motor 1 at {omega:.1f} rad/s"
+        if failsafe:
+            failures.append(f"FAILSAFE at {failsafe[0]:.2f} s")
+        if omega < 2.0:
+            failures.append("motor 1 not turning")
+        if bound is not None:
+            target = next(s["target_rad"] for s in spec["steps"] if s["command"] == "HOLD_HEADING")
+            window = tuple(spec.get("window_s", (truth["t"][-1] - 10.0, truth["t"][-1])))
+            w = metrics.window(truth, *window)
+            err = abs(_wrap(target - float(np.mean(w["psi"])))) if len(w["t"]) else float("nan")
+            out["heading_error_rad"] = err
+            observed += f", heading error {err:.3f} rad"
+            if not err <= bound:
+                failures.append("heading error")
+    for bit in expect.get("flags", []):
+        if not final_flags & fishlink.ENUMS["FAULT"][bit]:
+            failures.append(f"{bit} not reported")
+    # telemetry never says swimming while motor 1 has stood still for a second
+    swimming = {modes["SYMMETRIC"], modes["ASYMMETRIC"], modes["HEADING"]}
+    entered = None
+    t_truth, th1 = truth["t"], truth["theta1"]
+    lies = 0
+    for t, m in tel:
+        if m.mode in swimming and m.freq_mhz > 0:
+            entered = t if entered is None else entered
+            if t - entered >= 1.0:
+                a, b = np.searchsorted(t_truth, [t - 1.0, t])
+                if b > a and np.ptp(th1[a:b]) < 0.3:
+                    lies += 1
+        else:
+            entered = None
+    out["untruthful_frames"] = lies
+    if lies:
+        failures.append(f"{lies} telemetry frames swimming while motor 1 stood still")
+    for k, step in enumerate(spec["steps"]):
+        if "expect" in step:
+            got = result.metrics.get("step_results", {}).get(str(k), "none")
+            if got != step["expect"]:
+                failures.append(f"step {k} ({step['command']}) {got}, expected {step['expect']}")
+    out["passed"] = not failures
+    out["expected"] = expected
+    out["observed"] = observed + ("" if not failures else " [" + "; ".join(failures) + "]")
     return out
 
 
@@ -112,17 +346,25 @@ def _call(fish, step: dict) -> None:
         raise ValueError(f"scenario step: unknown command {command!r}")
 
 
-def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
+def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
         progress: Callable[[float, float], None] | None = None, seed: int = 0, realtime: bool = False) -> Result:
-    from host_sdk.client import Fish, SimLink
+    """Run a scenario (a name, a path, or the spec itself) and return its Result with metrics (the paper's
+    figures for its kind, the expect verdict, the timeline, speed)."""
+    from host_sdk.client import CommandRejectedError, Fish, SimLink
 
-    spec = load(name)
+    spec = ref if isinstance(ref, dict) else load(ref)
+    if isinstance(ref, dict):
+        validate(spec)
+    name = spec["name"]
     workdir = Path(workdir)
     pose = tuple(spec.get("initial_pose", (0.0, 0.0, 0.0)))
     wall0 = time.monotonic()
-    seeded = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", *faults)
+    seeded = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", f"SIM_LINK_SEED={seed}", *spec.get("faults", []), *faults)
+    before = spec.get("clock_start_before_wrap_s")
+    offset = TICK_CIRCLE_US - int(round(before * 1e6)) if before else 0
     link = SimLink(runtime=runtime, faults=seeded, pose=pose, workdir=str(workdir), realtime=realtime,
-                   host_heartbeat=spec.get("host_heartbeat", True))
+                   host_heartbeat=spec.get("host_heartbeat", True), clock_offset_us=offset)
+    step_results: dict[str, str] = {}
     try:
         with Fish(link, timeout_s=5.0) as fish:
             for param, value in spec.get("firmware_params", {}).items():
@@ -132,7 +374,7 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
                             + [(f["at_s"], 0, k, f) for k, f in enumerate(spec.get("faults_at", []))],
                             key=lambda e: e[:3])
             events.append((duration, 2, 0, None))
-            for at_s, kind, _, item in events:
+            for at_s, kind, k, item in events:
                 while link.now_s() < at_s:  # whole seconds of sim time between progress reports
                     fish.wait(min(1.0, at_s - link.now_s()))
                     if progress:
@@ -140,30 +382,43 @@ def run(name: str, workdir: str | Path, runtime: str = "micropython", faults: tu
                 if kind == 0:
                     link.sil.params.update([item["fault"]])  # the firmware is held at a clock request here
                 elif kind == 1:
-                    _call(fish, item)
+                    try:
+                        _call(fish, item)
+                        step_results[str(k)] = "ACCEPTED"
+                    except CommandRejectedError as exc:
+                        if "expect" not in item:
+                            raise
+                        step_results[str(k)] = exc.result
             sil = link.sil
             wall = time.monotonic() - wall0
             truth = sil.plant.truth()
             result = Result(name, {}, truth, sil.timed("TELEMETRY"), sil.timed("HEADING_SAMPLE"),
                             sil.messages("COMMAND_ACK"), sil.timed("STATUS_TEXT"), sil.timed())
             lost = sil.stream.lost_frames
+            link_counters = dict(sil.link_counters)
     finally:
         link.close()
     window = tuple(spec.get("window_s", (0.0, spec["duration_s"])))
     w = metrics.window(truth, *window)
-    m: dict = {}
+    m: dict = {"step_results": step_results}
     freq = spec.get("freq_hz", 1.0)
     if spec["kind"] == "forward":
         m.update(metrics.forward_figures(w, freq))
     elif spec["kind"] == "turn":
         m.update(metrics.turning_figures(w))
     elif spec["kind"] == "heading":
-        m.update(heading_figures(truth, spec["steps"][0]["at_s"], spec["steps"][0]["target_rad"], window))
-    elif spec["kind"] == "fault":
+        cmd = next((s for s in spec["steps"] if s["command"] == "HOLD_HEADING"), None)
+        if cmd is not None:
+            m.update(heading_figures(truth, cmd["at_s"], cmd["target_rad"], window))
+    elif spec["kind"] == "fault" and "cause" in spec:
         m.update(fault_figures(result, spec))
     m.update(sim_time_s=duration, wall_time_s=wall, realtime_factor=duration / wall, firmware_runtime=runtime,
-             lost_frames=lost, seed=seed, realtime=realtime)
+             lost_frames=lost, seed=seed, realtime=realtime, link=link_counters)
     result.metrics = m
+    if spec.get("expect"):
+        m["expect"] = evaluate(result, spec)
+        m["passed"] = m["expect"]["passed"]
+    m["timeline"] = timeline(result)
     return result
 
 

@@ -100,6 +100,7 @@ class EmulatedServo:
         self._version = -1
         self._params_seq = 0  # bumped by every SIM_* change (forced errors, stall, overload time)
         self._inputs_key: tuple = ()  # what loop_inputs last filled its array from
+        self.brownout_pending = False  # SIM_DXLn_BROWNOUT was set: reboot at the bus's next step
         self._sync()
         params.observe(self._param_changed)
         self._param_changed("", 0)
@@ -111,6 +112,9 @@ class EmulatedServo:
         self.forced_hw = int(p[f"SIM_DXL{dxl_id}_HWERR"]) if dxl_id in (1, 2) else 0
         self.stall_fault = bool(p[f"SIM_DXL{dxl_id}_STALL"]) if dxl_id in (1, 2) else False
         self.overload_limit_s = p["SIM_DXL_OVERLOAD_S"]
+        if dxl_id in (1, 2) and name == f"SIM_DXL{dxl_id}_BROWNOUT" and value:
+            self.brownout_pending = True  # a one-shot: the parameter reads 0 again
+            p.set(name, 0)
 
     def _sync(self) -> None:
         """Re-read the settings the loops use from the control table (after any change to it)."""
@@ -382,6 +386,10 @@ class ServoBus:
     # -- time ------------------------------------------------------------------------------------------
     def advance(self, now: float) -> None:
         """Move the physics on to `now` in loop periods (1 ms)."""
+        for servo in self.servos:
+            if servo.brownout_pending:  # power lost for a moment: the servo reboots with RAM defaults
+                servo.brownout_pending = False
+                servo.reboot(now)
         if self.physics is not None:  # the plant: servos, swimmer and battery in one run of steps
             t, n = self.sim_time, 0
             while t + LOOP_DT_S <= now + 1e-12:

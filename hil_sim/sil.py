@@ -10,6 +10,14 @@ With realtime=True the firmware runs on its ordinary system clock (HAL "unix", n
 steps the plant on wall time, answering requests as their replies fall due (what `sim serve` and
 sim://?realtime=1 use; not deterministic, by nature).
 
+Faults of the fish's own side (SIM_* parameters, settable while it runs): SIM_FW_STALL_MS (the firmware gets
+no time for that long, once: in lockstep its next sleep comes back that much later while plant and servos run
+on; in real time its process is stopped with SIGSTOP), SIM_LINK_GARBAGE_BPS (random bytes into the fish's
+host link, in sim time) and SIM_LINK_ECHO (the fish's own frames echoed back into its input). Bytes the link
+cannot take at once are dropped and counted, as a UART overruns; the simulator never waits on the firmware.
+`clock_offset_us` starts the firmware's 30-bit tick counter that far along its circle; `history_s` and
+`max_messages` bound what is kept in memory (a long `sim serve`).
+
     with LockstepSil(tmp_path) as sil:
         sil.run_until(2.0)                       # sim seconds
         sil.send(fishlink.encode("COMMAND", token=1, command="SWIM", freq_mhz=1000))
@@ -22,12 +30,15 @@ from __future__ import annotations
 import gc
 import json
 import os
+import random
 import select
+import signal
 import struct
 import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 from hil_sim.bno055 import Bno055
@@ -73,7 +84,8 @@ class LockstepSil:
                  params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  firmware_params: dict | None = None, host_heartbeat: bool = True, record_goals: bool = False,
                  realtime: bool = False, bridge: str | os.PathLike[str] | None = None,
-                 firmware_root: str | os.PathLike[str] | None = None):
+                 firmware_root: str | os.PathLike[str] | None = None, clock_offset_us: int = 0,
+                 history_s: float | None = None, max_messages: int | None = None):
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
@@ -82,7 +94,7 @@ class LockstepSil:
         for servo in self.bus.servos:
             servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
         self.imu = Bno055(self.params)
-        self.plant = FishPlant(self.bus.servos, tables=_shared_tables())
+        self.plant = FishPlant(self.bus.servos, tables=_shared_tables(), history_s=history_s)
         self.plant.set_pose(*pose)
         self.plant.imu = self.imu
         self.imu.set_truth(pose[2], 0.0)
@@ -102,6 +114,8 @@ class LockstepSil:
         }
         if self.clock_link is not None:
             self.config["clock_fifos"] = self.clock_link.paths
+        if clock_offset_us:
+            self.config["clock_offset_us"] = int(clock_offset_us) % (1 << 30)
         self.config_path = self.workdir / "board.json"
         self.config_path.write_text(json.dumps(self.config, indent=1))
         self.runtime = runtime
@@ -111,8 +125,13 @@ class LockstepSil:
         self._stop = threading.Event()
         self._outbox: list[tuple[int, bytes]] = []
         self.stream = fishlink.LinkStream()
-        self.received: list[tuple[float, fishlink.Message]] = []
+        self.received: deque[tuple[float, fishlink.Message]] = deque(maxlen=max_messages)
+        self.received_count = 0  # every frame ever received (the deque may hold only the newest)
         self.link_bytes_from_fish = 0
+        self.link_rng = random.Random(int(self.params["SIM_LINK_SEED"]))
+        self._garbage_due = 0.0  # garbage bytes owed to the link (fractions carried over)
+        self._garbage_t_us = 0
+        self.link_counters = {"garbage": 0, "echoed": 0, "dropped": 0, "stalls": 0}
         self.host_heartbeat = host_heartbeat  # the harness plays a host that sends HEARTBEAT at 1 Hz
         self._next_heartbeat_us = 0
         self._host_seq = 0
@@ -128,6 +147,9 @@ class LockstepSil:
             gc.freeze()  # what exists now is never collected again: no long gen-2 pause while serving replies
         self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self._stall_timer: threading.Timer | None = None
+        if realtime:
+            self.params.observe(self._stall_in_real_time)
         self._thread = threading.Thread(target=self._serve_realtime if realtime else self._serve,
                                         name="realtime" if realtime else "lockstep", daemon=True)
         self._thread.start()
@@ -171,6 +193,14 @@ class LockstepSil:
         with self._cond:
             return [m for _, m in self.received if name is None or m.name == name]
 
+    def messages_since(self, count: int) -> tuple[list[fishlink.Message], int]:
+        """The frames received after the first `count` ever received (those still held), and the new count."""
+        with self._cond:
+            new = self.received_count - count
+            held = len(self.received)
+            items = list(self.received)[held - min(new, held):] if new > 0 else []
+            return [m for _, m in items], self.received_count
+
     def timed(self, name: str | None = None) -> list[tuple[float, fishlink.Message]]:
         """(sim time of arrival, message) for every frame from the fish of that name (None: all)."""
         with self._cond:
@@ -178,6 +208,9 @@ class LockstepSil:
 
     def close(self, timeout_s: float = 5.0) -> None:
         self._stop.set()
+        if self._stall_timer is not None:
+            self._stall_timer.cancel()
+            self._continue()
         with self._cond:
             self._cond.notify_all()
         if self.proc.poll() is None:
@@ -230,6 +263,11 @@ class LockstepSil:
                     until_io = pending[0] == 0x57
                     target = struct.unpack_from("<Q", pending, 1)[0]
                     del pending[:9]
+                    stall_ms = self.params["SIM_FW_STALL_MS"]
+                    if stall_ms and not until_io:  # the board hangs between two cycles; all else runs on
+                        self.params.set("SIM_FW_STALL_MS", 0)
+                        self.link_counters["stalls"] += 1
+                        target = max(target, self.sim_us + int(stall_ms * 1000))
                     self._advance(target, until_io)
                     clock.write(b"t" + struct.pack("<Q", self.sim_us))
         except BaseException as exc:  # noqa: BLE001 - reported to run_until
@@ -263,6 +301,40 @@ class LockstepSil:
             with self._cond:
                 self._cond.notify_all()
 
+    def _stall_in_real_time(self, name: str, value: float) -> None:
+        """SIM_FW_STALL_MS in real time: the firmware's process is stopped for that long."""
+        if name != "SIM_FW_STALL_MS" or not value or self.proc.poll() is not None:
+            return
+        self.params.set("SIM_FW_STALL_MS", 0)
+        self.link_counters["stalls"] += 1
+        os.kill(self.proc.pid, signal.SIGSTOP)
+        self._stall_timer = threading.Timer(value / 1000.0, self._continue)
+        self._stall_timer.daemon = True
+        self._stall_timer.start()
+
+    def _continue(self) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGCONT)
+
+    def _to_fish(self, data: bytes) -> None:
+        """Bytes into the fish's link input that nobody waits for (garbage, echoes): what does not fit is lost."""
+        sent = self.links["link"].write_some(data)
+        self.link_counters["dropped"] += len(data) - sent
+
+    def _inject_garbage(self) -> None:
+        rate = self.params["SIM_LINK_GARBAGE_BPS"]
+        elapsed_us = self.sim_us - self._garbage_t_us
+        self._garbage_t_us = self.sim_us
+        if not rate:
+            self._garbage_due = 0.0
+            return
+        self._garbage_due += rate * elapsed_us / 1e6
+        n = int(self._garbage_due)
+        if n:
+            self._garbage_due -= n
+            self.link_counters["garbage"] += n
+            self._to_fish(self.link_rng.randbytes(n))
+
     def _pump_inputs(self) -> None:
         now = self.sim_us / 1e6
         data = self.links["dxl"].read()
@@ -280,10 +352,14 @@ class LockstepSil:
                 self.bridge.write(data)
         if data:
             self.link_bytes_from_fish += len(data)
+            if self.params["SIM_LINK_ECHO"]:
+                self.link_counters["echoed"] += len(data)
+                self._to_fish(data)
             msgs = self.stream.feed(data)
             if msgs:
                 with self._cond:
                     self.received.extend((now, m) for m in msgs)
+                    self.received_count += len(msgs)
 
     def _advance(self, target_us: int, until_io: bool = False) -> None:
         self._pump_inputs()
@@ -334,6 +410,7 @@ class LockstepSil:
                                    s2.present_position(), t.get("GOAL_VELOCITY")))
             if self._outbox:
                 wrote = self._deliver() or wrote
+            self._inject_garbage()
             if until_io and wrote:
                 until_io = False  # deliver what else falls due in this millisecond, then stop there
                 target_us = min(target_us, (self.sim_us // 1000 + 1) * 1000)

@@ -375,6 +375,13 @@ def stop_cmd(port: str, timeout_s: float) -> None:
     _drive(port, timeout_s, lambda f: f.stop())
 
 
+@cli.command("clear-fault")
+@_port_options
+def clear_fault_cmd(port: str, timeout_s: float) -> None:
+    """Clear a latched failsafe (the fish accepts it only once no fault is present any more)."""
+    _drive(port, timeout_s, lambda f: f.clear_fault())
+
+
 @cli.command("status")
 @_port_options
 def status_cmd(port: str, timeout_s: float) -> None:
@@ -520,7 +527,14 @@ def _plot_torque(freq_hz: float, theta2_rad: float, variant: str, path: str) -> 
     plt.close(fig)
 
 
-@sim_group.command("run")
+def _scenario_names() -> str:
+    from importlib import resources
+
+    return ", ".join(sorted(p.name[:-5] for p in resources.files("hil_sim.scenarios").iterdir()
+                            if p.name.endswith(".json")))
+
+
+@sim_group.command("run", epilog=f"Named scenarios: {_scenario_names()}. The fault matrix: crankfish sim matrix.")
 @click.argument("scenario")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the metrics to this file")
 @click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True,
@@ -532,33 +546,89 @@ def _plot_torque(freq_hz: float, theta2_rad: float, variant: str, path: str) -> 
 @click.option("--realtime", is_flag=True, help="pace the simulation on wall time (default: lockstep, flat out)")
 def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None,
             seed: int, realtime: bool) -> None:
-    """Run SCENARIO (forward, turn, heading, heading-pi) through the whole stack in lockstep."""
+    """Run SCENARIO through the whole stack in lockstep: a named scenario (see the list below) or any scenario
+    file (PATH.json; format: hil_sim/scenarios/README.md). A scenario with an `expect` block prints its
+    verdict and exits 1 when the expectation is not met; --json writes the metrics, with a timeline every
+    0.1 s (telemetry beside ground truth)."""
     import tempfile
 
     from hil_sim import scenario as sc
 
-    if scenario not in sc.names():
-        raise click.BadParameter(f"{scenario!r} is not one of {', '.join(sc.names())}", param_hint="SCENARIO")
+    try:
+        spec = sc.load(scenario)
+    except sc.ScenarioError as exc:
+        raise click.BadParameter(str(exc), param_hint="SCENARIO") from None
     _sim_params(faults)  # validate before starting anything
+    name = spec["name"]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(out_dir) if out_dir else Path(tmp)
-        result = _run_with_progress(sc, scenario, work / scenario, runtime, faults, seed, realtime)
+        result = _run_with_progress(sc, spec, work / name, runtime, faults, seed, realtime)
         if out_dir:
             sc.write_logs(result, Path(out_dir))
-    _print_comparison([result])
-    if "cause" in result.metrics:
-        m = result.metrics
+    m = result.metrics
+    if result.comparison():
+        _print_comparison([result])
+    else:
+        click.echo(f"  {name}: {m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.1f} s "
+                   f"({m['realtime_factor']:.1f}x real time), firmware on {m['firmware_runtime']}")
+    if "failsafe_after_s" in m:
         click.echo(f"  failsafe {m['cause']} {m['failsafe_after_s']:.2f} s after the fault; cause reported "
                    f"{m['cause_reported']}, propulsion stopped {m.get('propulsion_stopped')}, motor 2 neutral "
                    f"{m.get('motor2_neutral')}, held {m.get('held_until_end')}")
     if json_path:
-        Path(json_path).write_text(json.dumps(result.metrics, indent=1) + "\n")
+        _write(json_path, json.dumps(m, indent=1) + "\n")
+    if "expect" in m:
+        verdict = m["expect"]
+        click.echo(f"  expected: {verdict['expected']}")
+        click.echo(f"  observed: {verdict['observed']}")
+        if not verdict["passed"]:
+            raise CliError(f"{name}: the expectation was not met")
+        click.echo("  pass")
 
 
-def _run_with_progress(sc, name: str, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
+def _write(path: str, text: str) -> None:
+    try:
+        Path(path).write_text(text)
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+@sim_group.command("matrix")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the rows to this file")
+@click.option("--workers", type=click.IntRange(1, 64), default=None, help="cases run at once (default: the cores)")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True,
+              help="what runs the firmware")
+@click.option("--seed", type=click.IntRange(0, 2**31 - 1), default=0, show_default=True)
+@click.argument("cases", nargs=-1, type=click.Path(dir_okay=False))
+def sim_matrix(json_path: str | None, workers: int | None, runtime: str, seed: int, cases: tuple[str, ...]) -> None:
+    """Run the fault matrix (every case in hil_sim/scenarios/matrix/, or the CASES given) and print fault ->
+    expected -> observed -> seconds -> pass. Exits 1 if a case fails; --json writes a list of
+    {name, passed, expected, observed, seconds}."""
+    from hil_sim import matrix
+    from hil_sim import scenario as sc
+
+    paths = list(cases) or [str(p) for p in sc.matrix_paths()]
+    for p in paths:
+        try:
+            sc.load(p)
+        except sc.ScenarioError as exc:
+            raise click.BadParameter(str(exc), param_hint="CASES") from None
+    with click.progressbar(length=len(paths), label="fault matrix (cases)", file=sys.stderr) as bar:
+        rows = matrix.run_matrix(paths, workers=workers, runtime=runtime, seed=seed, progress=lambda row: bar.update(1))
+    for line in matrix.table(rows):
+        click.echo(line)
+    if json_path:
+        _write(json_path, json.dumps(rows, indent=1) + "\n")
+    failed = [r["name"] for r in rows if not r["passed"]]
+    if failed:
+        raise CliError(f"{len(failed)} of {len(rows)} cases failed: {', '.join(failed)}")
+
+
+def _run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
                        realtime: bool = False):
-    duration = sc.load(name)["duration_s"]
-    with click.progressbar(length=int(duration), label=f"{name:<8} (sim s)", file=sys.stderr) as bar:
+    spec = name if isinstance(name, dict) else sc.load(name)
+    duration = spec["duration_s"]
+    with click.progressbar(length=int(duration), label=f"{spec['name']:<8} (sim s)", file=sys.stderr) as bar:
         done = [0]
 
         def progress(t: float, total: float) -> None:
@@ -567,7 +637,7 @@ def _run_with_progress(sc, name: str, work: Path, runtime: str, faults: tuple[st
                 bar.update(step)
                 done[0] += step
 
-        result = sc.run(name, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime)
+        result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime)
     return result
 
 

@@ -109,29 +109,29 @@ class SimLink:
 
     def __init__(self, runtime: str = "micropython", faults: tuple[str, ...] = (),
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0), workdir: str | None = None,
-                 realtime: bool = False, host_heartbeat: bool = True, firmware_params: dict | None = None):
+                 realtime: bool = False, host_heartbeat: bool = True, firmware_params: dict | None = None,
+                 clock_offset_us: int = 0, history_s: float | None = None, max_messages: int | None = None):
         from hil_sim.sil import LockstepSil
 
         self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="crankfish-sim-")
         path = Path(workdir) if workdir else Path(self._tmp.name)
         self.realtime = realtime
         self.sil = LockstepSil(path, runtime=runtime, faults=faults, pose=pose, realtime=realtime,
-                               host_heartbeat=host_heartbeat, firmware_params=firmware_params)
+                               host_heartbeat=host_heartbeat, firmware_params=firmware_params,
+                               clock_offset_us=clock_offset_us, history_s=history_s, max_messages=max_messages)
         self._seen = 0
 
     def send(self, message: str, /, **fields: Any) -> None:
         self.sil.send(self.sil.host_frame(message, **fields))
 
     def poll(self, timeout_s: float) -> list[fishlink.Message]:
-        msgs = self.sil.messages()
-        if len(msgs) == self._seen and timeout_s > 0:  # nothing new: let up to 20 ms of fish time pass
+        new, self._seen = self.sil.messages_since(self._seen)
+        if not new and timeout_s > 0:  # nothing new: let up to 20 ms of fish time pass
             if self.realtime:
                 time.sleep(min(timeout_s, 0.01))
             else:
                 self.sil.run_until(self.sil.sim_us / 1e6 + min(timeout_s, 0.02))
-            msgs = self.sil.messages()
-        new = msgs[self._seen :]
-        self._seen = len(msgs)
+            new, self._seen = self.sil.messages_since(self._seen)
         return new
 
     def now_s(self) -> float:

@@ -69,14 +69,15 @@ class FakeServos(FakePort):
     """Two servos in velocity mode, motor 1 (and motor 2 with it) turning at about 1 Hz: torque on, Bus Watchdog
     armed, 12.6 V; they answer the firmware's cyclic indirect read (ServoMaster.STATE_ITEMS)."""
 
-    def __init__(self):
+    def __init__(self, clock):
         FakePort.__init__(self)
+        self.clock = clock
         enc = InstructionEncoder(128)
-        # load 0, velocity 262 (1 Hz), position 0, torque 1, hardware error 0, watchdog 25, mode 1, 12.6 V
-        state = bytes((0, 0, 6, 1, 0, 0, 0, 0, 0, 0, 1, 0, 25, 1, 126, 0))
-        n1 = enc.status(1, 0, state, 16)
+        # load 0, velocity 262 (1 Hz), position 0, torque 1, hardware error 0, watchdog 25, 30 C, 12.6 V, tick
+        state = bytes((0, 0, 6, 1, 0, 0, 0, 0, 0, 0, 1, 0, 25, 30, 126, 0, 0, 0))
+        n1 = enc.status(1, 0, state, 18)
         a = bytes(enc.buf[:n1])
-        n2 = enc.status(2, 0, state, 16)
+        n2 = enc.status(2, 0, state, 18)
         self.state_reply = a + bytes(enc.buf[:n2])
         self.ping = [None, None, None]
         self.empty = [None, None, None]
@@ -97,14 +98,17 @@ class FakeServos(FakePort):
             r = self.state_reply
             self._load(r, len(r))
             b = self.buf
-            for start in (0, 27):
+            tick = (self.clock.ticks_us() // 1000) & 0x7FFF  # the servo's ms clock (Realtime Tick)
+            for start in (0, 29):
                 b[start + 15] = p & 0xFF
                 b[start + 16] = (p >> 8) & 0xFF
                 b[start + 17] = (p >> 16) & 0xFF
                 b[start + 18] = (p >> 24) & 0xFF
-                crc = crc16(b, start, start + 25)  # the CRC is now wrong for that packet: recompute it in place
-                b[start + 25] = crc & 0xFF
-                b[start + 26] = crc >> 8
+                b[start + 25] = tick & 0xFF
+                b[start + 26] = tick >> 8
+                crc = crc16(b, start, start + 27)  # the CRC is now wrong for that packet: recompute it in place
+                b[start + 27] = crc & 0xFF
+                b[start + 28] = crc >> 8
         elif inst == INST_PING:
             r = self.ping[data[4]]
             self._load(r, len(r))
@@ -167,7 +171,7 @@ class FakeHal:
     def __init__(self):
         self.clock = FakeClock()
         self.storage = FakeStorage()
-        self.ports = {"dxl": FakeServos(), "imu": FakeImu(), "link": FakeLink()}
+        self.ports = {"dxl": FakeServos(self.clock), "imu": FakeImu(), "link": FakeLink()}
 
     def open_port(self, name):
         return self.ports[name]

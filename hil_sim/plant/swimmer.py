@@ -225,14 +225,16 @@ class FishPlant:
     """The swimmer with its two servos (EmulatedServo objects: their loops, control tables and faults).
 
     `advance(n, dt, now)` moves everything by n steps; `bus.physics = plant` makes a ServoBus drive it. Ground
-    truth of every step is kept in `history` (see COLUMNS) when `record` is on.
+    truth of every step is kept in `history` (see COLUMNS) when `record` is on: all of it, or with `history_s`
+    the last history_s seconds only (memory stays flat however long it runs).
     """
 
     COLUMNS = ("t", "x", "y", "psi", "u", "v", "r", "theta1", "theta2", "omega1", "omega2", "tau1", "tau2",
                "theta_a", "theta_a_dot", "m_wire", "tip_x", "tip_y")
 
     def __init__(self, servos, mech: Mechanism | None = None, params: SwimmerParams | None = None,
-                 battery=None, record: bool = True, tables: SwimmerTables | None = None):
+                 battery=None, record: bool = True, tables: SwimmerTables | None = None,
+                 history_s: float | None = None):
         if len(servos) != 2:
             raise ValueError("servos: the fish has exactly two (motor 1, motor 2)")
         self.servos = servos
@@ -268,6 +270,7 @@ class FishPlant:
         s[core.S_Q] = self.mech.theta_a(s[core.S_TH1], s[core.S_TH2])
         self.record = record
         self.history = array("d")  # ground truth, flat: len(COLUMNS) values per step (no per-step objects)
+        self._history_cap = None if history_s is None else max(1, int(history_s / LOOP_DT_S)) * len(self.COLUMNS)
         s[core.S_SERVO_CLOCK] = LOOP_DT_S  # run the loops on the first step
         s[core.S_DUTY1], s[core.S_DUTY2] = servos[0].duty, servos[1].duty
         self.imu = None  # a Bno055 to feed with the yaw and yaw rate, if any
@@ -322,6 +325,9 @@ class FishPlant:
             s0.duty, s1.duty = v[core.S_DUTY1], v[core.S_DUTY2]
             if self.record:
                 self.history.frombytes(history[:done].tobytes())
+                cap = self._history_cap
+                if cap is not None and len(self.history) > 2 * cap:  # trimmed in halves: O(1) a step
+                    del self.history[: len(self.history) - cap]
             event = int(v[core.S_EVENT])
             if event & core.EVENT_SERVO1:
                 s0.protect(now)
