@@ -58,24 +58,26 @@ class Params:
             self._load()
 
     def _load(self):
-        saved, error = self.storage.load()
-        if error is not None:
-            self.load_errors.append(error)
+        saved, errors = self.storage.load()
+        if errors is not None:
+            self.load_errors.extend(errors)
             return
         if saved is None:
             return
+        name = self.storage.describe()
         if not isinstance(saved, dict):
-            self.load_errors.append(self.storage.describe() + ": not a JSON object, defaults used")
-            self.storage.set_aside()
+            kept = self.storage.set_aside()
+            self.load_errors.append(name + ": not a JSON object")
+            self.load_errors.append(name + ": defaults used" + (", kept as .bad" if kept else ""))
             return
-        for name in saved:
+        for key in saved:
             try:
-                value = saved[name]
+                value = saved[key]
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise ValueError(name + ": not a number")
-                self.set(name, value)
+                    raise ValueError(key + ": not a number")
+                self.set(key, value)
             except ValueError as exc:
-                self.load_errors.append(self.storage.describe() + ": " + str(exc) + ", default kept")
+                self.load_errors.append(name + ": " + str(exc) + ": default")
         self.loaded = True
 
     def __len__(self):
@@ -99,13 +101,13 @@ class Params:
         name, kind, _, lo, hi, _, _ = TABLE[k]
         lo_m, hi_m = self.bounds_milli(k)
         if milli < lo_m or milli > hi_m:
-            raise ValueError(name + ": outside [" + str(lo) + ", " + str(hi) + "]")
+            raise ValueError(name + " outside [" + str(lo) + ", " + str(hi) + "]")
         if kind == "f":
             value = milli / 1000
             value = lo if value < lo else hi if value > hi else value
         else:
             if milli % 1000:
-                raise ValueError(name + ": must be an integer")
+                raise ValueError(name + " must be an integer")
             value = milli // 1000
         self.values[k] = value
         if self.on_change is not None:
@@ -117,9 +119,9 @@ class Params:
         stored."""
         k = self.index.get(name, -1)
         if k < 0:
-            raise ValueError(name + ": unknown parameter")
+            raise ValueError(name + " unknown")
         if value != value or value in (float("inf"), float("-inf")):
-            raise ValueError(name + ": not a finite number")
+            raise ValueError(name + " not a finite number")
         return self.set_milli(k, to_milli(value))
 
     def save(self):

@@ -1,4 +1,6 @@
-"""Puts an emulated device (servo bus or IMU) on a pty and runs it on wall time, in a thread.
+"""Puts an emulated device (servo bus or IMU) on a pty and runs it on wall time: in a thread of this process
+(`DeviceServer`), or in a process of its own (`DeviceProcess`: what a client that busy-polls its port, as
+DynamixelSDK does, needs beside it; nothing else then competes with the emulator for the interpreter).
 
 A device is anything with `feed(data, now)`, `poll(now) -> bytes`, `next_due() -> float | None`,
 `advance(now)` and `line_idle(now)`; time is seconds since the server started. In the lockstep SIL the same
@@ -7,10 +9,11 @@ devices are driven by the plant's clock instead (no thread, no sleeping on wall 
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import threading
 import time
-from typing import Protocol
+from typing import Any, Protocol
 
 from hil_sim.pty import PtyLink
 
@@ -95,6 +98,147 @@ class DeviceServer:
 
     def __enter__(self) -> DeviceServer:
         return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def make_device(kind: str, ids: tuple[int, ...] = (1, 2), faults: tuple[str, ...] = (), heading_deg: float = 0.0,
+                baud_code: int | None = None):
+    """A servo bus ("bus") or a BNO055 ("imu") with its SIM_* parameters."""
+    from hil_sim.params import SimParams
+
+    params = SimParams()
+    params.update(faults)
+    if kind == "bus":
+        from hil_sim.servo_bus import ServoBus
+
+        bus = ServoBus(ids, params)
+        if baud_code is not None:
+            for servo in bus.servos:
+                servo.table.set("BAUD_RATE", baud_code)
+        return bus
+    if kind == "imu":
+        from hil_sim.bno055 import Bno055
+
+        return Bno055(params, heading_deg=heading_deg)
+    raise ValueError(f"device: {kind!r} is not bus or imu")
+
+
+def _resolve(device: Any, path: str) -> tuple[Any, str]:
+    obj = device
+    parts = path.split(".")
+    for part in parts[:-1]:
+        obj = getattr(obj, part)
+    return obj, parts[-1]
+
+
+def _serve_in_process(kind: str, link: str, options: dict, conn) -> None:
+    """The child: the device on its pty, its loop in this process's only busy thread; requests from the
+    parent (set a SIM parameter, read or call an attribute) are taken between two turns of the loop."""
+    try:
+        os.nice(-10)  # best effort: ahead of the test process and its neighbours
+    except OSError:
+        pass
+    server = DeviceServer(make_device(kind, **options), link, kind)
+    server.start()
+    conn.send(("ready", server.pty.slave_path))
+    try:
+        while True:
+            if not conn.poll(0.2):
+                if server.error is not None:
+                    break
+                continue
+            request = conn.recv()
+            if request[0] == "stop":
+                break
+            try:
+                with server.lock:
+                    if request[0] == "set_param":
+                        reply = server.device.params.set(request[1], request[2])
+                    elif request[0] == "get":
+                        obj, name = _resolve(server.device, request[1])
+                        reply = getattr(obj, name)
+                    else:  # ("call", "servos.0.table.set", args)
+                        obj, name = _resolve(server.device, request[1])
+                        reply = getattr(obj, name)(*request[2])
+                conn.send(("ok", reply))
+            except Exception as exc:  # noqa: BLE001 - reported to the parent
+                conn.send(("error", repr(exc)))
+    finally:
+        try:
+            server.stop()
+        except RuntimeError as exc:
+            conn.send(("error", str(exc)))
+
+
+_CTX: list = []
+
+
+def _context():
+    """A fork server with the emulators imported: each device process is forked from that clean, single-
+    threaded server (no threads or locks of the caller inherited), in tens of milliseconds."""
+    if not _CTX:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["hil_sim.server", "hil_sim.servo_bus", "hil_sim.bno055"])
+        _CTX.append(ctx)
+    return _CTX[0]
+
+
+class DeviceProcess:
+    """A device emulator in a process of its own, on a pty published at `link`. `set_param(name, value)`,
+    `get("battery.voltage_v")` and `call("set_heading_deg", 30.0)` reach the device; always `stop()` it."""
+
+    def __init__(self, kind: str, link: str | os.PathLike[str], timeout_s: float = 30.0, **options: Any):
+        ctx = _context()
+        self._conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve_in_process, args=(kind, str(link), options, child), daemon=True)
+        self.proc.start()
+        self.link = str(link)
+        if not self._conn.poll(timeout_s):
+            self.stop()
+            raise RuntimeError(f"{kind} emulator process did not start within {timeout_s} s")
+        status, self.slave_path = self._conn.recv()
+        if status != "ready":
+            self.stop()
+            raise RuntimeError(f"{kind} emulator process failed: {self.slave_path}")
+
+    @property
+    def path(self) -> str:
+        return self.link
+
+    def _ask(self, *request: Any, timeout_s: float = 10.0) -> Any:
+        self._conn.send(request)
+        if not self._conn.poll(timeout_s):
+            raise TimeoutError(f"the emulator process did not answer {request[0]} within {timeout_s} s")
+        status, reply = self._conn.recv()
+        if status != "ok":
+            raise RuntimeError(f"emulator process: {reply}")
+        return reply
+
+    def set_param(self, name: str, value: float) -> float:
+        return self._ask("set_param", name, value)
+
+    def get(self, path: str) -> Any:
+        return self._ask("get", path)
+
+    def call(self, path: str, *args: Any) -> Any:
+        return self._ask("call", path, args)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        if self.proc.is_alive():
+            try:
+                self._conn.send(("stop",))
+            except (OSError, ValueError):
+                pass
+            self.proc.join(timeout_s)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(timeout_s)
+        self._conn.close()
+
+    def __enter__(self) -> DeviceProcess:
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()

@@ -85,12 +85,13 @@ class LockstepSil:
                  firmware_params: dict | None = None, host_heartbeat: bool = True, record_goals: bool = False,
                  realtime: bool = False, bridge: str | os.PathLike[str] | None = None,
                  firmware_root: str | os.PathLike[str] | None = None, clock_offset_us: int = 0,
-                 history_s: float | None = None, max_messages: int | None = None):
+                 history_s: float | None = None, max_messages: int | None = None,
+                 servo_ids: tuple[int, ...] = (1, 2), extra_config: dict | None = None):
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
         self.params.update(faults)
-        self.bus = ServoBus((1, 2), self.params)
+        self.bus = ServoBus(servo_ids, self.params)
         for servo in self.bus.servos:
             servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
         self.imu = Bno055(self.params)
@@ -109,13 +110,14 @@ class LockstepSil:
         self.config = {
             "hal": "unix" if realtime else "lockstep",  # real time: the firmware on its ordinary system clock
             "ports": {name: {"path": self.links[name].slave_path} for name in ("dxl", "imu", "link")},
-            "servo_ids": [1, 2],
+            "servo_ids": list(servo_ids),
             "params_file": str(params_file),
         }
         if self.clock_link is not None:
             self.config["clock_fifos"] = self.clock_link.paths
         if clock_offset_us:
             self.config["clock_offset_us"] = int(clock_offset_us) % (1 << 30)
+        self.config.update(extra_config or {})
         self.config_path = self.workdir / "board.json"
         self.config_path.write_text(json.dumps(self.config, indent=1))
         self.runtime = runtime

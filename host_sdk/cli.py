@@ -246,6 +246,10 @@ def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
     _serve_until_signal(DeviceServer(imu, link, "imu"), f"BNO055 (heading {heading_deg:g} deg)")
 
 
+SERVE_HISTORY_S = 60.0  # sim serve keeps this much ground truth, and this many frames: memory stays flat
+SERVE_MAX_MESSAGES = 10_000
+
+
 @sim_group.command("serve")
 @click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink for the fish's host link")
 @click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True)
@@ -263,7 +267,8 @@ def sim_serve(link: str, runtime: str, faults: tuple[str, ...]) -> None:
     done = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     with tempfile.TemporaryDirectory(prefix="crankfish-serve-") as tmp:
-        sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False)
+        sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False,
+                          history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES)
         click.echo(f"simulated fish on {link}: connect with --port {link} (firmware on {runtime}); Ctrl-C to stop",
                    err=True)
         try:

@@ -9,8 +9,9 @@
         fish.params.set("HDG_KP", 2.5)
 
 URLs: `/dev/ttyACM0`, `socket://host:port`, `rfc2217://host:port`, `loop://` (pyserial), and
-`sim://?runtime=micropython|cpython&fault=SIM_X=V&x=M&y=M&psi=RAD&seed=N&realtime=1` (lockstep; the
-initial pose in metres and radians, CCW from the x axis; realtime=1 paces the simulation on wall time).
+`sim://?runtime=micropython|cpython&fault=SIM_X=V&x=M&y=M&psi=RAD&seed=N&realtime=1&history_s=S` (lockstep;
+the initial pose in metres and radians, CCW from the x axis; realtime=1 paces the simulation on wall time;
+the last history_s seconds of ground truth are kept, 600 by default, so a long run stays in bounded memory).
 Every call that waits has a timeout and raises `FishTimeoutError`; a rejected command raises
 `CommandRejectedError` with the firmware's reason; a firmware built from another protocol spec is refused at
 connect (`SpecMismatchError`, naming both).
@@ -33,6 +34,7 @@ REASONS = {v: k for k, v in fishlink.ENUMS["REASON"].items()}
 RESULTS = {v: k for k, v in fishlink.ENUMS["RESULT"].items()}
 
 
+SIM_HISTORY_S = 600.0  # sim:// keeps this much ground truth (and 200 frames a second of it) unless told
 _TIME_RESOLUTION_S = 1e-6  # what is left of a wait below this is no time at all (sim time is in whole us)
 
 
@@ -156,13 +158,22 @@ class Params:
         self._fish = fish
 
     def get(self, name: str) -> float:
-        return self._value(self._fish._request("PARAM_GET", "PARAM_VALUE", index=-1, name=name))
+        return self._value(self._fish._request("PARAM_GET", "PARAM_VALUE", f"get {name}", index=-1, name=name))
 
     def set(self, name: str, value: float) -> float:
-        token = self._fish._next_token()
-        self._fish.link.send("PARAM_SET", token=token, index=-1, name=name, value_milli=int(round(value * 1000)))
-        self._fish._await_ack(token, f"set {name}")
-        return value
+        """Set a parameter; returns the value the fish stored (what travels is milli-units: 2.00049 -> 2.0).
+        ValueError naming it for a value that is not a finite number; CommandRejectedError with the fish's
+        reason if it refuses."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{name}: {value!r} is not a number")
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: {value} is not a finite number")
+        milli = int(round(value * 1000))
+        if not -(2**31) <= milli < 2**31:
+            raise ValueError(f"{name}: {value} is out of range")
+        reply = self._fish._request("PARAM_SET", "PARAM_VALUE", f"set {name}", index=-1, name=name,
+                                    value_milli=milli)
+        return self._value(reply)
 
     def list(self) -> dict[str, dict[str, Any]]:
         token = self._fish._next_token()
@@ -258,7 +269,8 @@ class Fish:
                                        REASONS.get(ack.reason, str(ack.reason)), ack.detail)
         return ack
 
-    def _request(self, message: str, reply: str, /, **fields: Any) -> fishlink.Message:
+    def _request(self, message: str, reply: str, what: str, /, **fields: Any) -> fishlink.Message:
+        """Send a request and wait for its `reply` (same token); an ACK refusing it raises with the reason."""
         token = self._next_token()
         self.link.send(message, token=token, **fields)
         end = self.link.now_s() + self.timeout_s
@@ -268,10 +280,10 @@ class Fish:
                     self._replies.remove(msg)
                     return msg
             if token in self._acks:
-                self._await_ack(token, message)  # raises with the firmware's reason
+                self._await_ack(token, what)  # raises with the firmware's reason
             self._pump(0.05)
             if self.link.now_s() > end:
-                raise FishTimeoutError(f"{message}: no answer within {self.timeout_s} s")
+                raise FishTimeoutError(f"{what}: no answer within {self.timeout_s} s")
 
     def _command(self, command: str, what: str, **fields: Any) -> None:
         token = self._next_token()
@@ -374,7 +386,7 @@ def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
     """Connect to a fish. See the module docstring for the URLs."""
     if url.startswith("sim://"):
         query = parse_qs(urlparse(url).query)
-        known = {"runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed"}
+        known = {"runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed", "history_s"}
         unknown = set(query) - known
         if unknown:
             raise ValueError(f"sim://: unknown option {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
@@ -395,9 +407,17 @@ def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
             if not math.isfinite(value):
                 raise ValueError(f"sim://: {key} {text!r} is not finite")
             pose.append(value)
-        faults = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", *query.get("fault", []))
+        history = query.get("history_s", [str(SIM_HISTORY_S)])[0]
+        try:
+            history_s = float(history)
+        except ValueError:
+            raise ValueError(f"sim://: history_s {history!r} is not a number") from None
+        if not math.isfinite(history_s) or history_s <= 0:
+            raise ValueError(f"sim://: history_s {history!r} must be a positive number of seconds")
+        faults = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", f"SIM_LINK_SEED={seed}", *query.get("fault", []))
         link = SimLink(runtime=runtime, faults=faults, pose=(pose[0], pose[1], pose[2]),
-                       workdir=query.get("workdir", [None])[0], realtime=realtime)
+                       workdir=query.get("workdir", [None])[0], realtime=realtime, history_s=history_s,
+                       max_messages=int(history_s * 200))
         try:
             return Fish(link, timeout_s)
         except BaseException:

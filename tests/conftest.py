@@ -1,24 +1,19 @@
-"""Fixtures that start emulators on real pseudo-terminals; every one is stopped (with a timeout) afterwards."""
+"""Fixtures that start emulators on real pseudo-terminals, each in a process of its own (DynamixelSDK and
+pyserial busy-poll their ports: an emulator thread beside them in this process would wait for the GIL); every
+one is stopped (with a timeout) afterwards."""
 
 from __future__ import annotations
 
 import pytest
 from dynamixel_sdk import PacketHandler, PortHandler
 
-from hil_sim.bno055 import Bno055
-from hil_sim.params import SimParams
-from hil_sim.server import DeviceServer
-from hil_sim.servo_bus import ServoBus
+from hil_sim.server import DeviceProcess
 
 
 @pytest.fixture
 def bus_server(tmp_path):
     """A 2-servo bus on a pty published as a symlink; the bus runs at 1 Mbit/s (Baud Rate 3)."""
-    params = SimParams()
-    bus = ServoBus((1, 2), params)
-    for servo in bus.servos:
-        servo.table.set("BAUD_RATE", 3)
-    server = DeviceServer(bus, tmp_path / "ttyDXL0", "bus").start()
+    server = DeviceProcess("bus", tmp_path / "ttyDXL0", ids=(1, 2), baud_code=3)
     yield server
     server.stop()
 
@@ -34,7 +29,6 @@ def sdk(bus_server):
 
 @pytest.fixture
 def imu_server(tmp_path):
-    imu = Bno055(SimParams(), heading_deg=0.0)
-    server = DeviceServer(imu, tmp_path / "ttyIMU0", "imu").start()
+    server = DeviceProcess("imu", tmp_path / "ttyIMU0", heading_deg=0.0)
     yield server
     server.stop()

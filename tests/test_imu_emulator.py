@@ -19,14 +19,13 @@ from hil_sim.params import SimParams
 def test_adafruit_driver_initialises_and_reads_the_heading(imu_server):
     import adafruit_bno055
 
-    imu_server.device.set_heading_deg(123.5)
+    imu_server.call("set_heading_deg", 123.5)
     with serial.Serial(imu_server.path, 115200, timeout=0.1) as uart:
         sensor = adafruit_bno055.BNO055_UART(uart)  # chip id, reset, page 1 config, NDOF
         assert sensor.mode == adafruit_bno055.NDOF_MODE
         heading, roll, pitch = sensor.euler
         assert heading == pytest.approx(123.5, abs=1 / 16) and roll == 0 and pitch == 0
-        with imu_server.lock:
-            imu_server.device.set_truth(math.radians(-200.0), math.radians(-15.0))
+        imu_server.call("set_truth", math.radians(-200.0), math.radians(-15.0))
         time.sleep(0.03)  # the fusion output is refreshed at 100 Hz
         assert sensor.euler[0] == pytest.approx(200.0, abs=1 / 16)
         assert sensor.gyro[2] == pytest.approx(math.radians(-15.0), abs=0.002)

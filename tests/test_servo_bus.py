@@ -110,8 +110,7 @@ def test_bulk_write_and_bulk_read(sdk):
     br.addParam(1, 144, 2)
     br.addParam(2, 84, 2)
     assert br.txRxPacket() == COMM_SUCCESS
-    with server.lock:
-        volts = round(server.device.battery.voltage_v * 10)
+    volts = round(server.get("battery.voltage_v") * 10)
     assert abs(br.getData(1, 144, 2) - volts) <= 1 and br.getData(2, 84, 2) == 900
     assert ph.read1ByteTxRx(port, 1, 65) == (1, COMM_SUCCESS, 0)
     assert br.fastBulkRead() == COMM_SUCCESS
@@ -192,15 +191,13 @@ def test_status_return_levels(sdk):
 def test_hardware_error_alert_shutdown_and_reboot(sdk):
     port, ph, server = sdk
     set_mode(ph, port, 1, 1)
-    with server.lock:
-        server.device.params.set("SIM_DXL1_HWERR", 32)  # overload
+    server.set_param("SIM_DXL1_HWERR", 32)  # overload
     assert wait_until(lambda: ph.read1ByteTxRx(port, 1, 64)[0] == 0)  # Shutdown: torque off
     value, result, error = ph.read1ByteTxRx(port, 1, 70)
     assert (value, result, error) == (32, COMM_SUCCESS, ALERT)
     assert ph.write1ByteTxRx(port, 1, TORQUE, 1) == (COMM_SUCCESS, ALERT | 1)  # refused until reboot
     assert ph.ping(port, 2) == (1070, COMM_SUCCESS, 0)  # the other servo is fine
-    with server.lock:
-        server.device.params.set("SIM_DXL1_HWERR", 0)
+    server.set_param("SIM_DXL1_HWERR", 0)
     assert ph.read1ByteTxRx(port, 1, 70) == (32, COMM_SUCCESS, ALERT)  # latched
     assert ph.reboot(port, 1) == (COMM_SUCCESS, ALERT)  # answered before it reboots, error still latched
     assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT  # silent while it boots
@@ -239,16 +236,15 @@ def test_client_close_and_reopen_keeps_the_bus(sdk):
 
 def test_reply_faults_seen_by_the_sdk(sdk):
     port, ph, server = sdk
-    params = server.device.params
-    params.set("SIM_DXL_DROP", 1.0)
+    server.set_param("SIM_DXL_DROP", 1.0)
     assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
-    params.set("SIM_DXL_DROP", 0.0)
-    params.set("SIM_DXL_CORRUPT", 1.0)
+    server.set_param("SIM_DXL_DROP", 0.0)
+    server.set_param("SIM_DXL_CORRUPT", 1.0)
     assert ph.ping(port, 1)[1] in (COMM_RX_CORRUPT, COMM_RX_TIMEOUT)
-    params.set("SIM_DXL_CORRUPT", 0.0)
-    params.set("SIM_DXL_DELAY_MS", 45)  # past the SDK's ~34 ms window
+    server.set_param("SIM_DXL_CORRUPT", 0.0)
+    server.set_param("SIM_DXL_DELAY_MS", 45)  # past the SDK's ~34 ms window
     assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
-    params.set("SIM_DXL_DELAY_MS", 0)
+    server.set_param("SIM_DXL_DELAY_MS", 0)
     time.sleep(0.06)
     port.clearPort()
     assert ph.ping(port, 1) == (1070, COMM_SUCCESS, 0)
@@ -257,9 +253,9 @@ def test_reply_faults_seen_by_the_sdk(sdk):
 def test_battery_sag_and_low_voltage_error(sdk):
     port, ph, server = sdk
     before = ph.read2ByteTxRx(port, 1, 144)[0]
-    server.device.params.set("SIM_BATT_SAG_V", 3.0)
+    server.set_param("SIM_BATT_SAG_V", 3.0)
     assert wait_until(lambda: abs(ph.read2ByteTxRx(port, 1, 144)[0] - (before - 30)) <= 2)
-    server.device.params.set("SIM_BATT_SAG_V", 7.0)  # below Min Voltage Limit 6.0 V
+    server.set_param("SIM_BATT_SAG_V", 7.0)  # below Min Voltage Limit 6.0 V
     value, result, error = ph.read1ByteTxRx(port, 1, 70)
     assert value & 1 and error & ALERT
 

@@ -87,19 +87,24 @@ class FakeServos(FakePort):
             n = enc.status(dxl_id, 0, b"", 0)
             self.empty[dxl_id] = bytes(enc.buf[:n])
         self.pos1 = 0
+        self._us = 0
+        self._last = clock.ticks_us()
 
     def send(self, data):
         self.sent += 1
         inst = data[7]
         if inst == INST_SYNC_READ:
-            # motor 1 turns at about 1 Hz: 41 pulses per 10 ms cycle (motor 2 with it)
+            # motor 1 turns at about 1 Hz: 41 pulses per 10 ms cycle (motor 2 with it, in phase: its register
+            # counts from its homing offset, 2048)
             self.pos1 += 41
-            p = self.pos1
             r = self.state_reply
             self._load(r, len(r))
             b = self.buf
-            tick = (self.clock.ticks_us() // 1000) & 0x7FFF  # the servo's ms clock (Realtime Tick)
-            for start in (0, 29):
+            now = self.clock.ticks_us()
+            self._us += self.clock.ticks_diff(now, self._last)  # the servo's own ms clock (Realtime Tick)
+            self._last = now
+            tick = (self._us // 1000) & 0x7FFF
+            for start, p in ((0, self.pos1), (29, self.pos1 + 2048)):
                 b[start + 15] = p & 0xFF
                 b[start + 16] = (p >> 8) & 0xFF
                 b[start + 17] = (p >> 16) & 0xFF

@@ -12,11 +12,12 @@ class FileStorage:
         self.path = config.get("params_file", default_path)
 
     def describe(self):
-        return "params file " + self.path
+        """The file's name (its base name: it goes into 50-character STATUS_TEXTs)."""
+        return self.path.rsplit("/", 1)[-1]
 
     def load(self):
-        """(values, None), (None, None) if there is no file, or (None, error) if it is unreadable (then it has
-        been moved aside)."""
+        """(values, None), (None, None) if there is no file, or (None, [error lines]) if it is unreadable (then
+        it has been moved aside)."""
         try:
             f = open(self.path)
         except OSError:
@@ -25,10 +26,10 @@ class FileStorage:
             text = f.read(MAX_FILE_BYTES + 1)
         except OSError as exc:
             f.close()
-            return None, self.describe() + ": cannot read it (" + str(exc) + "), defaults used"
+            return None, [self.describe() + ": unreadable (" + str(exc) + ")", self.describe() + ": defaults used"]
         f.close()
         if len(text) > MAX_FILE_BYTES:
-            return None, self._bad("larger than " + str(MAX_FILE_BYTES) + " bytes")
+            return None, self._bad("over " + str(MAX_FILE_BYTES) + " bytes")
         try:
             return json.loads(text), None
         except ValueError as exc:
@@ -36,7 +37,8 @@ class FileStorage:
 
     def _bad(self, why):
         kept = self.set_aside()
-        return self.describe() + ": " + why + ", defaults used" + (", kept as " + kept if kept else "")
+        name = self.describe()
+        return [name + ": " + why, name + ": defaults used" + (", kept as .bad" if kept else "")]
 
     def set_aside(self):
         """Rename the file to <file>.bad; the new name, or None if that failed."""

@@ -1,0 +1,511 @@
+"""Firmware a fish can trust (issue 10): each defect found by trying the old firmware as a user would, now a
+test. State reported is state measured; time is wrap-safe; the IMU is checked; the link cannot be starved or
+fooled by an echo or a foreign spec; STOP always works; parameters are bounded at their wire resolution and act
+at once; bad params files are reported and kept aside; the fault matrix passes."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from firmware_py.app import Fish as Firmware
+from firmware_py.boot import check_config
+from firmware_py.dxl2 import Dxl2Receiver
+from firmware_py.hal import fake
+from firmware_py.modes import MODE_FAILSAFE, MODE_SYMMETRIC
+from hil_sim.sil import LockstepSil
+from host_sdk import client, dxl, fishlink
+
+from .helpers import ROOT, run_micropython
+
+ACCEPTED, REJECTED = 0, 1
+REASON = fishlink.ENUMS["REASON"]
+FAULT = fishlink.ENUMS["FAULT"]
+MODE = fishlink.ENUMS["MODE"]
+SERVO_STATE = fishlink.ENUMS["SERVO_STATE"]
+IMU_HEALTH = fishlink.ENUMS["IMU_HEALTH"]
+
+
+def acks(sil):
+    return {m.token: m for m in sil.messages("COMMAND_ACK")}
+
+
+def telemetry_between(sil, t0, t1):
+    return [m for t, m in sil.timed("TELEMETRY") if t0 <= t <= t1]
+
+
+# -- truthful state ------------------------------------------------------------------------------------------
+def test_a_tripped_bus_watchdog_is_seen_reported_and_re_armed(tmp_path):
+    """Defect: after a 0.5 s+ stall the servos' Bus Watchdog refused goals forever while telemetry said
+    SYMMETRIC. Now the trip shows in servo_state, the servos are re-armed, and motor 1 turns again."""
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(4.0)
+        sil.params.update(["SIM_FW_STALL_MS=1500"])
+        sil.run_until(9.0)
+        assert sil.link_counters["stalls"] == 1
+        tel = sil.timed("TELEMETRY")
+        tripped = [t for t, m in tel if m.servo_state & SERVO_STATE["WATCHDOG_TRIPPED_1"]]
+        assert tripped, "the tripped watchdog was never reported"
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        assert any("bus watchdog ran out: re-arming" in t for t in texts)
+        late = telemetry_between(sil, tripped[-1] + 0.5, 9.0)
+        assert late and all(m.mode == MODE["SYMMETRIC"] and m.servo_state == 3 and m.fault_flags == 0 for m in late)
+        truth = sil.plant.truth()
+        k = truth["t"] > 8.0
+        assert np.mean(np.abs(truth["omega1"][k])) > 5.0  # motor 1 really turns again (~6.3 rad/s)
+
+
+def test_a_jammed_motor_never_passes_for_swimming(tmp_path):
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(3.0)
+        sil.params.update(["SIM_DXL1_STALL=1"])
+        sil.run_until(5.0)
+        tel = sil.timed("TELEMETRY")
+        failsafe = [t for t, m in tel if m.mode == MODE["FAILSAFE"]]
+        assert failsafe and failsafe[0] - 3.0 <= 1.0  # re-armed once within 0.5 s, then FAILSAFE
+        assert all(m.fault_flags & FAULT["SERVO_STOPPED"] for t, m in tel if t > failsafe[0])
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        assert any(t.startswith("servo 1: not following its goal") for t in texts)
+        assert any(t.startswith("failsafe: servo 1 stopped") for t in texts)
+
+
+def test_boot_failure_names_the_hardware_error(tmp_path):
+    """Defect: a servo refusing torque at boot was reported as 'write 64 failed'."""
+    with LockstepSil(tmp_path, faults=("SIM_DXL1_HWERR=32",)) as sil:
+        sil.run_until(2.5)
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        assert any(t.startswith("boot: servo 1: hardware error OVERLOAD") for t in texts), texts
+        tel = sil.messages("TELEMETRY")
+        assert tel and all(m.mode == MODE["FAILSAFE"] and m.fault_flags & FAULT["SERVO_HW"] for m in tel)
+
+
+def test_the_configured_servo_ids_are_used(tmp_path):
+    with LockstepSil(tmp_path, servo_ids=(7, 9)) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(3.0)
+        assert acks(sil)[1].result == ACCEPTED
+        assert telemetry_between(sil, 2.5, 3.0)[-1].freq_meas_mhz > 900
+        assert [s.id for s in sil.bus.servos] == [7, 9]
+
+
+@pytest.mark.parametrize("config,why", [
+    ({"servo_ids": [1, 2, 3], "ports": {}}, "servo_ids: the fish has two servos"),
+    ({"servo_ids": [1, 1]}, "distinct IDs"),
+    ({"servo_ids": [1, 300]}, "not a DYNAMIXEL ID"),
+    ({"hal": "moon"}, "hal: 'moon'"),
+    ({"ports": {"dxl": {}, "imu": {}}}, "no 'link' port"),
+])
+def test_a_bad_board_config_is_refused_with_its_reason(tmp_path, config, why):
+    assert why in check_config(config)
+    path = tmp_path / "board.json"
+    path.write_text(json.dumps(config))
+    proc = run_micropython("-m", "firmware_py", "--config", str(path), timeout=30)
+    assert proc.returncode == 2 and why in proc.stdout and "Traceback" not in proc.stdout + proc.stderr
+
+
+# -- wrap-safe time ------------------------------------------------------------------------------------------
+class SteppedClock:
+    """A 30-bit microsecond tick the test moves (as a board's time.ticks_us), started near its wrap."""
+
+    MASK = (1 << 30) - 1
+
+    def __init__(self, start_us):
+        self.t = start_us
+
+    def ticks_us(self):
+        return self.t & self.MASK
+
+    @staticmethod
+    def ticks_diff(a, b):
+        return ((a - b + (1 << 29)) & SteppedClock.MASK) - (1 << 29)
+
+    @staticmethod
+    def ticks_add(a, b):
+        return (a + b) & SteppedClock.MASK
+
+    def cpu_us(self):
+        return self.ticks_us()
+
+    def sleep_until(self, t):
+        ahead = self.ticks_diff(t, self.ticks_us())
+        if ahead > 0:
+            self.t += ahead
+
+    def wait_readable(self, port, timeout_us):
+        if port.pending():
+            return True
+        self.t += timeout_us
+        return port.pending()
+
+
+class SilentAfterBootImu(fake.FakeImu):
+    silent = False
+
+    def send(self, data):
+        if not self.silent:
+            super().send(data)
+
+
+class HostLink(fake.FakeLink):
+    """Frames from the host go in with give(); what the fish sent is decoded by the host codec."""
+
+    def __init__(self):
+        super().__init__()
+        self.stream = fishlink.LinkStream()
+        self.heard = []
+
+    def send(self, data):
+        super().send(data)
+        self.heard += self.stream.feed(bytes(data))
+
+    def give(self, frame):
+        self._load(frame, len(frame))
+
+
+def _stepped_fish(start_us, config=None):
+    clock = SteppedClock(start_us)
+    hal = fake.FakeHal()
+    hal.clock = clock
+    hal.ports = {"dxl": fake.FakeServos(clock), "imu": SilentAfterBootImu(), "link": HostLink()}
+    fish = Firmware(hal, dict({"servo_ids": [1, 2]}, **(config or {})))
+    fish.boot()
+    return fish, clock, hal.ports
+
+
+def test_a_fault_lasting_twenty_minutes_stays_latched_across_tick_wraps():
+    """Defect: ticks compared without wrap handling: an IMU-loss failsafe cleared itself after 537 s and
+    CLEAR_FAULT was accepted with the fault present; TELEMETRY.time_ms wrapped at 1073.7 s."""
+    fish, clock, ports = _stepped_fish((1 << 30) - 5_000_000)  # the tick counter wraps 5 s in
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    for _ in range(20):
+        fish.link.host_silent_ms = 0
+        clock.t += 10_000
+        fish.step(0.01)
+    ports["imu"].silent = True
+    for _ in range(100):
+        fish.link.host_silent_ms = 0
+        clock.t += 10_000
+        fish.step(0.01)
+    assert fish.scheduler.mode == MODE_FAILSAFE and fish.failsafe.latched & FAULT["IMU_LOSS"]
+    for minute in range(20):  # twenty minutes in 1 s cycles: the 30-bit tick wraps at 1073.7 s
+        for _ in range(60):
+            clock.t += 1_000_000
+            fish.step(1.0)
+        assert fish.failsafe.active & FAULT["IMU_LOSS"], f"the fault cleared itself after {minute + 1} min"
+        assert fish.scheduler.mode == MODE_FAILSAFE
+    ports["link"].give(fishlink.encode("COMMAND", seq=1, token=5, command="CLEAR_FAULT"))
+    clock.t += 10_000
+    fish.step(0.01)
+    ack = [m for m in ports["link"].heard if m.name == "COMMAND_ACK" and m.token == 5]
+    assert ack and (ack[0].result, ack[0].reason) == (REJECTED, REASON["FAULT_PRESENT"])
+    tel = [m for m in ports["link"].heard if m.name == "TELEMETRY"]
+    assert tel[-1].time_ms == pytest.approx(fish.uptime.ms(), abs=1100) and tel[-1].time_ms > 1_200_000
+    times = [m.time_ms for m in tel]
+    assert times == sorted(times)  # never wrapped back at 1073.7 s
+
+
+def test_uptime_wraps_at_2_to_the_32():
+    fish, clock, ports = _stepped_fish(0, {"uptime_start_ms": 2**32 - 1500})
+    for _ in range(30):
+        fish.link.host_silent_ms = 0
+        clock.t += 100_000
+        fish.step(0.1)
+    beats = [m.uptime_ms for m in ports["link"].heard if m.name == "HEARTBEAT"]
+    assert beats[0] >= 2**32 - 1500 and beats[-1] < 3000  # u32 on the wire: wraps at 2**32, not 2**30
+
+
+def test_telemetry_time_runs_on_across_the_tick_wrap_in_sil(tmp_path):
+    with LockstepSil(tmp_path, clock_offset_us=(1 << 30) - 2_000_000) as sil:
+        sil.run_until(4.0)
+        times = [m.time_ms for m in sil.messages("TELEMETRY")]
+    steps = np.diff(times)
+    assert len(times) > 25 and np.all((steps > 50) & (steps < 150))  # 10 Hz, straight through the wrap at 2 s
+
+
+# -- IMU health ------------------------------------------------------------------------------------------------
+def test_imu_calibration_and_health_are_reported(tmp_path):
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(4.0)
+        sil.params.update(["SIM_IMU_FREEZE=1"])
+        sil.run_until(5.5)
+        before = telemetry_between(sil, 3.0, 4.0)
+        assert all(m.imu_calib == 0xFF and m.imu_health == IMU_HEALTH["OK"] for m in before)  # 3/3/3/3
+        after = telemetry_between(sil, 5.0, 5.5)
+        assert after and all(m.imu_health == IMU_HEALTH["FROZEN"] and m.fault_flags & FAULT["IMU_FROZEN"]
+                             for m in after)
+        assert all(m.mode == MODE["SYMMETRIC"] for m in after)  # straight swimming does not steer by it
+        sil.command("HOLD_HEADING", token=2, freq_mhz=1000, target_mrad=0)
+        sil.run_until(6.0)
+        assert (acks(sil)[2].result, acks(sil)[2].detail) == (REJECTED, "no trusted IMU heading")
+
+
+# -- the link ---------------------------------------------------------------------------------------------------
+def test_a_false_long_header_does_not_hold_back_the_command_behind_it(tmp_path):
+    """Defect: a false 5-byte header of a long message held back the valid frames behind it for ~1.5 s."""
+    with LockstepSil(tmp_path, host_heartbeat=False) as sil:
+        sil.run_until(1.0)
+        false_header = bytes((0xA5, 0x5A, 24, 0, 0, 4))  # PARAM_SET: 32 bytes expected
+        sil.send(false_header + sil.host_frame("COMMAND", token=1, command="SWIM", freq_mhz=1000))
+        sil.run_until(1.05)
+        got = acks(sil)
+        assert 1 in got and got[1].result == ACCEPTED  # within 50 ms, not after the next frames came
+
+
+def test_every_discarded_byte_is_counted(tmp_path):
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.0)
+        sil.params.update(["SIM_LINK_GARBAGE_BPS=20000"])
+        sil.run_until(3.0)
+        sil.params.update(["SIM_LINK_GARBAGE_BPS=0"])
+        sil.run_until(3.3)
+        injected = sil.link_counters["garbage"] - sil.link_counters["dropped"]
+        last = sil.messages("TELEMETRY")[-1]
+        assert 39_000 < injected < 41_000 and last.link_discarded == pytest.approx(injected, abs=64)
+        assert last.mode == MODE["IDLE"] and last.fault_flags == 0
+
+
+def test_a_foreign_spec_host_is_refused_but_stop_always_works(tmp_path):
+    """Defect: a HEARTBEAT with a foreign spec hash was ignored and the commands after it obeyed."""
+    with LockstepSil(tmp_path, host_heartbeat=False) as sil:
+        sil.run_until(1.0)
+        beat = dict(spec_version_major=9, spec_version_minor=9, spec_hash=fishlink.SPEC_HASH ^ 1)
+        sil.send(sil.host_frame("HEARTBEAT", **beat))
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.send(sil.host_frame("PARAM_SET", token=2, index=-1, name="HDG_KP", value_milli=3000))
+        sil.command("STOP", token=3)
+        sil.run_until(1.5)
+        got = acks(sil)
+        assert (got[1].result, got[1].reason) == (REJECTED, REASON["SPEC_MISMATCH"])
+        assert (got[2].result, got[2].reason) == (REJECTED, REASON["SPEC_MISMATCH"])
+        assert got[3].result == ACCEPTED
+        assert any("host speaks fishlink 9.9" in m.text for m in sil.messages("STATUS_TEXT"))
+        sil.send(sil.host_frame("HEARTBEAT", spec_version_major=fishlink.VERSION[0],
+                                spec_version_minor=fishlink.VERSION[1], spec_hash=fishlink.SPEC_HASH))
+        sil.command("SWIM", token=4, freq_mhz=1000)
+        sil.run_until(2.0)
+        assert acks(sil)[4].result == ACCEPTED
+
+
+def test_stop_is_accepted_in_failsafe_and_the_fault_stays_latched(tmp_path):
+    """Defect: STOP was refused in FAILSAFE ("FAILSAFE_ACTIVE")."""
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(2.0)
+        sil.params.update(["SIM_DXL1_HWERR=32"])
+        sil.run_until(3.0)
+        sil.command("STOP", token=2)
+        sil.run_until(3.5)
+        assert (acks(sil)[2].result, acks(sil)[2].detail) == (ACCEPTED, "stopped; failsafe stays latched")
+        tel = telemetry_between(sil, 3.2, 3.5)
+        assert tel and all(m.mode == MODE["FAILSAFE"] and m.fault_flags & FAULT["SERVO_HW"] for m in tel)
+
+
+# -- parameters ---------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def fish(tmp_path_factory):
+    with client.connect(f"sim://?workdir={tmp_path_factory.mktemp('params')}") as f:
+        yield f
+
+
+@pytest.mark.parametrize("name", ["HDG_I_MAX", "THETA2_MAX"])
+def test_a_parameter_can_be_set_to_its_own_maximum(fish, name):
+    """Defect: 1.5708 went as 1571 milli-units and was refused against 1.571."""
+    stored = fish.params.set(name, 1.5708)  # accepted: its own maximum at the wire's resolution (1e-3)
+    assert stored == pytest.approx(1.5708, abs=5e-4) and fish.params.get(name) == stored
+
+
+def test_set_returns_the_stored_value(fish):
+    assert fish.params.set("HDG_KP", 2.00049) == 2.0  # what travels is milli-units
+    assert fish.params.set("LOOP_HZ", 100) == 100
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_non_finite_values_name_the_parameter(fish, value):
+    with pytest.raises(ValueError, match="HDG_KP: .* is not a finite number"):
+        fish.params.set("HDG_KP", value)
+
+
+def test_timing_parameters_act_at_once(tmp_path):
+    """Defect: DXL_TIMEOUT_US (and LOOP_HZ, DXL_RETRIES, IMU_TIMEOUT_US) were accepted but acted only after a
+    restart. A 1.5 ms reply delay is fine with the default 3 ms timeout, fatal with 1 ms set at run time."""
+    with LockstepSil(tmp_path, faults=("SIM_DXL_DELAY_MS=1.5",)) as sil:
+        sil.run_until(1.0)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        sil.run_until(2.0)
+        assert all(m.mode == MODE["SYMMETRIC"] for m in telemetry_between(sil, 1.5, 2.0))
+        sil.send(sil.host_frame("PARAM_SET", token=2, index=-1, name="LOOP_HZ", value_milli=50000))
+        sil.run_until(3.0)
+        cycles = [m.cycle for m in telemetry_between(sil, 2.5, 3.0)]
+        assert (cycles[-1] - cycles[0]) / 0.4 == pytest.approx(50, rel=0.15)  # 50 Hz now
+        sil.send(sil.host_frame("PARAM_SET", token=3, index=-1, name="DXL_TIMEOUT_US", value_milli=1_000_000))
+        sil.run_until(5.0)
+        assert acks(sil)[3].result == ACCEPTED
+        assert telemetry_between(sil, 4.5, 5.0)[-1].fault_flags & FAULT["SERVO_COMM"]
+
+
+@pytest.mark.parametrize("content,why", [
+    ('{"HDG_KP": 2.5, "FS_LIN', "not valid JSON"),
+    ("[1, 2]", "not a JSON object"),
+])
+def test_a_bad_params_file_is_reported_and_kept_aside(tmp_path, content, why):
+    """Defect: a truncated params file silently fell back to defaults (and the next save overwrote it)."""
+    (tmp_path / "params.json").write_text(content)
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.5)
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+    assert any(t.startswith("params.json: " + why) for t in texts), texts
+    assert "params.json: defaults used, kept as .bad" in texts
+    assert (tmp_path / "params.json.bad").read_text() == content
+    assert "crankfish firmware ready" in texts
+
+
+def test_an_out_of_range_entry_keeps_its_default_and_says_so(tmp_path):
+    (tmp_path / "params.json").write_text('{"HDG_KP": 99, "HDG_KI": 0.5}')
+    with LockstepSil(tmp_path) as sil:
+        sil.run_until(1.5)
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        sil.send(sil.host_frame("PARAM_GET", token=1, index=-1, name="HDG_KI"))
+        sil.send(sil.host_frame("PARAM_GET", token=2, index=-1, name="HDG_KP"))
+        sil.run_until(1.7)
+        values = {m.token: m.value_milli for m in sil.messages("PARAM_VALUE")}
+    assert "params.json: HDG_KP outside [0.0, 20.0]: default" in texts, texts
+    assert values == {1: 500, 2: 2000}
+
+
+# -- the servo receiver --------------------------------------------------------------------------------------------
+def test_dxl_receiver_keeps_a_real_frame_hidden_behind_a_false_header():
+    """Defect: Dxl2Receiver(256) fed 64-byte reads could drop the start of a real frame hidden behind a false
+    header (its largest frame equalled its buffer)."""
+    false = b"\xff\xff\xfd\x00\x01\xf0\x00"  # claims a 247-byte status
+    real = dxl.encode_status(1, 0, bytes(range(40)))
+    stream = false + bytes(200) + false + real + bytes(30)
+
+    class Port:
+        def __init__(self):
+            self.data = stream
+
+        def recv_into(self, buf):
+            n = min(64, len(buf), len(self.data))
+            buf[:n] = self.data[:n]
+            self.data = self.data[n:]
+            return n
+
+    rx = Dxl2Receiver(256)
+    port = Port()
+    found = []
+    while rx.fill(port):
+        while rx.poll_packet() > 0:
+            found.append(bytes(rx.packet[rx.params_start : rx.params_start + rx.params_len]))
+    assert found == [bytes(range(40))] and rx.overflows == 0
+
+
+# -- bounded memory --------------------------------------------------------------------------------------------
+def test_a_long_run_keeps_bounded_truth_and_messages(tmp_path):
+    """Defect: `sim serve` grew by ~150 KB/s (ground truth kept in memory)."""
+    with LockstepSil(tmp_path, history_s=2.0, max_messages=50) as sil:
+        sil.run_until(2.0)
+        rows_2s = len(sil.plant.history)
+        sil.run_until(12.0)
+        assert len(sil.plant.history) <= 2 * rows_2s + 18 * 1000  # never more than twice the window
+        assert len(sil.messages()) == 50 and sil.received_count > 120  # 10 Hz telemetry + heartbeats
+        new, count = sil.messages_since(sil.received_count - 5)
+        assert len(new) == 5 and count == sil.received_count
+
+
+# -- the matrix -----------------------------------------------------------------------------------------------------
+def test_the_fault_matrix_passes(tmp_path):
+    out = tmp_path / "matrix.json"
+    code = "import sys; from host_sdk.cli import main; sys.exit(main())"
+    proc = subprocess.run([sys.executable, "-c", code, "sim", "matrix", "--json", str(out)], capture_output=True,
+                          text=True, timeout=600, cwd=str(ROOT))
+    rows = json.loads(out.read_text())
+    assert len(rows) >= 20 and {"name", "passed", "expected", "observed"} <= set(rows[0])
+    failed = [f"{r['name']}: {r['observed']}" for r in rows if not r["passed"]]
+    assert proc.returncode == 0 and not failed, failed
+    names = {r["name"] for r in rows}
+    for case in ("link-echo", "link-garbage-150k", "fw-stall-1500ms", "tick-wrap-imu-loss", "motor1-jam",
+                 "imu-freeze-heading", "mag-disturbance-heading", "dxl-loss-30", "motor1-brownout"):
+        assert case in names
+    assert "of" in proc.stdout and f"{len(rows)} of {len(rows)} cases passed" in proc.stdout
+
+
+# -- real time ---------------------------------------------------------------------------------------------------
+def test_a_sigstop_of_1_5_s_while_swimming_ends_swimming_again_or_in_a_reported_failsafe(tmp_path):
+    """In real time the firmware process is frozen 1.5 s mid-swim (a hung board): the servos stop by
+    themselves; afterwards the fish either swims again with motor 1 really turning, or is in FAILSAFE with
+    its cause. Never a swimming mode over a standing motor."""
+    import os
+    import signal
+    import time
+
+    with LockstepSil(tmp_path, realtime=True) as sil:
+        deadline = time.monotonic() + 20
+        while "crankfish firmware ready" not in [m.text for m in sil.messages("STATUS_TEXT")]:
+            assert time.monotonic() < deadline, [m.text for m in sil.messages("STATUS_TEXT")]
+            time.sleep(0.05)
+        sil.command("SWIM", token=1, freq_mhz=1000)
+        time.sleep(1.5)
+        os.kill(sil.proc.pid, signal.SIGSTOP)
+        try:
+            time.sleep(1.5)
+        finally:
+            os.kill(sil.proc.pid, signal.SIGCONT)
+        resumed = sil.sim_us / 1e6
+        time.sleep(2.5)
+        tel = [m for t, m in sil.timed("TELEMETRY") if t > resumed + 1.0]
+        assert tel, "no telemetry after the stall"
+        last = tel[-1]
+        truth = sil.plant.truth()
+        turning = float(np.mean(np.abs(truth["omega1"][truth["t"] > resumed + 1.5])))
+        if last.mode == MODE["FAILSAFE"]:
+            assert last.fault_flags and any(m.text.startswith("failsafe: ") for m in sil.messages("STATUS_TEXT"))
+        else:
+            assert last.mode == MODE["SYMMETRIC"] and turning > 4.0, (last, turning)
+            assert any("re-arming" in m.text for m in sil.messages("STATUS_TEXT"))
+
+
+def test_sim_serve_answers_commands_through_100_kb_per_s_of_garbage(tmp_path):
+    """Defect: random bytes at 20 kB/s started to block valid commands, at 75 kB/s none got through."""
+    import signal
+    import time
+
+    link = tmp_path / "fish0"
+    serve = subprocess.Popen([sys.executable, "-m", "host_sdk.cli", "sim", "serve", "--link", str(link),
+                              "--fault", "SIM_LINK_GARBAGE_BPS=100000"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, cwd=str(ROOT))
+    try:
+        deadline = time.monotonic() + 20
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert link.exists(), serve.stderr.read() if serve.poll() is not None else "no link"
+        answered = 0
+        with client.connect(str(link), timeout_s=5.0) as f:
+            f.timeout_s = 1.0
+            for k in range(10):
+                try:
+                    if k % 2:
+                        f.stop()
+                    else:
+                        f.params.get("HDG_KP")
+                    answered += 1
+                except client.FishTimeoutError:
+                    pass
+            t = f.last_telemetry
+        assert answered >= 9, answered
+        assert t.link_discarded > 0 and t.mode == MODE["IDLE"] and t.fault_flags == 0
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        serve.communicate(timeout=20)
