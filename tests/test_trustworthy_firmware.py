@@ -509,3 +509,13 @@ def test_sim_serve_answers_commands_through_100_kb_per_s_of_garbage(tmp_path):
     finally:
         serve.send_signal(signal.SIGTERM)
         serve.communicate(timeout=20)
+
+
+def test_clear_fault_and_stop_from_the_cli():
+    code = "import sys; from host_sdk.cli import main; sys.exit(main())"
+    proc = subprocess.run([sys.executable, "-c", code, "clear-fault", "--port", "sim://"], capture_output=True,
+                          text=True, timeout=120, cwd=str(ROOT))
+    assert proc.returncode == 1 and "NOT_IN_FAILSAFE" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    proc = subprocess.run([sys.executable, "-c", code, "stop", "--port", "sim://"], capture_output=True, text=True,
+                          timeout=120, cwd=str(ROOT))
+    assert proc.returncode == 0 and proc.stdout.startswith("mode IDLE"), proc.stdout + proc.stderr
