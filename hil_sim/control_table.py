@@ -15,7 +15,7 @@ from typing import Any
 
 import protocol
 
-SPEC = protocol.dynamixel2()
+SPEC = protocol.dynamixel2_spec()
 ERR = SPEC["error_codes"]
 RESULT_FAIL = ERR["RESULT_FAIL"]
 INSTRUCTION_ERROR = ERR["INSTRUCTION_ERROR"]

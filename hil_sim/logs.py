@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from host_sdk import fishlink
+from protocol import fishlink
 
 _TRUTH_STEP = 10  # ground truth at 100 Hz in the logs (the plant steps at 1 kHz)
 

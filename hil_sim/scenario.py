@@ -112,7 +112,7 @@ def validate(spec: dict, where: str = "scenario") -> None:
             raise bad("clock_start_before_wrap_s must be a number in (0, 1073.7)")
     expect = spec.get("expect")
     if expect is not None:
-        from host_sdk import fishlink
+        from protocol import fishlink
 
         if not isinstance(expect, dict) or set(expect) - EXPECT_KEYS:
             raise bad(f"expect: keys are {', '.join(sorted(EXPECT_KEYS))}")
@@ -192,7 +192,7 @@ def fault_onset(spec: dict) -> float:
 
 def fault_figures(result: Result, spec: dict) -> dict:
     """When the failsafe came, whether the cause was reported and the safe state reached and held."""
-    from host_sdk import fishlink
+    from protocol import fishlink
 
     bit = fishlink.ENUMS["FAULT"][spec["cause"]]
     failsafe = fishlink.ENUMS["MODE"]["FAILSAFE"]
@@ -211,7 +211,7 @@ def fault_figures(result: Result, spec: dict) -> dict:
 
 def timeline(result: Result, step_s: float = 0.1) -> list[dict]:
     """Every step_s: the fish's telemetry (mode, fault flags, motor-1 speed, heading) beside ground truth."""
-    from host_sdk import fishlink
+    from protocol import fishlink
 
     truth = result.truth
     if not len(truth["t"]) or not result.telemetry:
@@ -236,7 +236,7 @@ def timeline(result: Result, step_s: float = 0.1) -> list[dict]:
 
 
 def _fault_names(bits: int) -> str:
-    from host_sdk import fishlink
+    from protocol import fishlink
 
     return "|".join(k for k, v in fishlink.ENUMS["FAULT"].items() if bits & v) or "none"
 
@@ -245,7 +245,7 @@ def evaluate(result: Result, spec: dict) -> dict:
     """Judge a run against its scenario's `expect` block (and, always, that telemetry never reported a
     swimming mode while motor 1 had stood still for a second, and that each step's expected result came).
     Returns passed, expected, observed (one line each) and the details."""
-    from host_sdk import fishlink
+    from protocol import fishlink
 
     expect = spec.get("expect") or {}
     modes = fishlink.ENUMS["MODE"]

@@ -45,7 +45,7 @@ from hil_sim.xc430 import (
     motor_current,
     motor_torque,
 )
-from host_sdk import dxl
+from protocol import dxl
 
 INST = dxl.INSTRUCTIONS
 BAUD_RATES = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)

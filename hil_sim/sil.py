@@ -46,8 +46,8 @@ from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import FifoPair, PtyLink
 from hil_sim.servo_bus import ServoBus
-from host_sdk import fishlink
-from host_sdk.tools import find_tool
+from protocol import fishlink
+from protocol.toolchain import find_tool
 
 ROOT = Path(__file__).resolve().parent.parent
 _TABLES: dict[int, SwimmerTables] = {}

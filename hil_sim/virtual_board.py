@@ -11,7 +11,7 @@ import threading
 from pathlib import Path
 
 from hil_sim.pty import PtyLink
-from host_sdk.tools import find_tool
+from protocol.toolchain import find_tool
 
 
 class VirtualBoard:

@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 import protocol
-from host_sdk import dxl, fishlink
+from protocol import dxl, fishlink
 
 
 class CliError(click.ClickException):
@@ -38,11 +38,11 @@ def protocol_group() -> None:
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 def protocol_info(as_json: bool) -> None:
     """Spec versions, the fishlink spec hash and the message table."""
-    spec = protocol.fishlink()
+    spec = protocol.fishlink_spec()
     info = {
         "fishlink_version": spec["version_text"],
         "fishlink_spec_hash": f"0x{spec['spec_hash']:08X}",
-        "dynamixel2_spec_version": protocol.dynamixel2()["version"],
+        "dynamixel2_spec_version": protocol.dynamixel2_spec()["version"],
         "messages": {
             m["name"]: {"id": m["id"], "payload_bytes": m["payload_size"], "crc_extra": m["crc_extra"]}
             for m in spec["messages"]
@@ -88,7 +88,7 @@ def protocol_decode(hex_bytes: tuple[str, ...]) -> None:
 
 def micropython_command() -> str | None:
     """The `micropython` executable next to this Python, or on PATH."""
-    from host_sdk.tools import find_tool
+    from protocol.toolchain import find_tool
 
     return find_tool("micropython")
 

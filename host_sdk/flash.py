@@ -9,7 +9,7 @@ import tempfile
 from pathlib import Path
 
 import firmware_py
-from host_sdk.tools import find_tool
+from protocol.toolchain import find_tool
 
 SKIP = ("selftest_", "__pycache__")
 

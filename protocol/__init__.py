@@ -17,8 +17,8 @@ from importlib import resources
 from typing import Any
 
 __all__ = [
-    "dynamixel2",
-    "fishlink",
+    "dynamixel2_spec",
+    "fishlink_spec",
     "vectors",
     "crc16_buypass",
     "FIELD_TYPES",
@@ -65,7 +65,7 @@ def spec_text(name: str) -> str:
 
 
 @cache
-def dynamixel2() -> dict[str, Any]:
+def dynamixel2_spec() -> dict[str, Any]:
     """The DYNAMIXEL 2.0 spec, with `instruction_codes`, `error_codes` and `items` (name -> item) added."""
     spec = json.loads(spec_text("dynamixel2.json"))
     spec["instruction_codes"] = {i["name"]: i["code"] for i in spec["instructions"]}
@@ -87,7 +87,7 @@ def _message_crc_extra(message: dict[str, Any]) -> int:
 
 
 @cache
-def fishlink() -> dict[str, Any]:
+def fishlink_spec() -> dict[str, Any]:
     """The fishlink spec with derived values: per message `crc_extra`, `payload_size`, `struct_format`,
     `field_list` (dicts) and `senders` (the FRAME_FLAG FROM_FISH values it may carry: (0,), (1,) or (0, 1)),
     plus `by_id`, `by_name`, `spec_hash` and `version_text`."""

@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from protocol import FIELD_TYPES, dynamixel2, fishlink
+from protocol import FIELD_TYPES, dynamixel2_spec, fishlink_spec
 
 GEN_DIR = Path(__file__).resolve().parent.parent / "firmware_py" / "gen"
 
@@ -47,7 +47,7 @@ def _tuple_literal(values: list[int], per_line: int = 8) -> str:
 
 
 def gen_dxl() -> str:
-    spec = dynamixel2()
+    spec = dynamixel2_spec()
     out = [
         _BANNER.format(src="dynamixel2.json"),
         '"""DYNAMIXEL 2.0 constants and the XC430-T150BB-T control table."""\n',
@@ -178,7 +178,7 @@ def _gen_unpack(field: dict, off: int) -> list[str]:
 
 
 def gen_fishlink() -> str:
-    spec = fishlink()
+    spec = fishlink_spec()
     framing = spec["framing"]
     major, minor = spec["version"]
     out = [

@@ -15,7 +15,7 @@ import struct
 from pathlib import Path
 from typing import Any
 
-from protocol import crc16_buypass, dynamixel2, fishlink
+from protocol import crc16_buypass, dynamixel2_spec, fishlink_spec
 
 VECTOR_DIR = Path(__file__).resolve().parent / "vectors"
 EMANUAL_SOURCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dxl_vectors_emanual.json"
@@ -95,7 +95,7 @@ def emanual_vectors() -> list[dict[str, Any]]:
         entry = dict(v)
         if v["name"].startswith("crc16_check"):
             entry["kind"] = "crc_check"
-            entry["crc"] = dynamixel2()["crc"]["check_123456789"]
+            entry["crc"] = dynamixel2_spec()["crc"]["check_123456789"]
             out.append(entry)
             continue
         wire = bytes.fromhex(v.get("corrected_hex", v["hex"]))
@@ -372,7 +372,7 @@ def _sample(spec: dict[str, Any], name: str) -> dict[str, Any]:
 
 def fishlink_vectors() -> list[dict[str, Any]]:
     """One frame of every message from each side that sends it (FLAGS bit 0 = FROM_FISH)."""
-    spec = fishlink()
+    spec = fishlink_spec()
     out = []
     for mid in sorted(spec["by_id"]):
         message = spec["by_id"][mid]
@@ -402,7 +402,7 @@ def fishlink_stream_vectors() -> list[dict[str, Any]]:
     """Byte streams with what a receiver of one side's frames must find in them: resync after garbage and bad
     CRCs, a false header of a long frame that must not hold back the frame behind it, headers no side may send,
     and a frame from the receiver's own side (an echo), which is dropped and counted."""
-    spec = fishlink()
+    spec = fishlink_spec()
     m = spec["by_name"]
     cmd = _fishlink_frame(spec, m["COMMAND"], 7, 0, _sample(spec, "COMMAND"))
     beat = _fishlink_frame(spec, m["HEARTBEAT"], 8, 0, _sample(spec, "HEARTBEAT"))

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from host_sdk.tools import find_tool
+from protocol.toolchain import find_tool
 
 ROOT = Path(__file__).resolve().parent.parent
 VECTOR_DIR = ROOT / "protocol" / "vectors"

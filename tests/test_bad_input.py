@@ -7,7 +7,7 @@ import pytest
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
 from firmware_py.fishlink import LinkEncoder, set_field, set_text
 from firmware_py.gen.fishlink_msgs import Command, CommandAck, Telemetry
-from host_sdk import dxl, fishlink
+from protocol import dxl, fishlink
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,8 @@ import sys
 import pytest
 
 import protocol
-from host_sdk import cli, dxl, fishlink
+from host_sdk import cli
+from protocol import dxl, fishlink
 
 
 def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:

@@ -13,7 +13,7 @@ import pytest
 from firmware_py import params as firmware_params
 from hil_sim.plant import metrics
 from hil_sim.sil import LockstepSil
-from host_sdk import fishlink
+from protocol import fishlink
 
 ACCEPTED, REJECTED, UNSUPPORTED = 0, 1, 2
 REASON = fishlink.ENUMS["REASON"]

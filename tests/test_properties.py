@@ -9,11 +9,11 @@ import protocol
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
 from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
 from firmware_py.gen import fishlink_msgs
-from host_sdk import dxl, fishlink
+from protocol import dxl, fishlink
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 CLASSES = {cls.NAME: cls for cls in fishlink_msgs.MESSAGE_CLASSES}
-LINK = protocol.fishlink()
+LINK = protocol.fishlink_spec()
 
 # bytes rich in the stuffing pattern
 _chunks = st.sampled_from([b"\xff", b"\xfd", b"\xff\xff\xfd", b"\xff\xff\xfd\xfd", b"\x00", b"\x55"])

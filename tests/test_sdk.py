@@ -11,7 +11,8 @@ import pytest
 import host_sdk
 from firmware_py import params as firmware_params
 from hil_sim import scenario
-from host_sdk import client, fishlink
+from host_sdk import client
+from protocol import fishlink
 
 
 @pytest.fixture(scope="module")

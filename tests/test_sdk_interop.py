@@ -22,7 +22,7 @@ from dynamixel_sdk import (
 
 import protocol
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from host_sdk import dxl
+from protocol import dxl
 
 from .helpers import MemoryPort
 

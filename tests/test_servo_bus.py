@@ -22,7 +22,7 @@ from dynamixel_sdk import (
 from hil_sim.params import SimParams
 from hil_sim.servo_bus import ServoBus
 from hil_sim.xc430 import NO_LOAD_SPEED_RADPS_12V, RADPS_PER_VEL_LSB, STALL_TORQUE_NM_12V
-from host_sdk import dxl
+from protocol import dxl
 
 ALERT = 0x80
 TORQUE, MODE, GOAL_VEL, GOAL_POS, GOAL_PWM = 64, 11, 104, 116, 100

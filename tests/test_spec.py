@@ -27,7 +27,7 @@ def test_codegen_check_mode_detects_a_stale_file(tmp_path, monkeypatch):
 
 
 def test_crc_check_value_in_every_implementation():
-    check = protocol.dynamixel2()["crc"]["check_123456789"]
+    check = protocol.dynamixel2_spec()["crc"]["check_123456789"]
     data = b"123456789"
     assert check == 0xFEE8
     assert protocol.crc16_buypass(data) == check
@@ -44,7 +44,7 @@ def test_firmware_crc_table_matches_crcmod_on_random_data():
 
 
 def test_control_table_items_are_consistent():
-    spec = protocol.dynamixel2()
+    spec = protocol.dynamixel2_spec()
     items = sorted(spec["control_table"], key=lambda i: i["address"])
     end = 0
     for item in items:
@@ -62,7 +62,7 @@ def test_control_table_items_are_consistent():
 
 
 def test_instruction_and_error_codes_are_generated():
-    spec = protocol.dynamixel2()
+    spec = protocol.dynamixel2_spec()
     for ins in spec["instructions"]:
         assert getattr(dxl_consts, f"INST_{ins['name']}") == ins["code"]
     for err in spec["errors"]:
@@ -71,7 +71,7 @@ def test_instruction_and_error_codes_are_generated():
 
 
 def test_fishlink_messages_and_hash():
-    spec = protocol.fishlink()
+    spec = protocol.fishlink_spec()
     assert fishlink_msgs.SPEC_HASH == spec["spec_hash"]
     assert (fishlink_msgs.VERSION_MAJOR, fishlink_msgs.VERSION_MINOR) == tuple(spec["version"])
     ids = [m["id"] for m in spec["messages"]]
@@ -94,20 +94,20 @@ def test_fishlink_messages_and_hash():
 def test_spec_hash_changes_when_a_message_changes(monkeypatch):
     import json
 
-    original = protocol.fishlink()["spec_hash"]
+    original = protocol.fishlink_spec()["spec_hash"]
     text = protocol.spec_text("fishlink.json")
     edited = json.loads(text)
     edited["messages"][1]["fields"][2][1] = "u32"  # COMMAND.freq_mhz widened
     monkeypatch.setattr(protocol, "spec_text", lambda name: json.dumps(edited))
-    protocol.fishlink.cache_clear()
+    protocol.fishlink_spec.cache_clear()
     try:
-        changed = protocol.fishlink()
+        changed = protocol.fishlink_spec()
         assert changed["spec_hash"] != original
         assert changed["by_name"]["COMMAND"]["crc_extra"] != 158
     finally:
         monkeypatch.undo()
-        protocol.fishlink.cache_clear()
-    assert protocol.fishlink()["spec_hash"] == original
+        protocol.fishlink_spec.cache_clear()
+    assert protocol.fishlink_spec()["spec_hash"] == original
 
 
 def test_protocol_readme_message_table_matches_the_spec():
@@ -117,7 +117,7 @@ def test_protocol_readme_message_table_matches_the_spec():
 
     text = (Path(protocol.__file__).parent / "README.md").read_text()
     rows = re.findall(r"^\| (\d+) \| ([A-Z_]+) \| (\w+) \| (\d+) \| (.+) \|$", text, re.M)
-    spec = protocol.fishlink()
+    spec = protocol.fishlink_spec()
     assert len(rows) == len(spec["messages"])
     for mid, name, sender, size, fields in rows:
         m = spec["by_id"][int(mid)]

@@ -19,7 +19,8 @@ from firmware_py.dxl2 import Dxl2Receiver
 from firmware_py.hal import fake
 from firmware_py.modes import MODE_FAILSAFE, MODE_SYMMETRIC
 from hil_sim.sil import LockstepSil
-from host_sdk import client, dxl, fishlink
+from host_sdk import client
+from protocol import dxl, fishlink
 
 from .helpers import ROOT, run_micropython
 

@@ -9,7 +9,7 @@ import protocol
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
 from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
 from firmware_py.gen import fishlink_msgs
-from host_sdk import dxl, fishlink
+from protocol import dxl, fishlink
 
 from .helpers import VECTOR_DIR, run_cpython, run_micropython
 
@@ -34,7 +34,7 @@ def test_vector_files_cover_what_the_issue_asks_for():
     assert len([v for v in DXL_VECTORS if v["source"].startswith("ROBOTIS")]) == 26  # every e-Manual packet
     assert {"backup_id1_restore", "fast_bulk_read_ids_3_7_4"} <= names  # the two errata, corrected
     assert {v["message"] for v in LINK_VECTORS} == set(CLASSES)  # one frame per fishlink message
-    both = {m["name"] for m in protocol.fishlink()["messages"] if m["from"] == "both"}
+    both = {m["name"] for m in protocol.fishlink_spec()["messages"] if m["from"] == "both"}
     assert {(v["message"], v["sender"]) for v in LINK_VECTORS if v["message"] in both} == {
         (name, side) for name in both for side in ("HOST", "FISH")}  # and one from each side where both send it
     kinds = {v["name"].removeprefix("fishlink_stream_") for v in STREAM_VECTORS}
@@ -108,7 +108,7 @@ EMANUAL_BUILDS = [
     (
         "clear_id1_multiturn",
         lambda e: e.clear(1),
-        lambda: dxl.build_instruction("CLEAR", 1, option=1, key=bytes(protocol.dynamixel2()["clear_key"])),
+        lambda: dxl.build_instruction("CLEAR", 1, option=1, key=bytes(protocol.dynamixel2_spec()["clear_key"])),
     ),
     (
         "backup_id1_store",
