@@ -18,12 +18,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from hil_sim import paper
 from hil_sim.params import SimParams
 from hil_sim.plant import metrics
+from hil_sim.transport import SimLink
 
 TICK_CIRCLE_US = 1 << 30  # the firmware's tick counter wraps here (30 bits of microseconds)
 KINDS = ("forward", "turn", "heading", "fault")
@@ -347,11 +349,12 @@ def _call(fish, step: dict) -> None:
 
 
 def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
-        progress: Callable[[float, float], None] | None = None, seed: int = 0, realtime: bool = False) -> Result:
+        progress: Callable[[float, float], None] | None = None, seed: int = 0, realtime: bool = False, *,
+        client: Callable[[SimLink], Any]) -> Result:
     """Run a scenario (a name, a path, or the spec itself) and return its Result with metrics (the paper's
-    figures for its kind, the expect verdict, the timeline, speed)."""
-    from host_sdk.client import CommandRejectedError, Fish, SimLink
-
+    figures for its kind, the expect verdict, the timeline, speed). `client` makes the host's side from the
+    simulated fish's link: `host_sdk.Fish` (the scenario's steps are the SDK calls a user makes; hil_sim does
+    not import the SDK, its caller hands it in)."""
     spec = ref if isinstance(ref, dict) else load(ref)
     if isinstance(ref, dict):
         validate(spec)
@@ -366,7 +369,7 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
                    host_heartbeat=spec.get("host_heartbeat", True), clock_offset_us=offset)
     step_results: dict[str, str] = {}
     try:
-        with Fish(link, timeout_s=5.0) as fish:
+        with client(link) as fish:
             for param, value in spec.get("firmware_params", {}).items():
                 fish.params.set(param, value)
             duration = spec["duration_s"]
@@ -385,8 +388,8 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
                     try:
                         _call(fish, item)
                         step_results[str(k)] = "ACCEPTED"
-                    except CommandRejectedError as exc:
-                        if "expect" not in item:
+                    except Exception as exc:  # the client's CommandRejectedError carries the fish's result
+                        if "expect" not in item or not hasattr(exc, "result"):
                             raise
                         step_results[str(k)] = exc.result
             sil = link.sil

@@ -15,6 +15,7 @@ from pathlib import Path
 import click
 
 import protocol
+from host_sdk.client import Fish
 from protocol import dxl, fishlink
 
 
@@ -619,7 +620,8 @@ def sim_matrix(json_path: str | None, workers: int | None, runtime: str, seed: i
         except sc.ScenarioError as exc:
             raise click.BadParameter(str(exc), param_hint="CASES") from None
     with click.progressbar(length=len(paths), label="fault matrix (cases)", file=sys.stderr) as bar:
-        rows = matrix.run_matrix(paths, workers=workers, runtime=runtime, seed=seed, progress=lambda row: bar.update(1))
+        rows = matrix.run_matrix(paths, Fish, workers=workers, runtime=runtime, seed=seed,
+                                 progress=lambda row: bar.update(1))
     for line in matrix.table(rows):
         click.echo(line)
     if json_path:
@@ -642,7 +644,8 @@ def _run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ..
                 bar.update(step)
                 done[0] += step
 
-        result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime)
+        result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime,
+                        client=Fish)
     return result
 
 

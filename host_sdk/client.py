@@ -1,4 +1,4 @@
-"""The host SDK: talk to a fish over any pyserial URL, or to a simulated one (`sim://`).
+"""The host SDK's client: a connected fish over any transport (host_sdk.transports).
 
     import host_sdk
     with host_sdk.connect("sim://") as fish:          # firmware under MicroPython, plant, emulators
@@ -8,10 +8,8 @@
         fish.wait_until(lambda f: abs(f.last_telemetry.heading_mrad + 1710) < 100, timeout_s=60)
         fish.params.set("HDG_KP", 2.5)
 
-URLs: `/dev/ttyACM0`, `socket://host:port`, `rfc2217://host:port`, `loop://` (pyserial), and
-`sim://?runtime=micropython|cpython&fault=SIM_X=V&x=M&y=M&psi=RAD&seed=N&realtime=1&history_s=S` (lockstep;
-the initial pose in metres and radians, CCW from the x axis; realtime=1 paces the simulation on wall time;
-the last history_s seconds of ground truth are kept, 600 by default, so a long run stays in bounded memory).
+URLs: `/dev/ttyACM0`, `socket://host:port`, `rfc2217://host:port` (pyserial), `loop://NAME` (an in-process
+pair, for tests) and `sim://?...` (a simulated fish; its options in hil_sim/transport.py and the README).
 Every call that waits has a timeout and raises `FishTimeoutError`; a rejected command raises
 `CommandRejectedError` with the firmware's reason; a firmware built from another protocol spec is refused at
 connect (`SpecMismatchError`, naming both).
@@ -20,139 +18,24 @@ connect (`SpecMismatchError`, naming both).
 from __future__ import annotations
 
 import math
-import tempfile
-import threading
-import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
-from urllib.parse import parse_qs, urlparse
 
+from host_sdk import transports
+from host_sdk.errors import CommandRejectedError, FishError, FishTimeoutError, SpecMismatchError
 from protocol import fishlink
+
+__all__ = ["CommandRejectedError", "Fish", "FishError", "FishParams", "FishTimeoutError", "SpecMismatchError",
+           "connect"]
 
 REASONS = {v: k for k, v in fishlink.ENUMS["REASON"].items()}
 RESULTS = {v: k for k, v in fishlink.ENUMS["RESULT"].items()}
-
-
-SIM_HISTORY_S = 600.0  # sim:// keeps this much ground truth (and 200 frames a second of it) unless told
 _TIME_RESOLUTION_S = 1e-6  # what is left of a wait below this is no time at all (sim time is in whole us)
+_STEP_S = 0.1  # a wait lets the fish's time pass in steps of this, handling its messages in between
 
 
-class FishError(Exception):
-    """Base class of the SDK's errors."""
-
-
-class FishTimeoutError(FishError, TimeoutError):
-    pass
-
-
-class SpecMismatchError(FishError):
-    pass
-
-
-class CommandRejectedError(FishError):
-    def __init__(self, what: str, result: str, reason: str, detail: str):
-        super().__init__(f"{what}: {result} ({reason}): {detail}")
-        self.result, self.reason, self.detail = result, reason, detail
-
-
-class SerialLink:
-    """A fishlink byte stream on anything pyserial opens; a thread sends the host HEARTBEAT at 1 Hz."""
-
-    def __init__(self, url: str, baudrate: int = 921600):
-        import serial
-
-        try:
-            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.02)
-        except (serial.SerialException, ValueError) as exc:
-            raise FishError(f"cannot open {url}: {exc}") from None
-        self.stream = fishlink.LinkStream()
-        self.seq = 0
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self._beat = threading.Thread(target=self._heartbeat, daemon=True)
-        self._beat.start()
-
-    def send(self, message: str, /, **fields: Any) -> None:
-        with self.lock:
-            frame = fishlink.encode(message, seq=self.seq, **fields)
-            self.seq = (self.seq + 1) & 0xFF
-            self.port.write(frame)
-
-    def _heartbeat(self) -> None:
-        while not self._stop.wait(1.0):
-            try:
-                self.send("HEARTBEAT", spec_version_major=fishlink.VERSION[0], spec_version_minor=fishlink.VERSION[1],
-                          spec_hash=fishlink.SPEC_HASH, sender="HOST")
-            except Exception:  # noqa: BLE001 - the port went away; the next call reports it
-                return
-
-    def poll(self, timeout_s: float) -> list[fishlink.Message]:
-        data = self.port.read(4096)
-        if not data:
-            time.sleep(min(timeout_s, 0.005))
-            return []
-        return self.stream.feed(data)
-
-    def now_s(self) -> float:
-        return time.monotonic()
-
-    def advance(self, seconds: float) -> None:
-        time.sleep(seconds)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._beat.join(timeout=2)
-        self.port.close()
-
-
-class SimLink:
-    """A simulated fish in lockstep (hil_sim.sil): time moves only when the host waits."""
-
-    def __init__(self, runtime: str = "micropython", faults: tuple[str, ...] = (),
-                 pose: tuple[float, float, float] = (0.0, 0.0, 0.0), workdir: str | None = None,
-                 realtime: bool = False, host_heartbeat: bool = True, firmware_params: dict | None = None,
-                 clock_offset_us: int = 0, history_s: float | None = None, max_messages: int | None = None):
-        from hil_sim.sil import LockstepSil
-
-        self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="crankfish-sim-")
-        path = Path(workdir) if workdir else Path(self._tmp.name)
-        self.realtime = realtime
-        self.sil = LockstepSil(path, runtime=runtime, faults=faults, pose=pose, realtime=realtime,
-                               host_heartbeat=host_heartbeat, firmware_params=firmware_params,
-                               clock_offset_us=clock_offset_us, history_s=history_s, max_messages=max_messages)
-        self._seen = 0
-
-    def send(self, message: str, /, **fields: Any) -> None:
-        self.sil.send(self.sil.host_frame(message, **fields))
-
-    def poll(self, timeout_s: float) -> list[fishlink.Message]:
-        new, self._seen = self.sil.messages_since(self._seen)
-        if not new and timeout_s > 0:  # nothing new: let up to 20 ms of fish time pass
-            if self.realtime:
-                time.sleep(min(timeout_s, 0.01))
-            else:
-                self.sil.run_until(self.sil.sim_us / 1e6 + min(timeout_s, 0.02))
-            new, self._seen = self.sil.messages_since(self._seen)
-        return new
-
-    def now_s(self) -> float:
-        return self.sil.sim_us / 1e6
-
-    def advance(self, seconds: float) -> None:
-        if self.realtime:
-            time.sleep(seconds)
-        else:
-            self.sil.run_until(self.sil.sim_us / 1e6 + seconds)
-
-    def close(self) -> None:
-        self.sil.close()
-        if self._tmp is not None:
-            self._tmp.cleanup()
-
-
-class Params:
-    """The firmware's parameter table: get, set, list, save."""
+class FishParams:
+    """The fish's parameter table, over the link: get, set, list, save."""
 
     def __init__(self, fish: Fish):
         self._fish = fish
@@ -206,10 +89,10 @@ class Params:
 class Fish:
     """A connected fish. Use as a context manager; `close()` stops a simulated one."""
 
-    def __init__(self, link: SerialLink | SimLink, timeout_s: float = 5.0):
+    def __init__(self, link: transports.Link, timeout_s: float = 5.0):
         self.link = link
         self.timeout_s = timeout_s
-        self.params = Params(self)
+        self.params = FishParams(self)
         self.last_telemetry: fishlink.Message | None = None
         self.heartbeat: fishlink.Message | None = None
         self.heading_samples: list[fishlink.Message] = []
@@ -243,6 +126,12 @@ class Fish:
             for callback in self._callbacks.get(msg.name, []):
                 callback(msg)
         return msgs
+
+    def _drain(self) -> None:
+        """Handle every message the link has now, without waiting."""
+        for _ in range(1000):
+            if not self._pump(0.0):
+                return
 
     def _wait_heartbeat(self) -> None:
         end = self.link.now_s() + self.timeout_s
@@ -315,18 +204,16 @@ class Fish:
         """Let `seconds` of the fish's time pass (sim time for sim://), handling messages meanwhile."""
         end = self.link.now_s() + seconds
         while end - self.link.now_s() > _TIME_RESOLUTION_S:  # sim time moves in whole microseconds
-            if isinstance(self.link, SimLink):
-                self.link.advance(min(0.1, end - self.link.now_s()))
-            self._pump(min(0.05, max(0.0, end - self.link.now_s())))
+            self.link.advance(min(_STEP_S, end - self.link.now_s()))
+            self._drain()
 
     def wait_until(self, predicate: Callable[[Fish], bool], timeout_s: float) -> None:
         end = self.link.now_s() + timeout_s
         while not predicate(self):
             if self.link.now_s() > end:
                 raise FishTimeoutError(f"condition not met within {timeout_s} s")
-            if isinstance(self.link, SimLink):
-                self.link.advance(0.05)
-            self._pump(0.05)
+            self.link.advance(0.05)
+            self._drain()
 
     def telemetry(self, timeout_s: float | None = None) -> Iterator[fishlink.Message]:
         """Telemetry messages as they come (each wait bounded by timeout_s)."""
@@ -348,16 +235,19 @@ class Fish:
 
     # -- simulation only -------------------------------------------------------------------------------------------
     def truth(self) -> dict:
-        """The plant's ground truth (sim:// only)."""
-        if not isinstance(self.link, SimLink):
-            raise FishError("ground truth exists only for sim://")
-        return self.link.sil.plant.truth()
+        """The plant's ground truth (a simulated fish only)."""
+        truth = getattr(self.link, "truth", None)
+        if truth is None:
+            raise FishError("ground truth exists only for a simulated fish (sim://)")
+        return truth()
 
     @property
     def sim(self):
-        if not isinstance(self.link, SimLink):
+        """The simulation behind a simulated fish (hil_sim.sil.LockstepSil)."""
+        sim = getattr(self.link, "sim", None)
+        if sim is None:
             raise FishError("not a simulated fish")
-        return self.link.sil
+        return sim
 
     def close(self) -> None:
         self.link.close()
@@ -382,48 +272,10 @@ def _mrad(angle_rad: float) -> int:
     return value
 
 
-def connect(url: str, timeout_s: float = 5.0, baudrate: int = 921600) -> Fish:
-    """Connect to a fish. See the module docstring for the URLs."""
-    if url.startswith("sim://"):
-        query = parse_qs(urlparse(url).query)
-        known = {"runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed", "history_s"}
-        unknown = set(query) - known
-        if unknown:
-            raise ValueError(f"sim://: unknown option {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
-        realtime = query.get("realtime", ["0"])[0] not in ("0", "")
-        runtime = query.get("runtime", ["micropython"])[0]
-        if runtime not in ("micropython", "cpython"):
-            raise ValueError(f"sim://: runtime {runtime!r} is not micropython or cpython")
-        seed = query.get("seed", ["0"])[0]
-        if not seed.isdigit():
-            raise ValueError(f"sim://: seed {seed!r} is not a non-negative integer")
-        pose = []
-        for key in ("x", "y", "psi"):
-            text = query.get(key, ["0"])[0]
-            try:
-                value = float(text)
-            except ValueError:
-                raise ValueError(f"sim://: {key} {text!r} is not a number") from None
-            if not math.isfinite(value):
-                raise ValueError(f"sim://: {key} {text!r} is not finite")
-            pose.append(value)
-        history = query.get("history_s", [str(SIM_HISTORY_S)])[0]
-        try:
-            history_s = float(history)
-        except ValueError:
-            raise ValueError(f"sim://: history_s {history!r} is not a number") from None
-        if not math.isfinite(history_s) or history_s <= 0:
-            raise ValueError(f"sim://: history_s {history!r} must be a positive number of seconds")
-        faults = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", f"SIM_LINK_SEED={seed}", *query.get("fault", []))
-        link = SimLink(runtime=runtime, faults=faults, pose=(pose[0], pose[1], pose[2]),
-                       workdir=query.get("workdir", [None])[0], realtime=realtime, history_s=history_s,
-                       max_messages=int(history_s * 200))
-        try:
-            return Fish(link, timeout_s)
-        except BaseException:
-            link.close()
-            raise
-    link = SerialLink(url, baudrate)
+def connect(url: str, timeout_s: float = 5.0, **options: Any) -> Fish:
+    """Connect to a fish at `url` (see the module docstring); options go to the transport (`baudrate=` for
+    a serial port). ValueError for a bad URL, FishError if it cannot be opened or does not answer."""
+    link = transports.open_link(url, **options)
     try:
         return Fish(link, timeout_s)
     except BaseException:

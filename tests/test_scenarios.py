@@ -11,6 +11,7 @@ import sys
 import pytest
 
 from hil_sim import paper
+from host_sdk import Fish
 
 
 def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -94,7 +95,7 @@ def test_forward_in_real_time_gives_the_paper_figures(tmp_path):
     with realtime=True meets the paper's figures within DESIGN.md's tolerances, and takes wall time."""
     from hil_sim import scenario
 
-    result = scenario.run("forward", tmp_path, realtime=True)
+    result = scenario.run("forward", tmp_path, realtime=True, client=Fish)
     m = result.metrics
     assert 0.7 < m["realtime_factor"] < 1.05 and m["lost_frames"] == 0
     for fig, value in result.comparison():

@@ -142,7 +142,7 @@ def test_cli_errors_are_one_line(args, code, text):
     "name,within_s", [("link-loss", 3.2), ("servo-overload", 0.6), ("imu-dropout", 0.8), ("low-battery", 2.3)]
 )
 def test_fault_scenarios_end_in_the_safe_state(tmp_path, name, within_s):
-    result = scenario.run(name, tmp_path)
+    result = scenario.run(name, tmp_path, client=host_sdk.Fish)
     m = result.metrics
     assert m["failsafe_after_s"] <= within_s
     assert m["cause_reported"] and m["propulsion_stopped"] and m["motor2_neutral"] and m["held_until_end"]
@@ -189,3 +189,51 @@ def test_sim_realtime_paces_on_wall_time():
         wall, sim = time.monotonic() - t0, f.sim.sim_us / 1e6 - s0
         assert f.last_telemetry.mode == 1
         assert 0.8 < sim / wall <= 1.05  # sim time follows wall time, never ahead
+
+
+def test_back_to_back_on_a_loop_pair():
+    """loop://NAME connects the SDK to a scripted fish in this process (python-can's virtual bus, pymodbus's
+    null modem): a fish that beats, acknowledges, refuses, and sends telemetry; the client sees exactly that."""
+    import threading
+
+    from host_sdk import transports
+
+    fish_end = transports.open_link("loop://b2b", side="FISH")
+    stop = threading.Event()
+    heard = []
+
+    def play_the_fish():
+        seq = 0
+        beat = dict(spec_version_major=fishlink.VERSION[0], spec_version_minor=fishlink.VERSION[1],
+                    spec_hash=fishlink.SPEC_HASH, mode="IDLE")
+        k = 0
+        while not stop.is_set():
+            if k % 10 == 0:  # a fish beats on its own (5 Hz here); the host end may not be there yet
+                fish_end.send("HEARTBEAT", **beat)
+            k += 1
+            for msg in fish_end.poll(0.02):
+                heard.append(msg)
+                if msg.name == "COMMAND":
+                    ok = msg.enum_name("command") == "SWIM"
+                    fish_end.send("COMMAND_ACK", token=msg.token, request_msg_id=1, command=msg.command,
+                                  result="ACCEPTED" if ok else "REJECTED", reason="NONE" if ok else "BUSY",
+                                  detail="SYMMETRIC" if ok else "not now")
+                    seq += 1
+                    fish_end.send("TELEMETRY", time_ms=seq, mode="SYMMETRIC" if ok else "IDLE", freq_mhz=1000)
+
+    player = threading.Thread(target=play_the_fish, daemon=True)
+    player.start()
+    try:
+        with host_sdk.connect("loop://b2b", timeout_s=2.0) as fish:
+            fish.swim(1.0)
+            fish.wait_until(lambda f: f.last_telemetry is not None, timeout_s=2.0)
+            assert fish.last_telemetry.enum_name("mode") == "SYMMETRIC"
+            with pytest.raises(client.CommandRejectedError, match="BUSY"):
+                fish.stop()
+            fish.wait(1.2)  # long enough for the host's own heartbeat
+    finally:
+        stop.set()
+        player.join(timeout=2)
+        fish_end.close()
+    names = [m.name for m in heard]
+    assert "COMMAND" in names and "HEARTBEAT" in names and all(m.sender == "HOST" for m in heard)

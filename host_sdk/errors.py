@@ -1,0 +1,27 @@
+"""The SDK's errors: every one a FishError, so a script can catch them all."""
+
+from __future__ import annotations
+
+
+class FishError(Exception):
+    """Base class of the SDK's errors."""
+
+
+class LinkError(FishError):
+    """A link that cannot be opened or has failed."""
+
+
+class FishTimeoutError(FishError, TimeoutError):
+    """A wait that ran out: no heartbeat, no acknowledgement, no answer."""
+
+
+class SpecMismatchError(FishError):
+    """The fish speaks another fishlink spec (its heartbeat's spec hash differs)."""
+
+
+class CommandRejectedError(FishError):
+    """The fish refused a command or a parameter request; `result`, `reason`, `detail` are its answer."""
+
+    def __init__(self, what: str, result: str, reason: str, detail: str):
+        super().__init__(f"{what}: {result} ({reason}): {detail}")
+        self.result, self.reason, self.detail = result, reason, detail
