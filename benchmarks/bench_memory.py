@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from hil_sim.sil import LockstepSil  # noqa: E402
-from host_sdk.cli import SERVE_HISTORY_S, SERVE_MAX_MESSAGES  # noqa: E402
+from host_sdk.cli.sim_cmds import SERVE_HISTORY_S, SERVE_MAX_MESSAGES  # noqa: E402
 
 
 def rss_mib() -> float:

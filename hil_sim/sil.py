@@ -35,19 +35,18 @@ import select
 import signal
 import struct
 import subprocess
-import sys
 import threading
 import time
 from collections import deque
 from pathlib import Path
 
+from hil_sim import firmware
 from hil_sim.bno055 import Bno055
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import FifoPair, PtyLink
 from hil_sim.servo_bus import ServoBus
 from protocol import fishlink
-from protocol.toolchain import find_tool
 
 ROOT = Path(__file__).resolve().parent.parent
 _TABLES: dict[int, SwimmerTables] = {}
@@ -64,15 +63,7 @@ def _shared_tables() -> SwimmerTables:
 
 def firmware_command(runtime: str, firmware_root: Path | None = None) -> tuple[list[str], dict[str, str]]:
     """How to start the firmware; firmware_root is the folder holding firmware_py (default: this package's)."""
-    env = dict(os.environ)
-    root = firmware_root or ROOT
-    if runtime == "micropython":
-        env["MICROPYPATH"] = str(root)
-        return [find_tool("micropython") or "micropython", "-X", "heapsize=512K", "-m", "firmware_py"], env
-    if runtime == "cpython":
-        env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
-        return [sys.executable, "-m", "firmware_py"], env
-    raise ValueError(f"runtime: {runtime!r} is not micropython or cpython")
+    return firmware.command(runtime, ["-m", "firmware_py"], firmware_root or ROOT)
 
 
 class FirmwareDiedError(RuntimeError):

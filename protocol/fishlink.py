@@ -141,6 +141,12 @@ class Message:
         unit = _field_spec(self.name, field_name)["unit"]
         return enum_member(unit, self.fields[field_name])
 
+    def enum_flags(self, field_name: str) -> list[str]:
+        """The member names set in a bit-set field (msg.enum_flags('fault_flags') -> ['LINK_LOSS'])."""
+        unit = _field_spec(self.name, field_name)["unit"]
+        value = self.fields[field_name]
+        return [key for key, bit in ENUMS[unit].items() if bit and value & bit]
+
 
 def enum_member(enum: str, value: int) -> str:
     for key, v in ENUMS[enum].items():

@@ -1,0 +1,88 @@
+"""What every command group shares: the root group, the one-line error, option helpers, the connection to a
+fish, the status line, and writing files (an unwritable path is a one-line error)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import click
+
+from host_sdk import client
+
+FAULT_HELP = "SIM parameter, e.g. SIM_DXL_DROP=0.1 (repeatable; see `crankfish sim params`)"
+PORT_HELP = "fish URL: /dev/ttyACM0, socket://host:port, rfc2217://..., or sim:// (a simulated fish)"
+
+
+class CliError(click.ClickException):
+    """A failure with a one-line explanation."""
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="crankfish")
+def cli() -> None:
+    """crankfish: firmware, host SDK and SIL simulator for a 2-DoF crank-slider robotic fish."""
+
+
+def write_file(path: str | Path, text: str) -> None:
+    try:
+        Path(path).write_text(text)
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def fault_params(faults: tuple[str, ...]):
+    """SimParams with the --fault assignments (a bad one is a usage error naming it)."""
+    from hil_sim.params import SimParams
+
+    params = SimParams()
+    try:
+        params.update(faults)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--fault") from None
+    return params
+
+
+def until_signal(check: Callable[[], str | None], period_s: float = 0.2) -> None:
+    """Block until SIGINT or SIGTERM; `check()` is asked every period and returns a reason to stop (raised as
+    a CliError) or None."""
+    done = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not done.wait(period_s):
+            why = check()
+            if why is not None:
+                raise CliError(why)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def port_options(f):
+    f = click.option("--timeout-s", type=click.FloatRange(0.1, 600), default=5.0, show_default=True,
+                     help="how long to wait for the fish")(f)
+    return click.option("--port", required=True, help=PORT_HELP)(f)
+
+
+def connect(port: str, timeout_s: float) -> client.Fish:
+    try:
+        return client.connect(port, timeout_s=timeout_s)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--port") from None
+    except client.FishError as exc:
+        raise CliError(str(exc)) from None
+
+
+def print_status(fish: client.Fish) -> None:
+    t = fish.last_telemetry
+    if t is None:
+        click.echo("no telemetry yet")
+        return
+    faults = t.enum_flags("fault_flags")
+    click.echo(f"mode {t.enum_name('mode')}, {t.freq_mhz / 1000:g} Hz, "
+               f"heading {t.heading_mrad / 1000:+.3f} rad, "
+               f"theta2 {t.theta2_mrad / 1000:+.3f} rad, "
+               f"loads {t.load1_permille / 10:.1f} / {t.load2_permille / 10:.1f} %, "
+               f"battery {t.voltage_mv / 1000:.2f} V" + (f", faults {','.join(faults)}" if faults else ""))

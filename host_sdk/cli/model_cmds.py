@@ -1,0 +1,75 @@
+"""crankfish model: the paper's models as tools (required torque, open-loop calibration)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import click
+
+from hil_sim import plots
+from host_sdk.cli.base import cli
+
+
+@cli.group("model")
+def model_group() -> None:
+    """The paper's models as tools."""
+
+
+@model_group.command("torque")
+@click.option("--mode", type=click.Choice(["symmetric", "asymmetric"]), required=True, help="mechanism mode")
+@click.option("--freq-hz", type=click.FloatRange(0.05, 10), default=1.0, show_default=True, help="tail-beat frequency")
+@click.option("--theta2-deg", type=click.FloatRange(-180, 180), default=90.0, show_default=True,
+              help="motor-2 angle in asymmetric mode (the paper's model figure uses +90)")
+@click.option("--variant", type=click.Choice(["paper", "paper_literal", "extended"]), default="paper",
+              show_default=True, help="tail model variant (paper: added mass rho pi D^2/4)")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the figures to this file")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="write the figure (PNG), both modes")
+def model_torque(mode: str, freq_hz: float, theta2_deg: float, variant: str, json_path: str | None,
+                 plot_path: str | None) -> None:
+    """Motor torque the paper's elastic-tail model needs (Fig. 'required motor torque'): peaks and the share
+    of the XC430's speed-torque envelope they use."""
+    from hil_sim.plant.tail import estimate_torque
+
+    est = estimate_torque(mode, freq_hz, math.radians(theta2_deg), variant)
+    summary = est.summary()
+    share1, share2 = est.envelope_share()
+    click.echo(f"{mode} mode, {freq_hz:g} Hz" + (f", theta2 = {theta2_deg:g} deg" if mode == "asymmetric" else "")
+               + f", tail model '{variant}'")
+    click.echo(f"  peak tau1 = {summary['peak_tau1_nm']:.3f} N m  ({100 * share1:.0f} % of the XC430 envelope at "
+               f"{60 * freq_hz:.0f} rpm)")
+    rpm2 = 60 * freq_hz if mode == "symmetric" else 0
+    click.echo(f"  peak tau2 = {summary['peak_tau2_nm']:.3f} N m  ({100 * share2:.0f} % of the envelope "
+               f"at {rpm2:.0f} rpm)")
+    click.echo(f"  peak wire moment {summary['peak_m_wire_nm']:.3f} N m, tail amplitude "
+               f"{math.degrees(summary['theta_a_amplitude_rad']):.1f} deg; stall torque 1.6 N m at 12 V")
+    if json_path:
+        Path(json_path).write_text(json.dumps(summary, indent=1) + "\n")
+    if plot_path:
+        plots.torque_plot(freq_hz, math.radians(theta2_deg), variant, plot_path)
+        click.echo(f"  figure: {plot_path}")
+
+
+@model_group.command("calibrate")
+@click.option("--sweep", is_flag=True, help="also search the calibration grid (about a minute)")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the figures to this file")
+def model_calibrate(sweep: bool, json_path: str | None) -> None:
+    """Run the plant open loop (symmetric 1 Hz, asymmetric -90 deg) and compare it with the paper."""
+    from hil_sim.plant import calibrate
+
+    figures, sym, turn = calibrate.paper_comparison()
+    click.echo(f"{'figure':<46} {'paper':>8} {'plant':>8} {'diff':>7} {'tol':>5}")
+    for f in figures:
+        click.echo(f"{f.name:<46} {f.paper:8.3f} {f.plant:8.3f} {100 * f.diff:+6.1f}% {100 * f.tolerance:4.0f}% "
+                   f"{'ok' if f.ok else 'OUTSIDE'}")
+    click.echo(f"distance in 11 s from rest: {sym['distance_11s_m']:.2f} m (paper 3.75 m); speed on the circle "
+               f"{turn['speed_on_circle_mps']:.3f} m/s (paper 0.25); roll and pitch: outside a planar model")
+    click.echo(f"worst figure uses {100 * calibrate.worst_share(figures):.0f} % of its tolerance")
+    if sweep:
+        click.echo("calibration grid (worst share of tolerance, parameters):")
+        for share, values in calibrate.sweep():
+            click.echo(f"  {100 * share:5.0f} %  {values}")
+    if json_path:
+        Path(json_path).write_text(json.dumps({"figures": [f.__dict__ for f in figures], "symmetric": sym,
+                                               "turning": turn}, indent=1) + "\n")

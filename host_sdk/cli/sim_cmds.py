@@ -1,0 +1,240 @@
+"""crankfish sim: emulated devices on ptys, a simulated fish in real time, scenarios and the fault matrix."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from host_sdk.cli.base import FAULT_HELP, CliError, cli, fault_params, until_signal, write_file
+from host_sdk.client import Fish
+
+
+@cli.group("sim")
+def sim_group() -> None:
+    """Simulated hardware: servo bus and IMU emulators on pseudo-terminals."""
+
+
+def serve_device(server, what: str) -> None:
+    """An emulator on its pty until Ctrl-C or SIGTERM (or until it fails)."""
+    server.start()
+    click.echo(f"{what} on {server.path} ({server.pty.slave_path}); Ctrl-C or SIGTERM to stop", err=True)
+    try:
+        until_signal(lambda: None if server.error is None else f"{what} failed: {server.error!r}")
+    finally:
+        server.stop()
+    click.echo(f"{what}: stopped", err=True)
+
+
+def _parse_ids(text: str) -> list[int]:
+    try:
+        ids = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a comma-separated list of IDs", param_hint="--ids") from None
+    if not ids or any(not 0 <= i <= 252 for i in ids) or len(set(ids)) != len(ids):
+        raise click.BadParameter(f"{text!r}: IDs must be distinct, 0..252", param_hint="--ids")
+    return ids
+
+
+@sim_group.command("bus")
+@click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink to publish the bus pty at")
+@click.option("--ids", default="1,2", show_default=True, help="servo IDs on the bus")
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
+def sim_bus(link: str, ids: str, faults: tuple[str, ...]) -> None:
+    """Emulate XC430-T150BB-T servos (DYNAMIXEL 2.0) on a pty until Ctrl-C."""
+    from hil_sim.server import DeviceServer
+    from hil_sim.servo_bus import ServoBus
+
+    id_list = _parse_ids(ids)
+    bus = ServoBus(id_list, fault_params(faults))
+    serve_device(DeviceServer(bus, link, "bus"), f"servo bus (IDs {','.join(map(str, id_list))})")
+
+
+@sim_group.command("imu")
+@click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink to publish the IMU pty at")
+@click.option("--heading-deg", default=0.0, show_default=True, type=click.FloatRange(-360, 360),
+              help="compass heading the IMU reports")
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
+def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
+    """Emulate a BNO055 in UART mode on a pty until Ctrl-C."""
+    from hil_sim.bno055 import Bno055
+    from hil_sim.server import DeviceServer
+
+    imu = Bno055(fault_params(faults), heading_deg=heading_deg)
+    serve_device(DeviceServer(imu, link, "imu"), f"BNO055 (heading {heading_deg:g} deg)")
+
+
+SERVE_HISTORY_S = 60.0  # sim serve keeps this much ground truth, and this many frames: memory stays flat
+SERVE_MAX_MESSAGES = 10_000
+
+
+@sim_group.command("serve")
+@click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink for the fish's host link")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True)
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
+def sim_serve(link: str, runtime: str, faults: tuple[str, ...]) -> None:
+    """A simulated fish in real time (paced lockstep) whose host link is a pty: drive it with
+    `crankfish swim --port LINK ...` or host_sdk.connect(LINK). Runs until Ctrl-C or SIGTERM."""
+    import tempfile
+
+    from hil_sim.sil import LockstepSil
+
+    params = fault_params(faults)
+    with tempfile.TemporaryDirectory(prefix="crankfish-serve-") as tmp:
+        sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False,
+                          history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES)
+        click.echo(f"simulated fish on {link}: connect with --port {link} (firmware on {runtime}); Ctrl-C to stop",
+                   err=True)
+
+        def stopped() -> str | None:
+            if sil.proc.poll() is None and sil.error is None:
+                return None
+            return "the simulated fish stopped: " + (repr(sil.error) if sil.error else "the firmware exited")
+
+        try:
+            until_signal(stopped)
+        finally:
+            sil.close()
+    click.echo("simulated fish: stopped", err=True)
+
+
+@sim_group.command("params")
+def sim_params() -> None:
+    """List the SIM_* parameters (faults and simulated hardware)."""
+    from hil_sim.params import PARAMS
+
+    for p in PARAMS:
+        click.echo(f"{p.name:<24} {p.default:>10g} [{p.min:g}, {p.max:g}] {p.unit:<6} {p.doc}")
+
+
+
+
+def _scenario_names() -> str:
+    from importlib import resources
+
+    return ", ".join(sorted(p.name[:-5] for p in resources.files("hil_sim.scenarios").iterdir()
+                            if p.name.endswith(".json")))
+
+
+@sim_group.command("run", epilog=f"Named scenarios: {_scenario_names()}. The fault matrix: crankfish sim matrix.")
+@click.argument("scenario")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the metrics to this file")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True,
+              help="what runs the firmware")
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="keep the run's files (logs, config) here")
+@click.option("--seed", type=click.IntRange(0, 2**31 - 1), default=0, show_default=True,
+              help="seed of the simulated noise and faults")
+@click.option("--realtime", is_flag=True, help="pace the simulation on wall time (default: lockstep, flat out)")
+def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None,
+            seed: int, realtime: bool) -> None:
+    """Run SCENARIO through the whole stack in lockstep: a named scenario (see the list below) or any scenario
+    file (PATH.json; format: hil_sim/scenarios/README.md). A scenario with an `expect` block prints its
+    verdict and exits 1 when the expectation is not met; --json writes the metrics, with a timeline every
+    0.1 s (telemetry beside ground truth)."""
+    import tempfile
+
+    from hil_sim import scenario as sc
+
+    try:
+        spec = sc.load(scenario)
+    except sc.ScenarioError as exc:
+        raise click.BadParameter(str(exc), param_hint="SCENARIO") from None
+    fault_params(faults)  # validate before starting anything
+    name = spec["name"]
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(out_dir) if out_dir else Path(tmp)
+        result = run_with_progress(sc, spec, work / name, runtime, faults, seed, realtime)
+        if out_dir:
+            sc.write_logs(result, Path(out_dir))
+    m = result.metrics
+    if result.comparison():
+        print_comparison([result])
+    else:
+        click.echo(f"  {name}: {m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.1f} s "
+                   f"({m['realtime_factor']:.1f}x real time), firmware on {m['firmware_runtime']}")
+    if "failsafe_after_s" in m:
+        click.echo(f"  failsafe {m['cause']} {m['failsafe_after_s']:.2f} s after the fault; cause reported "
+                   f"{m['cause_reported']}, propulsion stopped {m.get('propulsion_stopped')}, motor 2 neutral "
+                   f"{m.get('motor2_neutral')}, held {m.get('held_until_end')}")
+    if json_path:
+        write_file(json_path, json.dumps(m, indent=1) + "\n")
+    if "expect" in m:
+        verdict = m["expect"]
+        click.echo(f"  expected: {verdict['expected']}")
+        click.echo(f"  observed: {verdict['observed']}")
+        if not verdict["passed"]:
+            raise CliError(f"{name}: the expectation was not met")
+        click.echo("  pass")
+
+
+@sim_group.command("matrix")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the rows to this file")
+@click.option("--workers", type=click.IntRange(1, 64), default=None, help="cases run at once (default: the cores)")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True,
+              help="what runs the firmware")
+@click.option("--seed", type=click.IntRange(0, 2**31 - 1), default=0, show_default=True)
+@click.argument("cases", nargs=-1, type=click.Path(dir_okay=False))
+def sim_matrix(json_path: str | None, workers: int | None, runtime: str, seed: int, cases: tuple[str, ...]) -> None:
+    """Run the fault matrix (every case in hil_sim/scenarios/matrix/, or the CASES given) and print fault ->
+    expected -> observed -> seconds -> pass. Exits 1 if a case fails; --json writes a list of
+    {name, passed, expected, observed, seconds}."""
+    from hil_sim import matrix
+    from hil_sim import scenario as sc
+
+    paths = list(cases) or [str(p) for p in sc.matrix_paths()]
+    for p in paths:
+        try:
+            sc.load(p)
+        except sc.ScenarioError as exc:
+            raise click.BadParameter(str(exc), param_hint="CASES") from None
+    with click.progressbar(length=len(paths), label="fault matrix (cases)", file=sys.stderr) as bar:
+        rows = matrix.run_matrix(paths, Fish, workers=workers, runtime=runtime, seed=seed,
+                                 progress=lambda row: bar.update(1))
+    for line in matrix.table(rows):
+        click.echo(line)
+    if json_path:
+        write_file(json_path, json.dumps(rows, indent=1) + "\n")
+    failed = [r["name"] for r in rows if not r["passed"]]
+    if failed:
+        raise CliError(f"{len(failed)} of {len(rows)} cases failed: {', '.join(failed)}")
+
+
+def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
+                       realtime: bool = False):
+    spec = name if isinstance(name, dict) else sc.load(name)
+    duration = spec["duration_s"]
+    with click.progressbar(length=int(duration), label=f"{spec['name']:<8} (sim s)", file=sys.stderr) as bar:
+        done = [0]
+
+        def progress(t: float, total: float) -> None:
+            step = int(t) - done[0]
+            if step > 0:
+                bar.update(step)
+                done[0] += step
+
+        result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime,
+                        client=Fish)
+    return result
+
+
+def print_comparison(results) -> bool:
+    ok_all = True
+    click.echo(f"{'experiment':<46} {'paper':>8} {'SIL':>8} {'diff':>7} {'tol':>5}  pass")
+    for r in results:
+        for fig, value in r.comparison():
+            diff = value / fig.value - 1.0
+            if fig.tolerance:
+                ok = abs(diff) <= fig.tolerance
+                ok_all = ok_all and ok
+                mark, tol = ("yes" if ok else "NO"), f"{100 * fig.tolerance:4.0f}%"
+            else:
+                mark, tol = "(reported)", "  -  "
+            click.echo(f"{fig.label:<46} {fig.value:8.3f} {value:8.3f} {100 * diff:+6.1f}% {tol}  {mark}")
+        m = r.metrics
+        click.echo(f"  {r.name}: {m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.1f} s "
+                   f"({m['realtime_factor']:.1f}x real time), firmware on {m['firmware_runtime']}, "
+                   f"{m['lost_frames']} telemetry frames lost")
+    return ok_all
