@@ -54,6 +54,9 @@ class DeviceServer:
         return time.monotonic() - self._t0
 
     def start(self) -> DeviceServer:
+        warm_up = getattr(self.device, "warm_up", None)
+        if warm_up is not None:
+            warm_up()  # compiled steps loaded before the first request, not while a client waits
         self._thread = threading.Thread(target=self._run, name=f"hil-{self.name}", daemon=True)
         self._thread.start()
         return self

@@ -41,9 +41,6 @@ from hil_sim.xc430 import (
     InertiaLoad,
     LoopGains,
     ServoLoops,
-    heat_and_overload,
-    motor_current,
-    motor_torque,
 )
 from protocol import dxl
 
@@ -59,12 +56,6 @@ class Physics(Protocol):
     def advance(self, n: int, dt: float, now: float) -> float: ...
 
 
-class ShaftLoad(Protocol):
-    inertia_kgm2: float
-
-    def torque(self, pos_rad: float, vel_radps: float, t_s: float) -> float: ...
-
-
 _STATUS = ct.ItemRun(("REALTIME_TICK", "MOVING", "MOVING_STATUS"))
 _MOTION = ct.ItemRun(("PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY", "PRESENT_POSITION"))
 _SLOW = ct.ItemRun(("VELOCITY_TRAJECTORY", "POSITION_TRAJECTORY", "PRESENT_INPUT_VOLTAGE", "PRESENT_TEMPERATURE",
@@ -73,29 +64,36 @@ _STATE = ct.ItemRun(("REGISTERED_INSTRUCTION", "HARDWARE_ERROR_STATUS"))
 
 
 class EmulatedServo:
-    """One servo: control table, loops, and (standalone) the shaft with its load."""
+    """One servo: control table and its behaviour on the bus. Its loops, shaft, heat and the load on its shaft
+    are float arrays (rows of the bus's arrays, or its own) that the compiled steps work on: xc430.bus_advance
+    standalone, the plant's kernel in the SIL; one model either way."""
 
-    def __init__(self, dxl_id: int, params: SimParams, battery: Battery, load: ShaftLoad | None = None):
+    def __init__(self, dxl_id: int, params: SimParams, battery: Battery, load: InertiaLoad | None = None,
+                 rows: tuple[np.ndarray, ...] | None = None):
         self.params = params
         self.battery = battery
         self.table = ct.ControlTable(dxl_id=dxl_id)
         self.table.on_write = self._on_write
-        self.loops = ServoLoops()
+        inputs, loops, heat, shaft, load_row = rows or (np.zeros(xc430.SERVO_INPUT_SIZE),
+                                                        np.zeros(xc430.LOOP_STATE_SIZE), np.zeros(HEAT_STATE_SIZE),
+                                                        np.zeros(xc430.SHAFT_STATE_SIZE), np.zeros(xc430.LOAD_SIZE))
+        self.inputs = inputs  # what the compiled steps read of its settings (loop_inputs fills it)
+        self.loops = ServoLoops(loops)
         self.gains = LoopGains()
-        self.load: ShaftLoad = load or InertiaLoad()
-        self.pos_rad = 0.0
-        self.vel_radps = 0.0
-        self.torque_nm = 0.0
-        self.duty = 0.0
+        self.load = load or InertiaLoad()
+        self.load_row = load_row
+        self.load_row[:] = (self.load.inertia_kgm2, self.load.viscous_nms, self.load.coulomb_nm)
+        self.shaft = shaft
+        self.shaft[:] = 0.0
         self.base_pulses = 0  # multiple of 4096 subtracted from the raw count (mode 3 / CLEAR rebase it)
-        self.heat = np.zeros(HEAT_STATE_SIZE)  # latched hardware errors, winding temperature, overload time
+        self.heat = heat  # latched hardware errors, winding temperature, overload time
+        self.heat[:] = 0.0
         self.temperature_c = xc430.AMBIENT_C
         self.offline_until = -math.inf
         self.boot_s = 0.0
         self.registered: tuple[int, bytes] | None = None
         self.backup: bytes | None = None
         self.last_comm_s = 0.0
-        self.stalled = False
         self.srl_at_rx = 2
         self._version = -1
         self._params_seq = 0  # bumped by every SIM_* change (forced errors, stall, overload time)
@@ -149,6 +147,10 @@ class EmulatedServo:
         elif self._goal_version != t.goal_version:
             self._sync_goals()
 
+    pos_rad = slot("shaft", xc430.SH_POS, "output shaft angle, multi-turn (rad)")
+    vel_radps = slot("shaft", xc430.SH_VEL, "output shaft speed (rad/s)")
+    torque_nm = slot("shaft", xc430.SH_TORQUE, "output torque, as the servo estimates it (N m)")
+    duty = slot("shaft", xc430.SH_DUTY, "PWM duty of the last loop step (-1..1)")
     hw_latched = slot("heat", H_LATCHED, "hardware errors latched until a reboot", int)
     temperature_c = slot("heat", H_TEMPERATURE_C, "winding temperature (deg C)")
     overload_s = slot("heat", H_OVERLOAD_S, "how long the output has been at 90 % of stall torque or more")
@@ -287,19 +289,10 @@ class EmulatedServo:
             return float(max(-self.velocity_limit, min(self.velocity_limit, self.goal_velocity)))
         return float(self._goal_pulses_of(self.goal_position))
 
-    def controller_duty(self) -> float:
-        """The servo's loops for one millisecond: PWM duty in [-1, 1] (0 with torque off)."""
-        self.synced()
-        if not self.torque_on:
-            self.loops.reset(self.raw_pulses(), self.vel_radps / RADPS_PER_VEL_LSB)
-            return 0.0
-        return self.loops.duty(self.mode, self.gains, self._loop_goal(), self.raw_pulses(),
-                               self.vel_radps / RADPS_PER_VEL_LSB, self.profile_velocity, self.profile_acceleration,
-                               self.pwm_limit)
-
-    def loop_inputs(self, out: np.ndarray) -> None:
-        """Fill out[xc430.P_*] with what the compiled plant needs to run this servo for a while (its
-        settings stay as they are until the next instruction)."""
+    def loop_inputs(self, out: np.ndarray | None = None) -> None:
+        """Fill out[xc430.P_*] (its own `inputs` by default) with what the compiled steps need to run this servo
+        for a while (its settings stay as they are until the next instruction)."""
+        out = self.inputs if out is None else out
         self.synced()
         key = (id(out), self._version, self._goal_version, self._params_seq, self.base_pulses)
         if key != self._inputs_key:  # settings, goals, faults or the turn count changed: fill it all
@@ -313,31 +306,6 @@ class EmulatedServo:
         else:  # only the time of the last instruction moves with every packet
             out[xc430.P_LAST_COMM_S] = self.last_comm_s
 
-    def output_torque(self, duty: float) -> float:
-        if not self.torque_on:
-            return 0.0
-        return motor_torque(duty, self.vel_radps, self.battery.voltage_v)
-
-    def step(self, dt: float, now: float) -> None:
-        """Standalone: the loops, the motor, the load, for dt (one loop period)."""
-        self.duty = self.controller_duty()
-        tau = self.output_torque(self.duty)
-        self.torque_nm = tau
-        self.stalled = self.stall_fault
-        if self.stalled:
-            self.vel_radps = 0.0
-        else:
-            accel = (tau + self.load.torque(self.pos_rad, self.vel_radps, now)) / self.load.inertia_kgm2
-            self.vel_radps += accel * dt
-            self.pos_rad += self.vel_radps * dt
-        self.after_step(dt, now)
-
-    def after_step(self, dt: float, now: float) -> None:
-        """Heat, overload, watchdog and shutdown; also used when the plant moves the shaft."""
-        heat_and_overload(self.heat, dt, self.torque_on, self.torque_nm, self.battery.voltage_v, float(self.forced_hw),
-                          float(self.temperature_limit), self.overload_limit_s)
-        self.protect(now)
-
     def protect(self, now: float) -> None:
         """Bus watchdog and the Shutdown mask: what a hardware error or silence does to the control table."""
         if 0 < self.watchdog <= 127 and self.torque_on and now - self.last_comm_s > self.watchdog * 0.020:
@@ -350,20 +318,24 @@ class EmulatedServo:
         if self.torque_on and self.shutdown:
             self.table.set("TORQUE_ENABLE", 0)
 
-    def current_a(self) -> float:
-        return motor_current(self.torque_nm) if self.torque_on else 0.046
-
 
 class ServoBus:
     """Any number of emulated servos on one bus. Thread-compatible, not thread-safe: one owner calls it."""
 
     def __init__(self, ids: Iterable[int] = (1, 2), params: SimParams | None = None, battery: Battery | None = None,
-                 loads: dict[int, ShaftLoad] | None = None, clock_start: float = 0.0):
+                 loads: dict[int, InertiaLoad] | None = None, clock_start: float = 0.0):
         self.params = params or SimParams()
         self.battery = battery or Battery(self.params)
+        ids = list(ids)
+        k = len(ids)
+        # every servo's state as one row of these (xc430.bus_advance steps them all at once)
+        self._arrays = (np.zeros((k, xc430.SERVO_INPUT_SIZE)), np.zeros((k, xc430.LOOP_STATE_SIZE)),
+                        np.zeros((k, HEAT_STATE_SIZE)), np.zeros((k, xc430.SHAFT_STATE_SIZE)),
+                        np.zeros((k, xc430.LOAD_SIZE)))
         self.servos: list[EmulatedServo] = []
-        for dxl_id in ids:
-            servo = EmulatedServo(dxl_id, self.params, self.battery, (loads or {}).get(dxl_id))
+        for i, dxl_id in enumerate(ids):
+            rows = tuple(a[i] for a in self._arrays)
+            servo = EmulatedServo(dxl_id, self.params, self.battery, (loads or {}).get(dxl_id), rows)
             servo.boot_s = clock_start
             self.servos.append(servo)
         self.decoder = dxl.stream_decoder()
@@ -376,6 +348,12 @@ class ServoBus:
         self.counters = {"packets": 0, "replies": 0, "dropped": 0, "corrupted": 0, "crc_errors": 0}
         self.physics: Physics | None = None  # the plant, when it drives the shafts
         self.baud_of_client: Callable[[], int | None] | None = None
+
+    def warm_up(self) -> None:
+        """Load (or compile, the first time on a machine) the compiled steps now, not at the first request: a
+        client waiting for its first status would time out meanwhile."""
+        copies = [a.copy() for a in self._arrays]
+        xc430.bus_advance(0, LOOP_DT_S, 0.0, *copies, self.battery.state.copy(), self.battery.settings)
 
     def servo(self, dxl_id: int) -> EmulatedServo | None:
         for servo in self.servos:
@@ -398,14 +376,23 @@ class ServoBus:
             if n:
                 self.sim_time = self.physics.advance(n, LOOP_DT_S, self.sim_time)
             return
-        while self.sim_time + LOOP_DT_S <= now + 1e-12:
-            self.sim_time += LOOP_DT_S
+        t, n = self.sim_time, 0
+        while t + LOOP_DT_S <= now + 1e-12:
+            t += LOOP_DT_S
+            n += 1
+        inputs, loops, heat, shafts, loads = self._arrays
+        battery = self.battery
+        while n > 0:  # the servos on their own loads, compiled; stops where one must act on its control table
             for servo in self.servos:
-                servo.step(LOOP_DT_S, self.sim_time)
-            current = 0.0
-            for servo in self.servos:
-                current += servo.current_a()
-            self.battery.step(current, LOOP_DT_S)
+                servo.loop_inputs()
+            done, event = xc430.bus_advance(n, LOOP_DT_S, self.sim_time, inputs, loops, heat, shafts, loads,
+                                            battery.state, battery.settings)
+            for _ in range(done):
+                self.sim_time += LOOP_DT_S
+            n -= done
+            for i, servo in enumerate(self.servos):
+                if event & (1 << i):
+                    servo.protect(self.sim_time)
 
     def next_due(self) -> float | None:
         return self.replies.next_due()

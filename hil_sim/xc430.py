@@ -1,4 +1,6 @@
-"""The XC430-T150BB-T's electromechanics and its own control loops, shared by the bus emulator and the plant.
+"""The XC430-T150BB-T's electromechanics and its own control loops: the one model of the servo, compiled, run by
+the standalone bus emulator (`bus_advance`, what `crankfish sim bus` serves) and by the plant
+(hil_sim.plant.core.plant_advance, the SIL) alike.
 
 Motor: a DC motor behind a 159.6:1 gearbox, seen at the output shaft. At supply V and PWM duty u in
 [-1, 1] its torque is the speed-torque line of the datasheet,
@@ -19,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil_sim.battery import B_VOLTAGE_V, battery_step
 from hil_sim.jit import njit, slot
 
 STALL_TORQUE_NM_12V = 1.6
@@ -42,13 +45,28 @@ MODE_EXTENDED_POSITION = 4
 MODE_PWM = 16
 
 
-def motor_torque(duty: float, omega_radps: float, voltage_v: float) -> float:
+BACK_EMF_NMS = STALL_TORQUE_NM_12V / NO_LOAD_SPEED_RADPS_12V  # the speed-torque line's slope (N m s/rad)
+
+
+@njit
+def motor_drive(duty, voltage_v):
+    """The speed-independent part of the output torque at PWM duty u (-1..1) and supply voltage."""
+    return STALL_TORQUE_NM_12V * voltage_v / 12.0 * duty
+
+
+@njit
+def motor_torque(duty, omega_radps, voltage_v):
     """Output torque of the geared motor at PWM duty u (-1..1), speed omega and supply voltage."""
-    return STALL_TORQUE_NM_12V * (duty * voltage_v / 12.0 - omega_radps / NO_LOAD_SPEED_RADPS_12V)
+    return motor_drive(duty, voltage_v) - BACK_EMF_NMS * omega_radps
 
 
-def motor_current(torque_nm: float) -> float:
-    return abs(torque_nm) / KT_NM_PER_A + STANDBY_CURRENT_A
+@njit
+def motor_current(torque_nm, torque_on):
+    """Supply current of one servo: the winding's share of its output torque plus standby (only standby with
+    torque off)."""
+    if torque_on:
+        return abs(torque_nm) / KT_NM_PER_A + STANDBY_CURRENT_A
+    return STANDBY_CURRENT_A
 
 
 @dataclass
@@ -143,8 +161,9 @@ class ServoLoops:
     """Profile generator + velocity PI / position PID -> PWM duty, run every millisecond (loop_duty on a
     state array; the attributes below read and write that array)."""
 
-    def __init__(self) -> None:
-        self.state = np.zeros(LOOP_STATE_SIZE)
+    def __init__(self, state: np.ndarray | None = None) -> None:
+        self.state = np.zeros(LOOP_STATE_SIZE) if state is None else state  # a row of the bus's array
+        self.state[:] = 0.0
         self.state[L_TRAJ_POS] = math.nan
 
     vel_integral = slot("state", L_VEL_INTEGRAL, "velocity LSB * ms")
@@ -193,7 +212,7 @@ SERVO_INPUT_SIZE = 21
 def heat_and_overload(hs, dt, torque_on, torque_nm, voltage_v, forced_hw, temperature_limit_c, overload_limit_s):
     """One step of winding heat and overload timing; latches forced errors, overheating and overload."""
     latched = int(hs[H_LATCHED]) | (int(forced_hw) & ~HW_INPUT_VOLTAGE)  # a hardware error stays until reboot
-    current = abs(torque_nm) / KT_NM_PER_A + STANDBY_CURRENT_A if torque_on else STANDBY_CURRENT_A
+    current = motor_current(torque_nm, torque_on)
     heat = current * current * WINDING_OHM
     temperature = hs[H_TEMPERATURE_C]
     temperature += (AMBIENT_C + heat * THERMAL_R_K_PER_W - temperature) * dt / THERMAL_TAU_S
@@ -207,6 +226,89 @@ def heat_and_overload(hs, dt, torque_on, torque_nm, voltage_v, forced_hw, temper
     else:
         hs[H_OVERLOAD_S] = 0.0
     hs[H_LATCHED] = latched
+
+
+@njit
+def loop_step(p, ls, pos_rad, vel_radps):
+    """One millisecond of a servo's loops on its inputs p (P_*) and loop state ls: PWM duty (0, and the loops
+    reset, with torque off)."""
+    if p[P_TORQUE_ON] == 0.0:
+        loop_reset(ls, pos_rad / RAD_PER_PULSE, vel_radps / RADPS_PER_VEL_LSB)
+        return 0.0
+    return loop_duty(ls, p[P_MODE], p[P_GOAL], pos_rad / RAD_PER_PULSE, vel_radps / RADPS_PER_VEL_LSB,
+                     p[P_PROFILE_VEL], p[P_PROFILE_ACC], p[P_PWM_LIMIT], p[P_VELOCITY_P], p[P_VELOCITY_I],
+                     p[P_POSITION_P], p[P_POSITION_I], p[P_POSITION_D], p[P_FEEDFORWARD_1ST])
+
+
+@njit
+def needs_table(p, hs, now, voltage_v):
+    """True when the servo must act on its control table (EmulatedServo.protect): the bus watchdog has run out,
+    or torque is on with a hardware error the Shutdown mask covers."""
+    if p[P_TORQUE_ON] == 0.0:
+        return False
+    watchdog = p[P_WATCHDOG]
+    if 0 < watchdog <= 127 and now - p[P_LAST_COMM_S] > watchdog * 0.020:
+        return True
+    voltage_dv = voltage_v * 10
+    live = 0 if p[P_MIN_VOLTAGE_DV] <= voltage_dv <= p[P_MAX_VOLTAGE_DV] else HW_INPUT_VOLTAGE
+    hw_error = int(hs[H_LATCHED]) | int(p[P_FORCED_HW]) | live
+    return (hw_error & int(p[P_SHUTDOWN_MASK])) != 0
+
+
+@njit
+def after_step(p, hs, dt, now, torque_nm, voltage_v):
+    """The rest of a servo's step once its output torque is known: winding heat and overload, then whether it
+    must act on its control table (needs_table)."""
+    heat_and_overload(hs, dt, p[P_TORQUE_ON] != 0.0, torque_nm, voltage_v, p[P_FORCED_HW], p[P_TEMPERATURE_LIMIT_C],
+                      p[P_OVERLOAD_LIMIT_S])
+    return needs_table(p, hs, now, voltage_v)
+
+
+# a standalone servo's shaft (its state, as a float array) and the load on it (InertiaLoad's figures)
+SH_POS, SH_VEL, SH_TORQUE, SH_DUTY = range(4)
+SHAFT_STATE_SIZE = 4
+LD_INERTIA, LD_VISCOUS, LD_COULOMB = range(3)
+LOAD_SIZE = 3
+
+
+@njit
+def bus_advance(n, dt, now, ps, lss, hss, shafts, loads, bs, bp):
+    """Up to n steps of dt of servos on their own loads, no plant (the standalone bus): for each servo i its
+    loops (every step: dt is the 1 ms loop period), the speed-torque line with its back-EMF taken implicitly
+    (as the plant does), its load, heat and overload; then the battery with their currents. Stops after a
+    step where a servo must act on its control table; returns (steps done, bit i set for each such servo)."""
+    k = ps.shape[0]
+    for step in range(n):
+        now += dt
+        voltage = bs[B_VOLTAGE_V]
+        current = 0.0
+        event = 0
+        for i in range(k):
+            p, sh, ld = ps[i], shafts[i], loads[i]
+            on = p[P_TORQUE_ON] != 0.0
+            duty = loop_step(p, lss[i], sh[SH_POS], sh[SH_VEL])
+            w = sh[SH_VEL]
+            drive = motor_drive(duty, voltage) if on else 0.0
+            damp = BACK_EMF_NMS if on else 0.0
+            load = -ld[LD_VISCOUS] * w - ld[LD_COULOMB] * math.tanh(w / 0.05)
+            if p[P_STALLED] != 0.0:
+                acc = 0.0
+                sh[SH_VEL] = 0.0
+                torque = drive - damp * w
+            else:
+                acc = (drive - damp * w + load) / (ld[LD_INERTIA] + dt * damp)
+                torque = drive - damp * (w + dt * acc)  # what the servo reports: its back-EMF part included
+                sh[SH_VEL] = w + dt * acc
+                sh[SH_POS] += dt * sh[SH_VEL]
+            sh[SH_TORQUE] = torque
+            sh[SH_DUTY] = duty
+            if after_step(p, hss[i], dt, now, torque, voltage):
+                event |= 1 << i
+            current += motor_current(torque, on)
+        battery_step(bs, bp, current, dt)
+        if event:
+            return step + 1, event
+    return n, 0
 
 
 @dataclass

@@ -8,6 +8,7 @@ import random
 import struct
 import time
 
+import numpy as np
 import pytest
 from dynamixel_sdk import (
     COMM_RX_CORRUPT,
@@ -446,3 +447,45 @@ def test_low_state_of_charge_reaches_the_servos():
     servo.refresh(0.01)
     assert servo.table.get("PRESENT_INPUT_VOLTAGE") == round(bus.battery.voltage_v * 10)
     assert 100 <= servo.table.get("PRESENT_INPUT_VOLTAGE") <= 109  # about 10.8 V
+
+
+_BUS_RUN = """
+import sys
+import numpy as np
+from hil_sim.servo_bus import ServoBus
+from hil_sim.params import SimParams
+from protocol import dxl
+bus = ServoBus((1, 2), SimParams())
+t = 0.0
+for packet in (dxl.encode_write(1, 11, 1, 1), dxl.encode_write(1, 64, 1, 1), dxl.encode_write(1, 104, 300, 4),
+               dxl.encode_write(2, 64, 1, 1), dxl.encode_write(2, 116, 3000, 4)):
+    bus.feed(packet, t)
+    t += 0.002
+    bus.advance(t)
+bus.advance(1.5)
+rows = [[s.pos_rad, s.vel_radps, s.torque_nm, s.duty, s.temperature_c] for s in bus.servos]
+np.save(sys.argv[1], np.array(rows + [[bus.battery.voltage_v, bus.battery.soc, 0, 0, 0]]))
+"""
+
+
+def test_the_standalone_bus_runs_the_one_compiled_servo_model(tmp_path):
+    """`crankfish sim bus` and the standalone tests run xc430.bus_advance, the servo model the SIL's plant
+    runs too (loops, speed-torque line, heat, battery: one source); compiled and as plain Python (what a
+    machine without numba runs) they give the same motion."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from hil_sim import xc430
+
+    assert xc430.bus_advance is not xc430.bus_advance.py_func  # compiled here
+    runs = {}
+    for name, flag in (("compiled", "0"), ("plain", "1")):
+        out = tmp_path / f"{name}.npy"
+        env = dict(os.environ, NUMBA_DISABLE_JIT=flag, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+        subprocess.run([sys.executable, "-c", _BUS_RUN, str(out)], env=env, check=True, timeout=100)
+        runs[name] = np.load(out)
+    compiled, plain = runs["compiled"], runs["plain"]
+    assert abs(compiled[0][1]) > 5.0 and abs(compiled[1][0] - 3000 * 2 * np.pi / 4096) < 0.05  # it moved
+    np.testing.assert_allclose(compiled, plain, rtol=0, atol=1e-9)

@@ -18,15 +18,12 @@ from hil_sim import xc430
 from hil_sim.battery import B_VOLTAGE_V, battery_step
 from hil_sim.jit import COMPILED, njit  # noqa: F401 - COMPILED is for callers
 from hil_sim.xc430 import (
-    H_LATCHED,
-    HW_INPUT_VOLTAGE,
+    BACK_EMF_NMS,
     LOOP_DT_S,
-    RAD_PER_PULSE,
-    RADPS_PER_VEL_LSB,
-    STANDBY_CURRENT_A,
-    heat_and_overload,
-    loop_duty,
-    loop_reset,
+    after_step,
+    loop_step,
+    motor_current,
+    motor_drive,
 )
 
 # state vector S: pose, body velocity, motors, wire moment, the last gradient, and per-step outputs
@@ -40,8 +37,8 @@ HISTORY_SLOTS = (S_T, S_X, S_Y, S_PSI, S_U, S_V, S_R, S_TH1, S_TH2, S_W1, S_W2, 
 EVENT_NONE, EVENT_SERVO1, EVENT_SERVO2 = 0, 1, 2
 # constants C: mechanism geometry, swimmer and drive figures, table layout
 (C_RA, C_RB, C_L1, C_L2, C_SIGN, C_K, C_M_TE, C_FORM_DRAG, C_K_EQ, C_C_DAMP, C_J_M, C_B_M, C_TAU_C, C_ETA,
- C_BACK_EMF, C_STALL_12V, C_Q_MAX, C_Q_STEP, C_N2, C_D0) = range(20)
-CONST_SIZE = 20
+ C_Q_MAX, C_Q_STEP, C_N2, C_D0) = range(18)
+CONST_SIZE = 18
 
 
 @njit
@@ -157,13 +154,11 @@ def swimmer_step(s, c, table, delta, c_rows, dt, voltage, duty1, duty2, on1, on2
     ry = gy - r * px - (dmy + dby * qd) * qd - by * h
     rz = gz - (u * py - v * px) - (dmz + dbz * qd) * qd - bz * h
     r_q = 0.5 * diq * qd * qd - 0.5 * (u * dmx + v * dmy + r * dmz) + c[C_K_EQ] * q + c[C_C_DAMP] * qd - gq
-    # servos: PWM duty -> torque on the speed-torque line (its back-EMF part implicit)
-    k_v = c[C_STALL_12V] * voltage / 12.0
-    back_emf = c[C_BACK_EMF]
-    damp1 = back_emf if on1 else 0.0
-    damp2 = back_emf if on2 else 0.0
-    tau1 = k_v * duty1 - back_emf * w1 if on1 else 0.0
-    tau2 = k_v * duty2 - back_emf * w2 if on2 else 0.0
+    # servos: PWM duty -> torque on the speed-torque line (xc430's; its back-EMF part implicit)
+    damp1 = BACK_EMF_NMS if on1 else 0.0
+    damp2 = BACK_EMF_NMS if on2 else 0.0
+    tau1 = motor_drive(duty1, voltage) - BACK_EMF_NMS * w1 if on1 else 0.0
+    tau2 = motor_drive(duty2, voltage) - BACK_EMF_NMS * w2 if on2 else 0.0
     tau_c, b_m, eta = c[C_TAU_C], c[C_B_M], c[C_ETA]
     fric1 = -tau_c * math.tanh(w1 / 0.05) - b_m * w1
     fric2 = -tau_c * math.tanh(w2 / 0.05) - b_m * w2
@@ -221,36 +216,9 @@ def swimmer_step(s, c, table, delta, c_rows, dt, voltage, duty1, duty2, on1, on2
 
 
 @njit
-def servo_duty(p, ls, pos_rad, vel_radps):
-    """EmulatedServo.controller_duty on arrays: the loops for one millisecond (0 and a reset with torque off)."""
-    if p[xc430.P_TORQUE_ON] == 0.0:
-        loop_reset(ls, pos_rad / RAD_PER_PULSE, vel_radps / RADPS_PER_VEL_LSB)
-        return 0.0
-    return loop_duty(ls, p[xc430.P_MODE], p[xc430.P_GOAL], pos_rad / RAD_PER_PULSE, vel_radps / RADPS_PER_VEL_LSB,
-                     p[xc430.P_PROFILE_VEL], p[xc430.P_PROFILE_ACC], p[xc430.P_PWM_LIMIT], p[xc430.P_VELOCITY_P],
-                     p[xc430.P_VELOCITY_I], p[xc430.P_POSITION_P], p[xc430.P_POSITION_I], p[xc430.P_POSITION_D],
-                     p[xc430.P_FEEDFORWARD_1ST])
-
-
-@njit
-def servo_needs_table(p, hs, now, voltage_v):
-    """True when EmulatedServo.protect would change the control table: the bus watchdog has run out, or
-    torque is on with a hardware error the Shutdown mask covers."""
-    if p[xc430.P_TORQUE_ON] == 0.0:
-        return False
-    watchdog = p[xc430.P_WATCHDOG]
-    if 0 < watchdog <= 127 and now - p[xc430.P_LAST_COMM_S] > watchdog * 0.020:
-        return True
-    voltage_dv = voltage_v * 10
-    live = 0 if p[xc430.P_MIN_VOLTAGE_DV] <= voltage_dv <= p[xc430.P_MAX_VOLTAGE_DV] else HW_INPUT_VOLTAGE
-    hw_error = int(hs[H_LATCHED]) | int(p[xc430.P_FORCED_HW]) | live
-    return (hw_error & int(p[xc430.P_SHUTDOWN_MASK])) != 0
-
-
-@njit
 def plant_advance(n, dt, now, s, c, table, delta, c_rows, p1, p2, ls1, ls2, hs1, hs2, bs, bp, history):
     """Up to n steps of the plant with both servos and the battery (what ServoBus.advance does per loop
-    period, FishPlant.step for the swimmer, EmulatedServo.after_step for heat and overload). Stops after a
+    period, FishPlant.step for the swimmer, xc430's heat and overload). Stops after a
     step where a servo must act on its control table (s[S_EVENT] says which); returns the steps done and
     writes one row of ground truth per step into history (if it has rows)."""
     record = history.shape[0] >= n
@@ -261,25 +229,19 @@ def plant_advance(n, dt, now, s, c, table, delta, c_rows, p1, p2, ls1, ls2, hs1,
         s[S_SERVO_CLOCK] += dt
         if s[S_SERVO_CLOCK] >= LOOP_DT_S - 1e-12:
             s[S_SERVO_CLOCK] -= LOOP_DT_S
-            s[S_DUTY1] = servo_duty(p1, ls1, s[S_TH1], s[S_W1])
-            s[S_DUTY2] = servo_duty(p2, ls2, s[S_TH2], s[S_W2])
+            s[S_DUTY1] = loop_step(p1, ls1, s[S_TH1], s[S_W1])
+            s[S_DUTY2] = loop_step(p2, ls2, s[S_TH2], s[S_W2])
         on1, on2 = p1[xc430.P_TORQUE_ON] != 0.0, p2[xc430.P_TORQUE_ON] != 0.0
         swimmer_step(s, c, table, delta, c_rows, dt, bs[B_VOLTAGE_V], s[S_DUTY1], s[S_DUTY2], on1, on2,
                      p1[xc430.P_STALLED] != 0.0, p2[xc430.P_STALLED] != 0.0)
         voltage = bs[B_VOLTAGE_V]
-        heat_and_overload(hs1, dt, on1, s[S_TAU1], voltage, p1[xc430.P_FORCED_HW], p1[xc430.P_TEMPERATURE_LIMIT_C],
-                          p1[xc430.P_OVERLOAD_LIMIT_S])
-        heat_and_overload(hs2, dt, on2, s[S_TAU2], voltage, p2[xc430.P_FORCED_HW], p2[xc430.P_TEMPERATURE_LIMIT_C],
-                          p2[xc430.P_OVERLOAD_LIMIT_S])
         event = EVENT_NONE
-        if servo_needs_table(p1, hs1, now, voltage):
+        if after_step(p1, hs1, dt, now, s[S_TAU1], voltage):
             event = EVENT_SERVO1
-        if servo_needs_table(p2, hs2, now, voltage):
+        if after_step(p2, hs2, dt, now, s[S_TAU2], voltage):
             event |= EVENT_SERVO2
-        # the battery after the servos, as ServoBus.advance does: their currents of this step
-        current = abs(s[S_TAU1]) / xc430.KT_NM_PER_A + STANDBY_CURRENT_A if on1 else STANDBY_CURRENT_A
-        current += abs(s[S_TAU2]) / xc430.KT_NM_PER_A + STANDBY_CURRENT_A if on2 else STANDBY_CURRENT_A
-        battery_step(bs, bp, current, dt)
+        # the battery after the servos, as the standalone bus does: their currents of this step
+        battery_step(bs, bp, motor_current(s[S_TAU1], on1) + motor_current(s[S_TAU2], on2), dt)
         if record:
             for j in range(len(HISTORY_SLOTS)):
                 history[k, j] = s[HISTORY_SLOTS[j]]

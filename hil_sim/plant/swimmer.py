@@ -30,13 +30,12 @@ from hil_sim.jit import slot
 from hil_sim.plant import core
 from hil_sim.plant.kinematics import Mechanism
 from hil_sim.plant.tail import arc, param_values
-from hil_sim.xc430 import LOOP_DT_S, NO_LOAD_SPEED_RADPS_12V, SERVO_INPUT_SIZE, STALL_TORQUE_NM_12V
+from hil_sim.xc430 import LOOP_DT_S, SERVO_INPUT_SIZE
 
 _NO_HISTORY = np.zeros((0, 18))
 
 Q_MAX = 1.9
 Q_STEP = 0.002
-_BACK_EMF = STALL_TORQUE_NM_12V / NO_LOAD_SPEED_RADPS_12V
 
 
 @dataclass
@@ -256,7 +255,6 @@ class FishPlant:
         self.c[[core.C_M_TE, core.C_FORM_DRAG, core.C_K_EQ, core.C_C_DAMP]] = (self.m_te, self.form_drag, self.k_eq,
                                                                              self.c_damp)
         self.c[[core.C_J_M, core.C_B_M, core.C_TAU_C, core.C_ETA]] = self.j_m, self.b_m, self.tau_c, self.eta
-        self.c[[core.C_BACK_EMF, core.C_STALL_12V]] = _BACK_EMF, STALL_TORQUE_NM_12V
         self.c[[core.C_Q_MAX, core.C_Q_STEP, core.C_N2, core.C_D0]] = Q_MAX, Q_STEP, 2 * self.tab.n, self.tab.d0
         self._table, self._delta = np.ascontiguousarray(self.tab.table), np.ascontiguousarray(self.tab.delta)
         self._c_rows = np.ascontiguousarray(self.tab.c_rows)
