@@ -30,6 +30,7 @@ from firmware_py.params import Params
 from firmware_py.supervisor import ServoSupervisor
 from firmware_py.telemetry import TelemetryPublisher
 from firmware_py.timebase import Uptime
+from firmware_py.units import from_milli
 
 WATCHDOG_PERIODS = 10  # a cycle this many periods long means the loop is stuck
 BOOT_TRIES = 5  # servos powered with the board may still be booting (~100 ms): try the start-up this often
@@ -176,6 +177,6 @@ class Fish:
     def on_sample(self, now):
         s = self.scheduler.sampler
         use_avg = self.params.get("HDG_SOURCE") == 1
-        self.sample_psi_rad = (s.average_mrad if use_avg else s.heading_mrad) / 1000.0
+        self.sample_psi_rad = from_milli(s.average_mrad if use_avg else s.heading_mrad)
         self.scheduler.on_sample(self.sample_psi_rad)
         self.telemetry.heading_sample(now)

@@ -13,6 +13,7 @@ from firmware_py.modes import (
     MODE_SYMMETRIC,
     SWIMMING,
 )
+from firmware_py.units import from_milli, to_milli
 
 CMD_TO_MODE = {fl.CMD_IDLE: MODE_IDLE, fl.CMD_STOP: MODE_IDLE, fl.CMD_SWIM: MODE_SYMMETRIC,
                fl.CMD_TURN: MODE_ASYMMETRIC, fl.CMD_HOLD_HEADING: MODE_HEADING}
@@ -60,18 +61,17 @@ class CommandHandler:
             self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAILSAFE_ACTIVE if mode == MODE_FAILSAFE
                       else fl.REASON_ILLEGAL_TRANSITION, MODE_NAMES[mode] + " -> " + MODE_NAMES[target])
             return
-        freq_max_mhz = int(self.params.get("FREQ_MAX") * 1000 + 0.5)
-        if target in SWIMMING and not 0 < c.freq_mhz <= freq_max_mhz:
+        if target in SWIMMING and not 0 < c.freq_mhz <= to_milli(self.params.get("FREQ_MAX")):
             self._ack(c, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE,
                       "freq_hz must be in (0, " + str(self.params.get("FREQ_MAX")) + "]")
             return
-        if target == MODE_ASYMMETRIC and abs(c.theta2_mrad) > int(self.params.get("THETA2_MAX") * 1000 + 0.5):
+        if target == MODE_ASYMMETRIC and abs(c.theta2_mrad) > to_milli(self.params.get("THETA2_MAX")):
             self._ack(c, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE, "theta2 beyond THETA2_MAX")
             return
         if target == MODE_HEADING and not self.imu_monitor.trusted():
             self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT, "no trusted IMU heading")
             return
-        self.scheduler.command(target, c.freq_mhz / 1000, c.theta2_mrad / 1000, c.target_mrad / 1000)
+        self.scheduler.command(target, from_milli(c.freq_mhz), from_milli(c.theta2_mrad), from_milli(c.target_mrad))
         self._ack(c, fl.RESULT_ACCEPTED, fl.REASON_NONE, MODE_NAMES[target])
 
     def _clear_fault(self, c):

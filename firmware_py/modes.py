@@ -2,12 +2,11 @@
 mode sends the servos (the paper's feedforward drive: motor 1 sets the beat frequency, motor 2 turns with it or
 holds theta2; in HEADING mode theta2 comes from the heading controller)."""
 
-import math
-
 from firmware_py.control import HeadingController, HeadingSampler, wrap_rad
 from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
 from firmware_py.gen import fishlink_msgs as fl
-from firmware_py.gen.dxl_consts import MODE_POSITION, MODE_VELOCITY
+from firmware_py.gen.dxl_consts import DEFAULT_VELOCITY_LIMIT, MODE_POSITION, MODE_VELOCITY
+from firmware_py.units import hz_to_velocity_lsb, pulses_to_rad, rad_to_pulses, radps_to_velocity_lsb
 
 MODE_IDLE = fl.MODE_IDLE
 MODE_SYMMETRIC = fl.MODE_SYMMETRIC
@@ -26,9 +25,7 @@ LEGAL = {
     MODE_FAILSAFE: (),
 }
 
-RAD_PER_PULSE = 2 * math.pi / 4096
-LSB_PER_RADPS = 60.0 / (2 * math.pi) / 0.229  # Goal Velocity units per rad/s
-VELOCITY_LIMIT_LSB = 460
+VELOCITY_LIMIT_LSB = DEFAULT_VELOCITY_LIMIT  # the servos' Velocity Limit (left at its default)
 
 
 class ModeScheduler:
@@ -51,7 +48,7 @@ class ModeScheduler:
         pos = self.master.pos[k]
         if k == 1:
             pos -= MOTOR2_HOMING_OFFSET
-        return pos * RAD_PER_PULSE
+        return pulses_to_rad(pos)
 
     def swimming(self):
         return self.mode in SWIMMING
@@ -95,14 +92,12 @@ class ModeScheduler:
 
     def drive(self, dt_s):
         """Goals for this cycle: (motor-1 Goal Velocity, motor-2 goal) in register units."""
-        omega = 2 * math.pi * self.freq_hz
-        goal1 = int(round(omega * LSB_PER_RADPS))
+        goal1 = hz_to_velocity_lsb(self.freq_hz)  # one motor-1 turn per tail beat
         mode = self.mode
         if mode == MODE_SYMMETRIC:
             err = wrap_rad(self.theta(0) - self.theta(1))
             self.phase_error_rad = err
-            w2 = omega + self.params.get("PHASE_KP") * err
-            goal2 = int(round(w2 * LSB_PER_RADPS))
+            goal2 = goal1 + radps_to_velocity_lsb(self.params.get("PHASE_KP") * err)  # motor 2 locked in phase
             if goal2 > VELOCITY_LIMIT_LSB:
                 goal2 = VELOCITY_LIMIT_LSB
             elif goal2 < -VELOCITY_LIMIT_LSB:
@@ -116,11 +111,11 @@ class ModeScheduler:
                     self.controller.theta2_target_rad = 0.0
                     goal1 = 0
                 self.theta2_cmd_rad = self.controller.step(dt_s)
-                goal2 = MOTOR2_HOMING_OFFSET + int(round(self.theta2_cmd_rad / RAD_PER_PULSE))
+                goal2 = MOTOR2_HOMING_OFFSET + rad_to_pulses(self.theta2_cmd_rad)
             elif self.master.mode[1] == MODE_POSITION:
                 # IDLE: motor 1 stopped; motor 2 stopped where it is (velocity) or held (position)
                 goal1 = 0
-                goal2 = MOTOR2_HOMING_OFFSET + int(round(self.theta2_cmd_rad / RAD_PER_PULSE))
+                goal2 = MOTOR2_HOMING_OFFSET + rad_to_pulses(self.theta2_cmd_rad)
             else:
                 goal1 = 0
                 goal2 = 0

@@ -3,7 +3,7 @@ acknowledged and answered with the value actually stored; a list is streamed two
 
 from firmware_py.fishlink import get_text, set_text
 from firmware_py.gen import fishlink_msgs as fl
-from firmware_py.params import to_milli
+from firmware_py.units import to_milli
 
 PER_CYCLE = 2  # PARAM_VALUE frames sent per cycle while a list is streaming
 

@@ -8,18 +8,21 @@ aside to `<file>.bad` by the storage and never overwritten; entries out of range
 reported too.
 """
 
+from firmware_py.gen.fishlink_msgs import FREQ_HZ_MAX, THETA2_RAD_MAX
+from firmware_py.units import from_milli, to_milli
+
 # type: "i" integer, "f" float, "b" bool (0/1)
 TABLE = (
     ("LOOP_HZ", "i", 100, 10, 400, "Hz", "control loop rate"),
     ("TELEM_HZ", "i", 10, 0, 100, "Hz", "telemetry rate (0 = off)"),
     ("HDG_KP", "f", 2.0, 0.0, 20.0, "rad/rad", "heading control proportional gain"),
     ("HDG_KI", "f", 0.0, 0.0, 5.0, "1/s", "heading control integral gain (0 = P only, as in the paper)"),
-    ("HDG_I_MAX", "f", 0.8, 0.0, 1.5708, "rad", "largest theta2 the integral term may contribute"),
+    ("HDG_I_MAX", "f", 0.8, 0.0, THETA2_RAD_MAX, "rad", "largest theta2 the integral term may contribute"),
     ("HDG_SLEW", "f", 3.0, 0.1, 20.0, "rad/s", "slew limit of the theta2 command"),
-    ("THETA2_MAX", "f", 1.5708, 0.1, 1.5708, "rad", "theta2 saturation"),
+    ("THETA2_MAX", "f", THETA2_RAD_MAX, 0.1, THETA2_RAD_MAX, "rad", "theta2 saturation"),
     ("HDG_SOURCE", "i", 0, 0, 1, "", "heading used: 0 sample at theta1 = 0 (paper), 1 revolution average"),
     ("PHASE_KP", "f", 3.0, 0.0, 20.0, "1/s", "symmetric mode: motor-2 speed correction per rad of phase error"),
-    ("FREQ_MAX", "f", 1.6, 0.1, 1.7, "Hz", "highest accepted tail-beat frequency"),
+    ("FREQ_MAX", "f", 1.6, 0.1, FREQ_HZ_MAX, "Hz", "highest accepted tail-beat frequency"),
     ("FS_LINK_MS", "i", 3000, 100, 60000, "ms", "host-link silence (while swimming) before the failsafe"),
     ("FS_SERVO_MISS", "i", 25, 1, 1000, "", "consecutive failed servo reads before the failsafe (> a reboot)"),
     ("FS_IMU_MS", "i", 500, 50, 10000, "ms", "IMU silence before the failsafe"),
@@ -35,12 +38,6 @@ TABLE = (
 
 INT, FLOAT, BOOL = 1, 2, 3  # fishlink PARAM_TYPE
 _TYPES = {"i": INT, "f": FLOAT, "b": BOOL}
-
-
-def to_milli(x):
-    """x * 1000 rounded half away from zero (as the host rounds)."""
-    v = x * 1000
-    return int(v + 0.5) if v >= 0 else -int(-v + 0.5)
 
 
 class Params:
@@ -103,7 +100,7 @@ class Params:
         if milli < lo_m or milli > hi_m:
             raise ValueError(name + " outside [" + str(lo) + ", " + str(hi) + "]")
         if kind == "f":
-            value = milli / 1000
+            value = from_milli(milli)
             value = lo if value < lo else hi if value > hi else value
         else:
             if milli % 1000:

@@ -6,14 +6,9 @@ uptime (u32 ms since boot, wraps at 2**32), built from its 16-bit halves."""
 from firmware_py.control import wrap_rad
 from firmware_py.dxl_master import WATCHDOG_TRIPPED
 from firmware_py.gen import fishlink_msgs as fl
-from firmware_py.modes import LSB_PER_RADPS
 from firmware_py.timebase import age_add
-
-
-def mrad(x_rad):
-    """Radians to an i16 of milliradians, saturated."""
-    v = int(round(x_rad * 1000))
-    return -32768 if v < -32768 else 32767 if v > 32767 else v
+from firmware_py.units import from_milli, to_i16, to_milli, velocity_lsb_to_mhz, velocity_lsb_to_radps
+from firmware_py.units import rad_to_mrad as mrad
 
 
 class TelemetryPublisher:
@@ -57,8 +52,8 @@ class TelemetryPublisher:
         e.time_ms_lo = f.uptime.stamp_lo
         e.sample_count_hi = (s.count >> 16) & 0xFFFF
         e.sample_count_lo = s.count & 0xFFFF
-        e.heading_mrad = mrad(wrap_rad(s.heading_mrad / 1000.0))
-        e.heading_avg_mrad = mrad(wrap_rad(s.average_mrad / 1000.0))
+        e.heading_mrad = mrad(wrap_rad(from_milli(s.heading_mrad)))
+        e.heading_avg_mrad = mrad(wrap_rad(from_milli(s.average_mrad)))
         sch = f.scheduler
         e.target_mrad = mrad(sch.heading_target_rad)
         e.theta2_target_mrad = mrad(sch.controller.theta2_target_rad)
@@ -79,18 +74,17 @@ class TelemetryPublisher:
         t.fault_flags = f.failsafe.flags()
         t.theta1_mrad = mrad(wrap_rad(sch.theta(0)))
         t.theta2_mrad = mrad(wrap_rad(sch.theta(1)))
-        t.omega1_mradps = mrad(m.vel[0] / LSB_PER_RADPS)
-        t.omega2_mradps = mrad(m.vel[1] / LSB_PER_RADPS)
+        t.omega1_mradps = mrad(velocity_lsb_to_radps(m.vel[0]))
+        t.omega2_mradps = mrad(velocity_lsb_to_radps(m.vel[1]))
         t.load1_permille = m.load[0]
         t.load2_permille = m.load[1]
         t.voltage_mv = f.failsafe.voltage_mv
         t.heading_mrad = imu.heading_mrad
         t.yaw_rate_mradps = max(-32768, min(32767, imu.yaw_rate_mradps))
-        t.sample_heading_mrad = mrad(wrap_rad(sch.sampler.heading_mrad / 1000.0))
+        t.sample_heading_mrad = mrad(wrap_rad(from_milli(sch.sampler.heading_mrad)))
         t.theta2_cmd_mrad = mrad(sch.theta2_cmd_rad)
-        t.freq_mhz = int(round(sch.freq_hz * 1000))
-        v = m.vel[0] * 229 // 60  # Present Velocity (0.229 rpm) in mHz of the tail beat
-        t.freq_meas_mhz = -32768 if v < -32768 else 32767 if v > 32767 else v
+        t.freq_mhz = to_milli(sch.freq_hz)
+        t.freq_meas_mhz = to_i16(velocity_lsb_to_mhz(m.vel[0]))  # motor 1's Present Velocity: the beat measured
         t.phase_error_mrad = mrad(sch.phase_error_rad)
         t.dxl_errors = (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF
         t.imu_errors = imu.errors & 0xFFFF

@@ -24,6 +24,7 @@ DATA_RANGE_ERROR = ERR["DATA_RANGE_ERROR"]
 DATA_LENGTH_ERROR = ERR["DATA_LENGTH_ERROR"]
 DATA_LIMIT_ERROR = ERR["DATA_LIMIT_ERROR"]
 ACCESS_ERROR = ERR["ACCESS_ERROR"]
+MODE_POSITION = next(m["value"] for m in SPEC["operating_modes"] if m["name"] == "POSITION")
 
 INDIRECT_BLOCKS = tuple((b["address_first"], b["data_first"], b["count"]) for b in SPEC["indirect"]["blocks"])
 TABLE_SIZE = 662
@@ -215,7 +216,7 @@ class ControlTable:
             limit = self._value("VELOCITY_LIMIT", pending)
             if abs(value) > limit:
                 return DATA_LIMIT_ERROR
-        elif name == "GOAL_POSITION" and mode == 3:
+        elif name == "GOAL_POSITION" and mode == MODE_POSITION:
             lo, hi = self._value("MIN_POSITION_LIMIT", pending), self._value("MAX_POSITION_LIMIT", pending)
             if not lo <= value <= hi:
                 return DATA_LIMIT_ERROR

@@ -23,26 +23,29 @@ import numpy as np
 
 from hil_sim.battery import B_VOLTAGE_V, battery_step
 from hil_sim.jit import njit, slot
+from protocol import dynamixel2_spec, units
 
-STALL_TORQUE_NM_12V = 1.6
-NO_LOAD_SPEED_RADPS_12V = 106.0 * 2 * math.pi / 60
+_MOTOR = dynamixel2_spec()["motor"]
+STALL_TORQUE_NM_12V = _MOTOR["stall_torque_nm_12v"]
+NO_LOAD_SPEED_RADPS_12V = _MOTOR["no_load_speed_rpm_12v"] * 2 * math.pi / 60
 STALL_CURRENT_A_12V = 1.4
 STANDBY_CURRENT_A = 0.046
 KT_NM_PER_A = STALL_TORQUE_NM_12V / STALL_CURRENT_A_12V
 WINDING_OHM = 12.0 / STALL_CURRENT_A_12V
-PULSES_PER_REV = 4096
-RAD_PER_PULSE = 2 * math.pi / PULSES_PER_REV
-RADPS_PER_VEL_LSB = 0.229 * 2 * math.pi / 60
-RADPS2_PER_ACC_LSB = 214.577 * 2 * math.pi / 3600.0
-PWM_FULL = 885
+PULSES_PER_REV = units.PULSES_PER_REV
+RAD_PER_PULSE = units.register_scale("PRESENT_POSITION")[0]
+RADPS_PER_VEL_LSB = units.register_scale("PRESENT_VELOCITY")[0]
+RADPS2_PER_ACC_LSB = dynamixel2_spec()["items"]["PROFILE_ACCELERATION"]["scale"] * 2 * math.pi / 3600.0  # rev/min^2
+PWM_FULL = dynamixel2_spec()["items"]["PWM_LIMIT"]["max"]  # register value of 100 % duty
 LOOP_DT_S = 0.001
 
 _ACC_LSB_PER_MS = RADPS2_PER_ACC_LSB / RADPS_PER_VEL_LSB * LOOP_DT_S
 
-MODE_VELOCITY = 1
-MODE_POSITION = 3
-MODE_EXTENDED_POSITION = 4
-MODE_PWM = 16
+_MODES = {m["name"]: m["value"] for m in dynamixel2_spec()["operating_modes"]}
+MODE_VELOCITY = _MODES["VELOCITY"]
+MODE_POSITION = _MODES["POSITION"]
+MODE_EXTENDED_POSITION = _MODES["EXTENDED_POSITION"]
+MODE_PWM = _MODES["PWM"]
 
 
 BACK_EMF_NMS = STALL_TORQUE_NM_12V / NO_LOAD_SPEED_RADPS_12V  # the speed-torque line's slope (N m s/rad)

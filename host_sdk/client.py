@@ -23,7 +23,7 @@ from typing import Any
 
 from host_sdk import transports
 from host_sdk.errors import CommandRejectedError, FishError, FishTimeoutError, SpecMismatchError
-from protocol import fishlink
+from protocol import fishlink, units
 
 __all__ = ["CommandRejectedError", "Fish", "FishError", "FishParams", "FishTimeoutError", "SpecMismatchError",
            "connect"]
@@ -182,16 +182,18 @@ class Fish:
     # -- commands -----------------------------------------------------------------------------------------------
     def swim(self, freq_hz: float) -> None:
         """Symmetric mode: straight swimming at freq_hz."""
-        self._command("SWIM", f"swim {freq_hz} Hz", freq_mhz=_mhz(freq_hz))
+        self._command("SWIM", f"swim {freq_hz} Hz", freq_mhz=_freq_mhz(freq_hz))
 
     def turn(self, theta2_rad: float, freq_hz: float) -> None:
         """Asymmetric mode: motor 2 held at theta2_rad, motor 1 at freq_hz."""
-        self._command("TURN", f"turn {theta2_rad} rad", freq_mhz=_mhz(freq_hz), theta2_mrad=_mrad(theta2_rad))
+        units.check_limit("theta2_rad", theta2_rad)
+        self._command("TURN", f"turn {theta2_rad} rad", freq_mhz=_freq_mhz(freq_hz),
+                      theta2_mrad=units.to_wire("COMMAND", "theta2_mrad", theta2_rad))
 
     def hold_heading(self, target_rad: float, freq_hz: float) -> None:
         """Heading control to target_rad (CCW, rad) at freq_hz."""
-        self._command("HOLD_HEADING", f"hold heading {target_rad} rad", freq_mhz=_mhz(freq_hz),
-                      target_mrad=_mrad(target_rad))
+        self._command("HOLD_HEADING", f"hold heading {target_rad} rad", freq_mhz=_freq_mhz(freq_hz),
+                      target_mrad=units.to_wire("COMMAND", "target_mrad", target_rad))  # the fish wraps it
 
     def stop(self) -> None:
         self._command("STOP", "stop")
@@ -259,17 +261,10 @@ class Fish:
         self.close()
 
 
-def _mhz(freq_hz: float) -> int:
-    if not 0 < freq_hz <= 10:
-        raise ValueError(f"freq_hz: {freq_hz} is not in (0, 10]")
-    return int(round(freq_hz * 1000))
-
-
-def _mrad(angle_rad: float) -> int:
-    value = int(round(angle_rad * 1000))
-    if not -32768 <= value <= 32767:
-        raise ValueError(f"angle: {angle_rad} rad is out of range")
-    return value
+def _freq_mhz(freq_hz: float) -> int:
+    """A tail-beat frequency within the spec's limit, as COMMAND.freq_mhz (the fish's own FREQ_MAX may be lower:
+    it says so when it refuses)."""
+    return units.to_wire("COMMAND", "freq_mhz", units.check_limit("freq_hz", freq_hz))
 
 
 def connect(url: str, timeout_s: float = 5.0, **options: Any) -> Fish:

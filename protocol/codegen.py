@@ -96,6 +96,12 @@ def gen_dxl() -> str:
     for item in spec["control_table"]:
         out.append(f"ADDR_{item['name']} = const({item['address']})")
         out.append(f"SIZE_{item['name']} = const({item['size']})")
+    out.append("\n# scales of the items that are not 1 (the register value times SCALE_<item> is in UNIT_<item>)")
+    for item in spec["control_table"]:
+        if item.get("scale", 1) != 1:
+            out.append(f"SCALE_{item['name']} = {item['scale']!r}")
+            out.append(f"UNIT_{item['name']} = {item['unit']!r}")
+    out.append(f"DEFAULT_VELOCITY_LIMIT = const({spec['items']['VELOCITY_LIMIT']['default']})")
     out.append("\n# indirect addressing: the first block (Indirect Address n at ADDR_INDIRECT_ADDRESS_1 + 2 (n - 1))")
     block = spec["indirect"]["blocks"][0]
     out.append(f"ADDR_INDIRECT_ADDRESS_1 = const({block['address_first']})")
@@ -197,6 +203,12 @@ def gen_fishlink() -> str:
     out.append(f"OVERHEAD = const({framing['overhead']})")
     out.append(f"HEADER_LEN = const({framing['header_len']})")
     out.append(f"MAX_PAYLOAD = const({framing['max_payload']})")
+    out.append("\n# limits (what the fish accepts at most, whatever its parameters say)")
+    for name, limit in spec["limits"].items():
+        if name == "doc":
+            continue
+        out.append(f"{name.upper()}_MIN = {limit['min']!r}")
+        out.append(f"{name.upper()}_MAX = {limit['max']!r}")
     out.append("\n# enums")
     for ename in sorted(spec["enums"]):
         for key, value in spec["enums"][ename].items():

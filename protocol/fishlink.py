@@ -141,6 +141,12 @@ class Message:
         unit = _field_spec(self.name, field_name)["unit"]
         return enum_member(unit, self.fields[field_name])
 
+    def si(self, field_name: str) -> float:
+        """A field in SI units (rad, rad/s, Hz, s, V; `_permille` and `_milli` as fractions), from the spec."""
+        from protocol import units
+
+        return units.to_si(self.name, field_name, self.fields[field_name])
+
     def enum_flags(self, field_name: str) -> list[str]:
         """The member names set in a bit-set field (msg.enum_flags('fault_flags') -> ['LINK_LOSS'])."""
         unit = _field_spec(self.name, field_name)["unit"]

@@ -23,6 +23,12 @@ OVERHEAD = const(8)
 HEADER_LEN = const(6)
 MAX_PAYLOAD = const(255)
 
+# limits (what the fish accepts at most, whatever its parameters say)
+FREQ_HZ_MIN = 0.0
+FREQ_HZ_MAX = 1.7
+THETA2_RAD_MIN = -1.5708
+THETA2_RAD_MAX = 1.5708
+
 # enums
 CMD_IDLE = const(1)
 CMD_SWIM = const(2)

@@ -24,15 +24,16 @@ from hil_sim.plant.swimmer import FishPlant, SwimmerParams, SwimmerTables
 from hil_sim.plant.tail import param_values
 from hil_sim.servo_bus import ServoBus
 from hil_sim.xc430 import PULSES_PER_REV
+from protocol import units
 
 
 def goal_velocity_lsb(freq_hz: float) -> int:
-    """Goal Velocity (0.229 rpm units) for a tail-beat frequency: one motor turn per beat."""
-    return round(60.0 * freq_hz / 0.229)
+    """Goal Velocity for a tail-beat frequency: one motor turn per beat."""
+    return units.velocity_lsb(freq_hz)
 
 
 def goal_position_pulses(theta_rad: float) -> int:
-    return round(theta_rad / (2 * math.pi) * PULSES_PER_REV) % PULSES_PER_REV
+    return units.si_to_register("GOAL_POSITION", theta_rad) % PULSES_PER_REV
 
 
 def make_plant(mech: Mechanism | None = None, swimmer: dict | None = None, sim: SimParams | None = None,

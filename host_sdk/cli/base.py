@@ -3,6 +3,7 @@ fish, the status line, and writing files (an unwritable path is a one-line error
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 from collections.abc import Callable
@@ -11,6 +12,12 @@ from pathlib import Path
 import click
 
 from host_sdk import client
+from protocol import units
+
+# the spec's limits as the options' ranges (one definition: protocol/fishlink.json "limits")
+FREQ_HZ = click.FloatRange(units.LIMITS["freq_hz"]["min"], units.LIMITS["freq_hz"]["max"], min_open=True)
+_THETA2_DEG = math.degrees(units.LIMITS["theta2_rad"]["max"])
+THETA2_DEG = click.FloatRange(-round(_THETA2_DEG, 3), round(_THETA2_DEG, 3))
 
 FAULT_HELP = "SIM parameter, e.g. SIM_DXL_DROP=0.1 (repeatable; see `crankfish sim params`)"
 PORT_HELP = "fish URL: /dev/ttyACM0, socket://host:port, rfc2217://..., or sim:// (a simulated fish)"
@@ -81,8 +88,8 @@ def print_status(fish: client.Fish) -> None:
         click.echo("no telemetry yet")
         return
     faults = t.enum_flags("fault_flags")
-    click.echo(f"mode {t.enum_name('mode')}, {t.freq_mhz / 1000:g} Hz, "
-               f"heading {t.heading_mrad / 1000:+.3f} rad, "
-               f"theta2 {t.theta2_mrad / 1000:+.3f} rad, "
-               f"loads {t.load1_permille / 10:.1f} / {t.load2_permille / 10:.1f} %, "
-               f"battery {t.voltage_mv / 1000:.2f} V" + (f", faults {','.join(faults)}" if faults else ""))
+    click.echo(f"mode {t.enum_name('mode')}, {t.si('freq_mhz'):g} Hz, "
+               f"heading {t.si('heading_mrad'):+.3f} rad, "
+               f"theta2 {t.si('theta2_mrad'):+.3f} rad, "
+               f"loads {100 * t.si('load1_permille'):.1f} / {100 * t.si('load2_permille'):.1f} %, "
+               f"battery {t.si('voltage_mv'):.2f} V" + (f", faults {','.join(faults)}" if faults else ""))

@@ -7,7 +7,7 @@ import json
 import click
 
 from host_sdk import client
-from host_sdk.cli.base import CliError, cli, connect, port_options, print_status
+from host_sdk.cli.base import FREQ_HZ, THETA2_DEG, CliError, cli, connect, port_options, print_status
 
 
 def drive(port: str, timeout_s: float, action, wait_s: float = 0.0) -> None:
@@ -23,7 +23,7 @@ def drive(port: str, timeout_s: float, action, wait_s: float = 0.0) -> None:
 
 @cli.command("swim")
 @port_options
-@click.option("--freq-hz", type=click.FloatRange(0.05, 2.0), required=True, help="tail-beat frequency")
+@click.option("--freq-hz", type=FREQ_HZ, required=True, help="tail-beat frequency")
 @click.option("--wait-s", type=click.FloatRange(0, 3600), default=0.0, help="then wait this long (fish time)")
 def swim_cmd(port: str, timeout_s: float, freq_hz: float, wait_s: float) -> None:
     """Symmetric mode: swim straight."""
@@ -32,8 +32,8 @@ def swim_cmd(port: str, timeout_s: float, freq_hz: float, wait_s: float) -> None
 
 @cli.command("turn")
 @port_options
-@click.option("--theta2-deg", type=click.FloatRange(-90, 90), required=True, help="motor-2 angle")
-@click.option("--freq-hz", type=click.FloatRange(0.05, 2.0), default=1.0, show_default=True)
+@click.option("--theta2-deg", type=THETA2_DEG, required=True, help="motor-2 angle")
+@click.option("--freq-hz", type=FREQ_HZ, default=1.0, show_default=True)
 @click.option("--wait-s", type=click.FloatRange(0, 3600), default=0.0, help="then wait this long (fish time)")
 def turn_cmd(port: str, timeout_s: float, theta2_deg: float, freq_hz: float, wait_s: float) -> None:
     """Asymmetric mode: turn with motor 2 held at theta2."""
@@ -45,7 +45,7 @@ def turn_cmd(port: str, timeout_s: float, theta2_deg: float, freq_hz: float, wai
 @cli.command("heading")
 @port_options
 @click.option("--target-deg", type=click.FloatRange(-180, 180), required=True, help="heading (CCW, deg)")
-@click.option("--freq-hz", type=click.FloatRange(0.05, 2.0), default=1.0, show_default=True)
+@click.option("--freq-hz", type=FREQ_HZ, default=1.0, show_default=True)
 @click.option("--wait-s", type=click.FloatRange(0, 3600), default=0.0, help="then wait this long (fish time)")
 def heading_cmd(port: str, timeout_s: float, target_deg: float, freq_hz: float, wait_s: float) -> None:
     """Heading control to a target."""

@@ -1,0 +1,64 @@
+"""Every change of unit in the firmware, in one place, from the specs' scales (firmware_py/gen/).
+
+SI (rad, rad/s, Hz) meets two kinds of wire unit here: the servo's registers (pulses, 0.229 rpm velocity
+LSBs) and fishlink's integer fields (mrad, mrad/s, mHz, milli-units). The tail beats once per motor-1 turn, so
+a beat frequency in Hz is a motor speed in rev/s: no 2 pi goes in and out on the way to the shaft.
+"""
+
+import math
+
+from firmware_py.gen.dxl_consts import PULSES_PER_REV, SCALE_GOAL_VELOCITY, SCALE_PRESENT_VELOCITY
+
+RAD_PER_PULSE = 2 * math.pi / PULSES_PER_REV
+_RPM_PER_LSB = SCALE_GOAL_VELOCITY  # Goal Velocity and Present Velocity share the scale (0.229 rpm)
+_LSB_PER_RADPS = 60.0 / (2 * math.pi) / _RPM_PER_LSB
+# Present Velocity to mHz of the beat in integers: lsb * 229 // 60 (0.229 rpm = 229/60 mrev/s)
+_VEL_MHZ_NUM = int(SCALE_PRESENT_VELOCITY * 1000 + 0.5)
+_VEL_MHZ_DEN = 60
+
+
+def hz_to_velocity_lsb(freq_hz):
+    """Goal Velocity (register units) that turns a motor once per beat at freq_hz."""
+    return int(round(freq_hz * 60.0 / _RPM_PER_LSB))
+
+
+def radps_to_velocity_lsb(omega_radps):
+    return int(round(omega_radps * _LSB_PER_RADPS))
+
+
+def velocity_lsb_to_radps(lsb):
+    return lsb / _LSB_PER_RADPS
+
+
+def velocity_lsb_to_mhz(lsb):
+    """Present Velocity as a beat frequency in mHz, in integers (no float on the hot path)."""
+    return lsb * _VEL_MHZ_NUM // _VEL_MHZ_DEN
+
+
+def pulses_to_rad(pulses):
+    return pulses * RAD_PER_PULSE
+
+
+def rad_to_pulses(angle_rad):
+    return int(round(angle_rad / RAD_PER_PULSE))
+
+
+def to_milli(x):
+    """x * 1000 rounded half away from zero (as the host rounds): the unit of every fishlink `_milli`,
+    `_mrad` and `_mhz` field."""
+    v = x * 1000
+    return int(v + 0.5) if v >= 0 else -int(-v + 0.5)
+
+
+def from_milli(m):
+    return m / 1000
+
+
+def to_i16(v):
+    """Saturate an integer to the i16 a fishlink field carries."""
+    return -32768 if v < -32768 else 32767 if v > 32767 else v
+
+
+def rad_to_mrad(x_rad):
+    """Radians to an i16 of milliradians, saturated."""
+    return to_i16(to_milli(x_rad))

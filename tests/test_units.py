@@ -1,0 +1,97 @@
+"""Units and limits come from the specs, each defined once: the field names agree with their units, the two
+sides convert alike, and the SDK, the CLI and the firmware enforce one frequency limit and one theta2 limit."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+import protocol
+from firmware_py import params as firmware_params
+from firmware_py import units as fw_units
+from firmware_py.gen import fishlink_msgs
+from host_sdk.cli import base
+from protocol import units
+
+SPEC = protocol.fishlink_spec()
+
+
+def test_every_field_name_says_its_unit():
+    """A `_mrad` field is in mrad, and every field in a physical unit carries that unit's suffix."""
+    suffix_of = {unit: suffix for suffix, unit in units.SUFFIXES.items()}
+    for message in SPEC["messages"]:
+        for f in message["field_list"]:
+            name, unit = f["name"], f["unit"]
+            for suffix, expected in units.SUFFIXES.items():
+                if name.endswith(suffix) and not any(name.endswith(s) for s in units.SUFFIXES if len(s) > len(suffix)):
+                    assert unit == expected, f"{message['name']}.{name} is in {unit!r}, its name says {expected}"
+            if unit in units.UNITS:
+                assert name.endswith(suffix_of[unit]), f"{message['name']}.{name} ({unit}) lacks {suffix_of[unit]}"
+
+
+def test_the_unit_check_can_fail(monkeypatch):
+    bad = [dict(m) for m in SPEC["messages"]]
+    assert any(f["unit"] == "mrad" for m in bad for f in m["field_list"])
+    for m in bad:
+        for f in m["field_list"]:
+            if f["name"] == "theta1_mrad":
+                f["unit"] = "mrad/s"  # a mismatch the test above must catch
+    monkeypatch.setitem(SPEC, "messages", bad)
+    with pytest.raises(AssertionError, match="theta1_mrad"):
+        test_every_field_name_says_its_unit()
+
+
+@pytest.mark.parametrize("message,field,si,wire", [
+    ("COMMAND", "freq_mhz", 1.25, 1250),
+    ("COMMAND", "target_mrad", -1.71, -1710),
+    ("TELEMETRY", "omega1_mradps", 6.2832, 6283),
+    ("TELEMETRY", "voltage_mv", 11.87, 11870),
+    ("TELEMETRY", "load1_permille", 0.575, 575),
+])
+def test_host_conversions_both_ways(message, field, si, wire):
+    assert units.to_wire(message, field, si) == wire
+    assert units.to_si(message, field, wire) == pytest.approx(si, abs=5e-4)
+
+
+@pytest.mark.parametrize("value,why", [(math.nan, "not a finite number"), (70.0, "out of the field's range"),
+                                       ("1", "not a number")])
+def test_a_bad_value_names_its_field(value, why):
+    with pytest.raises(ValueError, match=f"COMMAND.freq_mhz: .*{why}"):
+        units.to_wire("COMMAND", "freq_mhz", value)
+
+
+@pytest.mark.parametrize("freq_hz", [0.25, 1.0, 1.26, 1.7])
+def test_firmware_and_host_turn_a_frequency_into_the_same_servo_goal(freq_hz):
+    assert fw_units.hz_to_velocity_lsb(freq_hz) == units.velocity_lsb(freq_hz)
+    lsb = units.velocity_lsb(freq_hz)
+    assert fw_units.velocity_lsb_to_mhz(lsb) == pytest.approx(1000 * freq_hz, abs=4)  # one LSB is 3.8 mHz
+    assert fw_units.velocity_lsb_to_radps(lsb) == pytest.approx(units.register_to_si("PRESENT_VELOCITY", lsb))
+    assert fw_units.pulses_to_rad(1024) == pytest.approx(units.register_to_si("PRESENT_POSITION", 1024)) == \
+        pytest.approx(math.pi / 2)
+
+
+def test_one_frequency_limit_and_one_theta2_limit_everywhere():
+    freq, theta2 = units.LIMITS["freq_hz"], units.LIMITS["theta2_rad"]
+    # the firmware's parameters cannot exceed them, and are generated from the same numbers
+    table = {row[0]: row for row in firmware_params.TABLE}
+    assert table["FREQ_MAX"][4] == freq["max"] == fishlink_msgs.FREQ_HZ_MAX
+    assert table["THETA2_MAX"][4] == theta2["max"] == fishlink_msgs.THETA2_RAD_MAX == table["HDG_I_MAX"][4]
+    # the CLI's options are those ranges
+    assert (base.FREQ_HZ.min, base.FREQ_HZ.max, base.FREQ_HZ.min_open) == (0.0, freq["max"], True)
+    assert base.THETA2_DEG.max == pytest.approx(math.degrees(theta2["max"]), abs=1e-3)
+    # the SDK refuses beyond them, at the resolution they travel in
+    assert units.check_limit("theta2_rad", -1.571) == -1.571  # -1571 mrad: the limit itself
+    with pytest.raises(ValueError, match=r"freq_hz: 1.8 is not in \(0, 1.7\]"):
+        units.check_limit("freq_hz", 1.8)
+    with pytest.raises(ValueError, match="theta2_rad"):
+        units.check_limit("theta2_rad", 1.6)
+
+
+def test_the_cli_refuses_a_frequency_beyond_the_spec_in_one_line():
+    code = "import sys; from host_sdk.cli import main; sys.exit(main())"
+    proc = subprocess.run([sys.executable, "-c", code, "swim", "--port", "sim://", "--freq-hz", "1.8"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "1.8" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
