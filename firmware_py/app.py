@@ -1,4 +1,4 @@
-"""The fish: its parts wired together, the boot sequence and the control loop.
+"""The firmware (`Firmware`): the fish's parts wired together, the boot sequence and the control loop.
 
 One cycle (default 100 Hz, on deadlines): host link in (budgeted); one sync read of the servos' state and one
 IMU read; the heading sampler and controller; the servo supervisor, the IMU checks and the failsafe monitor;
@@ -26,7 +26,7 @@ from firmware_py.link_server import LinkServer
 from firmware_py.modes import MODE_FAILSAFE, ModeScheduler
 from firmware_py.outbox import Outbox
 from firmware_py.param_server import ParamServer
-from firmware_py.params import Params
+from firmware_py.params import ParamTable
 from firmware_py.supervisor import ServoSupervisor
 from firmware_py.telemetry import TelemetryPublisher
 from firmware_py.timebase import Uptime
@@ -38,12 +38,12 @@ BOOT_RETRY_US = 200000  # apart; a servo that does not answer within about a sec
 GC_EVERY = 10  # collect every 10th cycle: the pause in a known cycle
 
 
-class Fish:
+class Firmware:
     def __init__(self, hal, config, master=None):
         self.hal = hal
         self.clock = hal.clock
         self.config = config
-        self.params = Params(hal.storage)
+        self.params = ParamTable(hal.storage)
         p = self.params
         ids = config.get("servo_ids", [1, 2])
         if master is None:
@@ -67,7 +67,6 @@ class Fish:
         self.cycles_lo = 0
         self.cycle = 0  # cycles modulo 2**30, for scheduling slow work
         self.overruns = 0
-        self.watchdog_trips = 0
         self.cycle_us = 0
         self.sample_psi_rad = 0.0
         self.gc_each_cycle = True
@@ -129,7 +128,6 @@ class Fish:
             long_work = self.commands.long_work or self.supervisor.recovered
             self.commands.long_work = False
             if clock.ticks_diff(now, start) > WATCHDOG_PERIODS * period and not long_work:
-                self.watchdog_trips += 1
                 self.failsafe.watchdog()
             if clock.ticks_diff(now, deadline) > 0:
                 self.overruns += 1

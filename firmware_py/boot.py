@@ -39,7 +39,7 @@ def check_config(config):
 
 
 def run(config_path, max_cycles=-1):
-    from firmware_py.app import Fish
+    from firmware_py.app import Firmware
     from firmware_py.hal import make_hal
 
     try:
@@ -51,7 +51,7 @@ def run(config_path, max_cycles=-1):
     if problem is not None:
         print("crankfish firmware: config " + str(config_path) + ": " + problem)
         return 2
-    fish = Fish(make_hal(config), config)
+    fish = Firmware(make_hal(config), config)
     fish.boot()
     fish.run(max_cycles)
     return 0

@@ -40,7 +40,7 @@ INT, FLOAT, BOOL = 1, 2, 3  # fishlink PARAM_TYPE
 _TYPES = {"i": INT, "f": FLOAT, "b": BOOL}
 
 
-class Params:
+class ParamTable:
     def __init__(self, storage=None):
         self.storage = storage
         self.index = {}

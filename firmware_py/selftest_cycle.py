@@ -36,7 +36,7 @@ def percentile(values, q):
 
 
 def main(cycles):
-    from firmware_py.app import Fish
+    from firmware_py.app import Firmware
     from firmware_py.modes import MODE_SYMMETRIC
 
     mem_alloc = getattr(gc, "mem_alloc", None)
@@ -46,7 +46,7 @@ def main(cycles):
             return 0
 
     hal = FakeHal()
-    fish = Fish(hal, {"servo_ids": [1, 2]})
+    fish = Firmware(hal, {"servo_ids": [1, 2]})
     fish.boot()
     fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
     clock = hal.clock

@@ -65,7 +65,7 @@ GRAVITY = 9.80665
 _DATA = struct.Struct("<22h")  # the data registers ACC_DATA .. GRV_DATA
 
 
-class Bno055:
+class EmulatedBno055:
     """The emulated chip. `set_truth()` is fed by the plant (or `heading_deg` standalone)."""
 
     def __init__(self, params: SimParams | None = None, heading_deg: float = 0.0, clock_start: float = 0.0):

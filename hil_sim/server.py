@@ -122,9 +122,9 @@ def make_device(kind: str, ids: tuple[int, ...] = (1, 2), faults: tuple[str, ...
                 servo.table.set("BAUD_RATE", baud_code)
         return bus
     if kind == "imu":
-        from hil_sim.bno055 import Bno055
+        from hil_sim.bno055 import EmulatedBno055
 
-        return Bno055(params, heading_deg=heading_deg)
+        return EmulatedBno055(params, heading_deg=heading_deg)
     raise ValueError(f"device: {kind!r} is not bus or imu")
 
 

@@ -41,7 +41,7 @@ from collections import deque
 from pathlib import Path
 
 from hil_sim import firmware
-from hil_sim.bno055 import Bno055
+from hil_sim.bno055 import EmulatedBno055
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import FifoPair, PtyLink
@@ -85,7 +85,7 @@ class LockstepSil:
         self.bus = ServoBus(servo_ids, self.params)
         for servo in self.bus.servos:
             servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
-        self.imu = Bno055(self.params)
+        self.imu = EmulatedBno055(self.params)
         self.plant = FishPlant(self.bus.servos, tables=_shared_tables(), history_s=history_s)
         self.plant.set_pose(*pose)
         self.plant.imu = self.imu

@@ -34,7 +34,7 @@ def test_adafruit_driver_initialises_and_reads_the_heading(imu_server):
         assert math.degrees(-2 * math.atan2(z, w)) % 360 == pytest.approx(200.0, abs=0.1)
 
 
-def transact(imu: b.Bno055, data: bytes, t: float) -> bytes:
+def transact(imu: b.EmulatedBno055, data: bytes, t: float) -> bytes:
     imu.advance(t)
     imu.feed(data, t)
     return imu.poll(t + 0.05)
@@ -53,11 +53,11 @@ def transact(imu: b.Bno055, data: bytes, t: float) -> bytes:
     ],
 )
 def test_protocol_status_codes(request_bytes, reply):
-    assert transact(b.Bno055(), request_bytes, 0.0) == reply
+    assert transact(b.EmulatedBno055(), request_bytes, 0.0) == reply
 
 
 def test_config_registers_refused_outside_config_mode_and_timeout():
-    imu = b.Bno055()
+    imu = b.EmulatedBno055()
     assert transact(imu, bytes((0xAA, 0x00, 0x3D, 0x01, 0x0C)), 0.0) == b"\xee\x01"
     assert transact(imu, bytes((0xAA, 0x00, 0x3B, 0x01, 0x84)), 0.1) == bytes((0xEE, b.WRITE_FAIL))
     imu.feed(bytes((0xAA, 0x01)), 0.2)
@@ -65,14 +65,14 @@ def test_config_registers_refused_outside_config_mode_and_timeout():
     assert imu.poll(0.3) == bytes((0xEE, b.RECEIVE_CHARACTER_TIMEOUT))
 
 
-def read_heading(imu: b.Bno055, t: float) -> float:
+def read_heading(imu: b.EmulatedBno055, t: float) -> float:
     reply = transact(imu, bytes((0xAA, 0x01, b.EUL_DATA, 0x02)), t)
     assert reply[:2] == b"\xbb\x02"
     return struct.unpack("<h", reply[2:4])[0] / 16.0
 
 
 def test_mode_switch_times_and_fusion_rate():
-    imu = b.Bno055(heading_deg=90.0)
+    imu = b.EmulatedBno055(heading_deg=90.0)
     transact(imu, bytes((0xAA, 0x00, 0x3D, 0x01, 0x0C)), 1.0)
     assert read_heading(imu, 1.005) == 0.0  # CONFIG -> NDOF takes 7 ms
     assert read_heading(imu, 1.020) == 90.0
@@ -84,20 +84,20 @@ def test_mode_switch_times_and_fusion_rate():
 
 
 def test_reset_is_silent_then_defaults():
-    imu = b.Bno055()
+    imu = b.EmulatedBno055()
     transact(imu, bytes((0xAA, 0x00, 0x3D, 0x01, 0x0C)), 0.0)
     assert transact(imu, bytes((0xAA, 0x00, 0x3F, 0x01, 0x20)), 1.0) == b""  # no acknowledgement
     assert transact(imu, bytes((0xAA, 0x01, 0x00, 0x01)), 1.3) == b""  # still booting
     assert transact(imu, bytes((0xAA, 0x01, 0x3D, 0x01)), 1.7) == bytes((0xBB, 0x01, 0x00))  # back, in CONFIG
 
 
-def ndof(imu: b.Bno055, t: float = 0.0) -> float:
+def ndof(imu: b.EmulatedBno055, t: float = 0.0) -> float:
     transact(imu, bytes((0xAA, 0x00, 0x3D, 0x01, 0x0C)), t)
     return t + 0.02
 
 
 def test_heading_noise_has_the_configured_sigma():
-    imu = b.Bno055(SimParams({"SIM_IMU_NOISE_DEG": 2.0, "SIM_IMU_SEED": 3}), heading_deg=180.0)
+    imu = b.EmulatedBno055(SimParams({"SIM_IMU_NOISE_DEG": 2.0, "SIM_IMU_SEED": 3}), heading_deg=180.0)
     t = ndof(imu)
     samples = []
     for k in range(400):
@@ -108,7 +108,7 @@ def test_heading_noise_has_the_configured_sigma():
 
 def test_gyro_bias_freeze_dropout_and_magnetic_errors():
     params = SimParams({"SIM_IMU_GYRO_BIAS_DPS": 1.5})
-    imu = b.Bno055(params, heading_deg=0.0)
+    imu = b.EmulatedBno055(params, heading_deg=0.0)
     t = ndof(imu)
     reply = transact(imu, bytes((0xAA, 0x01, b.GYR_DATA, 0x06)), t)
     assert struct.unpack("<hhh", reply[2:])[2] == 24  # 1.5 dps x 16
@@ -137,7 +137,7 @@ def test_gyro_bias_freeze_dropout_and_magnetic_errors():
 
 
 def test_garbage_never_crashes_the_imu():
-    imu = b.Bno055()
+    imu = b.EmulatedBno055()
     rng = random.Random(9)
     t = 0.0
     for _ in range(500):

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from hil_sim.bno055 import Bno055
+from hil_sim.bno055 import EmulatedBno055
 from hil_sim.params import SimParams
 from hil_sim.plant import calibrate, metrics
 from hil_sim.plant.swimmer import SwimmerParams, SwimmerTables, _sym
@@ -75,7 +75,7 @@ def test_convergence_halving_the_time_step():
 
 def test_the_plant_drives_the_servo_registers_and_the_imu():
     plant, bus = calibrate.make_plant()
-    imu = Bno055(SimParams())
+    imu = EmulatedBno055(SimParams())
     plant.imu = imu
     calibrate.command(bus, "symmetric", 1.0)
     bus.advance(3.0)

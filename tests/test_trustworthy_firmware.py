@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from firmware_py.app import Fish as Firmware
+from firmware_py.app import Firmware
 from firmware_py.boot import check_config
 from firmware_py.dxl2 import Dxl2Receiver
 from firmware_py.hal import fake

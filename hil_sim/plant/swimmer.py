@@ -271,7 +271,7 @@ class FishPlant:
         self._history_cap = None if history_s is None else max(1, int(history_s / LOOP_DT_S)) * len(self.COLUMNS)
         s[core.S_SERVO_CLOCK] = LOOP_DT_S  # run the loops on the first step
         s[core.S_DUTY1], s[core.S_DUTY2] = servos[0].duty, servos[1].duty
-        self.imu = None  # a Bno055 to feed with the yaw and yaw rate, if any
+        self.imu = None  # an EmulatedBno055 to feed with the yaw and yaw rate, if any
 
     # -- state, by name (views of the flat state vector) --------------------------------------------------
     x = slot("s", core.S_X, "head CoM x in the world (m)")

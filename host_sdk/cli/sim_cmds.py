@@ -59,10 +59,10 @@ def sim_bus(link: str, ids: str, faults: tuple[str, ...]) -> None:
 @click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
 def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
     """Emulate a BNO055 in UART mode on a pty until Ctrl-C."""
-    from hil_sim.bno055 import Bno055
+    from hil_sim.bno055 import EmulatedBno055
     from hil_sim.server import DeviceServer
 
-    imu = Bno055(fault_params(faults), heading_deg=heading_deg)
+    imu = EmulatedBno055(fault_params(faults), heading_deg=heading_deg)
     serve_device(DeviceServer(imu, link, "imu"), f"BNO055 (heading {heading_deg:g} deg)")
 
 
