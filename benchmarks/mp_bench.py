@@ -67,11 +67,11 @@ def main():
     reply = bytes(status.buf[:n1])
     n2 = status.status(2, 0, b"\x9c\xff\xff\xff\x00\xf0\xff\xff", 8)
     reply += bytes(status.buf[:n2])
-    link = LinkEncoder()
+    link = LinkEncoder(from_fish=True)  # the fish's telemetry
     cmd = Command()
     cmd.command = 2
     cmd.freq_mhz = 1000
-    frame = bytes(link.encode(cmd))
+    frame = bytes(LinkEncoder(from_fish=False).encode(cmd))  # a command from the host
     rig = [
         enc,
         bytearray((1, 2)),
@@ -80,7 +80,7 @@ def main():
         reply,
         link,
         Telemetry(),
-        LinkReceiver(),
+        LinkReceiver(from_fish=False),
         frame,
         Command(),
     ]

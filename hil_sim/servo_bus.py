@@ -337,6 +337,7 @@ class ServoBus:
             rows = tuple(a[i] for a in self._arrays)
             servo = EmulatedServo(dxl_id, self.params, self.battery, (loads or {}).get(dxl_id), rows)
             servo.boot_s = clock_start
+            servo.bus_arrays, servo.bus_index = self._arrays, i  # the plant steps the same rows
             self.servos.append(servo)
         self.decoder = dxl.stream_decoder()
         self.decoder.on_bad_crc = self._bad_crc

@@ -86,3 +86,15 @@ def test_ruff_is_clean():
         [tool("ruff", "ruff"), "check", str(ROOT)], capture_output=True, text=True, timeout=120, cwd=str(ROOT)
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_the_micropython_codec_benchmark_still_runs():
+    """benchmarks/mp_bench.py is not part of the suite's figures, but it must not rot (fishlink 2.0 once broke
+    it unnoticed): it runs under the unix port and prints its four figures."""
+    from .helpers import run_micropython
+
+    proc = run_micropython(str(ROOT / "benchmarks" / "mp_bench.py"), timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    keys = [line.split()[0] for line in proc.stdout.strip().splitlines()]
+    assert keys == ["us_sync_write_encode_2_servos", "us_sync_read_reply_decode_2_statuses",
+                    "us_fishlink_telemetry_encode", "us_fishlink_command_decode"]

@@ -20,6 +20,10 @@ from hil_sim.jit import COMPILED, njit  # noqa: F401 - COMPILED is for callers
 from hil_sim.xc430 import (
     BACK_EMF_NMS,
     LOOP_DT_S,
+    SH_DUTY,
+    SH_POS,
+    SH_TORQUE,
+    SH_VEL,
     after_step,
     loop_step,
     motor_current,
@@ -216,13 +220,23 @@ def swimmer_step(s, c, table, delta, c_rows, dt, voltage, duty1, duty2, on1, on2
 
 
 @njit
-def plant_advance(n, dt, now, s, c, table, delta, c_rows, p1, p2, ls1, ls2, hs1, hs2, bs, bp, history):
-    """Up to n steps of the plant with both servos and the battery (what ServoBus.advance does per loop
+def _shafts_out(s, shafts):
+    """The motors' state into the servos' own shaft rows (what their control tables report)."""
+    shafts[0, SH_POS], shafts[0, SH_VEL], shafts[0, SH_TORQUE] = s[S_TH1], s[S_W1], s[S_TAU1]
+    shafts[1, SH_POS], shafts[1, SH_VEL], shafts[1, SH_TORQUE] = s[S_TH2], s[S_W2], s[S_TAU2]
+    shafts[0, SH_DUTY], shafts[1, SH_DUTY] = s[S_DUTY1], s[S_DUTY2]
+
+
+@njit
+def plant_advance(n, dt, now, s, c, table, delta, c_rows, ps, ls, hs, shafts, bs, bp, history):
+    """Up to n steps of the plant with both servos (rows 0 and 1 of the bus's arrays: inputs, loops, heat,
+    shafts) and the battery (what ServoBus.advance does per loop
     period, FishPlant.step for the swimmer, xc430's heat and overload). Stops after a
     step where a servo must act on its control table (s[S_EVENT] says which); returns the steps done and
     writes one row of ground truth per step into history (if it has rows)."""
     record = history.shape[0] >= n
     s[S_EVENT] = EVENT_NONE
+    p1, p2, ls1, ls2, hs1, hs2 = ps[0], ps[1], ls[0], ls[1], hs[0], hs[1]
     for k in range(n):
         now += dt
         # the servos' loops see the shafts as they are, and run at 1 kHz whatever dt is
@@ -248,8 +262,10 @@ def plant_advance(n, dt, now, s, c, table, delta, c_rows, p1, p2, ls1, ls2, hs1,
         if event != EVENT_NONE:
             s[S_EVENT] = event
             s[S_NOW] = now
+            _shafts_out(s, shafts)
             return k + 1
     s[S_NOW] = now
+    _shafts_out(s, shafts)
     return n
 
 

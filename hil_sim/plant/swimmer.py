@@ -30,7 +30,7 @@ from hil_sim.jit import slot
 from hil_sim.plant import core
 from hil_sim.plant.kinematics import Mechanism
 from hil_sim.plant.tail import arc, param_values
-from hil_sim.xc430 import LOOP_DT_S, SERVO_INPUT_SIZE
+from hil_sim.xc430 import LOOP_DT_S
 
 _NO_HISTORY = np.zeros((0, 18))
 
@@ -259,8 +259,11 @@ class FishPlant:
         self._table, self._delta = np.ascontiguousarray(self.tab.table), np.ascontiguousarray(self.tab.delta)
         self._c_rows = np.ascontiguousarray(self.tab.c_rows)
         self.advance_kernel = core.plant_advance  # .py_func: the same steps uncompiled (inner calls compiled)
-        self._p1 = np.zeros(SERVO_INPUT_SIZE)  # the servos' settings for a run of steps (loop_inputs)
-        self._p2 = np.zeros(SERVO_INPUT_SIZE)
+        arrays = getattr(servos[0], "bus_arrays", None)
+        if arrays is None or getattr(servos[1], "bus_arrays", None) is not arrays or arrays[0].shape[0] != 2 \
+                or (servos[0].bus_index, servos[1].bus_index) != (0, 1):
+            raise ValueError("servos: motor 1 and motor 2 of one two-servo ServoBus, in that order")
+        self._inputs, self._loops, self._heat, self._shafts = arrays[:4]  # the compiled steps work on these
         self._history_buffer = np.zeros((64, len(self.COLUMNS)))
         s = self.s
         s[core.S_TH1], s[core.S_TH2] = servos[0].pos_rad, servos[1].pos_rad
@@ -310,17 +313,13 @@ class FishPlant:
         battery = self.battery
         left = n
         while left > 0:
-            s0.loop_inputs(self._p1)
-            s1.loop_inputs(self._p2)
-            done = self.advance_kernel(left, dt, now, s, self.c, self._table, self._delta, self._c_rows, self._p1,
-                                       self._p2, s0.loops.state, s1.loops.state, s0.heat, s1.heat, battery.state,
-                                       battery.settings, history)
+            s0.loop_inputs()
+            s1.loop_inputs()
+            done = self.advance_kernel(left, dt, now, s, self.c, self._table, self._delta, self._c_rows, self._inputs,
+                                       self._loops, self._heat, self._shafts, battery.state, battery.settings, history)
             v = s.tolist()
             now = v[core.S_NOW]
             left -= done
-            s0.pos_rad, s0.vel_radps, s0.torque_nm = v[core.S_TH1], v[core.S_W1], v[core.S_TAU1]
-            s1.pos_rad, s1.vel_radps, s1.torque_nm = v[core.S_TH2], v[core.S_W2], v[core.S_TAU2]
-            s0.duty, s1.duty = v[core.S_DUTY1], v[core.S_DUTY2]
             if self.record:
                 self.history.frombytes(history[:done].tobytes())
                 cap = self._history_cap
@@ -340,8 +339,8 @@ class FishPlant:
         """Load (or compile, the first time on a machine) the compiled steps now, not at the first step: a
         real-time run must not stall for it while the firmware talks to the servos."""
         s0, s1 = self.servos
-        self.advance_kernel(0, LOOP_DT_S, 0.0, self.s.copy(), self.c, self._table, self._delta, self._c_rows, self._p1,
-                            self._p2, s0.loops.state.copy(), s1.loops.state.copy(), s0.heat.copy(), s1.heat.copy(),
+        self.advance_kernel(0, LOOP_DT_S, 0.0, self.s.copy(), self.c, self._table, self._delta, self._c_rows,
+                            self._inputs.copy(), self._loops.copy(), self._heat.copy(), self._shafts.copy(),
                             self.battery.state.copy(), self.battery.settings, self._history_buffer)
 
     def step(self, dt: float, now: float | None = None) -> None:
