@@ -133,7 +133,7 @@ def _gen_pack(field: dict, off: int, msg_name: str) -> list[str]:
         # two 16-bit halves: a u32 is never a boxed integer on a 32-bit board (small ints stop at 2**30)
         lines.append(f"        h = self.{name}_hi")
         lines.append(f"        v = self.{name}_lo")
-        lines.append("        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 "
+        lines.append("        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 "
                      "or v < 0:")
         lines.append(f"            raise ValueError('{msg_name}.{name}: _hi and _lo must be integers in [0, 65535]')")
         lines.append(f"        b[o + {off}] = v & 255")
@@ -147,9 +147,9 @@ def _gen_pack(field: dict, off: int, msg_name: str) -> list[str]:
     if size == 4:
         # compare the top half, so that no literal needs more than 30 bits on a 32-bit board
         lo16, hi16 = (-32768, 32767) if signed else (0, 65535)
-        lines.append(f"        if not isinstance(v, int) or (v >> 16) < {lo16} or (v >> 16) > {hi16}:")
+        lines.append(f"        if not _isinstance(v, _int) or (v >> 16) < {lo16} or (v >> 16) > {hi16}:")
     else:
-        lines.append(f"        if not isinstance(v, int) or v < {lo} or v > {hi}:")
+        lines.append(f"        if not _isinstance(v, _int) or v < {lo} or v > {hi}:")
     lines.append(f"            raise ValueError('{msg_name}.{name}: not an integer in [{lo}, {hi}]')")
     for k in range(size):
         value = f"(v >> {8 * k})" if k else "v"
@@ -254,8 +254,9 @@ def gen_fishlink() -> str:
             init = f"bytearray({f['size']})" if f["base"] == "char" else "0"
             out.append(f"        self.{f['name']} = {init}")
         out.append("")
-        out.append("    def pack_into(self, b, o):")
-        out.append(f'        """Write the payload at b[o:o + {msg["payload_size"]}]; ValueError names a bad field."""')
+        out.append("    def pack_into(self, b, o, _isinstance=isinstance, _int=int):")
+        out.append(f'        """Write the payload at b[o:o + {msg["payload_size"]}]; ValueError names a bad field (the'
+                   ' builtins are bound as defaults: locals, no global lookup per field)."""')
         for f in msg["field_list"]:
             out.extend(_gen_pack(f, f["offset"], msg["name"]))
         if not msg["field_list"]:

@@ -120,19 +120,19 @@ class Heartbeat:
         self.mode = 0
         self.fault_flags = 0
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 13]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 13]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.spec_version_major
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('HEARTBEAT.spec_version_major: not an integer in [0, 255]')
         b[o + 0] = v & 255
         v = self.spec_version_minor
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('HEARTBEAT.spec_version_minor: not an integer in [0, 255]')
         b[o + 1] = v & 255
         h = self.spec_hash_hi
         v = self.spec_hash_lo
-        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 or v < 0:
             raise ValueError('HEARTBEAT.spec_hash: _hi and _lo must be integers in [0, 65535]')
         b[o + 2] = v & 255
         b[o + 3] = v >> 8
@@ -140,18 +140,18 @@ class Heartbeat:
         b[o + 5] = h >> 8
         h = self.uptime_ms_hi
         v = self.uptime_ms_lo
-        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 or v < 0:
             raise ValueError('HEARTBEAT.uptime_ms: _hi and _lo must be integers in [0, 65535]')
         b[o + 6] = v & 255
         b[o + 7] = v >> 8
         b[o + 8] = h & 255
         b[o + 9] = h >> 8
         v = self.mode
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('HEARTBEAT.mode: not an integer in [0, 255]')
         b[o + 10] = v & 255
         v = self.fault_flags
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('HEARTBEAT.fault_flags: not an integer in [0, 65535]')
         b[o + 11] = v & 255
         b[o + 12] = (v >> 8) & 255
@@ -185,29 +185,29 @@ class Command:
         self.theta2_mrad = 0
         self.target_mrad = 0
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 9]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 9]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.token
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('COMMAND.token: not an integer in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = (v >> 8) & 255
         v = self.command
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('COMMAND.command: not an integer in [0, 255]')
         b[o + 2] = v & 255
         v = self.freq_mhz
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('COMMAND.freq_mhz: not an integer in [0, 65535]')
         b[o + 3] = v & 255
         b[o + 4] = (v >> 8) & 255
         v = self.theta2_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('COMMAND.theta2_mrad: not an integer in [-32768, 32767]')
         b[o + 5] = v & 255
         b[o + 6] = (v >> 8) & 255
         v = self.target_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('COMMAND.target_mrad: not an integer in [-32768, 32767]')
         b[o + 7] = v & 255
         b[o + 8] = (v >> 8) & 255
@@ -241,27 +241,27 @@ class CommandAck:
         self.reason = 0
         self.detail = bytearray(40)
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 46]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 46]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.token
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('COMMAND_ACK.token: not an integer in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = (v >> 8) & 255
         v = self.request_msg_id
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('COMMAND_ACK.request_msg_id: not an integer in [0, 255]')
         b[o + 2] = v & 255
         v = self.command
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('COMMAND_ACK.command: not an integer in [0, 255]')
         b[o + 3] = v & 255
         v = self.result
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('COMMAND_ACK.result: not an integer in [0, 255]')
         b[o + 4] = v & 255
         v = self.reason
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('COMMAND_ACK.reason: not an integer in [0, 255]')
         b[o + 5] = v & 255
         s = self.detail
@@ -297,15 +297,15 @@ class ParamGet:
         self.index = 0
         self.name = bytearray(16)
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 20]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 20]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.token
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('PARAM_GET.token: not an integer in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = (v >> 8) & 255
         v = self.index
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('PARAM_GET.index: not an integer in [-32768, 32767]')
         b[o + 2] = v & 255
         b[o + 3] = (v >> 8) & 255
@@ -341,15 +341,15 @@ class ParamSet:
         self.name = bytearray(16)
         self.value_milli = 0
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 24]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 24]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.token
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('PARAM_SET.token: not an integer in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = (v >> 8) & 255
         v = self.index
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('PARAM_SET.index: not an integer in [-32768, 32767]')
         b[o + 2] = v & 255
         b[o + 3] = (v >> 8) & 255
@@ -359,7 +359,7 @@ class ParamSet:
         for i in range(16):
             b[o + 4 + i] = s[i]
         v = self.value_milli
-        if not isinstance(v, int) or (v >> 16) < -32768 or (v >> 16) > 32767:
+        if not _isinstance(v, _int) or (v >> 16) < -32768 or (v >> 16) > 32767:
             raise ValueError('PARAM_SET.value_milli: not an integer in [-2147483648, 2147483647]')
         b[o + 20] = v & 255
         b[o + 21] = (v >> 8) & 255
@@ -393,10 +393,10 @@ class ParamList:
     def __init__(self):
         self.token = 0
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 2]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 2]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.token
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('PARAM_LIST.token: not an integer in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = (v >> 8) & 255
@@ -420,15 +420,15 @@ class ParamStore:
         self.token = 0
         self.action = 0
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 3]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 3]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.token
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('PARAM_STORE.token: not an integer in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = (v >> 8) & 255
         v = self.action
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('PARAM_STORE.action: not an integer in [0, 255]')
         b[o + 2] = v & 255
 
@@ -460,20 +460,20 @@ class ParamValue:
         self.default_milli = 0
         self.unit = bytearray(8)
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 47]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 47]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.token
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('PARAM_VALUE.token: not an integer in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = (v >> 8) & 255
         v = self.index
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('PARAM_VALUE.index: not an integer in [0, 65535]')
         b[o + 2] = v & 255
         b[o + 3] = (v >> 8) & 255
         v = self.count
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('PARAM_VALUE.count: not an integer in [0, 65535]')
         b[o + 4] = v & 255
         b[o + 5] = (v >> 8) & 255
@@ -483,32 +483,32 @@ class ParamValue:
         for i in range(16):
             b[o + 6 + i] = s[i]
         v = self.type
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('PARAM_VALUE.type: not an integer in [0, 255]')
         b[o + 22] = v & 255
         v = self.value_milli
-        if not isinstance(v, int) or (v >> 16) < -32768 or (v >> 16) > 32767:
+        if not _isinstance(v, _int) or (v >> 16) < -32768 or (v >> 16) > 32767:
             raise ValueError('PARAM_VALUE.value_milli: not an integer in [-2147483648, 2147483647]')
         b[o + 23] = v & 255
         b[o + 24] = (v >> 8) & 255
         b[o + 25] = (v >> 16) & 255
         b[o + 26] = (v >> 24) & 255
         v = self.min_milli
-        if not isinstance(v, int) or (v >> 16) < -32768 or (v >> 16) > 32767:
+        if not _isinstance(v, _int) or (v >> 16) < -32768 or (v >> 16) > 32767:
             raise ValueError('PARAM_VALUE.min_milli: not an integer in [-2147483648, 2147483647]')
         b[o + 27] = v & 255
         b[o + 28] = (v >> 8) & 255
         b[o + 29] = (v >> 16) & 255
         b[o + 30] = (v >> 24) & 255
         v = self.max_milli
-        if not isinstance(v, int) or (v >> 16) < -32768 or (v >> 16) > 32767:
+        if not _isinstance(v, _int) or (v >> 16) < -32768 or (v >> 16) > 32767:
             raise ValueError('PARAM_VALUE.max_milli: not an integer in [-2147483648, 2147483647]')
         b[o + 31] = v & 255
         b[o + 32] = (v >> 8) & 255
         b[o + 33] = (v >> 16) & 255
         b[o + 34] = (v >> 24) & 255
         v = self.default_milli
-        if not isinstance(v, int) or (v >> 16) < -32768 or (v >> 16) > 32767:
+        if not _isinstance(v, _int) or (v >> 16) < -32768 or (v >> 16) > 32767:
             raise ValueError('PARAM_VALUE.default_milli: not an integer in [-2147483648, 2147483647]')
         b[o + 35] = v & 255
         b[o + 36] = (v >> 8) & 255
@@ -593,11 +593,11 @@ class Telemetry:
         self.imu_health = 0
         self.imu_calib = 0
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 56]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 56]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         h = self.time_ms_hi
         v = self.time_ms_lo
-        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 or v < 0:
             raise ValueError('TELEMETRY.time_ms: _hi and _lo must be integers in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = v >> 8
@@ -605,139 +605,139 @@ class Telemetry:
         b[o + 3] = h >> 8
         h = self.cycle_hi
         v = self.cycle_lo
-        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 or v < 0:
             raise ValueError('TELEMETRY.cycle: _hi and _lo must be integers in [0, 65535]')
         b[o + 4] = v & 255
         b[o + 5] = v >> 8
         b[o + 6] = h & 255
         b[o + 7] = h >> 8
         v = self.mode
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.mode: not an integer in [0, 255]')
         b[o + 8] = v & 255
         v = self.fault_flags
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.fault_flags: not an integer in [0, 65535]')
         b[o + 9] = v & 255
         b[o + 10] = (v >> 8) & 255
         v = self.theta1_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.theta1_mrad: not an integer in [-32768, 32767]')
         b[o + 11] = v & 255
         b[o + 12] = (v >> 8) & 255
         v = self.theta2_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.theta2_mrad: not an integer in [-32768, 32767]')
         b[o + 13] = v & 255
         b[o + 14] = (v >> 8) & 255
         v = self.omega1_mradps
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.omega1_mradps: not an integer in [-32768, 32767]')
         b[o + 15] = v & 255
         b[o + 16] = (v >> 8) & 255
         v = self.omega2_mradps
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.omega2_mradps: not an integer in [-32768, 32767]')
         b[o + 17] = v & 255
         b[o + 18] = (v >> 8) & 255
         v = self.load1_permille
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.load1_permille: not an integer in [-32768, 32767]')
         b[o + 19] = v & 255
         b[o + 20] = (v >> 8) & 255
         v = self.load2_permille
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.load2_permille: not an integer in [-32768, 32767]')
         b[o + 21] = v & 255
         b[o + 22] = (v >> 8) & 255
         v = self.voltage_mv
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.voltage_mv: not an integer in [0, 65535]')
         b[o + 23] = v & 255
         b[o + 24] = (v >> 8) & 255
         v = self.heading_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.heading_mrad: not an integer in [-32768, 32767]')
         b[o + 25] = v & 255
         b[o + 26] = (v >> 8) & 255
         v = self.yaw_rate_mradps
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.yaw_rate_mradps: not an integer in [-32768, 32767]')
         b[o + 27] = v & 255
         b[o + 28] = (v >> 8) & 255
         v = self.sample_heading_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.sample_heading_mrad: not an integer in [-32768, 32767]')
         b[o + 29] = v & 255
         b[o + 30] = (v >> 8) & 255
         v = self.theta2_cmd_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.theta2_cmd_mrad: not an integer in [-32768, 32767]')
         b[o + 31] = v & 255
         b[o + 32] = (v >> 8) & 255
         v = self.freq_mhz
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.freq_mhz: not an integer in [0, 65535]')
         b[o + 33] = v & 255
         b[o + 34] = (v >> 8) & 255
         v = self.freq_meas_mhz
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.freq_meas_mhz: not an integer in [-32768, 32767]')
         b[o + 35] = v & 255
         b[o + 36] = (v >> 8) & 255
         v = self.phase_error_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('TELEMETRY.phase_error_mrad: not an integer in [-32768, 32767]')
         b[o + 37] = v & 255
         b[o + 38] = (v >> 8) & 255
         v = self.dxl_errors
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.dxl_errors: not an integer in [0, 65535]')
         b[o + 39] = v & 255
         b[o + 40] = (v >> 8) & 255
         v = self.imu_errors
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.imu_errors: not an integer in [0, 65535]')
         b[o + 41] = v & 255
         b[o + 42] = (v >> 8) & 255
         v = self.link_errors
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.link_errors: not an integer in [0, 65535]')
         b[o + 43] = v & 255
         b[o + 44] = (v >> 8) & 255
         v = self.link_discarded
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.link_discarded: not an integer in [0, 65535]')
         b[o + 45] = v & 255
         b[o + 46] = (v >> 8) & 255
         v = self.loop_overruns
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.loop_overruns: not an integer in [0, 65535]')
         b[o + 47] = v & 255
         b[o + 48] = (v >> 8) & 255
         v = self.cycle_us
-        if not isinstance(v, int) or v < 0 or v > 65535:
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
             raise ValueError('TELEMETRY.cycle_us: not an integer in [0, 65535]')
         b[o + 49] = v & 255
         b[o + 50] = (v >> 8) & 255
         v = self.hw_error1
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.hw_error1: not an integer in [0, 255]')
         b[o + 51] = v & 255
         v = self.hw_error2
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.hw_error2: not an integer in [0, 255]')
         b[o + 52] = v & 255
         v = self.servo_state
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.servo_state: not an integer in [0, 255]')
         b[o + 53] = v & 255
         v = self.imu_health
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.imu_health: not an integer in [0, 255]')
         b[o + 54] = v & 255
         v = self.imu_calib
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.imu_calib: not an integer in [0, 255]')
         b[o + 55] = v & 255
 
@@ -809,11 +809,11 @@ class HeadingSample:
         self.theta2_target_mrad = 0
         self.error_mrad = 0
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 18]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 18]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         h = self.time_ms_hi
         v = self.time_ms_lo
-        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 or v < 0:
             raise ValueError('HEADING_SAMPLE.time_ms: _hi and _lo must be integers in [0, 65535]')
         b[o + 0] = v & 255
         b[o + 1] = v >> 8
@@ -821,34 +821,34 @@ class HeadingSample:
         b[o + 3] = h >> 8
         h = self.sample_count_hi
         v = self.sample_count_lo
-        if not isinstance(h, int) or not isinstance(v, int) or h >> 16 or v >> 16 or h < 0 or v < 0:
+        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 or v < 0:
             raise ValueError('HEADING_SAMPLE.sample_count: _hi and _lo must be integers in [0, 65535]')
         b[o + 4] = v & 255
         b[o + 5] = v >> 8
         b[o + 6] = h & 255
         b[o + 7] = h >> 8
         v = self.heading_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('HEADING_SAMPLE.heading_mrad: not an integer in [-32768, 32767]')
         b[o + 8] = v & 255
         b[o + 9] = (v >> 8) & 255
         v = self.heading_avg_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('HEADING_SAMPLE.heading_avg_mrad: not an integer in [-32768, 32767]')
         b[o + 10] = v & 255
         b[o + 11] = (v >> 8) & 255
         v = self.target_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('HEADING_SAMPLE.target_mrad: not an integer in [-32768, 32767]')
         b[o + 12] = v & 255
         b[o + 13] = (v >> 8) & 255
         v = self.theta2_target_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('HEADING_SAMPLE.theta2_target_mrad: not an integer in [-32768, 32767]')
         b[o + 14] = v & 255
         b[o + 15] = (v >> 8) & 255
         v = self.error_mrad
-        if not isinstance(v, int) or v < -32768 or v > 32767:
+        if not _isinstance(v, _int) or v < -32768 or v > 32767:
             raise ValueError('HEADING_SAMPLE.error_mrad: not an integer in [-32768, 32767]')
         b[o + 16] = v & 255
         b[o + 17] = (v >> 8) & 255
@@ -885,10 +885,10 @@ class StatusText:
         self.severity = 0
         self.text = bytearray(50)
 
-    def pack_into(self, b, o):
-        """Write the payload at b[o:o + 51]; ValueError names a bad field."""
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 51]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.severity
-        if not isinstance(v, int) or v < 0 or v > 255:
+        if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('STATUS_TEXT.severity: not an integer in [0, 255]')
         b[o + 0] = v & 255
         s = self.text
