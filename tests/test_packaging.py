@@ -4,6 +4,7 @@ code, and the CPython code passes ruff."""
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -15,16 +16,38 @@ from .helpers import ROOT, tool
 FIRMWARE_FILES = sorted((ROOT / "firmware_py").rglob("*.py"))
 
 
+def _tracked_files() -> list[str]:
+    """The files a clean clone has: a developer tree's stale ``build/`` must not fill gaps in the wheel."""
+    proc = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    if proc.returncode == 0 and proc.stdout.strip():
+        return [line for line in proc.stdout.splitlines() if (ROOT / line).is_file()]
+    skip = {"build", ".venv", ".git", "__pycache__"}
+    return [
+        str(p.relative_to(ROOT))
+        for p in ROOT.rglob("*")
+        if p.is_file() and not skip.intersection(p.relative_to(ROOT).parts)
+    ]
+
+
 def test_wheel_contains_specs_vectors_and_generated_tables(tmp_path):
+    source = tmp_path / "src"
+    tracked = _tracked_files()
+    for rel in tracked:
+        (source / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / rel, source / rel)
+    out = tmp_path / "wheel"
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(out), str(source)],
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    wheel = next(tmp_path.glob("crankfish-*.whl"))
+    wheel = next(out.glob("crankfish-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())
+    packaged_roots = ("firmware_py/", "host_sdk/", "protocol/", "hil_sim/")
+    missing = [rel for rel in tracked if rel.endswith(".py") and rel.startswith(packaged_roots) and rel not in names]
+    assert not missing, f"tracked modules left out of the wheel: {missing}"
     for needed in [
         "protocol/dynamixel2.json",
         "protocol/fishlink.json",
@@ -34,7 +57,7 @@ def test_wheel_contains_specs_vectors_and_generated_tables(tmp_path):
         "firmware_py/gen/dxl_consts.py",
         "firmware_py/gen/fishlink_msgs.py",
         "firmware_py/selftest_vectors.py",
-        "host_sdk/cli.py",
+        "host_sdk/cli/__main__.py",
         "hil_sim/__init__.py",
         "hil_sim/plant/params.json",
         "firmware_py/hal/unix.py",
