@@ -1,7 +1,8 @@
 """fishlink codec for MicroPython: frame encoder and streaming receiver, allocation-free after init.
 
-Frame: A5 5A LEN FLAGS SEQ MSGID PAYLOAD[LEN] CRC_L CRC_H. FLAGS bit 0 (FROM_FISH) says which side sent the
-frame; the CRC-16/BUYPASS covers LEN..PAYLOAD and then the message's CRC_EXTRA byte, so a peer built from
+Frame: A5 5A LEN FLAGS SEQ MSGID PAYLOAD[LEN] CRC_L CRC_H [LINK_ID TIMESTAMP[6] SIGNATURE[6]]. FLAGS bit 0
+(FROM_FISH) says which side sent the frame, bit 1 (SIGNED) that the signature block follows (firmware_py.signing
+makes and checks it); the CRC-16/BUYPASS covers LEN..PAYLOAD and then the message's CRC_EXTRA byte, so a peer built from
 another spec fails the CRC (as in MAVLink). The message classes (`firmware_py.gen.fishlink_msgs`) are
 generated from `protocol/fishlink.json`; a u32 field is two attributes, `<name>_hi` and `<name>_lo`.
 
@@ -20,6 +21,7 @@ from firmware_py.framing import FrameReceiver, crc16, crc16_byte
 from firmware_py.gen.fishlink_msgs import (
     CRC_EXTRA,
     FRAME_FLAG_FROM_FISH,
+    FRAME_FLAG_SIGNED,
     HEADER_LEN,
     MAX_MSG_ID,
     MAX_PAYLOAD,
@@ -27,11 +29,13 @@ from firmware_py.gen.fishlink_msgs import (
     OVERHEAD,
     PAYLOAD_LEN,
     SENDERS,
+    SIG_LEN,
     SYNC0,
     SYNC1,
 )
 
 _SYNC = bytes((SYNC0, SYNC1))
+_FLAGS_KNOWN = FRAME_FLAG_FROM_FISH | FRAME_FLAG_SIGNED
 
 
 def set_text(dst, text):
@@ -60,6 +64,8 @@ def get_field(msg, name):
     path; the firmware itself keeps u32 values as halves)."""
     if name in msg.U32_FIELDS:
         return (getattr(msg, name + "_hi") << 16) | getattr(msg, name + "_lo")
+    if name in msg.BYTES_FIELDS:
+        return bytes(getattr(msg, name))
     value = getattr(msg, name)
     return get_text(value) if isinstance(value, bytearray) else value
 
@@ -75,23 +81,32 @@ def set_field(msg, name, value):
         setattr(msg, name + "_lo", value & 0xFFFF)
         return
     current = getattr(msg, name)
-    if isinstance(current, bytearray):
+    if name in msg.BYTES_FIELDS:
+        if len(value) != len(current):
+            raise ValueError(msg.NAME + "." + name + ": must be " + str(len(current)) + " bytes")
+        current[:] = value
+    elif isinstance(current, bytearray):
         set_text(current, value)
     else:
         setattr(msg, name, value)
 
 
 class LinkEncoder:
-    """Encodes messages into one frame buffer; keeps the sender's sequence number and direction flag."""
+    """Encodes messages into one frame buffer; keeps the sender's sequence number and direction flag. With a
+    `signer` (an object with sign_into(buf, n): write the signature block after the n-byte frame), every frame
+    is SIGNED."""
 
     def __init__(self, from_fish=True):
         self.flags = FRAME_FLAG_FROM_FISH if from_fish else 0
-        self.buf = bytearray(OVERHEAD + MAX_PAYLOAD)
+        self.buf = bytearray(OVERHEAD + MAX_PAYLOAD + SIG_LEN)
         mv = memoryview(self.buf)
         self._views = [None] * (MAX_MSG_ID + 1)
+        self._signed_views = [None] * (MAX_MSG_ID + 1)
         for cls in MESSAGE_CLASSES:
             self._views[cls.MSG_ID] = mv[: OVERHEAD + cls.PAYLOAD_LEN]
+            self._signed_views[cls.MSG_ID] = mv[: OVERHEAD + cls.PAYLOAD_LEN + SIG_LEN]
         self.seq = 0
+        self.signer = None
 
     def encode(self, msg):
         """Frame `msg`; return a memoryview of the frame (valid until the next encode)."""
@@ -101,13 +116,17 @@ class LinkEncoder:
         b[0] = SYNC0
         b[1] = SYNC1
         b[2] = n
-        b[3] = self.flags
+        signer = self.signer
+        b[3] = self.flags | FRAME_FLAG_SIGNED if signer is not None else self.flags
         b[4] = self.seq
         b[5] = msg.MSG_ID
         crc = crc16_byte(crc16(b, 2, HEADER_LEN + n), msg.CRC_EXTRA)
         b[HEADER_LEN + n] = crc & 0xFF
         b[HEADER_LEN + n + 1] = crc >> 8
         self.seq = (self.seq + 1) & 0xFF
+        if signer is not None:
+            signer.sign_into(b, OVERHEAD + n)
+            return self._signed_views[msg.MSG_ID]
         return self._views[msg.MSG_ID]
 
 
@@ -118,7 +137,7 @@ def _longest(from_fish):
     for mid in range(MAX_MSG_ID + 1):
         if SENDERS[mid] & bit and PAYLOAD_LEN[mid] > top:
             top = PAYLOAD_LEN[mid]
-    return OVERHEAD + top
+    return OVERHEAD + top + SIG_LEN
 
 
 class LinkReceiver(FrameReceiver):
@@ -126,7 +145,8 @@ class LinkReceiver(FrameReceiver):
     After poll_message() returns an id, `seq` is the frame's sequence number and decode_into(msg) fills a
     message object. A header that side cannot send (a message it never sends, a reserved flag) is not a
     frame; a valid frame from the other side (our own, echoed back) is counted in `foreign` and dropped,
-    its bytes in `garbage_bytes`. `lost_frames` counts sequence gaps."""
+    its bytes in `garbage_bytes`. `lost_frames` counts sequence gaps. `frame_len` and `signed` describe the
+    last frame (a signed one ends in the signature block, which the link server checks)."""
 
     SYNC = _SYNC
     HEADER_LEN = HEADER_LEN
@@ -139,22 +159,25 @@ class LinkReceiver(FrameReceiver):
         self.seq = -1
         self.lost_frames = 0
         self.foreign = 0
+        self.frame_len = 0
+        self.signed = False
         self._last_seq = -1
 
     def frame_length(self, i):
         b = self.buf
         flags = b[i + 3]
         mid = b[i + 5]
-        if flags & ~FRAME_FLAG_FROM_FISH or mid > MAX_MSG_ID or PAYLOAD_LEN[mid] != b[i + 2]:
+        if flags & ~_FLAGS_KNOWN or mid > MAX_MSG_ID or PAYLOAD_LEN[mid] != b[i + 2]:
             return -1
-        if not SENDERS[mid] & (1 << flags):  # this message never comes from the side FLAGS names
+        if not SENDERS[mid] & (1 << (flags & FRAME_FLAG_FROM_FISH)):  # never from the side FLAGS names
             return -1
-        return OVERHEAD + b[i + 2]
+        return OVERHEAD + b[i + 2] + (SIG_LEN if flags & FRAME_FLAG_SIGNED else 0)
 
     def frame_ok(self, i, n):
         b = self.buf
-        crc = crc16_byte(crc16(b, i + 2, i + n - 2), CRC_EXTRA[b[i + 5]])
-        return (crc & 0xFF) == b[i + n - 2] and (crc >> 8) == b[i + n - 1]
+        end = i + OVERHEAD + b[i + 2]  # the CRC is the last two bytes before any signature block
+        crc = crc16_byte(crc16(b, i + 2, end - 2), CRC_EXTRA[b[i + 5]])
+        return (crc & 0xFF) == b[end - 2] and (crc >> 8) == b[end - 1]
 
     def poll_message(self, idle=False):
         """Return the id of the next valid message from the wanted side, or -1 if there is none yet."""
@@ -164,7 +187,7 @@ class LinkReceiver(FrameReceiver):
             if n == 0:
                 return -1
             i = self.frame_start
-            if b[i + 3] != self.want:
+            if b[i + 3] & FRAME_FLAG_FROM_FISH != self.want:
                 self.foreign += 1
                 self.garbage_bytes += n
                 continue
@@ -173,6 +196,8 @@ class LinkReceiver(FrameReceiver):
                 self.lost_frames += (seq - self._last_seq - 1) & 0xFF
             self._last_seq = seq
             self.seq = seq
+            self.frame_len = n
+            self.signed = b[i + 3] & FRAME_FLAG_SIGNED != 0
             self.msg_id = b[i + 5]
             return self.msg_id
 

@@ -10,7 +10,8 @@ import sys
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
 from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
 from firmware_py.framing import crc16
-from firmware_py.gen.fishlink_msgs import MESSAGE_CLASSES
+from firmware_py.gen.fishlink_msgs import KEY_WRAP_LABEL, MESSAGE_CLASSES, SIG_LEN
+from firmware_py.signing import FrameMac, Hmac, newer, read_hi, read_lo
 
 _failures = []
 _checked = [0]
@@ -95,6 +96,8 @@ def fishlink_vectors(vectors):
             msg = rx.decode_into(cls())
             for key in v["fields"]:
                 value = get_field(msg, key)
+                if key in msg.BYTES_FIELDS:
+                    value = _hex(value)
                 if value != v["fields"][key]:
                     ok = False
                     _failures.append(name + ": field " + key + " = " + str(value))
@@ -106,7 +109,8 @@ def fishlink_vectors(vectors):
         # encode
         msg = cls()
         for key in v["fields"]:
-            set_field(msg, key, v["fields"][key])
+            value = v["fields"][key]
+            set_field(msg, key, unhex(value) if key in msg.BYTES_FIELDS else value)
         enc = LinkEncoder(from_fish)
         enc.seq = v["seq"]
         frame = bytes(enc.encode(msg))
@@ -130,6 +134,43 @@ def fishlink_streams(vectors):
                   "found " + str(got) + ", foreign " + str(rx.foreign))
 
 
+def _hex(data):
+    return " ".join("%02X" % b for b in data)
+
+
+def fishlink_signed(vectors):
+    """What the fish's receiver and signing make of signed frames: the verdict (signature, then the timestamp
+    against the newest accepted for that link id), link id and timestamp; and the KEY_SET key wrap."""
+    for v in vectors:
+        name = v["name"]
+        if "wrapped" in v:
+            pad = Hmac(unhex(v["old_key"])).digest(KEY_WRAP_LABEL + bytes((v["link_id"],))
+                                                   + v["timestamp"].to_bytes(6, "little"))
+            new = unhex(v["new_key"])
+            wrapped = bytes(new[k] ^ pad[k] for k in range(len(new)))
+            check(name, _hex(wrapped) == v["wrapped"], "wrapped " + _hex(wrapped))
+            continue
+        rx = LinkReceiver(v["receiver"] == "FISH")
+        rx.feed(unhex(v["wire"]))
+        mid = rx.poll_message()
+        ok = mid >= 0 and _class_name(mid) == v["message"] and rx.seq == v["seq"]
+        auth = "?"
+        if ok and not rx.signed:
+            auth = "UNSIGNED"
+        elif ok:
+            i, n = rx.frame_start, rx.frame_len
+            at = i + n - SIG_LEN
+            link_id, hi, lo = rx.buf[at], read_hi(rx.buf, at + 1), read_lo(rx.buf, at + 1)
+            ok = link_id == v["link_id"] and (hi << 24 | lo) == v["timestamp"]
+            if not FrameMac(unhex(v["key"])).check(rx.buf, i, n):
+                auth = "BAD_SIGNATURE"
+            else:
+                prior = v["prior"].get(str(link_id))
+                fresh = prior is None or newer(hi, lo, prior >> 24, prior & 0xFFFFFF)
+                auth = "VERIFIED" if fresh else "REPLAYED"
+        check(name, ok and auth == v["auth"], "auth " + auth)
+
+
 def _class_name(mid):
     for c in MESSAGE_CLASSES:
         if c.MSG_ID == mid:
@@ -142,6 +183,7 @@ def main(vector_dir):
         dxl_vectors(load(vector_dir, name))
     fishlink_vectors(load(vector_dir, "fishlink"))
     fishlink_streams(load(vector_dir, "fishlink_streams"))
+    fishlink_signed(load(vector_dir, "fishlink_signed"))
     for line in _failures:
         print("FAIL", line)
     print("vectors:", _checked[0], "checked,", len(_failures), "failed")

@@ -36,7 +36,7 @@ FIELD_TYPES: dict[str, tuple[int, bool, str]] = {
     "i32": (4, True, "i"),
 }
 
-_CHAR_RE = re.compile(r"^char\[(\d+)\]$")
+_ARRAY_RE = re.compile(r"^(char|bytes)\[(\d+)\]$")
 
 
 def crc16_buypass(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
@@ -50,12 +50,13 @@ def crc16_buypass(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
 
 
 def parse_field_type(type_name: str) -> tuple[str, int]:
-    """Return (base, size): ('u16', 2) or ('char', N) for 'char[N]'. Raises ValueError on unknown types."""
+    """Return (base, size): ('u16', 2), ('char', N) for 'char[N]' (text) or ('bytes', N) for 'bytes[N]' (raw
+    bytes). Raises ValueError on unknown types."""
     if type_name in FIELD_TYPES:
         return type_name, FIELD_TYPES[type_name][0]
-    match = _CHAR_RE.match(type_name)
-    if match and 0 < int(match.group(1)) <= 255:
-        return "char", int(match.group(1))
+    match = _ARRAY_RE.match(type_name)
+    if match and 0 < int(match.group(2)) <= 255:
+        return match.group(1), int(match.group(2))
     raise ValueError(f"unknown field type {type_name!r}")
 
 
@@ -101,7 +102,7 @@ def fishlink_spec() -> dict[str, Any]:
         size = 0
         for fname, ftype, unit, doc in message["fields"]:
             base, fsize = parse_field_type(ftype)
-            fmt += f"{fsize}s" if base == "char" else FIELD_TYPES[base][2]
+            fmt += f"{fsize}s" if base in ("char", "bytes") else FIELD_TYPES[base][2]
             fields.append(
                 {"name": fname, "type": ftype, "base": base, "size": fsize, "offset": size, "unit": unit, "doc": doc}
             )
@@ -127,6 +128,8 @@ def fishlink_spec() -> dict[str, Any]:
     for ename in sorted(spec["enums"]):
         members = ",".join(f"{k}={v}" for k, v in spec["enums"][ename].items())
         text += f";{ename} {members}"
+    sig = spec["framing"]["signature"]
+    text += f";SIGNATURE {sig['layout']} {sig['mac']} " + ",".join(f"{n} {t}" for n, t in sig["fields"])
     spec["spec_hash"] = zlib.crc32(text.encode("ascii")) & 0xFFFFFFFF
     spec["version_text"] = f"{major}.{minor}"
     return spec

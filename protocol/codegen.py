@@ -120,7 +120,7 @@ def _gen_pack(field: dict, off: int, msg_name: str) -> list[str]:
     name = field["name"]
     base = field["base"]
     lines = []
-    if base == "char":
+    if base in ("char", "bytes"):
         n = field["size"]
         lines.append(f"        s = self.{name}")
         lines.append(f"        if len(s) != {n}:")
@@ -160,7 +160,7 @@ def _gen_pack(field: dict, off: int, msg_name: str) -> list[str]:
 def _gen_unpack(field: dict, off: int) -> list[str]:
     name = field["name"]
     base = field["base"]
-    if base == "char":
+    if base in ("char", "bytes"):
         n = field["size"]
         return [f"        s = self.{name}", f"        for i in range({n}):", f"            s[i] = b[o + {off} + i]"]
     size, signed, _ = FIELD_TYPES[base]
@@ -203,6 +203,15 @@ def gen_fishlink() -> str:
     out.append(f"OVERHEAD = const({framing['overhead']})")
     out.append(f"HEADER_LEN = const({framing['header_len']})")
     out.append(f"MAX_PAYLOAD = const({framing['max_payload']})")
+    sig = framing["signature"]
+    out.append("\n# signing (framing.signature): the block after the CRC")
+    out.append(f"SIG_LEN = const({sig['length']})")
+    out.append(f"SIG_MAC_LEN = const({dict(sig['fields'])['signature'].split('[')[1].rstrip(']')})")
+    out.append(f"KEY_BYTES = const({sig['key_bytes']})")
+    out.append(f"FISH_LINK_ID = const({sig['fish_link_id']})")
+    out.append(f"NEW_LINK_WINDOW = const({sig['new_link_window']})  # timestamp units (10 us)")
+    out.append(f"TS_UNITS_PER_MS = const({1000 // sig['timestamp_unit_us']})")
+    out.append(f"KEY_WRAP_LABEL = {sig['key_wrap_label'].encode('ascii')!r}")
     out.append("\n# limits (what the fish accepts at most, whatever its parameters say)")
     for name, limit in spec["limits"].items():
         if name == "doc":
@@ -242,6 +251,8 @@ def gen_fishlink() -> str:
         out.append("    FIELDS = (" + "".join(f"{f['name']!r}, " for f in msg["field_list"]).rstrip() + ")")
         wide = [f["name"] for f in msg["field_list"] if f["base"] == "u32"]
         out.append("    U32_FIELDS = (" + "".join(f"{n!r}, " for n in wide).rstrip() + ")  # stored as _hi, _lo")
+        raw = [f["name"] for f in msg["field_list"] if f["base"] == "bytes"]
+        out.append("    BYTES_FIELDS = (" + "".join(f"{n!r}, " for n in raw).rstrip() + ")  # raw bytes, not text")
         out.append("")
         out.append("    def __init__(self):")
         if not msg["field_list"]:
@@ -251,7 +262,7 @@ def gen_fishlink() -> str:
                 out.append(f"        self.{f['name']}_hi = 0")
                 out.append(f"        self.{f['name']}_lo = 0")
                 continue
-            init = f"bytearray({f['size']})" if f["base"] == "char" else "0"
+            init = f"bytearray({f['size']})" if f["base"] in ("char", "bytes") else "0"
             out.append(f"        self.{f['name']} = {init}")
         out.append("")
         out.append("    def pack_into(self, b, o, _isinstance=isinstance, _int=int):")

@@ -5,7 +5,9 @@
     for msg in stream.feed(frame):
         msg.name, msg.seq, msg.freq_mhz, msg.sender
 
-Frame: A5 5A LEN FLAGS SEQ MSGID PAYLOAD CRC_L CRC_H. FLAGS bit 0 (FROM_FISH) says which side sent it. The
+Frame: A5 5A LEN FLAGS SEQ MSGID PAYLOAD CRC_L CRC_H [LINK_ID TIMESTAMP[6] SIGNATURE[6]]. FLAGS bit 0
+(FROM_FISH) says which side sent it; bit 1 (SIGNED) that the signature block follows (`Signer` makes it, a
+`LinkStream` with a key checks it: `msg.auth`). The
 CRC-16/BUYPASS (crcmod) covers LEN..PAYLOAD and then the message's CRC_EXTRA byte, which is not sent: a peer
 built from a different message definition fails the CRC. Enum fields take and give names (`mode="HEADING"`)
 as well as numbers.
@@ -13,8 +15,12 @@ as well as numbers.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
-from collections.abc import Mapping
+import threading
+import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,6 +41,16 @@ MESSAGES: dict[str, dict[str, Any]] = SPEC["by_name"]
 MESSAGES_BY_ID: dict[int, dict[str, Any]] = SPEC["by_id"]
 for _m in SPEC["messages"]:
     _m["crc_extra_byte"] = bytes((_m["crc_extra"],))
+
+SIGNATURE: dict[str, Any] = SPEC["framing"]["signature"]
+SIG_LEN: int = SIGNATURE["length"]
+SIG_MAC_LEN = 6
+KEY_BYTES: int = SIGNATURE["key_bytes"]
+FISH_LINK_ID: int = SIGNATURE["fish_link_id"]
+TS_EPOCH_UNIX_S: int = SIGNATURE["timestamp_epoch_unix_s"]
+TS_UNIT_S: float = SIGNATURE["timestamp_unit_us"] * 1e-6
+NEW_LINK_WINDOW: int = SIGNATURE["new_link_window"]
+TS_MAX = (1 << 48) - 1
 
 crc16 = crcmod.predefined.mkPredefinedCrcFun(SPEC["framing"]["crc"]["crcmod_name"])
 
@@ -61,6 +77,8 @@ def _payload_struct(message: dict[str, Any]) -> cs.Construct:
     for f in message["field_list"]:
         if f["base"] == "char":
             subcons.append(f["name"] / CharField(f["size"]))
+        elif f["base"] == "bytes":
+            subcons.append(f["name"] / cs.Bytes(f["size"]))
         else:
             subcons.append(f["name"] / _TYPES[f["base"]])
     return cs.Struct(*subcons)
@@ -91,6 +109,8 @@ class _Unpacker:
 _UNPACKERS = {name: _Unpacker(m) for name, m in MESSAGES.items()}
 
 FROM_FISH: int = ENUMS["FRAME_FLAG"]["FROM_FISH"]
+SIGNED: int = ENUMS["FRAME_FLAG"]["SIGNED"]
+KNOWN_FLAGS = FROM_FISH | SIGNED
 SENDERS = ("HOST", "FISH")  # by the FROM_FISH bit
 
 FRAME = cs.Struct(
@@ -101,8 +121,65 @@ FRAME = cs.Struct(
     "msg_id" / cs.Int8ul,
     "payload" / cs.Bytes(cs.this.length),
     "crc" / cs.Int16ul,
+    "signature" / cs.If(cs.this.flags & SIGNED, cs.Struct(
+        "link_id" / cs.Int8ul,
+        "timestamp" / cs.BytesInteger(6, swapped=True),
+        "mac" / cs.Bytes(SIG_MAC_LEN),
+    )),
 )
 """One frame as on the wire."""
+
+AUTH_STATES = ("UNSIGNED", "SIGNED", "VERIFIED", "BAD_SIGNATURE", "REPLAYED")
+"""Message.auth: no signature block; signed but not checked (no key); signed with our key; signed with another
+key or altered; a good signature on a timestamp not newer than one already accepted from that link id."""
+
+
+def frame_mac(key: bytes, signed_part: bytes) -> bytes:
+    """The 6 signature bytes of a frame: HMAC-SHA256(key, SYNC0..CRC_H + LINK_ID + TIMESTAMP)[:6]."""
+    return hmac.new(key, signed_part, hashlib.sha256).digest()[:SIG_MAC_LEN]
+
+
+def wall_timestamp() -> int:
+    """Now as a signing timestamp: 10 us units since 2015-01-01 UTC."""
+    return int((time.time() - TS_EPOCH_UNIX_S) / TS_UNIT_S)
+
+
+class Signer:
+    """Signs one sender's frames with `key` (32 bytes) under `link_id`: timestamps from `clock` (default: wall
+    time in 10 us units since 2015), strictly increasing even when the clock is not."""
+
+    def __init__(self, key: bytes, link_id: int = 1, clock: Callable[[], int] = wall_timestamp):
+        self.key = check_key(key)
+        if isinstance(link_id, bool) or not isinstance(link_id, int) or not 0 <= link_id <= 255:
+            raise ValueError(f"link_id: {link_id!r} is not 0..255")
+        self.link_id = link_id
+        self.clock = clock
+        self.last_timestamp = -1
+        self._lock = threading.Lock()
+
+    def next_timestamp(self) -> int:
+        with self._lock:
+            self.last_timestamp = min(TS_MAX, max(self.clock(), self.last_timestamp + 1))
+            return self.last_timestamp
+
+    def block(self, frame: bytes, timestamp: int | None = None) -> bytes:
+        """The signature block for `frame` (SYNC0..CRC_H, FLAGS with SIGNED set)."""
+        ts = self.next_timestamp() if timestamp is None else timestamp
+        head = bytes((self.link_id,)) + ts.to_bytes(6, "little")
+        return head + frame_mac(self.key, frame + head)
+
+
+def check_key(key: bytes) -> bytes:
+    if not isinstance(key, (bytes, bytearray)) or len(key) != KEY_BYTES:
+        raise ValueError(f"key: must be {KEY_BYTES} bytes")
+    return bytes(key)
+
+
+def wrap_key(old_key: bytes, new_key: bytes, link_id: int, timestamp: int) -> bytes:
+    """KEY_SET.key for a keyed fish: the new key XOR HMAC-SHA256(old key, label + LINK_ID + TIMESTAMP)."""
+    pad = hmac.new(check_key(old_key), SIGNATURE["key_wrap_label"].encode("ascii") + bytes((link_id,))
+                   + timestamp.to_bytes(6, "little"), hashlib.sha256).digest()
+    return bytes(a ^ b for a, b in zip(check_key(new_key), pad, strict=True))
 
 
 class Message:
@@ -110,13 +187,17 @@ class Message:
     it ("HOST" or "FISH", from FLAGS). Fields read as attributes too (`msg.freq_mhz`), except a field called
     like the message's own `name`, `fields`, `seq` or `sender`: use `msg.fields["name"]` for PARAM_VALUE's."""
 
-    __slots__ = ("name", "fields", "seq", "sender")
+    __slots__ = ("name", "fields", "seq", "sender", "auth", "link_id", "timestamp")
 
-    def __init__(self, name: str, fields: Mapping[str, Any], seq: int = 0, sender: str = "FISH"):
+    def __init__(self, name: str, fields: Mapping[str, Any], seq: int = 0, sender: str = "FISH",
+                 auth: str = "UNSIGNED", link_id: int | None = None, timestamp: int | None = None):
         self.name = name
         self.fields = fields
         self.seq = seq
         self.sender = sender
+        self.auth = auth  # one of AUTH_STATES
+        self.link_id = link_id  # of a signed frame
+        self.timestamp = timestamp
 
     def __eq__(self, other: object) -> bool:
         return (isinstance(other, Message)
@@ -152,6 +233,12 @@ class Message:
         unit = _field_spec(self.name, field_name)["unit"]
         value = self.fields[field_name]
         return [key for key, bit in ENUMS[unit].items() if bit and value & bit]
+
+
+def fields_from_json(message_name: str, fields: Mapping[str, Any]) -> dict[str, Any]:
+    """Fields as JSON holds them (vectors, scenario files: bytes[N] as hex text) to what encode() takes."""
+    raw = {f["name"] for f in _message(message_name)["field_list"] if f["base"] == "bytes"}
+    return {k: bytes.fromhex(v) if k in raw and isinstance(v, str) else v for k, v in fields.items()}
 
 
 def enum_member(enum: str, value: int) -> str:
@@ -191,8 +278,12 @@ def _check_fields(message: dict[str, Any], values: Mapping[str, Any]) -> dict[st
             raise ValueError(f"{name}.{key}: unknown field")
     out: dict[str, Any] = {}
     for fname, f in known.items():
-        value = values.get(fname, "" if f["base"] == "char" else 0)
-        if f["base"] == "char":
+        value = values.get(fname, "" if f["base"] == "char" else bytes(f["size"]) if f["base"] == "bytes" else 0)
+        if f["base"] == "bytes":
+            if not isinstance(value, (bytes, bytearray)) or len(value) != f["size"]:
+                raise ValueError(f"{name}.{fname}: expected {f['size']} bytes")
+            value = bytes(value)
+        elif f["base"] == "char":
             if not isinstance(value, str):
                 raise ValueError(f"{name}.{fname}: expected str, got {type(value).__name__}")
             try:
@@ -227,88 +318,117 @@ def _sender_flag(message: dict[str, Any], sender: str | None) -> int:
     return flag
 
 
-def encode(message_name: str | int, /, *, seq: int = 0, sender: str | None = None, **values: Any) -> bytes:
+def encode(message_name: str | int, /, *, seq: int = 0, sender: str | None = None, signer: Signer | None = None,
+           timestamp: int | None = None, **values: Any) -> bytes:
     """One frame of message `message_name` (name or id) from `sender` ("HOST" or "FISH"; by default the side
-    the spec says sends it, the host for HEARTBEAT); missing fields are 0 (or ""). ValueError names a bad
-    field."""
+    the spec says sends it, the host for HEARTBEAT); missing fields are 0 (or ""). With a `signer` the frame is
+    SIGNED (at `timestamp`, default the signer's next). ValueError names a bad field."""
     message = _message(message_name)
     if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 255:
         raise ValueError(f"seq: {seq!r} is not 0..255")
-    flags = _sender_flag(message, sender)
+    flags = _sender_flag(message, sender) | (SIGNED if signer is not None else 0)
     payload = PAYLOADS[message["name"]].build(_check_fields(message, values))
     body = bytes((len(payload), flags, seq, message["id"])) + payload
     crc = crc_of(body, message["crc_extra"])
-    return SYNC + body + bytes((crc & 0xFF, crc >> 8))
+    frame = SYNC + body + bytes((crc & 0xFF, crc >> 8))
+    return frame + signer.block(frame, timestamp) if signer is not None else frame
 
 
-def decode_frame(frame: bytes | bytearray | memoryview) -> Message:
-    """One complete frame to a Message; ValueError if it is not a valid frame of a known message."""
+def decode_frame(frame: bytes | bytearray | memoryview, key: bytes | None = None) -> Message:
+    """One complete frame to a Message (a signed one checked with `key`, if given: Message.auth); ValueError if
+    it is not a valid frame of a known message."""
     frame = bytes(frame)
     if len(frame) < OVERHEAD or frame[:2] != SYNC:
         raise ValueError("frame: no sync, or too short")
     length, msg_id = frame[2], frame[5]
-    if len(frame) != OVERHEAD + length:
-        raise ValueError(f"frame: LEN says {OVERHEAD + length} bytes, got {len(frame)}")
+    want = OVERHEAD + length + (SIG_LEN if frame[3] & SIGNED else 0)
+    if len(frame) != want:
+        raise ValueError(f"frame: LEN and FLAGS say {want} bytes, got {len(frame)}")
     message = _message(msg_id)
     if length != message["payload_size"]:
         raise ValueError(f"frame: {message['name']} has {message['payload_size']} payload bytes, LEN is {length}")
-    if frame[3] & ~FROM_FISH or (frame[3] & FROM_FISH) not in message["senders"]:
+    if frame[3] & ~KNOWN_FLAGS or (frame[3] & FROM_FISH) not in message["senders"]:
         raise ValueError(f"frame: FLAGS 0x{frame[3]:02X} is not a {message['name']} frame (reserved bit, or the "
                          f"wrong sender)")
-    return _checked_message(frame)
+    return _checked_message(frame, key)
 
 
-def _checked_message(frame: bytes) -> Message:
-    """A frame of a known message with the right length: check the CRC, unpack."""
+def _checked_message(frame: bytes, key: bytes | None = None) -> Message:
+    """A frame of a known message with the right length: check the CRC, unpack; a signed frame's signature is
+    checked with `key` (auth VERIFIED or BAD_SIGNATURE; SIGNED without a key)."""
     message = MESSAGES_BY_ID[frame[5]]
-    if crc16(message["crc_extra_byte"], crc16(frame[2:-2])) != frame[-2] | (frame[-1] << 8):
+    end = OVERHEAD + frame[2]
+    if crc16(message["crc_extra_byte"], crc16(frame[2 : end - 2])) != frame[end - 2] | (frame[end - 1] << 8):
         raise CrcMismatchError("frame: bad CRC")
-    return Message(message["name"], _UNPACKERS[message["name"]].unpack(frame[HEADER_LEN:-2]), frame[4],
-                   SENDERS[frame[3] & FROM_FISH])
+    msg = Message(message["name"], _UNPACKERS[message["name"]].unpack(frame[HEADER_LEN : end - 2]), frame[4],
+                  SENDERS[frame[3] & FROM_FISH])
+    if frame[3] & SIGNED:
+        msg.link_id = frame[end]
+        msg.timestamp = int.from_bytes(frame[end + 1 : end + 7], "little")
+        if key is None:
+            msg.auth = "SIGNED"
+        else:
+            good = hmac.compare_digest(frame_mac(key, frame[: -SIG_MAC_LEN]), frame[-SIG_MAC_LEN:])
+            msg.auth = "VERIFIED" if good else "BAD_SIGNATURE"
+    return msg
 
 
 def parse_frame(frame: bytes) -> Message:
     """decode_frame() through the declarative FRAME and payload structures (slower; used to cross-check)."""
     c = FRAME.parse(bytes(frame))
     message = _message(c.msg_id)
-    if crc_of(bytes(frame)[2:-2], message["crc_extra"]) != c.crc:
+    if crc_of(bytes(frame)[2 : OVERHEAD + c.length - 2], message["crc_extra"]) != c.crc:
         raise ValueError("frame: bad CRC")
     fields = PAYLOADS[message["name"]].parse(c.payload)
-    return Message(message["name"], {k: v for k, v in fields.items() if k != "_io"}, c.seq,
-                   SENDERS[c.flags & FROM_FISH])
+    msg = Message(message["name"], {k: v for k, v in fields.items() if k != "_io"}, c.seq,
+                  SENDERS[c.flags & FROM_FISH])
+    if c.signature is not None:
+        msg.auth, msg.link_id, msg.timestamp = "SIGNED", c.signature.link_id, c.signature.timestamp
+    return msg
 
 
 class FishlinkFramer:
     """fishlink framing for StreamDecoder: a header of a message its FLAGS side never sends, or with a
-    reserved flag, is not a frame."""
+    reserved flag, is not a frame. With a `key`, signed frames are checked (Message.auth)."""
 
     sync = SYNC
     header_len = HEADER_LEN
-    max_frame_len = OVERHEAD + max(m["payload_size"] for m in MESSAGES.values())
+    max_frame_len = OVERHEAD + max(m["payload_size"] for m in MESSAGES.values()) + SIG_LEN
+
+    def __init__(self, key: bytes | None = None):
+        self.key = None if key is None else check_key(key)
 
     def frame_length(self, buf: bytearray, i: int) -> int:
         message = MESSAGES_BY_ID.get(buf[i + 5])
         flags = buf[i + 3]
-        if (message is None or message["payload_size"] != buf[i + 2] or flags & ~FROM_FISH
-                or flags not in message["senders"]):
+        if (message is None or message["payload_size"] != buf[i + 2] or flags & ~KNOWN_FLAGS
+                or (flags & FROM_FISH) not in message["senders"]):
             return -1
-        return OVERHEAD + buf[i + 2]
+        return OVERHEAD + buf[i + 2] + (SIG_LEN if flags & SIGNED else 0)
 
     def check_and_decode(self, frame: bytes) -> Message:
-        return _checked_message(frame)
+        return _checked_message(frame, self.key)
 
 
 @dataclass
 class LinkStream:
     """Bytes in, Messages from `sender` out ("FISH": what a host hears, the default; "HOST": what a fish
     hears), with counters: frames, crc_errors, garbage_bytes, lost_frames (sequence gaps), and `foreign`:
-    valid frames from the other side (our own, echoed back), dropped."""
+    valid frames from the other side (our own, echoed back), dropped. With a `key`, signed frames are checked
+    and a good signature on a timestamp not newer than the last accepted from its link id is REPLAYED
+    (Message.auth; what to do with them is the receiver's policy)."""
 
     sender: str | None = "FISH"  # None: both sides (a tool decoding a capture)
-    decoder: StreamDecoder[Message] = field(default_factory=lambda: StreamDecoder(FishlinkFramer()))
+    key: bytes | None = None
+    decoder: StreamDecoder[Message] | None = None
     lost_frames: int = 0
     foreign: int = 0
+    last_timestamps: dict[int, int] = field(default_factory=dict)  # link id -> newest accepted timestamp
     _last_seq: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.decoder is None:
+            self.decoder = StreamDecoder(FishlinkFramer(self.key))
 
     @property
     def counters(self) -> DecoderCounters:
@@ -326,6 +446,12 @@ class LinkStream:
             if self.sender is not None and msg.sender != self.sender:
                 self.foreign += 1
                 continue
+            if msg.auth == "VERIFIED":
+                last = self.last_timestamps.get(msg.link_id, -1)
+                if msg.timestamp <= last:
+                    msg.auth = "REPLAYED"
+                else:
+                    self.last_timestamps[msg.link_id] = msg.timestamp
             if self._last_seq is not None:
                 self.lost_frames += (msg.seq - self._last_seq - 1) & 0xFF
             self._last_seq = msg.seq

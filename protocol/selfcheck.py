@@ -26,10 +26,22 @@ def host_vector_check() -> tuple[int, int]:
                 failed += 1
     for v in protocol.vectors("fishlink"):
         checked += 1
+        fields = fishlink.fields_from_json(v["message"], v["fields"])
         msg = fishlink.decode_frame(bytes.fromhex(v["wire"]))
-        frame = fishlink.encode(v["message"], seq=v["seq"], sender=v["sender"], **v["fields"])
-        if dict(msg.fields) != v["fields"] or msg.sender != v["sender"] or frame.hex(" ").upper() != v["wire"]:
+        frame = fishlink.encode(v["message"], seq=v["seq"], sender=v["sender"], **fields)
+        if dict(msg.fields) != fields or msg.sender != v["sender"] or frame.hex(" ").upper() != v["wire"]:
             failed += 1
+    for v in protocol.vectors("fishlink_signed"):
+        checked += 1
+        if "wrapped" in v:
+            got = fishlink.wrap_key(bytes.fromhex(v["old_key"]), bytes.fromhex(v["new_key"]), v["link_id"],
+                                    v["timestamp"])
+            failed += got.hex(" ").upper() != v["wrapped"]
+            continue
+        stream = fishlink.LinkStream(sender=v["receiver"], key=bytes.fromhex(v["key"]),
+                                     last_timestamps={int(k): t for k, t in v["prior"].items()})
+        msgs = stream.feed(bytes.fromhex(v["wire"]))
+        failed += [(m.name, m.auth, m.timestamp) for m in msgs] != [(v["message"], v["auth"], v["timestamp"])]
     for v in protocol.vectors("fishlink_streams"):
         checked += 1
         stream = fishlink.LinkStream(sender=v["receiver"])

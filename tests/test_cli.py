@@ -23,7 +23,7 @@ def test_protocol_check_runs_every_implementation():
     assert proc.returncode == 0, proc.stdout + proc.stderr
     host = sum(1 for name in ("dxl_emanual", "dxl_stuffing", "dxl_xc430") for v in protocol.vectors(name)
                if v["kind"] != "crc_check")
-    host += len(protocol.vectors("fishlink")) + len(protocol.vectors("fishlink_streams"))
+    host += sum(len(protocol.vectors(name)) for name in ("fishlink", "fishlink_streams", "fishlink_signed"))
     assert f"host (CPython, construct + crcmod): {host} vectors, 0 failed" in proc.stdout
     for runtime in ("micropython", "cpython"):
         checked = re.search(rf"firmware \({runtime}\): vectors: (\d+) checked, 0 failed", proc.stdout)

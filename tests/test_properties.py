@@ -9,6 +9,7 @@ import protocol
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
 from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
 from firmware_py.gen import fishlink_msgs
+from firmware_py.signing import FrameMac, write_ts
 from protocol import dxl, fishlink
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -126,6 +127,8 @@ def test_sync_write_fast_path_equals_the_declarative_build(values, address):
 def _field_strategy(f):
     if f["base"] == "char":
         return st.text(st.characters(min_codepoint=1, max_codepoint=127), max_size=f["size"])
+    if f["base"] == "bytes":
+        return st.binary(min_size=f["size"], max_size=f["size"])
     size, signed, _ = protocol.FIELD_TYPES[f["base"]]
     if signed:
         return st.integers(-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1)
@@ -191,6 +194,46 @@ def test_fishlink_messages_agree_both_ways(message):
     decoded = fishlink.decode_frame(host)
     assert (decoded.name, decoded.seq, decoded.sender, dict(decoded.fields)) == (name, seq, sender, fields)
     assert fishlink.parse_frame(host) == decoded  # the struct fast path agrees with the construct structure
+
+
+class _FirmwareSigner:
+    """The fish's signing of a frame (firmware_py.signing) at a chosen link id and timestamp."""
+
+    def __init__(self, key, link_id, timestamp):
+        self.mac, self.link_id, self.timestamp = FrameMac(key), link_id, timestamp
+
+    def sign_into(self, b, n):
+        b[n] = self.link_id
+        write_ts(b, n + 1, self.timestamp >> 24, self.timestamp & 0xFFFFFF)
+        self.mac.sign(b, 0, n + fishlink.SIG_LEN)
+
+
+@SETTINGS
+@given(link_messages(), st.binary(min_size=32, max_size=32), st.integers(0, 255), st.integers(0, (1 << 48) - 1),
+       st.data())
+def test_signed_frames_agree_both_ways_and_any_change_is_caught(message, key, link_id, timestamp, data):
+    name, seq, fields, sender = message
+    host = fishlink.encode(name, seq=seq, sender=sender, signer=fishlink.Signer(key, link_id), timestamp=timestamp,
+                           **fields)
+    enc = LinkEncoder(sender == "FISH")
+    enc.seq = seq
+    enc.signer = _FirmwareSigner(key, link_id, timestamp)
+    msg = CLASSES[name]()
+    for k, value in fields.items():
+        set_field(msg, k, value)
+    assert bytes(enc.encode(msg)) == host
+    (got,) = fishlink.LinkStream(sender=sender, key=key).feed(host)
+    assert (got.auth, got.link_id, got.timestamp, dict(got.fields)) == ("VERIFIED", link_id, timestamp, fields)
+    rx = LinkReceiver(sender == "FISH")
+    rx.feed(host)
+    assert rx.poll_message() == CLASSES[name].MSG_ID and rx.signed
+    assert FrameMac(key).check(rx.buf, rx.frame_start, rx.frame_len)
+    # one flipped bit anywhere: never a VERIFIED frame
+    at = data.draw(st.integers(0, len(host) - 1))
+    bad = bytearray(host)
+    bad[at] ^= 1 << data.draw(st.integers(0, 7))
+    stream = fishlink.LinkStream(sender=None, key=key)
+    assert all(m.auth != "VERIFIED" for m in stream.feed(bytes(bad)) + stream.flush())
 
 
 @SETTINGS

@@ -21,7 +21,14 @@ DXL_VECTORS = [
 ]
 LINK_VECTORS = protocol.vectors("fishlink")
 STREAM_VECTORS = protocol.vectors("fishlink_streams")
+SIGNED_VECTORS = [v for v in protocol.vectors("fishlink_signed") if "wire" in v]
+WRAP_VECTORS = [v for v in protocol.vectors("fishlink_signed") if "wrapped" in v]
 CLASSES = {cls.NAME: cls for cls in fishlink_msgs.MESSAGE_CLASSES}
+
+
+def _fields(v):
+    """A vector's fields as the codecs take them: bytes[N] fields are hex text in the vector files."""
+    return fishlink.fields_from_json(v["message"], v["fields"])
 
 
 def _expected(v):
@@ -209,10 +216,11 @@ def test_emanual_errata_printed_crc_is_rejected(name):
 @pytest.mark.parametrize("v", LINK_VECTORS, ids=lambda v: v["name"])
 def test_fishlink_vector_host(v):
     wire = bytes.fromhex(v["wire"])
-    assert fishlink.encode(v["message"], seq=v["seq"], sender=v["sender"], **v["fields"]) == wire
+    assert fishlink.encode(v["message"], seq=v["seq"], sender=v["sender"], **_fields(v)) == wire
     for decode in (fishlink.decode_frame, fishlink.parse_frame):
         msg = decode(wire)
-        assert (msg.name, msg.seq, msg.sender, dict(msg.fields)) == (v["message"], v["seq"], v["sender"], v["fields"])
+        assert (msg.name, msg.seq, msg.sender, dict(msg.fields)) == (v["message"], v["seq"], v["sender"], _fields(v))
+        assert msg.auth == "UNSIGNED"
     other = fishlink.LinkStream(sender="HOST" if v["sender"] == "FISH" else "FISH")
     assert other.feed(wire) == [] and other.foreign == 1
 
@@ -228,12 +236,12 @@ def test_fishlink_vector_firmware_on_cpython(v):
         mid = rx.poll_message()
     assert mid == cls.MSG_ID and rx.seq == v["seq"]
     msg = rx.decode_into(cls())
-    for key, value in v["fields"].items():
+    for key, value in _fields(v).items():
         assert get_field(msg, key) == value, key
     enc = LinkEncoder(from_fish)
     enc.seq = v["seq"]
     msg = cls()
-    for key, value in v["fields"].items():
+    for key, value in _fields(v).items():
         set_field(msg, key, value)
     assert bytes(enc.encode(msg)) == wire
 
@@ -257,12 +265,40 @@ def test_fishlink_stream_vectors_in_both_codecs(v, step):
     assert got == want and rx.foreign == v["foreign"]
 
 
+@pytest.mark.parametrize("v", SIGNED_VECTORS, ids=lambda v: v["name"])
+def test_signed_vector_host(v):
+    """The host's verdict on a signed frame: its own signature check, then the replay check of a LinkStream that
+    already accepted `prior`."""
+    wire = bytes.fromhex(v["wire"])
+    key = bytes.fromhex(v["key"])
+    stream = fishlink.LinkStream(sender=v["receiver"], key=key,
+                                 last_timestamps={int(k): t for k, t in v["prior"].items()})
+    (msg,) = stream.feed(wire)
+    assert (msg.name, msg.seq, msg.auth, msg.link_id, msg.timestamp) == (
+        v["message"], v["seq"], v["auth"], v["link_id"], v["timestamp"])
+    # without a key a signed frame decodes, unchecked
+    assert fishlink.decode_frame(wire).auth == ("UNSIGNED" if v["link_id"] is None else "SIGNED")
+    if v["auth"] == "VERIFIED" and not v["prior"]:
+        # and the host signer makes the same bytes from the unsigned message
+        signer = fishlink.Signer(key, v["link_id"])
+        again = fishlink.encode(msg.name, seq=msg.seq, sender=v["receiver"], signer=signer, timestamp=v["timestamp"],
+                                **msg.fields)
+        assert again == wire
+
+
+@pytest.mark.parametrize("v", WRAP_VECTORS, ids=lambda v: v["name"])
+def test_key_wrap_vector_host(v):
+    wrapped = fishlink.wrap_key(bytes.fromhex(v["old_key"]), bytes.fromhex(v["new_key"]), v["link_id"],
+                                v["timestamp"])
+    assert wrapped == bytes.fromhex(v["wrapped"])
+
+
 def test_every_vector_under_the_micropython_unix_port():
     proc = run_micropython("-m", "firmware_py.selftest_vectors", str(VECTOR_DIR))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip().splitlines()[-1].endswith(" checked, 0 failed")
     checked = int(proc.stdout.split("vectors:")[1].split()[0])
-    assert checked >= 140
+    assert checked >= 180
 
 
 def test_selftest_script_also_runs_on_cpython():

@@ -12,16 +12,25 @@ except ImportError:  # CPython
 
 
 # framing
-VERSION_MAJOR = const(2)
+VERSION_MAJOR = const(3)
 VERSION_MINOR = const(0)
-SPEC_HASH = 729708085  # 0x2B7E7635; boxed on a 32-bit board: use the halves
-SPEC_HASH_HI = const(11134)
-SPEC_HASH_LO = const(30261)
+SPEC_HASH = 1263965296  # 0x4B569470; boxed on a 32-bit board: use the halves
+SPEC_HASH_HI = const(19286)
+SPEC_HASH_LO = const(38000)
 SYNC0 = const(165)
 SYNC1 = const(90)
 OVERHEAD = const(8)
 HEADER_LEN = const(6)
 MAX_PAYLOAD = const(255)
+
+# signing (framing.signature): the block after the CRC
+SIG_LEN = const(13)
+SIG_MAC_LEN = const(6)
+KEY_BYTES = const(32)
+FISH_LINK_ID = const(0)
+NEW_LINK_WINDOW = const(6000000)  # timestamp units (10 us)
+TS_UNITS_PER_MS = const(100)
+KEY_WRAP_LABEL = b'crankfish key wrap'
 
 # limits (what the fish accepts at most, whatever its parameters say)
 FREQ_HZ_MIN = 0.0
@@ -30,6 +39,9 @@ THETA2_RAD_MIN = -1.5708
 THETA2_RAD_MAX = 1.5708
 
 # enums
+AUTH_NONE = const(0)
+AUTH_KEYED = const(1)
+AUTH_LOCKED = const(2)
 CMD_IDLE = const(1)
 CMD_SWIM = const(2)
 CMD_TURN = const(3)
@@ -47,11 +59,14 @@ FAULT_SERVO_STOPPED = const(64)
 FAULT_IMU_FROZEN = const(128)
 FAULT_MAG_DISTURBED = const(256)
 FRAME_FLAG_FROM_FISH = const(1)
+FRAME_FLAG_SIGNED = const(2)
 IMU_HEALTH_OK = const(0)
 IMU_HEALTH_NOT_READY = const(1)
 IMU_HEALTH_NO_DATA = const(2)
 IMU_HEALTH_FROZEN = const(3)
 IMU_HEALTH_MAG_DISTURBED = const(4)
+KEY_ACTION_INSTALL = const(1)
+KEY_ACTION_REMOVE = const(2)
 MODE_IDLE = const(0)
 MODE_SYMMETRIC = const(1)
 MODE_ASYMMETRIC = const(2)
@@ -75,6 +90,7 @@ REASON_NOT_IN_FAILSAFE = const(8)
 REASON_FAULT_PRESENT = const(9)
 REASON_BUSY = const(10)
 REASON_SPEC_MISMATCH = const(11)
+REASON_NO_KEY = const(12)
 RESULT_ACCEPTED = const(0)
 RESULT_REJECTED = const(1)
 RESULT_UNSUPPORTED = const(2)
@@ -93,22 +109,23 @@ SEVERITY_INFO = const(6)
 SEVERITY_DEBUG = const(7)
 
 # per message id: payload length (-1 unknown) and CRC_EXTRA
-MAX_MSG_ID = const(10)
-PAYLOAD_LEN = (13, 9, 46, 20, 24, 2, 3, 47, 56, 18, 51)
-CRC_EXTRA = (1, 158, 120, 46, 73, 48, 81, 225, 208, 76, 234)
+MAX_MSG_ID = const(11)
+PAYLOAD_LEN = (14, 9, 46, 20, 24, 2, 3, 47, 58, 18, 51, 35)
+CRC_EXTRA = (123, 158, 120, 46, 73, 48, 81, 225, 79, 76, 234, 203)
 # bit k set: the message may come with FRAME_FLAG_FROM_FISH = k (bit 0 the host, bit 1 the fish)
-SENDERS = (3, 1, 2, 1, 1, 1, 1, 2, 2, 2, 2)
+SENDERS = (3, 1, 2, 1, 1, 1, 1, 2, 2, 2, 2, 1)
 
 
 class Heartbeat:
-    """HEARTBEAT (id 0, 13 bytes): sent at 1 Hz by both ends (FLAGS says which); the fish refuses commands from a host whose spec_hash differs, the host refuses such a fish."""
+    """HEARTBEAT (id 0, 14 bytes): sent at 1 Hz by both ends (FLAGS says which); the fish refuses commands from a host whose spec_hash differs, the host refuses such a fish."""
 
     MSG_ID = 0
     NAME = 'HEARTBEAT'
-    PAYLOAD_LEN = 13
-    CRC_EXTRA = 1
-    FIELDS = ('spec_version_major', 'spec_version_minor', 'spec_hash', 'uptime_ms', 'mode', 'fault_flags',)
+    PAYLOAD_LEN = 14
+    CRC_EXTRA = 123
+    FIELDS = ('spec_version_major', 'spec_version_minor', 'spec_hash', 'uptime_ms', 'mode', 'fault_flags', 'auth',)
     U32_FIELDS = ('spec_hash', 'uptime_ms',)  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.spec_version_major = 0
@@ -119,9 +136,10 @@ class Heartbeat:
         self.uptime_ms_lo = 0
         self.mode = 0
         self.fault_flags = 0
+        self.auth = 0
 
     def pack_into(self, b, o, _isinstance=isinstance, _int=int):
-        """Write the payload at b[o:o + 13]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
+        """Write the payload at b[o:o + 14]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         v = self.spec_version_major
         if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('HEARTBEAT.spec_version_major: not an integer in [0, 255]')
@@ -155,9 +173,13 @@ class Heartbeat:
             raise ValueError('HEARTBEAT.fault_flags: not an integer in [0, 65535]')
         b[o + 11] = v & 255
         b[o + 12] = (v >> 8) & 255
+        v = self.auth
+        if not _isinstance(v, _int) or v < 0 or v > 255:
+            raise ValueError('HEARTBEAT.auth: not an integer in [0, 255]')
+        b[o + 13] = v & 255
 
     def unpack_from(self, b, o):
-        """Read the payload from b[o:o + 13] into this object."""
+        """Read the payload from b[o:o + 14] into this object."""
         self.spec_version_major = b[o + 0]
         self.spec_version_minor = b[o + 1]
         self.spec_hash_lo = b[o + 2] | (b[o + 3] << 8)
@@ -166,6 +188,7 @@ class Heartbeat:
         self.uptime_ms_hi = b[o + 8] | (b[o + 9] << 8)
         self.mode = b[o + 10]
         self.fault_flags = b[o + 11] | (b[o + 12] << 8)
+        self.auth = b[o + 13]
 
 
 class Command:
@@ -177,6 +200,7 @@ class Command:
     CRC_EXTRA = 158
     FIELDS = ('token', 'command', 'freq_mhz', 'theta2_mrad', 'target_mrad',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.token = 0
@@ -232,6 +256,7 @@ class CommandAck:
     CRC_EXTRA = 120
     FIELDS = ('token', 'request_msg_id', 'command', 'result', 'reason', 'detail',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.token = 0
@@ -291,6 +316,7 @@ class ParamGet:
     CRC_EXTRA = 46
     FIELDS = ('token', 'index', 'name',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.token = 0
@@ -334,6 +360,7 @@ class ParamSet:
     CRC_EXTRA = 73
     FIELDS = ('token', 'index', 'name', 'value_milli',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.token = 0
@@ -389,6 +416,7 @@ class ParamList:
     CRC_EXTRA = 48
     FIELDS = ('token',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.token = 0
@@ -415,6 +443,7 @@ class ParamStore:
     CRC_EXTRA = 81
     FIELDS = ('token', 'action',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.token = 0
@@ -447,6 +476,7 @@ class ParamValue:
     CRC_EXTRA = 225
     FIELDS = ('token', 'index', 'count', 'name', 'type', 'value_milli', 'min_milli', 'max_milli', 'default_milli', 'unit',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.token = 0
@@ -551,14 +581,15 @@ class ParamValue:
 
 
 class Telemetry:
-    """TELEMETRY (id 8, 56 bytes): the fish's state as measured (servo present values, IMU), at the telemetry rate."""
+    """TELEMETRY (id 8, 58 bytes): the fish's state as measured (servo present values, IMU), at the telemetry rate."""
 
     MSG_ID = 8
     NAME = 'TELEMETRY'
-    PAYLOAD_LEN = 56
-    CRC_EXTRA = 208
-    FIELDS = ('time_ms', 'cycle', 'mode', 'fault_flags', 'theta1_mrad', 'theta2_mrad', 'omega1_mradps', 'omega2_mradps', 'load1_permille', 'load2_permille', 'voltage_mv', 'heading_mrad', 'yaw_rate_mradps', 'sample_heading_mrad', 'theta2_cmd_mrad', 'freq_mhz', 'freq_meas_mhz', 'phase_error_mrad', 'dxl_errors', 'imu_errors', 'link_errors', 'link_discarded', 'loop_overruns', 'cycle_us', 'hw_error1', 'hw_error2', 'servo_state', 'imu_health', 'imu_calib',)
+    PAYLOAD_LEN = 58
+    CRC_EXTRA = 79
+    FIELDS = ('time_ms', 'cycle', 'mode', 'fault_flags', 'theta1_mrad', 'theta2_mrad', 'omega1_mradps', 'omega2_mradps', 'load1_permille', 'load2_permille', 'voltage_mv', 'heading_mrad', 'yaw_rate_mradps', 'sample_heading_mrad', 'theta2_cmd_mrad', 'freq_mhz', 'freq_meas_mhz', 'phase_error_mrad', 'dxl_errors', 'imu_errors', 'link_errors', 'link_discarded', 'loop_overruns', 'cycle_us', 'hw_error1', 'hw_error2', 'servo_state', 'imu_health', 'imu_calib', 'auth_rejected',)
     U32_FIELDS = ('time_ms', 'cycle',)  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.time_ms_hi = 0
@@ -592,9 +623,10 @@ class Telemetry:
         self.servo_state = 0
         self.imu_health = 0
         self.imu_calib = 0
+        self.auth_rejected = 0
 
     def pack_into(self, b, o, _isinstance=isinstance, _int=int):
-        """Write the payload at b[o:o + 56]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
+        """Write the payload at b[o:o + 58]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
         h = self.time_ms_hi
         v = self.time_ms_lo
         if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 or v < 0:
@@ -740,9 +772,14 @@ class Telemetry:
         if not _isinstance(v, _int) or v < 0 or v > 255:
             raise ValueError('TELEMETRY.imu_calib: not an integer in [0, 255]')
         b[o + 55] = v & 255
+        v = self.auth_rejected
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
+            raise ValueError('TELEMETRY.auth_rejected: not an integer in [0, 65535]')
+        b[o + 56] = v & 255
+        b[o + 57] = (v >> 8) & 255
 
     def unpack_from(self, b, o):
-        """Read the payload from b[o:o + 56] into this object."""
+        """Read the payload from b[o:o + 58] into this object."""
         self.time_ms_lo = b[o + 0] | (b[o + 1] << 8)
         self.time_ms_hi = b[o + 2] | (b[o + 3] << 8)
         self.cycle_lo = b[o + 4] | (b[o + 5] << 8)
@@ -786,6 +823,7 @@ class Telemetry:
         self.servo_state = b[o + 53]
         self.imu_health = b[o + 54]
         self.imu_calib = b[o + 55]
+        self.auth_rejected = b[o + 56] | (b[o + 57] << 8)
 
 
 class HeadingSample:
@@ -797,6 +835,7 @@ class HeadingSample:
     CRC_EXTRA = 76
     FIELDS = ('time_ms', 'sample_count', 'heading_mrad', 'heading_avg_mrad', 'target_mrad', 'theta2_target_mrad', 'error_mrad',)
     U32_FIELDS = ('time_ms', 'sample_count',)  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.time_ms_hi = 0
@@ -880,6 +919,7 @@ class StatusText:
     CRC_EXTRA = 234
     FIELDS = ('severity', 'text',)
     U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ()  # raw bytes, not text
 
     def __init__(self):
         self.severity = 0
@@ -905,4 +945,46 @@ class StatusText:
             s[i] = b[o + 1 + i]
 
 
-MESSAGE_CLASSES = (Heartbeat, Command, CommandAck, ParamGet, ParamSet, ParamList, ParamStore, ParamValue, Telemetry, HeadingSample, StatusText,)
+class KeySet:
+    """KEY_SET (id 11, 35 bytes): install or remove the signing key; a fish without a key takes an unsigned INSTALL, a keyed one only a frame signed with its key (the new key wrapped, see framing.signature.key_wrap); answered by COMMAND_ACK, signed with the key in force when it came."""
+
+    MSG_ID = 11
+    NAME = 'KEY_SET'
+    PAYLOAD_LEN = 35
+    CRC_EXTRA = 203
+    FIELDS = ('token', 'action', 'key',)
+    U32_FIELDS = ()  # stored as _hi, _lo
+    BYTES_FIELDS = ('key',)  # raw bytes, not text
+
+    def __init__(self):
+        self.token = 0
+        self.action = 0
+        self.key = bytearray(32)
+
+    def pack_into(self, b, o, _isinstance=isinstance, _int=int):
+        """Write the payload at b[o:o + 35]; ValueError names a bad field (the builtins are bound as defaults: locals, no global lookup per field)."""
+        v = self.token
+        if not _isinstance(v, _int) or v < 0 or v > 65535:
+            raise ValueError('KEY_SET.token: not an integer in [0, 65535]')
+        b[o + 0] = v & 255
+        b[o + 1] = (v >> 8) & 255
+        v = self.action
+        if not _isinstance(v, _int) or v < 0 or v > 255:
+            raise ValueError('KEY_SET.action: not an integer in [0, 255]')
+        b[o + 2] = v & 255
+        s = self.key
+        if len(s) != 32:
+            raise ValueError('KEY_SET.key: must be 32 bytes')
+        for i in range(32):
+            b[o + 3 + i] = s[i]
+
+    def unpack_from(self, b, o):
+        """Read the payload from b[o:o + 35] into this object."""
+        self.token = b[o + 0] | (b[o + 1] << 8)
+        self.action = b[o + 2]
+        s = self.key
+        for i in range(32):
+            s[i] = b[o + 3 + i]
+
+
+MESSAGE_CLASSES = (Heartbeat, Command, CommandAck, ParamGet, ParamSet, ParamList, ParamStore, ParamValue, Telemetry, HeadingSample, StatusText, KeySet,)
