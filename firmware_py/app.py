@@ -22,6 +22,7 @@ from firmware_py.failsafe import FailsafeMonitor
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.imu import Bno055
 from firmware_py.imu_health import ImuMonitor
+from firmware_py.link_auth import LinkAuth
 from firmware_py.link_server import LinkServer
 from firmware_py.modes import MODE_FAILSAFE, ModeScheduler
 from firmware_py.outbox import Outbox
@@ -58,7 +59,9 @@ class Firmware:
         self.commands = CommandHandler(self.outbox, self.scheduler, self.failsafe, self.supervisor,
                                        self.imu_monitor, master, p)
         self.param_server = ParamServer(self.outbox, p)
-        self.link = LinkServer(self.outbox.port, self.outbox, self.commands, self.param_server)
+        self.auth = LinkAuth(getattr(hal, "key_file", None), getattr(hal, "link_state", None), self.outbox)
+        self.auth.load()
+        self.link = LinkServer(self.outbox.port, self.outbox, self.commands, self.param_server, self.auth)
         self.telemetry = TelemetryPublisher(self)
         self.uptime = Uptime(self.clock, config.get("uptime_start_ms", 0))
         p.on_change = self.apply_params
@@ -84,6 +87,8 @@ class Firmware:
         clock = self.clock
         for line in self.params.load_errors:
             self.outbox.text(fl.SEVERITY_ERROR, line)
+        for line in self.auth.boot_errors:
+            self.outbox.text(fl.SEVERITY_CRITICAL if self.auth.state == fl.AUTH_LOCKED else fl.SEVERITY_ERROR, line)
         error = self.master.startup()
         tries = 1
         while error is not None and tries < BOOT_TRIES:
@@ -142,6 +147,7 @@ class Firmware:
         now = self.uptime.update()
         step_ms = self.uptime.step_ms
         self.outbox.tick(step_ms)
+        self.auth.tick(step_ms)
         self.link.poll(step_ms)
         m = self.master
         sch = self.scheduler

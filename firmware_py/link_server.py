@@ -5,7 +5,8 @@ routes the host's messages to the command handler and the parameter server.
 Only valid frames from the host keep the link alive (FLAGS says who sent a frame: the fish's own frames
 echoed back are dropped and counted). A HEARTBEAT with another spec hash marks the host as speaking another
 spec: until a matching one comes, its frames do not keep the link alive and every command but STOP, and every
-parameter write, is refused with REASON_SPEC_MISMATCH."""
+parameter write, is refused with REASON_SPEC_MISMATCH. With a signing key (link_auth) only admitted frames, signed
+and fresh, are acted on or keep the link alive."""
 
 from firmware_py.fishlink import LinkReceiver
 from firmware_py.gen import fishlink_msgs as fl
@@ -15,8 +16,9 @@ RX_BUDGET = 2048  # bytes a cycle: 205 kB/s at 100 Hz, more than a 921600 baud U
 
 
 class LinkServer:
-    def __init__(self, port, outbox, commands, param_server):
+    def __init__(self, port, outbox, commands, param_server, auth):
         self.port = port
+        self.auth = auth
         self.outbox = outbox
         self.commands = commands
         self.param_server = param_server
@@ -31,6 +33,7 @@ class LinkServer:
         self.m_list = fl.ParamList()
         self.m_store = fl.ParamStore()
         self.m_hb = fl.Heartbeat()
+        self.m_key = fl.KeySet()
 
     def poll(self, step_ms):
         """Everything the host sent since the last cycle (up to RX_BUDGET bytes)."""
@@ -51,6 +54,8 @@ class LinkServer:
 
     def _dispatch(self, mid):
         rx = self.rx
+        if not self.auth.admit(rx.buf, rx.frame_start, rx.frame_len, rx.signed, mid):
+            return
         if mid == fl.Heartbeat.MSG_ID:
             hb = rx.decode_into(self.m_hb)
             ok = hb.spec_hash_hi == fl.SPEC_HASH_HI and hb.spec_hash_lo == fl.SPEC_HASH_LO
@@ -74,6 +79,8 @@ class LinkServer:
             self.param_server.on_list(rx.decode_into(self.m_list))
         elif mid == fl.ParamStore.MSG_ID:
             self.param_server.on_store(rx.decode_into(self.m_store), self.spec_ok)
+        elif mid == fl.KeySet.MSG_ID:
+            self.auth.key_set(rx.decode_into(self.m_key), self.spec_ok)
 
     def discarded(self):
         """Bytes thrown away: garbage, false headers, bad CRCs, frames from the fish itself."""

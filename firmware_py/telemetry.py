@@ -39,6 +39,7 @@ class TelemetryPublisher:
             hb.uptime_ms_lo = f.uptime.lo
             hb.mode = f.scheduler.mode
             hb.fault_flags = f.failsafe.flags()
+            hb.auth = f.auth.state
             f.outbox.send(hb)
 
     def heading_sample(self, now_ticks):
@@ -98,4 +99,5 @@ class TelemetryPublisher:
                          | ((m.watchdog[0] == WATCHDOG_TRIPPED) << 2) | ((m.watchdog[1] == WATCHDOG_TRIPPED) << 3))
         t.imu_health = f.imu_monitor.health
         t.imu_calib = imu.calib
+        t.auth_rejected = f.auth.rejected
         f.outbox.send(t)

@@ -77,7 +77,8 @@ class LockstepSil:
                  realtime: bool = False, bridge: str | os.PathLike[str] | None = None,
                  firmware_root: str | os.PathLike[str] | None = None, clock_offset_us: int = 0,
                  history_s: float | None = None, max_messages: int | None = None,
-                 servo_ids: tuple[int, ...] = (1, 2), extra_config: dict | None = None):
+                 servo_ids: tuple[int, ...] = (1, 2), extra_config: dict | None = None,
+                 fish_key: bytes | None = None, host_signer: fishlink.Signer | None = None):
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
@@ -106,6 +107,11 @@ class LockstepSil:
         }
         if self.clock_link is not None:
             self.config["clock_fifos"] = self.clock_link.paths
+        self.config["key_file"] = str(self.workdir / "crankfish.key")
+        self.config["link_state_file"] = str(self.workdir / "crankfish_link.json")
+        if fish_key is not None:  # a keyed fish: its key file, as `crankfish flash --key` leaves it on a board
+            Path(self.config["key_file"]).write_bytes(fishlink.check_key(fish_key))
+        self.host_signer = host_signer  # the harness's host side signs with it, and checks the fish's frames
         if clock_offset_us:
             self.config["clock_offset_us"] = int(clock_offset_us) % (1 << 30)
         self.config.update(extra_config or {})
@@ -117,7 +123,7 @@ class LockstepSil:
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._outbox: list[tuple[int, bytes]] = []
-        self.stream = fishlink.LinkStream()
+        self.stream = fishlink.LinkStream(key=host_signer.key if host_signer is not None else None)
         self.received: deque[tuple[float, fishlink.Message]] = deque(maxlen=max_messages)
         self.received_count = 0  # every frame ever received (the deque may hold only the newest)
         self.link_bytes_from_fish = 0
@@ -168,7 +174,7 @@ class LockstepSil:
     def host_frame(self, message_name: str, /, **fields) -> bytes:
         """A frame from the harness's host side, with its own sequence numbers."""
         with self._seq_lock:
-            frame = fishlink.encode(message_name, seq=self._host_seq, **fields)
+            frame = fishlink.encode(message_name, seq=self._host_seq, signer=self.host_signer, **fields)
             self._host_seq = (self._host_seq + 1) & 0xFF
         return frame
 

@@ -2,7 +2,9 @@
 it under the entry-point group `crankfish.transports` (pyproject.toml), so `host_sdk.connect("sim://...")` finds
 it without the SDK knowing of the simulator.
 
-URL: `sim://?runtime=micropython|cpython&fault=SIM_X=V&x=M&y=M&psi=RAD&seed=N&realtime=1&history_s=S&workdir=D`
+URL: `sim://?runtime=micropython|cpython&fault=SIM_X=V&x=M&y=M&psi=RAD&seed=N&realtime=1&history_s=S&workdir=D
+&key=PATH` (key: a keyed fish, its signing key read from PATH; the host still signs only with the key it is
+given itself)
 (lockstep by default: time moves only when the host waits; the initial pose in metres and radians, CCW from
 the x axis; realtime=1 runs the firmware on its own clock and the plant on wall time; the last history_s
 seconds of ground truth are kept, 600 by default). Bad options raise ValueError naming them.
@@ -21,7 +23,7 @@ from hil_sim.sil import LockstepSil
 from protocol import fishlink
 
 SIM_HISTORY_S = 600.0  # ground truth kept (and 200 frames a second of it) unless the URL says otherwise
-OPTIONS = ("runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed", "history_s")
+OPTIONS = ("runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed", "history_s", "key")
 _TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off", "")
 
 
@@ -34,13 +36,15 @@ class SimLink:
     def __init__(self, runtime: str = "micropython", faults: tuple[str, ...] = (),
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0), workdir: str | None = None,
                  realtime: bool = False, host_heartbeat: bool = True, firmware_params: dict | None = None,
-                 clock_offset_us: int = 0, history_s: float | None = None, max_messages: int | None = None):
+                 clock_offset_us: int = 0, history_s: float | None = None, max_messages: int | None = None,
+                 fish_key: bytes | None = None, signer: fishlink.Signer | None = None):
         self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="crankfish-sim-")
         path = Path(workdir) if workdir else Path(self._tmp.name)
         self.realtime = realtime
         self.sim = LockstepSil(path, runtime=runtime, faults=faults, pose=pose, realtime=realtime,
                                host_heartbeat=host_heartbeat, firmware_params=firmware_params,
-                               clock_offset_us=clock_offset_us, history_s=history_s, max_messages=max_messages)
+                               clock_offset_us=clock_offset_us, history_s=history_s, max_messages=max_messages,
+                               fish_key=fish_key, host_signer=signer)
         self._seen = 0
 
     @property
@@ -54,8 +58,19 @@ class SimLink:
         kwargs.update(options)
         return cls(**kwargs)
 
+    @property
+    def signer(self) -> fishlink.Signer | None:
+        return self.sim.host_signer
+
+    @property
+    def stream(self) -> fishlink.LinkStream:
+        return self.sim.stream
+
     def send(self, message: str, /, **fields: Any) -> None:
         self.sim.send(self.sim.host_frame(message, **fields))
+
+    def send_bytes(self, data: bytes) -> None:
+        self.sim.send(bytes(data))
 
     def poll(self, timeout_s: float) -> list[fishlink.Message]:
         new, self._seen = self.sim.messages_since(self._seen)
@@ -123,7 +138,16 @@ def parse_url(url: str) -> dict:
     history_s = _number("history_s", query.get("history_s", [str(SIM_HISTORY_S)])[0])
     if history_s <= 0:
         raise ValueError(f"sim://: history_s {history_s!r} must be a positive number of seconds")
+    fish_key = None
+    if "key" in query:
+        path = query["key"][0]
+        try:
+            fish_key = fishlink.check_key(Path(path).read_bytes())
+        except OSError as exc:
+            raise ValueError(f"sim://: key {path!r}: {exc.strerror or exc}") from None
+        except ValueError:
+            raise ValueError(f"sim://: key {path!r} is not a {fishlink.KEY_BYTES}-byte key file") from None
     faults = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", f"SIM_LINK_SEED={seed}", *query.get("fault", []))
     return {"runtime": runtime, "faults": faults, "pose": pose, "workdir": query.get("workdir", [None])[0],
             "realtime": _boolean("realtime", query.get("realtime", ["0"])[0]), "history_s": history_s,
-            "max_messages": int(history_s * 200)}
+            "max_messages": int(history_s * 200), "fish_key": fish_key}

@@ -13,20 +13,27 @@ pair, for tests) and `sim://?...` (a simulated fish; its options in hil_sim/tran
 Every call that waits has a timeout and raises `FishTimeoutError`; a rejected command raises
 `CommandRejectedError` with the firmware's reason; a firmware built from another protocol spec is refused at
 connect (`SpecMismatchError`, naming both).
+
+Signing (protocol/README.md 3.1): `connect(url, key=PATH_or_bytes, link_id=N)` signs every frame and checks
+every frame of the fish; one with a bad signature or a replayed timestamp raises `FishAuthError`, and so does a
+fish without a key, at connect, unless `allow_unsigned=True`. Without a key a keyed fish can be watched, not
+commanded (commands raise `FishAuthError` at once: the fish would refuse them silently).
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 from host_sdk import transports
-from host_sdk.errors import CommandRejectedError, FishError, FishTimeoutError, SpecMismatchError
+from host_sdk.errors import CommandRejectedError, FishAuthError, FishError, FishTimeoutError, SpecMismatchError
 from protocol import fishlink, units
 
-__all__ = ["CommandRejectedError", "Fish", "FishError", "FishParams", "FishTimeoutError", "SpecMismatchError",
-           "connect"]
+__all__ = ["CommandRejectedError", "Fish", "FishAuthError", "FishError", "FishParams", "FishTimeoutError",
+           "SpecMismatchError", "connect", "load_key"]
 
 REASONS = {v: k for k, v in fishlink.ENUMS["REASON"].items()}
 RESULTS = {v: k for k, v in fishlink.ENUMS["RESULT"].items()}
@@ -89,8 +96,12 @@ class FishParams:
 class Fish:
     """A connected fish. Use as a context manager; `close()` stops a simulated one."""
 
-    def __init__(self, link: transports.Link, timeout_s: float = 5.0):
+    def __init__(self, link: transports.Link, timeout_s: float = 5.0, key: bytes | None = None,
+                 allow_unsigned: bool = False):
         self.link = link
+        self.key = key
+        self.allow_unsigned = allow_unsigned
+        self.auth_refused = 0  # frames from the fish dropped by signing
         self.timeout_s = timeout_s
         self.params = FishParams(self)
         self.last_telemetry: fishlink.Message | None = None
@@ -110,6 +121,18 @@ class Fish:
 
     def _pump(self, timeout_s: float) -> list[fishlink.Message]:
         msgs = self.link.poll(timeout_s)
+        bad = None
+        if self.key is not None:
+            kept = []
+            for msg in msgs:
+                unsigned_ok = self.allow_unsigned or (msg.name == "HEARTBEAT" and self.heartbeat is None)
+                if msg.auth == "VERIFIED" or (msg.auth == "UNSIGNED" and unsigned_ok):  # connect judges that one
+                    kept.append(msg)
+                    continue
+                self.auth_refused += 1
+                if msg.auth in ("BAD_SIGNATURE", "REPLAYED") and bad is None:
+                    bad = msg
+            msgs = kept
         for msg in msgs:
             if msg.name == "TELEMETRY":
                 self.last_telemetry = msg
@@ -125,6 +148,11 @@ class Fish:
                 self._replies.append(msg)
             for callback in self._callbacks.get(msg.name, []):
                 callback(msg)
+        if bad is not None:
+            why = "a bad signature (another key, or altered)" if bad.auth == "BAD_SIGNATURE" else \
+                f"a replayed timestamp (link id {bad.link_id})"
+            raise FishAuthError(f"a {bad.name} frame claiming to be the fish had {why}: not our fish, or someone "
+                                "replaying it")
         return msgs
 
     def _drain(self) -> None:
@@ -140,6 +168,9 @@ class Fish:
             if self.link.now_s() > end:
                 raise FishTimeoutError(f"no heartbeat from the fish within {self.timeout_s} s")
         hb = self.heartbeat
+        if self.key is not None and hb.fields["auth"] != fishlink.ENUMS["AUTH"]["KEYED"] and not self.allow_unsigned:
+            raise FishAuthError(f"the fish does not sign (its heartbeat says auth {hb.enum_name('auth')}): install "
+                                "the key with `crankfish key install`, or pass allow_unsigned=True")
         if hb.spec_hash != fishlink.SPEC_HASH:
             host = f"{fishlink.VERSION[0]}.{fishlink.VERSION[1]} (0x{fishlink.SPEC_HASH:08X})"
             raise SpecMismatchError(
@@ -160,6 +191,7 @@ class Fish:
 
     def _request(self, message: str, reply: str, what: str, /, **fields: Any) -> fishlink.Message:
         """Send a request and wait for its `reply` (same token); an ACK refusing it raises with the reason."""
+        self._check_can_command(what)
         token = self._next_token()
         self.link.send(message, token=token, **fields)
         end = self.link.now_s() + self.timeout_s
@@ -174,7 +206,14 @@ class Fish:
             if self.link.now_s() > end:
                 raise FishTimeoutError(f"{what}: no answer within {self.timeout_s} s")
 
+    def _check_can_command(self, what: str) -> None:
+        hb = self.heartbeat
+        if self.key is None and hb is not None and hb.fields["auth"] != fishlink.ENUMS["AUTH"]["NONE"]:
+            raise FishAuthError(f"{what}: the fish is {hb.enum_name('auth')}: it takes only signed frames "
+                                "(connect with key=, or --key FILE)")
+
     def _command(self, command: str, what: str, **fields: Any) -> None:
+        self._check_can_command(what)
         token = self._next_token()
         self.link.send("COMMAND", token=token, command=command, **fields)
         self._await_ack(token, what)
@@ -200,6 +239,45 @@ class Fish:
 
     def clear_fault(self) -> None:
         self._command("CLEAR_FAULT", "clear fault")
+
+    # -- signing ---------------------------------------------------------------------------------------------------
+    def install_key(self, new_key: bytes) -> None:
+        """Put `new_key` on the fish: as is on a fish without a key, wrapped with the current key on a keyed
+        one (this link must hold that key then); from the fish's ACK on, a keyed link signs with the new key (a
+        link without one must connect again with it)."""
+        new_key = fishlink.check_key(new_key)
+        self._check_can_command("install key")
+        signer = getattr(self.link, "signer", None)
+        token = self._next_token()
+        keyed = self.heartbeat is not None and self.heartbeat.fields["auth"] == fishlink.ENUMS["AUTH"]["KEYED"]
+        if not keyed:  # provisioning: the key travels as is (do it over the cable)
+            self.link.send("KEY_SET", token=token, action="INSTALL", key=new_key)
+            self._await_ack(token, "install key")
+            if signer is not None:
+                self._switch_key(signer, new_key)
+            return
+        if signer is None:
+            raise FishAuthError("install key: the fish is keyed: connect with its current key")
+        ts = signer.next_timestamp()
+        wrapped = fishlink.wrap_key(self.key, new_key, signer.link_id, ts)
+        frame = fishlink.encode("KEY_SET", seq=0, signer=signer, timestamp=ts, token=token, action="INSTALL",
+                                key=wrapped)
+        self.link.send_bytes(frame)
+        self._await_ack(token, "install key")
+        self._switch_key(signer, new_key)
+
+    def remove_key(self) -> None:
+        """Take the key off the fish (signed with it): it then takes unsigned frames, as one never keyed."""
+        self._check_can_command("remove key")
+        token = self._next_token()
+        self.link.send("KEY_SET", token=token, action="REMOVE")
+        self._await_ack(token, "remove key")
+        self.allow_unsigned = True
+
+    def _switch_key(self, signer: fishlink.Signer, key: bytes) -> None:
+        signer.key = key
+        self.key = key
+        self.link.stream.decoder.framer.key = key
 
     # -- waiting -------------------------------------------------------------------------------------------------
     def wait(self, seconds: float) -> None:
@@ -267,12 +345,37 @@ def _freq_mhz(freq_hz: float) -> int:
     return units.to_wire("COMMAND", "freq_mhz", units.check_limit("freq_hz", freq_hz))
 
 
-def connect(url: str, timeout_s: float = 5.0, **options: Any) -> Fish:
-    """Connect to a fish at `url` (see the module docstring); options go to the transport (`baudrate=` for
-    a serial port). ValueError for a bad URL, FishError if it cannot be opened or does not answer."""
-    link = transports.open_link(url, **options)
+def load_key(key: str | os.PathLike[str] | bytes) -> bytes:
+    """A signing key: 32 bytes, or a file holding them (raw, or as 64 hex digits). ValueError naming the
+    problem."""
+    if isinstance(key, (bytes, bytearray)):
+        return fishlink.check_key(bytes(key))
+    path = Path(key)
     try:
-        return Fish(link, timeout_s)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"key file {str(path)!r}: {exc.strerror or exc}") from None
+    if len(data) != fishlink.KEY_BYTES:
+        try:
+            data = bytes.fromhex(data.decode("ascii").strip())
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) != fishlink.KEY_BYTES:
+        raise ValueError(f"key file {str(path)!r}: not a key ({fishlink.KEY_BYTES} bytes, or "
+                         f"{2 * fishlink.KEY_BYTES} hex digits)")
+    return data
+
+
+def connect(url: str, timeout_s: float = 5.0, key: str | os.PathLike[str] | bytes | None = None, link_id: int = 1,
+            allow_unsigned: bool = False, **options: Any) -> Fish:
+    """Connect to a fish at `url` (see the module docstring); with `key` (bytes or a key file) every frame is
+    signed under `link_id` and the fish's frames must be signed with it. Other options go to the transport
+    (`baudrate=` for a serial port). ValueError for a bad URL or key, FishError if it cannot be opened or does
+    not answer."""
+    signer = fishlink.Signer(load_key(key), link_id) if key is not None else None
+    link = transports.open_link(url, **options, **({"signer": signer} if signer is not None else {}))
+    try:
+        return Fish(link, timeout_s, key=signer.key if signer is not None else None, allow_unsigned=allow_unsigned)
     except BaseException:
         link.close()
         raise

@@ -25,3 +25,8 @@ class CommandRejectedError(FishError):
     def __init__(self, what: str, result: str, reason: str, detail: str):
         super().__init__(f"{what}: {result} ({reason}): {detail}")
         self.result, self.reason, self.detail = result, reason, detail
+
+
+class FishAuthError(FishError):
+    """Signing: a frame from the fish with a bad signature or a replayed timestamp (not our fish, another key,
+    or someone replaying it), a fish without a key when one was given, or a command to a keyed fish without one."""

@@ -3,13 +3,15 @@ python-can's backends are the model).
 
 A link carries fishlink frames and keeps the fish's time:
 
-    send(message, **fields)   encode one frame (from this link's side) and send it
+    send(message, **fields)   encode one frame (from this link's side; signed with `signer` if it has one)
+    send_bytes(data)          raw bytes to the other side (a frame built by hand)
     poll(timeout_s)           the frames from the other side that came (waiting at most timeout_s for some)
     now_s()                   the fish's time in seconds (sim time for a simulated fish in lockstep)
     advance(seconds)          let that much of the fish's time pass (sleep on a real link)
     close()
 
-and may offer `truth()` (the plant's ground truth) and `sim` (the simulation), for simulated fish.
+`signer` (a fishlink.Signer or None) and `stream` (the LinkStream its frames come through) are attributes; it
+may offer `truth()` (the plant's ground truth) and `sim` (the simulation), for simulated fish.
 
 `open_link(url)` picks the transport by the URL's scheme: a scheme registered with `register_transport()`, or
 one a package declares under the entry-point group `crankfish.transports` (hil_sim declares `sim`), else
@@ -37,7 +39,12 @@ ENTRY_POINT_GROUP = "crankfish.transports"
 class Link(Protocol):
     """What the Fish client needs of a transport (see the module docstring)."""
 
+    signer: fishlink.Signer | None
+    stream: fishlink.LinkStream
+
     def send(self, message: str, /, **fields: Any) -> None: ...
+
+    def send_bytes(self, data: bytes) -> None: ...
 
     def poll(self, timeout_s: float) -> list[fishlink.Message]: ...
 
@@ -109,14 +116,16 @@ class SerialLink:
 
     sender = "HOST"
 
-    def __init__(self, url: str, baudrate: int = 921600, heartbeat: bool = True):
+    def __init__(self, url: str, baudrate: int = 921600, heartbeat: bool = True,
+                 signer: fishlink.Signer | None = None):
         import serial
 
         try:
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.02)
         except (serial.SerialException, ValueError, OSError) as exc:
             raise LinkError(f"cannot open {url}: {exc}") from None
-        self.stream = fishlink.LinkStream(sender="FISH")
+        self.stream = fishlink.LinkStream(sender="FISH", key=signer.key if signer is not None else None)
+        self.signer = signer
         self.seq = 0
         self.lock = threading.Lock()
         self._held: list[fishlink.Message] = []  # read while advancing, handed out by the next poll
@@ -124,9 +133,14 @@ class SerialLink:
 
     def send(self, message: str, /, **fields: Any) -> None:
         with self.lock:
-            frame = fishlink.encode(message, seq=self.seq, sender=self.sender, **fields)
+            frame = fishlink.encode(message, seq=self.seq, sender=self.sender, signer=self.signer, **fields)
             self.seq = (self.seq + 1) & 0xFF
             self.port.write(frame)
+
+    def send_bytes(self, data: bytes) -> None:
+        """Raw bytes to the fish (a frame built by hand)."""
+        with self.lock:
+            self.port.write(data)
 
     def _read(self) -> list[fishlink.Message]:
         try:
@@ -163,13 +177,16 @@ class LoopLink:
     _pending: dict[str, LoopLink] = {}
     _lock = threading.Lock()
 
-    def __init__(self, url: str, side: str = "HOST", heartbeat: bool | None = None):
+    def __init__(self, url: str, side: str = "HOST", heartbeat: bool | None = None,
+                 signer: fishlink.Signer | None = None):
         if side not in ("HOST", "FISH"):
             raise ValueError(f"loop://: side {side!r} is not HOST or FISH")
         self.name = url.split("://", 1)[1] or "default"
         self.sender = side
         self.inbox: queue.Queue[bytes] = queue.Queue()
-        self.stream = fishlink.LinkStream(sender="FISH" if side == "HOST" else "HOST")
+        self.stream = fishlink.LinkStream(sender="FISH" if side == "HOST" else "HOST",
+                                          key=signer.key if signer is not None else None)
+        self.signer = signer
         self.peer: LoopLink | None = None
         self.seq = 0
         self.t0 = time.monotonic()
@@ -186,7 +203,7 @@ class LoopLink:
         return cls(url, **options)
 
     def send(self, message: str, /, **fields: Any) -> None:
-        frame = fishlink.encode(message, seq=self.seq, sender=self.sender, **fields)
+        frame = fishlink.encode(message, seq=self.seq, sender=self.sender, signer=self.signer, **fields)
         self.seq = (self.seq + 1) & 0xFF
         self.send_bytes(frame)
 

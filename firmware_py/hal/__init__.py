@@ -1,6 +1,7 @@
 """Hardware abstraction: the only place the firmware touches time, UARTs and storage (ArduPilot's AP_HAL).
 
-`make_hal(config)` returns an object with `clock`, `open_port(name)` and `storage`, chosen by the board
+`make_hal(config)` returns an object with `clock`, `open_port(name)`, `storage` (parameters), `key_file` and
+`link_state` (the signing key and the newest timestamps accepted per link id), chosen by the board
 config: `"hal": "board"` (machine.UART + direction pin, time.ticks_*), `"unix"` (pty paths, real time) or
 `"lockstep"` (pty paths, time owned by the simulator over a pair of FIFOs, "clock_fifos"). On the last two,
 `"clock_offset_us"` starts the 30-bit tick counter that far along its circle (tests cross the wrap).
@@ -8,10 +9,12 @@ config: `"hal": "board"` (machine.UART + direction pin, time.ticks_*), `"unix"` 
 
 
 class Hal:
-    def __init__(self, clock, port_factory, storage):
+    def __init__(self, clock, port_factory, storage, key_file=None, link_state=None):
         self.clock = clock
         self._port_factory = port_factory
         self.storage = storage
+        self.key_file = key_file
+        self.link_state = link_state
 
     def open_port(self, name):
         """The serial port named in the config's "ports" table ("dxl", "imu", "link")."""
@@ -19,7 +22,7 @@ class Hal:
 
 
 def make_hal(config):
-    from firmware_py.hal.storage import FileStorage
+    from firmware_py.hal.storage import FileStorage, KeyFile
 
     kind = config.get("hal", "unix")
     ports = config.get("ports", {})
@@ -28,7 +31,8 @@ def make_hal(config):
 
         clock = board.BoardClock()
         storage = FileStorage(config, "/crankfish_params.json")
-        return Hal(clock, lambda name: board.UartPort(ports[name], clock), storage)
+        return Hal(clock, lambda name: board.UartPort(ports[name], clock), storage, KeyFile(config, "/crankfish.key"),
+                   FileStorage(config, "/crankfish_link.json", "link_state_file"))
     from firmware_py.hal import unix
 
     offset = config.get("clock_offset_us", 0)  # tests: start the tick counter just before its wrap
@@ -38,4 +42,5 @@ def make_hal(config):
         clock = unix.SystemClock(offset)
     else:
         raise ValueError("hal: must be board, unix or lockstep")
-    return Hal(clock, lambda name: unix.PtyPort(ports[name]["path"], clock), FileStorage(config))
+    return Hal(clock, lambda name: unix.PtyPort(ports[name]["path"], clock), FileStorage(config), KeyFile(config),
+               FileStorage(config, "crankfish_link.json", "link_state_file"))

@@ -1,5 +1,6 @@
-"""Parameters as a small JSON file (host filesystem, or a board's flash), written atomically. A file that
-cannot be read as JSON is moved aside to `<file>.bad` (never overwritten by the next save) and reported."""
+"""Small files on the host filesystem or a board's flash, written atomically: parameters and the signing
+state as JSON (a file that cannot be read as JSON is moved aside to `<file>.bad`, never overwritten by the
+next save, and reported), and the signing key (32 raw bytes; `KeyFile`)."""
 
 import json
 import os
@@ -8,8 +9,8 @@ MAX_FILE_BYTES = 4096  # a params file is a few hundred bytes: anything larger i
 
 
 class FileStorage:
-    def __init__(self, config, default_path="crankfish_params.json"):
-        self.path = config.get("params_file", default_path)
+    def __init__(self, config, default_path="crankfish_params.json", config_key="params_file"):
+        self.path = config.get(config_key, default_path)
 
     def describe(self):
         """The file's name (its base name: it goes into 50-character STATUS_TEXTs)."""
@@ -54,3 +55,41 @@ class FileStorage:
         with open(tmp, "w") as f:
             json.dump(values, f)
         os.rename(tmp, self.path)
+
+
+class KeyFile:
+    """The fish's signing key: a file of exactly KEY_BYTES raw bytes. Never read back over the link."""
+
+    def __init__(self, config, default_path="crankfish.key", size=32):
+        self.path = config.get("key_file", default_path)
+        self.size = size
+
+    def load(self):
+        """(key, None); (None, None) if there is no key file; (None, error) if it is not a key (then it has been
+        moved aside to <file>.bad)."""
+        try:
+            f = open(self.path, "rb")
+        except OSError:
+            return None, None
+        try:
+            key = f.read(self.size + 1)
+        except OSError as exc:
+            f.close()
+            return None, "key file unreadable (" + str(exc) + ")"
+        f.close()
+        if len(key) != self.size:
+            try:
+                os.rename(self.path, self.path + ".bad")
+            except OSError:
+                pass
+            return None, "key file is not " + str(self.size) + " bytes"
+        return key, None
+
+    def save(self, key):
+        tmp = self.path + ".tmp"
+        with open(tmp, "wb") as f:
+            f.write(key)
+        os.rename(tmp, self.path)
+
+    def remove(self):
+        os.remove(self.path)

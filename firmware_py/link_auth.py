@@ -1,0 +1,279 @@
+"""The fish's end of signed fishlink (protocol/README.md section 3.1): its key, its signing clock, the newest
+timestamp accepted per link id, and the verdict on every host frame.
+
+With a key (state KEYED) a host frame is admitted only if it is signed, its signature is good and its timestamp
+is newer than the last accepted from its link id (a link id not seen yet: newer than the fish's clock less 60
+s); anything else is refused (never acted on, never keeping the link alive), counted, and reported by one
+STATUS_TEXT at most every TEXT_EVERY_MS. At most VERIFY_PER_CYCLE signatures are checked a cycle, so a flood of
+signed-looking frames costs bounded time. The fish's clock runs with its uptime and jumps to any newer
+timestamp it accepts; with the per-link timestamps it is saved at once when a command, parameter write or key
+change is admitted (before it acts) and otherwise at most every PERSIST_EVERY_MS, so after a reboot only newer
+frames are admitted. A key file that cannot be read locks the link (LOCKED: everything refused) until a key is
+flashed. Without a key (NONE) the fish takes every frame, as fishlink 2 did.
+"""
+
+from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.signing import TS_HALF_MASK, FrameMac, newer, read_hi, read_lo, write_ts
+
+MAX_LINKS = 8  # link ids remembered; a new one replaces the one heard from longest ago
+VERIFY_PER_CYCLE = 16
+PERSIST_EVERY_MS = 10000
+TEXT_EVERY_MS = 5000
+# verdicts
+OK = 0
+UNSIGNED = 1
+BAD_SIGNATURE = 2
+REPLAYED = 3
+BUSY = 4
+LOCKED = 5
+_ACTS = (fl.Command.MSG_ID, fl.ParamSet.MSG_ID, fl.ParamStore.MSG_ID, fl.KeySet.MSG_ID)
+_SPAN = TS_HALF_MASK + 1
+
+
+class LinkAuth:
+    def __init__(self, key_file, state_store, outbox):
+        self.key_file = key_file
+        self.store = state_store
+        self.outbox = outbox
+        self.mac = None
+        self.state = fl.AUTH_NONE
+        self.clock_hi = 0  # the fish's signing clock, 10 us units, as 24-bit halves
+        self.clock_lo = 0
+        self.sent_hi = 0  # the last timestamp the fish signed with
+        self.sent_lo = 0
+        self.n_links = 0
+        self.link_ids = bytearray(MAX_LINKS)
+        self.link_hi = [0] * MAX_LINKS
+        self.link_lo = [0] * MAX_LINKS
+        self.link_seen = [0] * MAX_LINKS  # admission order, for replacing the stalest
+        self._order = 0
+        self.rejected = 0  # every refused frame (TELEMETRY.auth_rejected, wraps at 2**16)
+        self.counts = [0, 0, 0, 0, 0, 0]  # by verdict, since the last report
+        self.block = bytearray(7)  # LINK_ID and TIMESTAMP of the last admitted frame (the key wrap needs them)
+        self.verifies_left = VERIFY_PER_CYCLE
+        self.dirty = False
+        self.persist_failed = False
+        self._persist_ms = 0
+        self._text_ms = 0
+        self.boot_errors = []
+
+    # -- boot -----------------------------------------------------------------------------------------------
+    def load(self):
+        """Read the key and the saved timestamps; problems go to boot_errors (sent as STATUS_TEXT)."""
+        if self.key_file is None:
+            return
+        key, error = self.key_file.load()
+        if error is not None:
+            self.state = fl.AUTH_LOCKED
+            self.boot_errors.append(error + ": link locked, flash a key")
+        elif key is not None:
+            self._use_key(key)
+        if self.store is None:
+            return
+        saved, errors = self.store.load()
+        if errors is not None:
+            self.boot_errors.extend(errors)
+            return
+        if saved is None:
+            return
+        try:
+            self.clock_hi, self.clock_lo = _halves(saved["clock"])
+            links = saved["links"]
+            for k in range(min(len(links), MAX_LINKS)):
+                link_id = links[k][0]
+                if not 0 <= link_id <= 255:
+                    raise ValueError("link id")
+                self.link_ids[k] = link_id
+                self.link_hi[k], self.link_lo[k] = _halves(links[k][1:])
+                self.n_links = k + 1
+        except (KeyError, IndexError, TypeError, ValueError):
+            self.n_links = 0
+            kept = self.store.set_aside()
+            self.boot_errors.append(self.store.describe() + ": not signing state" + (", kept as .bad" if kept else ""))
+        self.sent_hi, self.sent_lo = self.clock_hi, self.clock_lo
+
+    def _use_key(self, key):
+        self.mac = FrameMac(key)
+        self.state = fl.AUTH_KEYED
+        self.outbox.enc.signer = self
+
+    # -- every cycle ------------------------------------------------------------------------------------------
+    def tick(self, step_ms):
+        lo = self.clock_lo + step_ms * fl.TS_UNITS_PER_MS
+        while lo >= _SPAN:
+            lo -= _SPAN
+            self.clock_hi += 1
+        self.clock_lo = lo
+        self.verifies_left = VERIFY_PER_CYCLE
+        self._persist_ms += step_ms
+        if self.dirty and self._persist_ms >= PERSIST_EVERY_MS:
+            self.persist()
+        self._text_ms += step_ms
+        if self._text_ms >= TEXT_EVERY_MS:
+            self._text_ms = 0
+            self._report()
+
+    def _report(self):
+        c = self.counts
+        total = c[1] + c[2] + c[3] + c[4] + c[5]
+        if not total:
+            return
+        self.outbox.text(fl.SEVERITY_WARNING, "refused " + str(total) + ": " + str(c[1]) + " unsigned, " + str(c[2])
+                         + " bad sig, " + str(c[3]) + " replayed")
+        for k in range(6):
+            c[k] = 0
+
+    # -- host frames -----------------------------------------------------------------------------------------
+    def admit(self, buf, i, n, signed, mid):
+        """True if the host frame at buf[i:i + n] may be acted on; a refused one is counted."""
+        if self.state == fl.AUTH_NONE:
+            return True
+        if self.state == fl.AUTH_LOCKED:
+            return self._refuse(LOCKED)
+        if not signed:
+            return self._refuse(UNSIGNED)
+        if self.verifies_left <= 0:
+            return self._refuse(BUSY)
+        self.verifies_left -= 1
+        if not self.mac.check(buf, i, n):
+            return self._refuse(BAD_SIGNATURE)
+        at = i + n - fl.SIG_LEN
+        link_id = buf[at]
+        hi = read_hi(buf, at + 1)
+        lo = read_lo(buf, at + 1)
+        k = self._find(link_id)
+        if k >= 0:
+            if not newer(hi, lo, self.link_hi[k], self.link_lo[k]):
+                return self._refuse(REPLAYED)
+        else:
+            floor_lo = self.clock_lo - fl.NEW_LINK_WINDOW
+            floor_hi = self.clock_hi
+            if floor_lo < 0:
+                floor_lo += _SPAN
+                floor_hi -= 1
+            if not newer(hi, lo, floor_hi, floor_lo):
+                return self._refuse(REPLAYED)
+            k = self._slot(link_id)
+        self.link_hi[k] = hi
+        self.link_lo[k] = lo
+        self._order += 1
+        self.link_seen[k] = self._order & 0x3FFFFFFF
+        if newer(hi, lo, self.clock_hi, self.clock_lo):
+            self.clock_hi = hi
+            self.clock_lo = lo
+        for j in range(7):
+            self.block[j] = buf[at + j]
+        self.dirty = True
+        if mid in _ACTS:
+            self.persist()  # before it acts: after a power cut it cannot be replayed
+        return True
+
+    def _refuse(self, verdict):
+        self.rejected = (self.rejected + 1) & 0xFFFF
+        self.counts[verdict] += 1
+        return False
+
+    def _find(self, link_id):
+        for k in range(self.n_links):
+            if self.link_ids[k] == link_id:
+                return k
+        return -1
+
+    def _slot(self, link_id):
+        if self.n_links < MAX_LINKS:
+            k = self.n_links
+            self.n_links += 1
+        else:
+            k = 0
+            for j in range(1, MAX_LINKS):
+                if self.link_seen[j] < self.link_seen[k]:
+                    k = j
+        self.link_ids[k] = link_id
+        return k
+
+    def persist(self):
+        """Save the clock and the per-link timestamps (allocates: at most once per PERSIST_EVERY_MS, and on
+        commands)."""
+        self._persist_ms = 0
+        if self.store is None:
+            return
+        links = []
+        for k in range(self.n_links):
+            links.append([self.link_ids[k], self.link_hi[k], self.link_lo[k]])
+        try:
+            self.store.save({"clock": [self.clock_hi, self.clock_lo], "links": links})
+            self.dirty = False
+            if self.persist_failed:
+                self.persist_failed = False
+                self.outbox.text(fl.SEVERITY_NOTICE, "signing state saved again")
+        except OSError:
+            if not self.persist_failed:
+                self.persist_failed = True
+                self.outbox.text(fl.SEVERITY_ERROR, "signing state not saved: replay after reboot possible")
+
+    # -- the fish's own frames -----------------------------------------------------------------------------------
+    def sign_into(self, b, n):
+        """LinkEncoder's signer: the block after the n-byte frame, at a timestamp after every one before."""
+        hi, lo = self.clock_hi, self.clock_lo
+        if not newer(hi, lo, self.sent_hi, self.sent_lo):
+            hi, lo = self.sent_hi, self.sent_lo + 1
+            if lo >= _SPAN:
+                lo = 0
+                hi += 1
+        self.sent_hi = hi
+        self.sent_lo = lo
+        b[n] = fl.FISH_LINK_ID
+        write_ts(b, n + 1, hi, lo)
+        self.mac.sign(b, 0, n + fl.SIG_LEN)
+
+    # -- KEY_SET --------------------------------------------------------------------------------------------------
+    def key_set(self, msg, spec_ok):
+        """Answer a KEY_SET (already admitted): the ACK goes out under the key in force, then the new one
+        takes over."""
+        out = self.outbox
+        rid = fl.KeySet.MSG_ID
+        if not spec_ok:
+            out.ack(msg.token, rid, 0, fl.RESULT_REJECTED, fl.REASON_SPEC_MISMATCH, "host speaks another spec")
+            return
+        if msg.action == fl.KEY_ACTION_REMOVE:
+            if self.state != fl.AUTH_KEYED:
+                out.ack(msg.token, rid, 0, fl.RESULT_REJECTED, fl.REASON_NO_KEY, "no key installed")
+                return
+            try:
+                self.key_file.remove()
+            except OSError:
+                out.ack(msg.token, rid, 0, fl.RESULT_FAILED, fl.REASON_STORAGE_ERROR, "key file not removed")
+                return
+            out.ack(msg.token, rid, 0, fl.RESULT_ACCEPTED, fl.REASON_NONE, "key removed: link unsigned")
+            self.mac = None
+            self.state = fl.AUTH_NONE
+            out.enc.signer = None
+            return
+        if msg.action != fl.KEY_ACTION_INSTALL:
+            out.ack(msg.token, rid, 0, fl.RESULT_UNSUPPORTED, fl.REASON_UNKNOWN_COMMAND, "unknown key action")
+            return
+        key = bytearray(msg.key)
+        if self.mac is not None:  # unwrap: new key XOR HMAC(old key, label + LINK_ID + TIMESTAMP)
+            pad = self.mac.hmac.digest(fl.KEY_WRAP_LABEL + bytes(self.block))
+            for j in range(fl.KEY_BYTES):
+                key[j] ^= pad[j]
+        blank = 0
+        for b in key:
+            blank |= b
+        if not blank:
+            out.ack(msg.token, rid, 0, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE, "an all-zero key")
+            return
+        try:
+            self.key_file.save(bytes(key))
+        except OSError:
+            out.ack(msg.token, rid, 0, fl.RESULT_FAILED, fl.REASON_STORAGE_ERROR, "key file not written")
+            return
+        out.ack(msg.token, rid, 0, fl.RESULT_ACCEPTED, fl.REASON_NONE, "key installed: link signed")
+        self._use_key(bytes(key))
+
+
+def _halves(pair):
+    hi, lo = pair[0], pair[1]
+    if not (isinstance(hi, int) and isinstance(lo, int) and 0 <= hi <= TS_HALF_MASK and 0 <= lo <= TS_HALF_MASK):
+        raise ValueError("timestamp")
+    return hi, lo
