@@ -51,8 +51,9 @@ def _tool(name: str) -> str:
 
 
 def flash(port: str, config: Path, compile_mpy: bool = False, march: str | None = None, resume: bool = False,
-          reset: bool = True, timeout_s: float = 300) -> list[str]:
-    """Copy the firmware and config to the board at `port`; returns what was done, one line each."""
+          reset: bool = True, timeout_s: float = 300, key: bytes | None = None) -> list[str]:
+    """Copy the firmware and config (and a signing key, to :crankfish.key) to the board at `port`; returns what
+    was done, one line each."""
     if not config.is_file():
         raise FlashError(f"{config}: no such board config")
     with tempfile.TemporaryDirectory() as tmp:
@@ -62,6 +63,11 @@ def flash(port: str, config: Path, compile_mpy: bool = False, march: str | None 
         mkdir = "import os\ntry:\n    os.mkdir('lib')\nexcept OSError:\n    pass\n"
         cmd = [_tool("mpremote"), *connect, "exec", mkdir, "+", "fs", "cp", "-r", str(staged), ":lib/",
                "+", "fs", "cp", str(config), ":board.json", "+", "fs", "cp", str(main), ":main.py"]
+        if key is not None:
+            key_file = Path(tmp) / "crankfish.key"
+            key_file.write_bytes(key)
+            key_file.chmod(0o600)
+            cmd += ["+", "fs", "cp", str(key_file), ":crankfish.key"]
         if reset:
             cmd += ["+", "reset"]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
@@ -71,4 +77,5 @@ def flash(port: str, config: Path, compile_mpy: bool = False, march: str | None 
         files = sum(1 for p in staged.rglob("*") if p.is_file())
     kind = "compiled (.mpy)" if compile_mpy else "source (.py)"
     return [f"copied {files} firmware files, {kind}, to :lib/firmware_py", f"copied {config} to :board.json",
-            "copied firmware_py/board_main.py to :main.py"] + (["reset the board"] if reset else [])
+            "copied firmware_py/board_main.py to :main.py"] + (["copied the signing key to :crankfish.key"] if key
+                                                                else []) + (["reset the board"] if reset else [])

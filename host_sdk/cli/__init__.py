@@ -11,7 +11,16 @@ import subprocess
 
 import click
 
-from host_sdk.cli import demo_cmd, drive_cmds, flash_cmd, log_cmds, model_cmds, protocol_cmds, sim_cmds  # noqa: F401
+from host_sdk.cli import (  # noqa: F401
+    demo_cmd,
+    drive_cmds,
+    flash_cmd,
+    key_cmds,
+    log_cmds,
+    model_cmds,
+    protocol_cmds,
+    sim_cmds,
+)
 from host_sdk.cli.base import CliError, cli
 
 __all__ = ["CliError", "cli", "main"]

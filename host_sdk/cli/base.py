@@ -3,6 +3,7 @@ fish, the status line, and writing files (an unwritable path is a one-line error
 
 from __future__ import annotations
 
+import functools
 import math
 import signal
 import threading
@@ -67,15 +68,44 @@ def until_signal(check: Callable[[], str | None], period_s: float = 0.2) -> None
             signal.signal(sig, handler)
 
 
+KEY_HELP = "signing key file (crankfish key generate); also $CRANKFISH_KEY"
+_SIGNING = "crankfish.signing"
+
+
+def signing_options(f):
+    """--key (or $CRANKFISH_KEY), --link-id and --allow-unsigned: kept for connect() in the click context, so
+    the command itself does not take them."""
+
+    @functools.wraps(f)
+    def wrapper(*args, key: str | None, link_id: int, allow_unsigned: bool, **kwargs):
+        click.get_current_context().meta[_SIGNING] = (key, link_id, allow_unsigned)
+        return f(*args, **kwargs)
+
+    wrapper = click.option("--allow-unsigned", is_flag=True,
+                           help="with --key: talk to a fish that does not sign (to install a key on it)")(wrapper)
+    wrapper = click.option("--link-id", type=click.IntRange(1, 255), default=1, show_default=True,
+                           help="this host's signing link id (one per laptop or tool)")(wrapper)
+    return click.option("--key", envvar="CRANKFISH_KEY", type=click.Path(dir_okay=False), help=KEY_HELP)(wrapper)
+
+
 def port_options(f):
+    f = signing_options(f)
     f = click.option("--timeout-s", type=click.FloatRange(0.1, 600), default=5.0, show_default=True,
                      help="how long to wait for the fish")(f)
     return click.option("--port", required=True, help=PORT_HELP)(f)
 
 
-def connect(port: str, timeout_s: float) -> client.Fish:
+def connect(port: str, timeout_s: float, key: str | None = None, allow_unsigned: bool | None = None) -> client.Fish:
+    """The fish at --port, signing as --key / --link-id say (key= and allow_unsigned= override them)."""
+    ctx_key, link_id, ctx_allow = click.get_current_context().meta.get(_SIGNING, (None, 1, False))
+    key = key if key is not None else ctx_key
+    allow = ctx_allow if allow_unsigned is None else allow_unsigned
     try:
-        return client.connect(port, timeout_s=timeout_s)
+        secret = client.load_key(key) if key is not None else None
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--key") from None
+    try:
+        return client.connect(port, timeout_s=timeout_s, key=secret, link_id=link_id, allow_unsigned=allow)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--port") from None
     except client.FishError as exc:

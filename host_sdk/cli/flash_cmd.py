@@ -18,12 +18,20 @@ from host_sdk.cli.base import CliError, cli
               help="target architecture for native (viper) code in .mpy files")
 @click.option("--resume", is_flag=True, help="no soft reset on connect (needed for the unix port)")
 @click.option("--no-reset", is_flag=True, help="do not reset the board afterwards")
-def flash_cmd(port: str, config_path: str, mpy: bool, march: str | None, resume: bool, no_reset: bool) -> None:
+@click.option("--key", "key_path", type=click.Path(dir_okay=False),
+              help="signing key file to put on the board (:crankfish.key): the fish then takes only signed frames")
+def flash_cmd(port: str, config_path: str, mpy: bool, march: str | None, resume: bool, no_reset: bool,
+              key_path: str | None) -> None:
     """Copy the firmware and a board config to a MicroPython board with mpremote, then reset it."""
+    from host_sdk.client import load_key
     from host_sdk.flash import FlashError, flash
 
     try:
-        for line in flash(port, Path(config_path), mpy, march, resume, not no_reset):
+        key = load_key(key_path) if key_path else None
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--key") from None
+    try:
+        for line in flash(port, Path(config_path), mpy, march, resume, not no_reset, key=key):
             click.echo(line)
     except FlashError as exc:
         raise CliError(str(exc)) from None

@@ -74,19 +74,27 @@ SERVE_MAX_MESSAGES = 10_000
 @click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink for the fish's host link")
 @click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True)
 @click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
-def sim_serve(link: str, runtime: str, faults: tuple[str, ...]) -> None:
+@click.option("--key", "key_path", type=click.Path(dir_okay=False),
+              help="a keyed fish: it takes only frames signed with this key file")
+def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | None) -> None:
     """A simulated fish in real time (paced lockstep) whose host link is a pty: drive it with
     `crankfish swim --port LINK ...` or host_sdk.connect(LINK). Runs until Ctrl-C or SIGTERM."""
     import tempfile
 
     from hil_sim.sil import LockstepSil
+    from host_sdk.client import load_key
 
     params = fault_params(faults)
+    try:
+        fish_key = load_key(key_path) if key_path else None
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--key") from None
     with tempfile.TemporaryDirectory(prefix="crankfish-serve-") as tmp:
         sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False,
-                          history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES)
-        click.echo(f"simulated fish on {link}: connect with --port {link} (firmware on {runtime}); Ctrl-C to stop",
-                   err=True)
+                          history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES, fish_key=fish_key)
+        keyed = f" --key {key_path}" if key_path else ""
+        click.echo(f"simulated fish on {link}: connect with --port {link}{keyed} (firmware on {runtime}); Ctrl-C to "
+                   "stop", err=True)
 
         def stopped() -> str | None:
             if sil.proc.poll() is None and sil.error is None:

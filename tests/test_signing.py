@@ -1,0 +1,270 @@
+"""Signed fishlink end to end: a keyed fish (the firmware under MicroPython, in lockstep SIL) refuses every
+frame of a hostile client on the same link (unsigned, another key, a flipped signature bit, a recorded SWIM
+replayed after a STOP, a frame from before a reboot) while the key holder keeps control; provisioning and key
+change; a keyed `sim serve` over socket://; signed and unsigned fish side by side; the CLI."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+import host_sdk
+from hil_sim.sil import LockstepSil
+from protocol import fishlink
+
+from .test_cli import run_cli
+
+KEY = bytes(range(1, 33))
+OTHER = bytes(range(101, 133))
+
+
+def _acks(sil):
+    return {a.token: a for a in sil.messages("COMMAND_ACK")}
+
+
+def _last_telemetry(sil):
+    return sil.messages("TELEMETRY")[-1]
+
+
+def test_a_hostile_client_is_refused_and_counted_while_the_key_holder_keeps_control(tmp_path):
+    work = tmp_path / "fish"
+    host = fishlink.Signer(KEY, link_id=1)
+    with LockstepSil(work, fish_key=KEY, host_signer=host) as sil:
+        sil.run_until(1.2)
+        assert sil.messages("HEARTBEAT")[-1].enum_name("auth") == "KEYED"
+        assert {m.auth for m in sil.messages()} == {"VERIFIED"}  # the fish signs everything it sends
+        swim = {"token": 10, "command": "SWIM", "freq_mhz": 1000}
+        hostile = [
+            fishlink.encode("COMMAND", seq=1, **swim),  # unsigned
+            fishlink.encode("COMMAND", seq=2, signer=fishlink.Signer(OTHER, 1), **{**swim, "token": 11}),
+            fishlink.encode("PARAM_SET", seq=3, signer=fishlink.Signer(OTHER, 7), token=12, index=-1,
+                            name="FS_LINK_MS", value_milli=60_000_000),  # the issue's FS_LINK_MS = 60 s
+        ]
+        flipped = bytearray(fishlink.encode("COMMAND", seq=4, signer=fishlink.Signer(KEY, 1), **{**swim, "token": 13}))
+        flipped[-1] ^= 0x10
+        hostile.append(bytes(flipped))
+        for frame in hostile:
+            sil.send(frame)
+        sil.run_until(2.0)
+        acks = _acks(sil)
+        assert not {10, 11, 12, 13} & set(acks) and _last_telemetry(sil).mode == 0  # nothing acted on
+        assert _last_telemetry(sil).auth_rejected == 4
+        # the key holder swims, stops; its recorded SWIM replayed after the STOP is refused
+        recorded = sil.host_frame("COMMAND", token=20, command="SWIM", freq_mhz=1000)
+        sil.send(recorded)
+        sil.run_until(3.0)
+        assert _acks(sil)[20].result == 0 and _last_telemetry(sil).mode == 1
+        sil.send(sil.host_frame("COMMAND", token=21, command="STOP"))
+        sil.run_until(3.5)
+        sil.send(recorded)
+        sil.send(recorded)
+        sil.run_until(6.5)
+        assert _acks(sil)[21].result == 0 and [a.token for a in sil.messages("COMMAND_ACK")].count(20) == 1
+        t = _last_telemetry(sil)
+        assert t.mode == 0 and t.auth_rejected == 6
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        assert any(x.startswith("refused ") and "unsigned" in x for x in texts), texts
+        # the parameter the hostile client tried to change is untouched
+        sil.send(sil.host_frame("PARAM_GET", token=22, index=-1, name="FS_LINK_MS"))
+        sil.run_until(7.0)
+        assert [m.value_milli for m in sil.messages("PARAM_VALUE") if m.token == 22] == [3_000_000]
+    # after a reboot: a frame from before it is refused, a new one from the key holder accepted
+    with LockstepSil(work, host_signer=fishlink.Signer(KEY, link_id=1)) as sil:  # the key file is on the "board"
+        sil.run_until(1.2)
+        sil.send(recorded)
+        sil.run_until(2.0)
+        assert 20 not in _acks(sil) and _last_telemetry(sil).auth_rejected == 1
+        sil.send(sil.host_frame("COMMAND", token=30, command="SWIM", freq_mhz=1000))
+        sil.run_until(2.5)
+        assert _acks(sil)[30].result == 0
+
+
+def test_the_key_never_leaves_the_fish(tmp_path):
+    with LockstepSil(tmp_path, fish_key=KEY, host_signer=fishlink.Signer(KEY, 1)) as sil:
+        sil.run_until(1.2)
+        sil.send(sil.host_frame("PARAM_LIST", token=1))
+        sil.send(sil.host_frame("PARAM_STORE", token=2, action="SAVE"))
+        sil.run_until(2.5)
+        values = [v for m in sil.messages() for v in m.fields.values()]
+    assert len(sil.messages("PARAM_VALUE")) > 10 and not sil.messages("KEY_SET")
+    assert not [v for v in values if isinstance(v, (bytes, bytearray))]  # no message from the fish carries bytes
+    assert not [v for v in values if isinstance(v, str) and KEY.hex()[:8] in v.lower()]
+    for name in ("params.json", "crankfish_link.json"):
+        text = (tmp_path / name).read_bytes()
+        assert KEY not in text and KEY.hex().encode() not in text
+
+
+def test_a_key_file_that_is_not_a_key_locks_the_link(tmp_path):
+    (tmp_path / "crankfish.key").write_bytes(b"short")
+    with LockstepSil(tmp_path, host_signer=fishlink.Signer(KEY, 1)) as sil:
+        sil.run_until(1.2)
+        sil.send(sil.host_frame("COMMAND", token=1, command="SWIM", freq_mhz=1000))
+        sil.run_until(2.0)
+        assert sil.messages("HEARTBEAT")[-1].enum_name("auth") == "LOCKED" and 1 not in _acks(sil)
+        assert any(m.severity == 2 and "key file" in m.text for m in sil.messages("STATUS_TEXT"))
+    assert (tmp_path / "crankfish.key.bad").exists()
+
+
+def test_provisioning_key_change_and_removal_through_the_sdk(tmp_path):
+    with host_sdk.connect("sim://", key=KEY, allow_unsigned=True) as fish:
+        assert fish.heartbeat.enum_name("auth") == "NONE"
+        fish.install_key(KEY)  # a fish without a key takes it as is
+        fish.wait(1.5)
+        assert fish.heartbeat.enum_name("auth") == "KEYED" and fish.heartbeat.auth == "VERIFIED"
+        fish.install_key(OTHER)  # wrapped with KEY, signed with KEY; from the ACK on the link uses OTHER
+        fish.swim(1.0)
+        fish.wait(1.0)
+        assert fish.last_telemetry.auth == "VERIFIED" and fish.last_telemetry.mode == 1
+        # a frame signed with the old key no longer counts
+        before = fish.last_telemetry.auth_rejected
+        fish.link.send_bytes(fishlink.encode("COMMAND", seq=0, signer=fishlink.Signer(KEY, 9), token=99,
+                                             command="STOP"))
+        fish.wait(0.5)
+        assert fish.last_telemetry.mode == 1 and fish.last_telemetry.auth_rejected == before + 1
+        fish.remove_key()
+        fish.wait(1.5)
+        assert fish.heartbeat.enum_name("auth") == "NONE"
+        fish.stop()
+
+
+def test_signed_and_unsigned_fish_side_by_side(tmp_path):
+    key_file = tmp_path / "fish.key"
+    key_file.write_bytes(KEY)
+    keyed_url = f"sim://?key={key_file}"
+    with host_sdk.connect(keyed_url, key=key_file) as keyed, host_sdk.connect("sim://") as plain:
+        keyed.swim(1.0)
+        plain.swim(1.2)
+        keyed.wait(1.0)
+        plain.wait(1.0)
+        assert (keyed.last_telemetry.mode, keyed.last_telemetry.auth) == (1, "VERIFIED")
+        assert (plain.last_telemetry.mode, plain.last_telemetry.auth) == (1, "UNSIGNED")
+    with pytest.raises(host_sdk.FishAuthError, match="does not sign"):
+        host_sdk.connect("sim://", key=KEY).close()
+    with host_sdk.connect(keyed_url) as watcher:  # no key: it can watch, not command
+        watcher.wait(0.5)
+        assert watcher.last_telemetry is not None
+        with pytest.raises(host_sdk.FishAuthError, match="KEYED"):
+            watcher.swim(1.0)
+    with pytest.raises(host_sdk.FishAuthError, match="bad signature"):
+        with host_sdk.connect(keyed_url, key=OTHER) as wrong:
+            wrong.wait(1.0)
+
+
+def test_key_generate_is_private_and_never_overwrites(tmp_path):
+    path = tmp_path / "k.key"
+    proc = run_cli("key", "generate", str(path))
+    assert proc.returncode == 0, proc.stderr
+    assert len(path.read_bytes()) == 32 and stat.S_IMODE(path.stat().st_mode) == 0o600
+    first = path.read_bytes()
+    proc = run_cli("key", "generate", str(path))
+    assert proc.returncode == 1 and "exists" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert path.read_bytes() == first
+    bad = tmp_path / "bad.key"
+    bad.write_text("not a key")
+    proc = run_cli("status", "--port", "sim://", "--key", str(bad))
+    assert proc.returncode == 2 and "not a key" in proc.stderr and "Traceback" not in proc.stderr
+
+
+class _TcpBridge:
+    """socat's job (TCP-LISTEN to a pty), for a machine without socat."""
+
+    def __init__(self, pty_path: str):
+        self.server = socket.socket()
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(1)
+        self.port = self.server.getsockname()[1]
+        self.fd = os.open(pty_path, os.O_RDWR | os.O_NOCTTY)
+        import tty
+
+        tty.setraw(self.fd)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        self.server.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.server.accept()
+            except TimeoutError:
+                continue
+            with conn:
+                while not self._stop.is_set():
+                    ready, _, _ = select.select([conn, self.fd], [], [], 0.1)
+                    if conn in ready:
+                        data = conn.recv(4096)
+                        if not data:
+                            break
+                        os.write(self.fd, data)
+                    if self.fd in ready:
+                        conn.sendall(os.read(self.fd, 4096))
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5)
+        self.server.close()
+        os.close(self.fd)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_keyed_sim_serve_driven_over_a_socket(tmp_path):
+    """`crankfish sim serve --key` on a pty, bridged to TCP by socat (the usual way to put a serial fish on a
+    network), driven by the CLI and the SDK over socket://: the key holder commands it, a client without the key
+    or with another cannot."""
+    key_file = tmp_path / "fish.key"
+    assert run_cli("key", "generate", str(key_file)).returncode == 0
+    link = tmp_path / "fish0"
+    serve = subprocess.Popen([sys.executable, "-m", "host_sdk.cli", "sim", "serve", "--link", str(link), "--key",
+                              str(key_file)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bridge = socat = None
+    try:
+        deadline = time.monotonic() + 20
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert link.exists(), serve.stderr.read() if serve.poll() is not None else "no link"
+        if shutil.which("socat"):
+            port = _free_port()
+            socat = subprocess.Popen(["socat", f"TCP-LISTEN:{port},bind=127.0.0.1,reuseaddr,fork",
+                                      f"FILE:{os.path.realpath(link)},raw,echo=0"],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            time.sleep(0.5)
+        else:
+            bridge = _TcpBridge(os.path.realpath(link))
+            port = bridge.port
+        url = f"socket://127.0.0.1:{port}"
+        proc = run_cli("swim", "--port", url, "--key", str(key_file), "--freq-hz", "1", "--wait-s", "1.5")
+        assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC"), proc.stdout + proc.stderr
+        env_proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "stop", "--port", url],
+                                  env={**os.environ, "CRANKFISH_KEY": str(key_file)}, capture_output=True, text=True,
+                                  timeout=60)
+        assert env_proc.returncode == 0, env_proc.stderr
+        proc = run_cli("swim", "--port", url, "--freq-hz", "1")
+        assert proc.returncode == 1 and "KEYED" in proc.stderr and "Traceback" not in proc.stderr
+        with host_sdk.connect(url, key=key_file, link_id=2) as fish:
+            fish.wait(1.0)
+            assert fish.last_telemetry.mode == 0 and fish.last_telemetry.auth == "VERIFIED"
+    finally:
+        if socat is not None:
+            socat.terminate()
+            socat.wait(timeout=10)
+        if bridge is not None:
+            bridge.close()
+        serve.send_signal(signal.SIGTERM)
+        serve.communicate(timeout=20)
+    assert serve.returncode == 0
