@@ -1,6 +1,7 @@
 """COMMAND handling: each command checked against the mode, its ranges and the fish's health, then acted on
 and acknowledged with a result, a reason and a detail text. STOP is accepted in every mode and from every host
-(it only ever makes the fish safer): in FAILSAFE it stops propulsion and the fault stays latched."""
+the link admits (it only ever makes the fish safer; with a signing key, only the key holder's): in FAILSAFE it
+stops propulsion and the fault stays latched."""
 
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.modes import (

@@ -35,7 +35,7 @@ def percentile(values, q):
     return top
 
 
-def main(cycles):
+def main(cycles, keyed=False):
     from firmware_py.app import Firmware
     from firmware_py.modes import MODE_SYMMETRIC
 
@@ -45,7 +45,7 @@ def main(cycles):
         def mem_alloc():
             return 0
 
-    hal = FakeHal()
+    hal = FakeHal(bytes(range(32)) if keyed else None)  # keyed: the fish signs every frame it sends
     fish = Firmware(hal, {"servo_ids": [1, 2]})
     fish.boot()
     fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
@@ -84,9 +84,10 @@ def main(cycles):
     print("alloc_bytes_per_cycle_max", max(allocs))
     print("heap_growth_bytes", heap_end - heap_start)
     print("heap_in_use_bytes", heap_end)
+    print("keyed", 1 if fish.auth.mac is not None else 0)
     print("mode", fish.scheduler.mode, "faults", fish.failsafe.flags(), "link_bytes", hal.ports["link"].sent)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000))
+    sys.exit(main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000, len(sys.argv) > 2 and sys.argv[2] == "keyed"))

@@ -268,3 +268,13 @@ def test_a_keyed_sim_serve_driven_over_a_socket(tmp_path):
         serve.send_signal(signal.SIGTERM)
         serve.communicate(timeout=20)
     assert serve.returncode == 0
+
+
+def test_a_keyed_firmware_cycle_runs_under_micropython():
+    """The keyed cycle (every frame the fish sends signed with hashlib's SHA-256) on the real unix port."""
+    from .helpers import run_micropython
+
+    proc = run_micropython("-m", "firmware_py.selftest_cycle", "300", "keyed", heapsize="256K")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = dict(line.split(" ", 1) for line in proc.stdout.splitlines() if " " in line)
+    assert lines["keyed"] == "1" and lines["mode"].startswith("1 faults 0")

@@ -172,10 +172,28 @@ class FakeStorage:
         pass
 
 
+class FakeKeyFile:
+    """A key "on the board" (None: no key file)."""
+
+    def __init__(self, key=None):
+        self.key = key
+
+    def load(self):
+        return self.key, None
+
+    def save(self, key):
+        self.key = key
+
+    def remove(self):
+        self.key = None
+
+
 class FakeHal:
-    def __init__(self):
+    def __init__(self, key=None):
         self.clock = FakeClock()
         self.storage = FakeStorage()
+        self.key_file = FakeKeyFile(key)
+        self.link_state = FakeStorage()
         self.ports = {"dxl": FakeServos(self.clock), "imu": FakeImu(), "link": FakeLink()}
 
     def open_port(self, name):
