@@ -278,3 +278,19 @@ def test_a_keyed_firmware_cycle_runs_under_micropython():
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = dict(line.split(" ", 1) for line in proc.stdout.splitlines() if " " in line)
     assert lines["keyed"] == "1" and lines["mode"].startswith("1 faults 0")
+
+
+def test_key_install_and_remove_from_the_cli(tmp_path):
+    new, old = tmp_path / "new.key", tmp_path / "old.key"
+    new.write_bytes(OTHER)
+    old.write_bytes(KEY)
+    proc = run_cli("key", "install", "--port", "sim://", "--key", str(new))  # a fish without a key
+    assert proc.returncode == 0 and "signed with" in proc.stdout, proc.stderr
+    proc = run_cli("key", "install", "--port", f"sim://?key={old}", "--key", str(new), "--old-key", str(old))
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("key", "install", "--port", f"sim://?key={old}", "--key", str(new))  # without the old key
+    assert proc.returncode == 1 and "KEYED" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    proc = run_cli("key", "remove", "--port", f"sim://?key={old}", "--key", str(old))
+    assert proc.returncode == 0 and "removed" in proc.stdout, proc.stderr
+    proc = run_cli("key", "remove", "--port", f"sim://?key={old}", "--key", str(new))  # the wrong key
+    assert proc.returncode == 1 and "bad signature" in proc.stderr and "Traceback" not in proc.stderr
