@@ -176,6 +176,25 @@ class Fish:
             raise SpecMismatchError(
                 f"the fish speaks fishlink {hb.spec_version_major}.{hb.spec_version_minor} (spec hash "
                 f"0x{hb.spec_hash:08X}), this host {host}: update one of them")
+        self._check_live()
+
+    def _check_live(self) -> None:
+        """A keyed fish proves it is live, not a recording: after our signed HEARTBEAT at T0 (the fish moves its
+        clock to any newer timestamp it accepts) a frame signed with a timestamp after T0 must come."""
+        signer = getattr(self.link, "signer", None)
+        if self.key is None or signer is None or self.heartbeat.fields["auth"] != fishlink.ENUMS["AUTH"]["KEYED"]:
+            return
+        self.link.send("HEARTBEAT", spec_version_major=fishlink.VERSION[0], spec_version_minor=fishlink.VERSION[1],
+                       spec_hash=fishlink.SPEC_HASH, auth="KEYED")
+        t0 = signer.last_timestamp
+        end = self.link.now_s() + self.timeout_s
+        while True:
+            if any(m.timestamp is not None and m.timestamp > t0 for m in self._pump(0.05)):
+                return
+            if self.link.now_s() > end:
+                raise FishAuthError(f"no frame from the fish newer than this host's signed heartbeat within "
+                                    f"{self.timeout_s} s: a recording, not a live fish (or the fish refuses this "
+                                    "host's timestamps: is its clock behind the one last used with this link id?)")
 
     def _await_ack(self, token: int, what: str) -> fishlink.Message:
         end = self.link.now_s() + self.timeout_s

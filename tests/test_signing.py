@@ -294,3 +294,34 @@ def test_key_install_and_remove_from_the_cli(tmp_path):
     assert proc.returncode == 0 and "removed" in proc.stdout, proc.stderr
     proc = run_cli("key", "remove", "--port", f"sim://?key={old}", "--key", str(new))  # the wrong key
     assert proc.returncode == 1 and "bad signature" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_recording_of_a_keyed_fish_is_not_taken_for_the_fish():
+    """Frames recorded from a keyed fish, played to a new host session: every signature is good, but none is
+    newer than the host's signed heartbeat, so connect refuses it."""
+    from host_sdk import transports
+
+    old = fishlink.Signer(KEY, fishlink.FISH_LINK_ID, clock=lambda: 10_000)
+    recording = [fishlink.encode("HEARTBEAT", seq=k, sender="FISH", signer=old, spec_version_major=fishlink.VERSION[0],
+                                 spec_version_minor=fishlink.VERSION[1], spec_hash=fishlink.SPEC_HASH, auth="KEYED")
+                 for k in range(40)]
+    player = transports.open_link("loop://recording", side="FISH", heartbeat=False)
+    stop = threading.Event()
+
+    def play():
+        for frame in recording:
+            if stop.wait(0.05):
+                return
+            player.send_bytes(frame)
+
+    thread = threading.Thread(target=play, daemon=True)
+    try:
+        host_link = transports.open_link("loop://recording", signer=fishlink.Signer(KEY, 1))
+        thread.start()
+        with pytest.raises(host_sdk.FishAuthError, match="a recording, not a live fish"):
+            host_sdk.client.Fish(host_link, timeout_s=1.0, key=KEY)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        host_link.close()
+        player.close()
