@@ -10,7 +10,7 @@ are two 24-bit halves (hi, lo), so no integer of 2**30 or more is ever made on a
 
 import hashlib
 
-from firmware_py.gen.fishlink_msgs import KEY_BYTES, SIG_LEN, SIG_MAC_LEN
+from firmware_py.gen.fishlink_msgs import KEY_BYTES, SIG_MAC_LEN
 
 TS_HALF_BITS = 24
 TS_HALF_MASK = (1 << TS_HALF_BITS) - 1
@@ -87,8 +87,3 @@ class FrameMac:
         for k in range(SIG_MAC_LEN):
             diff |= buf[at + k] ^ d[k]
         return diff == 0
-
-
-def block_at(n):
-    """Offset of the signature block in a signed frame of n bytes."""
-    return n - SIG_LEN

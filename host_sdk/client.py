@@ -279,9 +279,7 @@ class Fish:
             raise FishAuthError("install key: the fish is keyed: connect with its current key")
         ts = signer.next_timestamp()
         wrapped = fishlink.wrap_key(self.key, new_key, signer.link_id, ts)
-        frame = fishlink.encode("KEY_SET", seq=0, signer=signer, timestamp=ts, token=token, action="INSTALL",
-                                key=wrapped)
-        self.link.send_bytes(frame)
+        self.link.send("KEY_SET", timestamp=ts, token=token, action="INSTALL", key=wrapped)  # signed at ts
         self._await_ack(token, "install key")
         self._switch_key(signer, new_key)
 

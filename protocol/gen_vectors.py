@@ -456,16 +456,9 @@ def _hmac_sha256(key: bytes, data: bytes) -> bytes:
 
 
 def _signed(frame: bytes, key: bytes, link_id: int, timestamp: int) -> bytes:
-    """`frame` (built unsigned) with FLAGS.SIGNED set, its CRC made again, and the signature block."""
-    spec = fishlink_spec()
-    signed_flag = spec["enums"]["FRAME_FLAG"]["SIGNED"]
-    body = bytearray(frame[2:-2])
-    body[1] |= signed_flag
-    message = spec["by_id"][body[3]]
-    crc = crc16_buypass(bytes((message["crc_extra"],)), crc16_buypass(bytes(body)))
-    whole = frame[:2] + bytes(body) + struct.pack("<H", crc)
+    """`frame` (built with FLAGS.SIGNED set) and its signature block."""
     head = bytes((link_id,)) + timestamp.to_bytes(6, "little")
-    return whole + head + _hmac_sha256(key, whole + head)[:6]
+    return frame + head + _hmac_sha256(key, frame + head)[:6]
 
 
 def fishlink_signed_vectors() -> list[dict[str, Any]]:
@@ -475,9 +468,11 @@ def fishlink_signed_vectors() -> list[dict[str, Any]]:
     spec = fishlink_spec()
     m = spec["by_name"]
     ts = 37_300_000_000_000  # 2026-10-26 in 10 us units since 2015
-    swim = _fishlink_frame(spec, m["COMMAND"], 42, 0, {"token": 77, "command": 2, "freq_mhz": 1000,
-                                                        "theta2_mrad": 0, "target_mrad": 0})
-    tel = _fishlink_frame(spec, m["TELEMETRY"], 9, 1, _sample(spec, "TELEMETRY"))
+    signed = spec["enums"]["FRAME_FLAG"]["SIGNED"]
+    swim_fields = {"token": 77, "command": 2, "freq_mhz": 1000, "theta2_mrad": 0, "target_mrad": 0}
+    unsigned_swim = _fishlink_frame(spec, m["COMMAND"], 42, 0, swim_fields)
+    swim = _fishlink_frame(spec, m["COMMAND"], 42, signed, swim_fields)
+    tel = _fishlink_frame(spec, m["TELEMETRY"], 9, 1 | signed, _sample(spec, "TELEMETRY"))
     good = _signed(swim, SIGNING_KEY, 1, ts)
     bad_sig = bytearray(good)
     bad_sig[-1] ^= 0x01
@@ -491,7 +486,7 @@ def fishlink_signed_vectors() -> list[dict[str, Any]]:
         ("command_older_timestamp", "HOST", {"1": ts + 1}, good, "REPLAYED"),
         ("command_newer_than_prior", "HOST", {"1": ts - 1, "2": ts + 5}, good, "VERIFIED"),
         ("command_wrong_link_id", "HOST", {}, bytes(relinked), "BAD_SIGNATURE"),
-        ("command_unsigned", "HOST", {}, swim, "UNSIGNED"),
+        ("command_unsigned", "HOST", {}, unsigned_swim, "UNSIGNED"),
         ("telemetry_from_fish", "FISH", {}, _signed(tel, SIGNING_KEY, spec["framing"]["signature"]["fish_link_id"],
                                                     ts + 123), "VERIFIED"),
     ]

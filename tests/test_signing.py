@@ -274,7 +274,7 @@ def test_a_keyed_firmware_cycle_runs_under_micropython():
     """The keyed cycle (every frame the fish sends signed with hashlib's SHA-256) on the real unix port."""
     from .helpers import run_micropython
 
-    proc = run_micropython("-m", "firmware_py.selftest_cycle", "300", "keyed", heapsize="256K")
+    proc = run_micropython("-m", "firmware_py.selftest_cycle", "300", "keyed", heapsize="512K")  # as the unkeyed run
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = dict(line.split(" ", 1) for line in proc.stdout.splitlines() if " " in line)
     assert lines["keyed"] == "1" and lines["mode"].startswith("1 faults 0")

@@ -95,11 +95,13 @@ def port_options(f):
     return click.option("--port", required=True, help=PORT_HELP)(f)
 
 
-def connect(port: str, timeout_s: float, key: str | None = None, allow_unsigned: bool | None = None) -> client.Fish:
-    """The fish at --port, signing as --key / --link-id say (key= and allow_unsigned= override them)."""
-    ctx_key, link_id, ctx_allow = click.get_current_context().meta.get(_SIGNING, (None, 1, False))
+def connect(port: str, timeout_s: float, key: str | bytes | None = None, allow_unsigned: bool | None = None,
+            link_id: int | None = None) -> client.Fish:
+    """The fish at --port, signing as --key / --link-id say (the keyword arguments override them)."""
+    ctx_key, ctx_link_id, ctx_allow = click.get_current_context().meta.get(_SIGNING, (None, 1, False))
     key = key if key is not None else ctx_key
     allow = ctx_allow if allow_unsigned is None else allow_unsigned
+    link_id = ctx_link_id if link_id is None else link_id
     try:
         secret = client.load_key(key) if key is not None else None
     except ValueError as exc:

@@ -54,9 +54,7 @@ def key_install(port: str, key_path: str, old_key: str | None, link_id: int, tim
     command signed by --old-key (the new key travels wrapped)."""
     new = _key(key_path, "--key")
     old = _key(old_key, "--old-key") if old_key else None
-    ctx = click.get_current_context()
-    ctx.meta["crankfish.signing"] = (None, link_id, True)
-    with connect(port, timeout_s, key=old, allow_unsigned=old is None) as fish:
+    with connect(port, timeout_s, key=old, allow_unsigned=old is None, link_id=link_id) as fish:
         try:
             fish.install_key(new)
         except client.FishError as exc:
@@ -72,9 +70,7 @@ def key_install(port: str, key_path: str, old_key: str | None, link_id: int, tim
 @click.option("--timeout-s", type=click.FloatRange(0.1, 600), default=5.0, show_default=True)
 def key_remove(port: str, key_path: str, link_id: int, timeout_s: float) -> None:
     """Take the key off a fish (a command signed with it): it then takes unsigned frames again."""
-    ctx = click.get_current_context()
-    ctx.meta["crankfish.signing"] = (None, link_id, False)
-    with connect(port, timeout_s, key=_key(key_path, "--key")) as fish:
+    with connect(port, timeout_s, key=_key(key_path, "--key"), allow_unsigned=False, link_id=link_id) as fish:
         try:
             fish.remove_key()
         except client.FishError as exc:
