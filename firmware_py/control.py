@@ -13,6 +13,7 @@ import math
 from firmware_py.gen.dxl_consts import PULSES_PER_REV
 
 TURN = PULSES_PER_REV  # pulses per motor turn
+AGE_MAX_US = 1 << 29  # a crossing's age saturates here (small ints; 537 s is "long ago")
 
 
 def wrap_rad(x):
@@ -26,6 +27,8 @@ class HeadingSampler:
         self.time_us = 0  # interpolated crossing instant (clock ticks)
         self.heading_mrad = 0  # yaw at the crossing (unwrapped, CCW)
         self.average_mrad = 0  # mean yaw over the last revolution
+        self.period_us = 0  # time between the last two crossings: the tail beat as measured (0: none yet)
+        self.age_us = AGE_MAX_US  # time since the last crossing, saturating
         self._prev_pos = 0
         self._prev_yaw = 0
         self._prev_t = 0
@@ -35,8 +38,18 @@ class HeadingSampler:
 
     def reset(self):
         self._have = False
+        self.period_us = 0
+        self.age_us = AGE_MAX_US
         self._sum = 0
         self._n = 0
+
+    def beat_mhz(self):
+        """The tail-beat frequency from the last revolution's period (mHz), or -1 when there is none to trust
+        (no two crossings yet, or the last one longer ago than two periods: the beat slowed or stopped)."""
+        p = self.period_us
+        if p <= 0 or self.age_us > 2 * p:
+            return -1
+        return 1000000000 // p
 
     def update(self, pos1, yaw_mrad, t_us, ticks_diff):
         """Feed one control cycle: motor-1 Present Position (multi-turn pulses), unwrapped yaw, time."""
@@ -46,6 +59,8 @@ class HeadingSampler:
             return False
         self._sum += yaw_mrad
         self._n += 1
+        dt = ticks_diff(t_us, self._prev_t)
+        self.age_us = min(self.age_us + dt, AGE_MAX_US) if dt > 0 else self.age_us
         p0, p1 = self._prev_pos, pos1
         turn0, turn1 = p0 // TURN, p1 // TURN
         crossed = turn0 != turn1
@@ -53,8 +68,11 @@ class HeadingSampler:
             boundary = turn1 * TURN if turn1 > turn0 else turn0 * TURN  # the multiple of a turn crossed
             span = p1 - p0
             frac_num = boundary - p0  # fraction = frac_num / span
-            dt = ticks_diff(t_us, self._prev_t)
-            self.time_us = (self._prev_t + dt * frac_num // span) & ((1 << 30) - 1)
+            crossing_us = (self._prev_t + dt * frac_num // span) & ((1 << 30) - 1)
+            if self.count and self.age_us < AGE_MAX_US:
+                self.period_us = ticks_diff(crossing_us, self.time_us)
+            self.age_us = ticks_diff(t_us, crossing_us)
+            self.time_us = crossing_us
             self.heading_mrad = self._prev_yaw + (yaw_mrad - self._prev_yaw) * frac_num // span
             if self._n:
                 self.average_mrad = self._sum // self._n

@@ -85,7 +85,11 @@ class TelemetryPublisher:
         t.sample_heading_mrad = mrad(wrap_rad(from_milli(sch.sampler.heading_mrad)))
         t.theta2_cmd_mrad = mrad(sch.theta2_cmd_rad)
         t.freq_mhz = to_milli(sch.freq_hz)
-        t.freq_meas_mhz = to_i16(velocity_lsb_to_mhz(m.vel[0]))  # motor 1's Present Velocity: the beat measured
+        beat = sch.sampler.beat_mhz()  # the beat measured over the last revolution, else motor 1's speed now
+        if beat >= 0:
+            t.freq_meas_mhz = to_i16(beat if m.vel[0] >= 0 else -beat)
+        else:
+            t.freq_meas_mhz = to_i16(velocity_lsb_to_mhz(m.vel[0]))
         t.phase_error_mrad = mrad(sch.phase_error_rad)
         t.dxl_errors = (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF
         t.imu_errors = imu.errors & 0xFFFF

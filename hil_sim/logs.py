@@ -1,11 +1,14 @@
 """Run logs: MCAP (Foxglove opens it) next to the CSV files, and reading them back for `crankfish log plot`.
 
-Channels (JSON, with JSON schemas): one per fishlink message the fish sent, every frame of it with its
-sequence number (/telemetry, /heading_sample, /heartbeat, /command_ack, /param_value, /status_text, ...;
-together their sequence numbers account for every frame), and /ground_truth from the plant at 100 Hz."""
+The MCAP file is written by foxglove-sdk through protocol.foxglove_scene (the channels a live view has: /tf,
+/fish, /trajectory, /heading_sample, /log with Foxglove's well-known schemas; /fishlink/<name>, every frame the
+fish sent with its sequence number, together accounting for every frame; /ground_truth from the plant at
+100 Hz), in one pass in log-time order (the fish's time)."""
 
 from __future__ import annotations
 
+import csv
+import heapq
 import json
 from pathlib import Path
 
@@ -14,46 +17,39 @@ import numpy as np
 from protocol import fishlink
 
 _TRUTH_STEP = 10  # ground truth at 100 Hz in the logs (the plant steps at 1 kHz)
-
-
-def _schema(message: str) -> dict:
-    props = {}
-    for f in fishlink.MESSAGES[message]["field_list"]:
-        props[f["name"]] = {"type": "string" if f["base"] == "char" else "integer"}
-    return {"type": "object", "properties": {"seq": {"type": "integer"}, **props}}
+_LEGACY_TOPICS = {"/telemetry": "TELEMETRY", "/heading_sample": "HEADING_SAMPLE"}  # logs written before fishlink/
 
 
 def write_mcap(result, path: Path) -> None:
-    from mcap.writer import Writer
+    """The run as one MCAP file: frames and ground truth merged by time (ties: the plant's state first)."""
+    import foxglove
+
+    from protocol.foxglove_scene import FishScene
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as stream:
-        writer = Writer(stream)
-        writer.start(profile="", library="crankfish")
-        channels = {}
-        frames = result.frames or sorted(result.telemetry + result.samples + result.status, key=lambda f: f[0])
-        for message in sorted({msg.name for _, msg in frames} | {"TELEMETRY", "HEADING_SAMPLE"}):
-            schema = writer.register_schema(name=message, encoding="jsonschema",
-                                            data=json.dumps(_schema(message)).encode())
-            channels[message] = writer.register_channel(topic="/" + message.lower(), message_encoding="json",
-                                                        schema_id=schema)
-        truth_cols = list(result.truth)
-        truth_schema = writer.register_schema(name="ground_truth", encoding="jsonschema", data=json.dumps(
-            {"type": "object", "properties": {c: {"type": "number"} for c in truth_cols}}).encode())
-        truth_channel = writer.register_channel(topic="/ground_truth", message_encoding="json",
-                                                schema_id=truth_schema)
-        for k, (t, msg) in enumerate(frames):
-            _put(writer, channels[msg.name], t, {"seq": msg.seq, **dict(msg.fields)}, sequence=k + 1)
-        data = np.column_stack([result.truth[c] for c in truth_cols])[::_TRUTH_STEP]
-        for row in data.tolist():
-            _put(writer, truth_channel, row[0], dict(zip(truth_cols, row, strict=True)))
-        writer.finish()
+    scene = FishScene()
+    frames = result.frames or sorted(result.telemetry + result.samples + result.status, key=lambda f: f[0])
+    cols = list(result.truth)
+    rows = np.column_stack([result.truth[c] for c in cols])[::_TRUTH_STEP].tolist() if cols else []
+    truth_events = ((row[0], 0, k, row) for k, row in enumerate(rows))
+    frame_events = ((t, 1, k, msg) for k, (t, msg) in enumerate(frames))
+    at = {c: i for i, c in enumerate(cols)}
+    with foxglove.open_mcap(path, allow_overwrite=True, context=scene.context):
+        for t, kind, _, item in heapq.merge(truth_events, frame_events):
+            if kind == 0:
+                scene.pose(item[at["x"]], item[at["y"]], item[at["psi"]], item[at["theta_a"]], t_s=t)
+                scene.row("/ground_truth", dict(zip(cols, item, strict=True)), t_s=t)
+            else:
+                scene.message(item, t_s=t)
 
 
-def _put(writer, channel: int, t_s: float, payload: dict, sequence: int = 0) -> None:
-    ns = int(round(t_s * 1e9))
-    writer.add_message(channel_id=channel, log_time=ns, publish_time=ns, data=json.dumps(payload).encode(),
-                       sequence=sequence)
+def _name(channel, schema) -> str | None:
+    """The fishlink message a channel carries, or None."""
+    if channel.topic.startswith("/fishlink/"):
+        return channel.topic[len("/fishlink/"):].upper()
+    if schema is not None and schema.encoding == "jsonschema" and schema.name.upper() in fishlink.MESSAGES:
+        return schema.name.upper()  # a log written before the /fishlink/ topics
+    return None
 
 
 def read_frames(path: Path) -> list[tuple[float, str, dict]]:
@@ -62,10 +58,11 @@ def read_frames(path: Path) -> list[tuple[float, str, dict]]:
 
     out = []
     with open(path, "rb") as stream:
-        for schema, channel, message in make_reader(stream).iter_messages():
-            if channel.topic != "/ground_truth":
-                out.append((message.log_time, message.sequence, schema.name, json.loads(message.data)))
-    return [(t / 1e9, name, fields) for t, _, name, fields in sorted(out, key=lambda m: m[:2])]
+        for schema, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+            name = _name(channel, schema)
+            if name is not None:
+                out.append((message.log_time / 1e9, name, json.loads(message.data)))
+    return sorted(out, key=lambda m: m[0])  # stable: file order within a time
 
 
 def read_mcap(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[float, dict]], list[tuple[float, dict]]]:
@@ -74,16 +71,44 @@ def read_mcap(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[float, dict
 
     rows, telemetry, samples = [], [], []
     with open(path, "rb") as stream:
-        for _, channel, message in make_reader(stream).iter_messages():
-            payload = json.loads(message.data)
+        for schema, channel, message in make_reader(stream).iter_messages(log_time_order=False):
             t = message.log_time / 1e9
             if channel.topic == "/ground_truth":
-                rows.append(payload)
-            elif channel.topic == "/telemetry":
-                telemetry.append((t, payload))
-            elif channel.topic == "/heading_sample":
-                samples.append((t, payload))
+                rows.append(json.loads(message.data))
+                continue
+            name = _name(channel, schema) or (_LEGACY_TOPICS.get(channel.topic) if channel.message_encoding == "json"
+                                              else None)
+            if name == "TELEMETRY":
+                telemetry.append((t, json.loads(message.data)))
+            elif name == "HEADING_SAMPLE":
+                samples.append((t, json.loads(message.data)))
     if not rows:
         raise ValueError(f"{path}: no /ground_truth messages (not a crankfish log?)")
     truth = {key: np.array([r[key] for r in rows]) for key in rows[0]}
+    return truth, telemetry, samples
+
+
+def read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[float, dict]], list[tuple[float, dict]]]:
+    """The same from a run's CSV files: NAME_truth.csv (given), NAME_telemetry.csv and NAME_events.csv beside
+    it when present."""
+    stem = path.name[:-len("_truth.csv")] if path.name.endswith("_truth.csv") else None
+    if stem is None:
+        raise ValueError(f"{path}: expected a NAME_truth.csv file written by sim run / demo")
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    if data.dtype.names is None or "t" not in data.dtype.names or not data.size:
+        raise ValueError(f"{path}: no ground-truth columns (t, x, y, psi, ...)")
+    truth = {name: np.atleast_1d(data[name]).astype(float) for name in data.dtype.names}
+    telemetry, samples = [], []
+    tel = path.with_name(f"{stem}_telemetry.csv")
+    if tel.exists():
+        with open(tel, newline="") as f:
+            for row in csv.DictReader(f):
+                t = float(row.pop("sim_time_s"))
+                telemetry.append((t, {k: int(v) for k, v in row.items()}))
+    events = path.with_name(f"{stem}_events.csv")
+    if events.exists():
+        with open(events, newline="") as f:
+            for row in csv.DictReader(f):
+                if row["message"] == "HEADING_SAMPLE":
+                    samples.append((float(row["sim_time_s"]), {"seq": int(row["seq"]), **json.loads(row["fields"])}))
     return truth, telemetry, samples

@@ -40,6 +40,25 @@ class _Channel:
             raise
 
 
+class LinkPathError(FileExistsError):
+    """A --link path that is something else than a stale link of ours: never deleted."""
+
+
+def claim_link(path: Path) -> None:
+    """Make room for a pty link at `path`: a symlink to a pty (/dev/pts/N, one we or another emulator left) is
+    replaced; a regular file, a folder or any other symlink is refused (LinkPathError naming it)."""
+    if path.is_symlink():
+        target = os.readlink(path)
+        if target.startswith("/dev/pts/"):
+            path.unlink()
+            return
+        raise LinkPathError(f"{path} is a link to {target}, not a pty link of ours: not replacing it (pick another "
+                            "--link path)")
+    if path.exists():
+        kind = "a folder" if path.is_dir() else "a file"
+        raise LinkPathError(f"{path} is {kind}: not replacing it with a pty link (pick another --link path)")
+
+
 class PtyLink(_Channel):
     """Master/slave pty pair; `read()` and `write()` work on the master side, never block."""
 
@@ -53,8 +72,7 @@ class PtyLink(_Channel):
         if link is not None:
             self.link = Path(link)
             self.link.parent.mkdir(parents=True, exist_ok=True)
-            if self.link.is_symlink() or self.link.exists():
-                self.link.unlink()
+            claim_link(self.link)
             self.link.symlink_to(self.slave_path)
         self.closed = False
 
@@ -91,8 +109,8 @@ class PtyLink(_Channel):
         if self.closed:
             return
         self.closed = True
-        if self.link is not None and self.link.is_symlink():
-            self.link.unlink()
+        if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.slave_path:
+            self.link.unlink()  # ours still (not replaced by another emulator meanwhile)
         for fd in (self.master, self.slave):
             try:
                 os.close(fd)

@@ -66,6 +66,26 @@ def firmware_command(runtime: str, firmware_root: Path | None = None) -> tuple[l
     return firmware.command(runtime, ["-m", "firmware_py"], firmware_root or ROOT)
 
 
+class _ExternalFirmware:
+    """Stands in for the firmware's process when the user runs the firmware themselves (on the unix port, against
+    the devices' ptys in the work folder): it never exits on its own."""
+
+    pid = None
+    stdout = stderr = None
+    returncode = None
+
+    def poll(self) -> None:
+        return None
+
+    def terminate(self) -> None:
+        pass
+
+    kill = terminate
+
+    def wait(self, timeout: float | None = None) -> int:
+        return 0
+
+
 class FirmwareDiedError(RuntimeError):
     pass
 
@@ -78,7 +98,10 @@ class LockstepSil:
                  firmware_root: str | os.PathLike[str] | None = None, clock_offset_us: int = 0,
                  history_s: float | None = None, max_messages: int | None = None,
                  servo_ids: tuple[int, ...] = (1, 2), extra_config: dict | None = None,
-                 fish_key: bytes | None = None, host_signer: fishlink.Signer | None = None):
+                 fish_key: bytes | None = None, host_signer: fishlink.Signer | None = None,
+                 external_firmware: bool = False):
+        if external_firmware and not realtime:
+            raise ValueError("an external firmware runs on its own clock: external_firmware needs realtime=True")
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
@@ -101,7 +124,8 @@ class LockstepSil:
             params_file.write_text(json.dumps(firmware_params))
         self.config = {
             "hal": "unix" if realtime else "lockstep",  # real time: the firmware on its ordinary system clock
-            "ports": {name: {"path": self.links[name].slave_path} for name in ("dxl", "imu", "link")},
+            "ports": {name: {"path": self.links[name].path if external_firmware else self.links[name].slave_path}
+                      for name in ("dxl", "imu", "link")},
             "servo_ids": list(servo_ids),
             "params_file": str(params_file),
         }
@@ -144,8 +168,11 @@ class LockstepSil:
         cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None)
         if realtime:
             gc.freeze()  # what exists now is never collected again: no long gen-2 pause while serving replies
-        self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        if external_firmware:  # the user starts it: micropython -m firmware_py --config WORKDIR/board.json
+            self.proc = _ExternalFirmware()
+        else:
+            self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
+                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self._stall_timer: threading.Timer | None = None
         if realtime:
             self.params.observe(self._stall_in_real_time)
@@ -302,7 +329,7 @@ class LockstepSil:
 
     def _stall_in_real_time(self, name: str, value: float) -> None:
         """SIM_FW_STALL_MS in real time: the firmware's process is stopped for that long."""
-        if name != "SIM_FW_STALL_MS" or not value or self.proc.poll() is not None:
+        if name != "SIM_FW_STALL_MS" or not value or self.proc.poll() is not None or self.proc.pid is None:
             return
         self.params.set("SIM_FW_STALL_MS", 0)
         self.link_counters["stalls"] += 1
@@ -312,7 +339,7 @@ class LockstepSil:
         self._stall_timer.start()
 
     def _continue(self) -> None:
-        if self.proc.poll() is None:
+        if self.proc.poll() is None and self.proc.pid is not None:
             os.kill(self.proc.pid, signal.SIGCONT)
 
     def _to_fish(self, data: bytes) -> None:

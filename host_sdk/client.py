@@ -63,7 +63,10 @@ class FishParams:
             raise ValueError(f"{name}: {value} is out of range")
         reply = self._fish._request("PARAM_SET", "PARAM_VALUE", f"set {name}", index=-1, name=name,
                                     value_milli=milli)
-        return self._value(reply)
+        stored = self._value(reply)
+        if name == "FREQ_MAX":
+            self._fish._freq_max_hz = float(stored)
+        return stored
 
     def list(self) -> dict[str, dict[str, Any]]:
         token = self._fish._next_token()
@@ -112,6 +115,9 @@ class Fish:
         self._replies: list[fishlink.Message] = []
         self._callbacks: dict[str, list[Callable[[fishlink.Message], None]]] = {}
         self._token = 0
+        self.telemetry_count = 0  # TELEMETRY frames handled so far
+        self.last_telemetry_s: float | None = None  # when the last one came (the link's clock)
+        self._freq_max_hz: float | None = None  # the fish's FREQ_MAX parameter, read at the first command
         self._wait_heartbeat()
 
     # -- plumbing ----------------------------------------------------------------------------------------
@@ -136,6 +142,8 @@ class Fish:
         for msg in msgs:
             if msg.name == "TELEMETRY":
                 self.last_telemetry = msg
+                self.telemetry_count += 1
+                self.last_telemetry_s = self.link.now_s()
             elif msg.name == "HEARTBEAT":
                 self.heartbeat = msg
             elif msg.name == "HEADING_SAMPLE":
@@ -240,18 +248,62 @@ class Fish:
     # -- commands -----------------------------------------------------------------------------------------------
     def swim(self, freq_hz: float) -> None:
         """Symmetric mode: straight swimming at freq_hz."""
-        self._command("SWIM", f"swim {freq_hz} Hz", freq_mhz=_freq_mhz(freq_hz))
+        self._command("SWIM", f"swim {freq_hz} Hz", freq_mhz=self._freq_mhz(freq_hz))
 
     def turn(self, theta2_rad: float, freq_hz: float) -> None:
         """Asymmetric mode: motor 2 held at theta2_rad, motor 1 at freq_hz."""
         units.check_limit("theta2_rad", theta2_rad)
-        self._command("TURN", f"turn {theta2_rad} rad", freq_mhz=_freq_mhz(freq_hz),
+        self._command("TURN", f"turn {theta2_rad} rad", freq_mhz=self._freq_mhz(freq_hz),
                       theta2_mrad=units.to_wire("COMMAND", "theta2_mrad", theta2_rad))
 
     def hold_heading(self, target_rad: float, freq_hz: float) -> None:
         """Heading control to target_rad (CCW, rad) at freq_hz."""
-        self._command("HOLD_HEADING", f"hold heading {target_rad} rad", freq_mhz=_freq_mhz(freq_hz),
-                      target_mrad=units.to_wire("COMMAND", "target_mrad", target_rad))  # the fish wraps it
+        if isinstance(target_rad, bool) or not isinstance(target_rad, (int, float)) or not math.isfinite(target_rad):
+            raise ValueError(f"target_rad: {target_rad!r} is not a finite number")
+        wrapped = math.remainder(target_rad, 2 * math.pi)  # the fish wraps it too; the wire holds +-pi
+        self._command("HOLD_HEADING", f"hold heading {target_rad} rad", freq_mhz=self._freq_mhz(freq_hz),
+                      target_mrad=units.to_wire("COMMAND", "target_mrad", wrapped))
+
+    def freq_max_hz(self) -> float:
+        """The highest tail-beat frequency this fish accepts: its FREQ_MAX parameter (read once, and again
+        whenever it is set through this client), or the spec's limit if it cannot be read."""
+        if self._freq_max_hz is None:
+            try:
+                self._freq_max_hz = float(self.params.get("FREQ_MAX"))
+            except FishError:  # watch-only (keyed fish, no key) or an old firmware: the spec's limit
+                self._freq_max_hz = units.LIMITS["freq_hz"]["max"]
+        return self._freq_max_hz
+
+    def _freq_mhz(self, freq_hz: float) -> int:
+        """A tail-beat frequency within the spec's limit and the fish's FREQ_MAX, as COMMAND.freq_mhz."""
+        units.check_limit("freq_hz", freq_hz)
+        limit = self.freq_max_hz()
+        if round(freq_hz * 1000) > round(limit * 1000):
+            raise ValueError(f"freq_hz: {freq_hz:g} is above this fish's FREQ_MAX {limit:g} Hz (what its servos "
+                             "can turn; the parameter FREQ_MAX sets it)")
+        return units.to_wire("COMMAND", "freq_mhz", freq_hz)
+
+    def next_telemetry(self, timeout_s: float | None = None) -> fishlink.Message:
+        """The first TELEMETRY frame that comes after this call (state after whatever was just done)."""
+        limit = self.timeout_s if timeout_s is None else _seconds("timeout_s", timeout_s)
+        seen = self.telemetry_count
+        end = self.link.now_s() + limit
+        while self.telemetry_count == seen:
+            self._pump(0.05)
+            if self.link.now_s() > end:
+                raise FishTimeoutError(f"no telemetry within {limit} s")
+        return self.last_telemetry
+
+    def link_quality(self) -> dict[str, float]:
+        """What the link lost: frames received, lost (sequence gaps), CRC errors, garbage bytes, frames refused by
+        signing, and the share received (1.0 = nothing lost)."""
+        stream = self.link.stream
+        counters = stream.counters
+        frames = counters.frames
+        lost = stream.lost_frames
+        return {"frames": frames, "lost": lost, "crc_errors": counters.crc_errors,
+                "garbage_bytes": counters.garbage_bytes, "auth_refused": self.auth_refused,
+                "received_share": frames / (frames + lost) if frames + lost else 1.0}
 
     def stop(self) -> None:
         self._command("STOP", "stop")
@@ -299,12 +351,14 @@ class Fish:
     # -- waiting -------------------------------------------------------------------------------------------------
     def wait(self, seconds: float) -> None:
         """Let `seconds` of the fish's time pass (sim time for sim://), handling messages meanwhile."""
+        _seconds("seconds", seconds)
         end = self.link.now_s() + seconds
         while end - self.link.now_s() > _TIME_RESOLUTION_S:  # sim time moves in whole microseconds
             self.link.advance(min(_STEP_S, end - self.link.now_s()))
             self._drain()
 
     def wait_until(self, predicate: Callable[[Fish], bool], timeout_s: float) -> None:
+        _seconds("timeout_s", timeout_s)
         end = self.link.now_s() + timeout_s
         while not predicate(self):
             if self.link.now_s() > end:
@@ -314,7 +368,7 @@ class Fish:
 
     def telemetry(self, timeout_s: float | None = None) -> Iterator[fishlink.Message]:
         """Telemetry messages as they come (each wait bounded by timeout_s)."""
-        limit = self.timeout_s if timeout_s is None else timeout_s
+        limit = self.timeout_s if timeout_s is None else _seconds("timeout_s", timeout_s)
         while True:
             end = self.link.now_s() + limit
             got = None
@@ -356,10 +410,11 @@ class Fish:
         self.close()
 
 
-def _freq_mhz(freq_hz: float) -> int:
-    """A tail-beat frequency within the spec's limit, as COMMAND.freq_mhz (the fish's own FREQ_MAX may be lower:
-    it says so when it refuses)."""
-    return units.to_wire("COMMAND", "freq_mhz", units.check_limit("freq_hz", freq_hz))
+def _seconds(name: str, value: float) -> float:
+    """A duration argument: a finite number of seconds, not negative (ValueError naming it)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name}: {value!r} is not a finite, non-negative number of seconds")
+    return float(value)
 
 
 def load_key(key: str | os.PathLike[str] | bytes) -> bytes:
@@ -389,6 +444,7 @@ def connect(url: str, timeout_s: float = 5.0, key: str | os.PathLike[str] | byte
     signed under `link_id` and the fish's frames must be signed with it. Other options go to the transport
     (`baudrate=` for a serial port). ValueError for a bad URL or key, FishError if it cannot be opened or does
     not answer."""
+    _seconds("timeout_s", timeout_s)
     signer = fishlink.Signer(load_key(key), link_id) if key is not None else None
     link = transports.open_link(url, **options, **({"signer": signer} if signer is not None else {}))
     try:

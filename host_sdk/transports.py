@@ -111,6 +111,27 @@ class _Heartbeat:
         self._thread.join(timeout=2)
 
 
+def check_socket_url(url: str) -> None:
+    """A socket:// URL names a host and a port, and the host resolves: ValueError (no port) or LinkError (no
+    such host) naming it, instead of what pyserial says (a TypeError's text for a missing port)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if not url.startswith("socket://"):
+        return
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        raise ValueError(f"{url}: the port is not a number (socket://HOST:PORT)") from None
+    if not parts.hostname or port is None:
+        raise ValueError(f"{url}: expected socket://HOST:PORT")
+    try:
+        socket.getaddrinfo(parts.hostname, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise LinkError(f"cannot open {url}: no host {parts.hostname!r} ({exc.strerror})") from None
+
+
 class SerialLink:
     """A fishlink byte stream on anything pyserial opens; a thread sends the host HEARTBEAT at 1 Hz."""
 
@@ -120,6 +141,7 @@ class SerialLink:
                  signer: fishlink.Signer | None = None):
         import serial
 
+        check_socket_url(url)
         try:
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.02)
         except (serial.SerialException, ValueError, OSError) as exc:

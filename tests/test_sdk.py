@@ -116,8 +116,10 @@ def run_cli(*args):
 
 
 def test_cli_drives_a_simulated_fish():
-    proc = run_cli("swim", "--port", "sim://", "--freq-hz", "1", "--wait-s", "2")
-    assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC, 1 Hz"), proc.stdout + proc.stderr
+    proc = run_cli("swim", "--port", "sim://", "--freq-hz", "1", "--for", "2")
+    lines = proc.stdout.splitlines()
+    assert proc.returncode == 0 and lines[0].startswith("SYMMETRIC   1.00 -> "), proc.stdout + proc.stderr
+    assert lines[-1].startswith("stopped after 2 s: IDLE"), proc.stdout  # attached: it stops the fish at the end
     proc = run_cli("params", "--port", "sim://", "--set", "HDG_KP=3")
     assert proc.returncode == 0 and any(
         line.startswith("HDG_KP") and " 3 " in line for line in proc.stdout.splitlines()
@@ -164,10 +166,10 @@ def test_sim_serve_is_a_fish_on_a_pty_for_any_client(tmp_path):
         while not link.exists() and time.monotonic() < deadline:
             time.sleep(0.05)
         assert link.exists(), serve.stderr.read() if serve.poll() is not None else "no link"
-        proc = run_cli("swim", "--port", str(link), "--freq-hz", "1", "--wait-s", "1.5")
+        proc = run_cli("swim", "--port", str(link), "--freq-hz", "1", "--for", "1.5")
         if proc.returncode != 0:  # say what state the fish is in
             proc.stderr += run_cli("status", "--port", str(link)).stdout
-        assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC"), proc.stdout + proc.stderr
+        assert proc.returncode == 0 and proc.stdout.startswith("SYMMETRIC"), proc.stdout + proc.stderr
         with host_sdk.connect(str(link)) as f:  # pyserial on the pty: the real serial path
             assert f.heartbeat.spec_hash == fishlink.SPEC_HASH
             f.stop()

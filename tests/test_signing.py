@@ -248,8 +248,8 @@ def test_a_keyed_sim_serve_driven_over_a_socket(tmp_path):
             bridge = _TcpBridge(os.path.realpath(link))
             port = bridge.port
         url = f"socket://127.0.0.1:{port}"
-        proc = run_cli("swim", "--port", url, "--key", str(key_file), "--freq-hz", "1", "--wait-s", "1.5")
-        assert proc.returncode == 0 and proc.stdout.startswith("mode SYMMETRIC"), proc.stdout + proc.stderr
+        proc = run_cli("swim", "--port", url, "--key", str(key_file), "--freq-hz", "1", "--for", "1.5")
+        assert proc.returncode == 0 and proc.stdout.startswith("SYMMETRIC"), proc.stdout + proc.stderr
         env_proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "stop", "--port", url],
                                   env={**os.environ, "CRANKFISH_KEY": str(key_file)}, capture_output=True, text=True,
                                   timeout=60)

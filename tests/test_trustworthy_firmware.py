@@ -519,4 +519,4 @@ def test_clear_fault_and_stop_from_the_cli():
     assert proc.returncode == 1 and "NOT_IN_FAILSAFE" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     proc = subprocess.run([sys.executable, "-c", code, "stop", "--port", "sim://"], capture_output=True, text=True,
                           timeout=120, cwd=str(ROOT))
-    assert proc.returncode == 0 and proc.stdout.startswith("mode IDLE"), proc.stdout + proc.stderr
+    assert proc.returncode == 0 and proc.stdout.startswith("IDLE"), proc.stdout + proc.stderr

@@ -302,6 +302,12 @@ class FishPlant:
     def set_pose(self, x: float, y: float, psi: float) -> None:
         self.x, self.y, self.psi = x, y, psi
 
+    def pose(self) -> tuple[float, float, float, float, float]:
+        """(t, x, y, psi, tail angle theta_a) now: what a live view draws, without copying the history."""
+        s = self.s
+        return (float(s[core.S_T]), float(s[core.S_X]), float(s[core.S_Y]), float(s[core.S_PSI]),
+                float(s[core.S_Q]))
+
     def advance(self, n: int, dt: float, now: float) -> float:
         """n steps of dt from time `now`: both servos (loops at 1 kHz, heat, overload, watchdog, shutdown), the
         swimmer and the battery; returns the time reached (now + n dt, added up step by step)."""

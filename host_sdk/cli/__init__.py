@@ -12,6 +12,7 @@ import subprocess
 import click
 
 from host_sdk.cli import (  # noqa: F401
+    console_cmd,
     demo_cmd,
     drive_cmds,
     flash_cmd,
@@ -27,7 +28,13 @@ __all__ = ["CliError", "cli", "main"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: click, with every error reduced to one line."""
+    """Entry point: click, with every error reduced to one line; bare `crankfish` prints the help."""
+    import sys
+
+    if not (sys.argv[1:] if argv is None else argv):
+        with click.Context(cli, info_name="crankfish") as ctx:
+            click.echo(cli.get_help(ctx))
+        return 0
     try:
         cli.main(args=argv, prog_name="crankfish", standalone_mode=False)
     except click.exceptions.Exit as exc:

@@ -15,10 +15,25 @@ import click
 from host_sdk import client
 from protocol import units
 
-# the spec's limits as the options' ranges (one definition: protocol/fishlink.json "limits")
-FREQ_HZ = click.FloatRange(units.LIMITS["freq_hz"]["min"], units.LIMITS["freq_hz"]["max"], min_open=True)
+
+class Finite(click.FloatRange):
+    """A float option within a range; NaN and infinities are refused by name (click's own range lets NaN
+    through: every comparison with it is false)."""
+
+    name = "finite float"
+
+    def convert(self, value, param, ctx):
+        number = click.FLOAT.convert(value, param, ctx) if not isinstance(value, float) else value
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return super().convert(number, param, ctx)
+
+
+# the spec's limits as the options' ranges (one definition: protocol/fishlink.json "limits"); the fish's own
+# FREQ_MAX (its parameter, what its servos can turn) is checked by the SDK against the fish itself
+FREQ_HZ = Finite(units.LIMITS["freq_hz"]["min"], units.LIMITS["freq_hz"]["max"], min_open=True)
 _THETA2_DEG = math.degrees(units.LIMITS["theta2_rad"]["max"])
-THETA2_DEG = click.FloatRange(-round(_THETA2_DEG, 3), round(_THETA2_DEG, 3))
+THETA2_DEG = Finite(-round(_THETA2_DEG, 3), round(_THETA2_DEG, 3))
 
 FAULT_HELP = "SIM parameter, e.g. SIM_DXL_DROP=0.1 (repeatable; see `crankfish sim params`)"
 PORT_HELP = "fish URL: /dev/ttyACM0, socket://host:port, rfc2217://..., or sim:// (a simulated fish)"
@@ -90,7 +105,7 @@ def signing_options(f):
 
 def port_options(f):
     f = signing_options(f)
-    f = click.option("--timeout-s", type=click.FloatRange(0.1, 600), default=5.0, show_default=True,
+    f = click.option("--timeout-s", type=Finite(0.1, 600), default=5.0, show_default=True,
                      help="how long to wait for the fish")(f)
     return click.option("--port", required=True, help=PORT_HELP)(f)
 
@@ -114,14 +129,61 @@ def connect(port: str, timeout_s: float, key: str | bytes | None = None, allow_u
         raise CliError(str(exc)) from None
 
 
-def print_status(fish: client.Fish) -> None:
+FOXGLOVE_HELP = "serve a live Foxglove view on [HOST:]PORT (ws://; layout: host_sdk/foxglove_layout.json)"
+
+
+def foxglove_option(f):
+    return click.option("--foxglove", metavar="[HOST:]PORT", help=FOXGLOVE_HELP)(f)
+
+
+def start_foxglove(address: str | None):
+    """The live Foxglove server for --foxglove (None without it); a bad address is a usage error."""
+    if address is None:
+        return None
+    from host_sdk.live import FoxgloveLive
+
+    try:
+        live = FoxgloveLive.start(address)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--foxglove") from None
+    except OSError as exc:
+        raise CliError(str(exc)) from None
+    click.echo(f"Foxglove: open {live.url} (Open connection > Foxglove WebSocket; layout "
+               "host_sdk/foxglove_layout.json)", err=True)
+    return live
+
+
+def table(head: tuple[str, ...], rows: list[tuple[str, ...]], aligns: str) -> list[str]:
+    """Rows of text cells as aligned lines under a heading; `aligns` is one of < > per column."""
+    widths = [max(len(r[k]) for r in [head, *rows]) for k in range(len(head))]
+
+    def line(row: tuple[str, ...]) -> str:
+        return "  ".join(f"{cell:{a}{w}}" for cell, a, w in zip(row, aligns, widths, strict=True)).rstrip()
+
+    return [line(head)] + [line(r) for r in rows]
+
+
+def status_line(fish: client.Fish) -> str:
+    """One line of the fish's state as measured: mode, commanded -> achieved frequency, heading (and the target
+    in heading mode) and theta2 in degrees, battery, faults, link quality."""
     t = fish.last_telemetry
     if t is None:
-        click.echo("no telemetry yet")
-        return
+        return "no telemetry yet"
+    mode = t.enum_name("mode")
+    parts = [f"{mode:<10}", f"{t.si('freq_mhz'):.2f} -> {t.si('freq_meas_mhz'):.2f} Hz",
+             f"heading {math.degrees(t.si('heading_mrad')):+6.1f} deg"]
+    if mode == "HEADING" and fish.heading_samples:
+        parts[-1] += f" (target {math.degrees(fish.heading_samples[-1].si('target_mrad')):+6.1f})"
+    parts += [f"theta2 {math.degrees(t.si('theta2_mrad')):+6.1f} deg",
+              f"loads {100 * t.si('load1_permille'):3.0f}/{100 * t.si('load2_permille'):3.0f} %",
+              f"battery {t.si('voltage_mv'):5.2f} V"]
     faults = t.enum_flags("fault_flags")
-    click.echo(f"mode {t.enum_name('mode')}, {t.si('freq_mhz'):g} Hz, "
-               f"heading {t.si('heading_mrad'):+.3f} rad, "
-               f"theta2 {t.si('theta2_mrad'):+.3f} rad, "
-               f"loads {100 * t.si('load1_permille'):.1f} / {100 * t.si('load2_permille'):.1f} %, "
-               f"battery {t.si('voltage_mv'):.2f} V" + (f", faults {','.join(faults)}" if faults else ""))
+    parts.append("faults " + (",".join(faults) if faults else "none"))
+    q = fish.link_quality()
+    parts.append(f"link {100 * q['received_share']:.0f} %" + (f" ({q['lost']} lost, {q['crc_errors']} bad)"
+                                                              if q["lost"] or q["crc_errors"] else ""))
+    return "  ".join(parts)
+
+
+def print_status(fish: client.Fish) -> None:
+    click.echo(status_line(fish))

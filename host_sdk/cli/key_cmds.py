@@ -8,7 +8,7 @@ import secrets
 import click
 
 from host_sdk import client
-from host_sdk.cli.base import CliError, cli, connect
+from host_sdk.cli.base import CliError, Finite, cli, connect
 
 KEY_FILE = click.Path(dir_okay=False)
 
@@ -48,7 +48,7 @@ def _key(path: str, option: str) -> bytes:
 @click.option("--key", "key_path", required=True, type=KEY_FILE, help="the key to put on the fish")
 @click.option("--old-key", type=KEY_FILE, help="the fish's current key, if it has one")
 @click.option("--link-id", type=click.IntRange(1, 255), default=1, show_default=True)
-@click.option("--timeout-s", type=click.FloatRange(0.1, 600), default=5.0, show_default=True)
+@click.option("--timeout-s", type=Finite(0.1, 600), default=5.0, show_default=True)
 def key_install(port: str, key_path: str, old_key: str | None, link_id: int, timeout_s: float) -> None:
     """Set the key of a fish that has none (it travels in clear: do it over the cable), or change it with a
     command signed by --old-key (the new key travels wrapped)."""
@@ -67,7 +67,7 @@ def key_install(port: str, key_path: str, old_key: str | None, link_id: int, tim
 @click.option("--key", "key_path", required=True, type=KEY_FILE, envvar="CRANKFISH_KEY",
               help="the fish's key: removing it takes a signed command")
 @click.option("--link-id", type=click.IntRange(1, 255), default=1, show_default=True)
-@click.option("--timeout-s", type=click.FloatRange(0.1, 600), default=5.0, show_default=True)
+@click.option("--timeout-s", type=Finite(0.1, 600), default=5.0, show_default=True)
 def key_remove(port: str, key_path: str, link_id: int, timeout_s: float) -> None:
     """Take the key off a fish (a command signed with it): it then takes unsigned frames again."""
     with connect(port, timeout_s, key=_key(key_path, "--key"), allow_unsigned=False, link_id=link_id) as fish:

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from hil_sim import plots
-from host_sdk.cli.base import cli
+from host_sdk.cli.base import Finite, cli
 
 
 @cli.group("model")
@@ -19,8 +19,8 @@ def model_group() -> None:
 
 @model_group.command("torque")
 @click.option("--mode", type=click.Choice(["symmetric", "asymmetric"]), required=True, help="mechanism mode")
-@click.option("--freq-hz", type=click.FloatRange(0.05, 10), default=1.0, show_default=True, help="tail-beat frequency")
-@click.option("--theta2-deg", type=click.FloatRange(-180, 180), default=90.0, show_default=True,
+@click.option("--freq-hz", type=Finite(0.05, 10), default=1.0, show_default=True, help="tail-beat frequency")
+@click.option("--theta2-deg", type=Finite(-180, 180), default=90.0, show_default=True,
               help="motor-2 angle in asymmetric mode (the paper's model figure uses +90)")
 @click.option("--variant", type=click.Choice(["paper", "paper_literal", "extended"]), default="paper",
               show_default=True, help="tail model variant (paper: added mass rho pi D^2/4)")

@@ -8,7 +8,18 @@ from pathlib import Path
 
 import click
 
-from host_sdk.cli.base import FAULT_HELP, CliError, cli, fault_params, until_signal, write_file
+from host_sdk.cli.base import (
+    FAULT_HELP,
+    CliError,
+    Finite,
+    cli,
+    fault_params,
+    foxglove_option,
+    start_foxglove,
+    table,
+    until_signal,
+    write_file,
+)
 from host_sdk.client import Fish
 
 
@@ -26,6 +37,16 @@ def serve_device(server, what: str) -> None:
     finally:
         server.stop()
     click.echo(f"{what}: stopped", err=True)
+
+
+def claim_link_path(link: str) -> None:
+    """--link must be free or a stale pty link (replaced); a file or anything else is a usage error, untouched."""
+    from hil_sim.pty import LinkPathError, claim_link
+
+    try:
+        claim_link(Path(link))
+    except LinkPathError as exc:
+        raise click.BadParameter(str(exc), param_hint="--link") from None
 
 
 def _parse_ids(text: str) -> list[int]:
@@ -48,13 +69,14 @@ def sim_bus(link: str, ids: str, faults: tuple[str, ...]) -> None:
     from hil_sim.servo_bus import ServoBus
 
     id_list = _parse_ids(ids)
+    claim_link_path(link)
     bus = ServoBus(id_list, fault_params(faults))
     serve_device(DeviceServer(bus, link, "bus"), f"servo bus (IDs {','.join(map(str, id_list))})")
 
 
 @sim_group.command("imu")
 @click.option("--link", required=True, type=click.Path(dir_okay=False), help="symlink to publish the IMU pty at")
-@click.option("--heading-deg", default=0.0, show_default=True, type=click.FloatRange(-360, 360),
+@click.option("--heading-deg", default=0.0, show_default=True, type=Finite(-360, 360),
               help="compass heading the IMU reports")
 @click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
 def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
@@ -62,6 +84,7 @@ def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
     from hil_sim.bno055 import EmulatedBno055
     from hil_sim.server import DeviceServer
 
+    claim_link_path(link)
     imu = EmulatedBno055(fault_params(faults), heading_deg=heading_deg)
     serve_device(DeviceServer(imu, link, "imu"), f"BNO055 (heading {heading_deg:g} deg)")
 
@@ -76,25 +99,40 @@ SERVE_MAX_MESSAGES = 10_000
 @click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE", help=FAULT_HELP)
 @click.option("--key", "key_path", type=click.Path(dir_okay=False),
               help="a keyed fish: it takes only frames signed with this key file")
-def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | None) -> None:
-    """A simulated fish in real time (paced lockstep) whose host link is a pty: drive it with
-    `crankfish swim --port LINK ...` or host_sdk.connect(LINK). Runs until Ctrl-C or SIGTERM."""
+@click.option("--firmware-dir", type=click.Path(file_okay=False),
+              help="run no firmware here: publish the servo bus, the IMU and the firmware's end of the link as ptys "
+                   "in this folder with a config for `micropython -m firmware_py --config DIR/board.json`")
+@foxglove_option
+def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | None, firmware_dir: str | None,
+              foxglove: str | None) -> None:
+    """A simulated fish in real time whose host link is a pty: drive it with `crankfish swim --port LINK ...`,
+    `crankfish console --port LINK` or host_sdk.connect(LINK). Runs until Ctrl-C or SIGTERM."""
+    import contextlib
     import tempfile
 
     from hil_sim.sil import LockstepSil
     from host_sdk.client import load_key
 
     params = fault_params(faults)
+    claim_link_path(link)
     try:
         fish_key = load_key(key_path) if key_path else None
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--key") from None
-    with tempfile.TemporaryDirectory(prefix="crankfish-serve-") as tmp:
+    folder = contextlib.nullcontext(firmware_dir) if firmware_dir else \
+        tempfile.TemporaryDirectory(prefix="crankfish-serve-")
+    with folder as tmp:
         sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False,
-                          history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES, fish_key=fish_key)
+                          history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES, fish_key=fish_key,
+                          external_firmware=firmware_dir is not None)
         keyed = f" --key {key_path}" if key_path else ""
-        click.echo(f"simulated fish on {link}: connect with --port {link}{keyed} (firmware on {runtime}); Ctrl-C to "
-                   "stop", err=True)
+        if firmware_dir:
+            click.echo(f"simulated servos, IMU and plant in {firmware_dir}: start the firmware with `micropython -m "
+                       f"firmware_py --config {sil.config_path}`", err=True)
+        where = "your firmware" if firmware_dir else f"firmware on {runtime}"
+        click.echo(f"simulated fish on {link}: connect with --port {link}{keyed} ({where}); Ctrl-C to stop", err=True)
+        live = start_foxglove(foxglove)
+        feeder = SilFeeder(sil, live) if live is not None else None
 
         def stopped() -> str | None:
             if sil.proc.poll() is None and sil.error is None:
@@ -104,6 +142,9 @@ def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | 
         try:
             until_signal(stopped)
         finally:
+            if feeder is not None:
+                feeder.close()
+                live.close()
             sil.close()
     click.echo("simulated fish: stopped", err=True)
 
@@ -113,10 +154,39 @@ def sim_params() -> None:
     """List the SIM_* parameters (faults and simulated hardware)."""
     from hil_sim.params import PARAMS
 
-    for p in PARAMS:
-        click.echo(f"{p.name:<24} {p.default:>10g} [{p.min:g}, {p.max:g}] {p.unit:<6} {p.doc}")
+    rows = [(p.name, f"{p.default:g}", p.unit or "-", f"{p.min:g} .. {p.max:g}", p.doc) for p in PARAMS]
+    for line in table(("name", "default", "unit", "range", "what"), rows, "<><<<"):
+        click.echo(line)
 
 
+
+
+class SilFeeder:
+    """Feeds a live Foxglove view from a running simulation: the fish's frames as they come, the plant's pose
+    at 50 Hz (ground truth), from a thread of its own."""
+
+    PERIOD_S = 0.02
+
+    def __init__(self, sil, live):
+        import threading
+
+        self.sil, self.live = sil, live
+        self._stop = threading.Event()
+        self._seen = 0
+        self._thread = threading.Thread(target=self._run, name="foxglove-feed", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.PERIOD_S):
+            new, self._seen = self.sil.messages_since(self._seen)
+            for msg in new:
+                self.live.message(msg)
+            _, x, y, psi, tail = self.sil.plant.pose()
+            self.live.pose(x, y, psi, tail)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
 
 
 def _scenario_names() -> str:
