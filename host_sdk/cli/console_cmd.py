@@ -211,8 +211,12 @@ def _prompt_loop(worker: FishWorker, history_file: str | None) -> str:
                 return "quit"
             if line.strip().lower() == "detach":
                 return "detach"
-            if not _run_line(worker, line, print):
-                return "quit"
+            try:
+                if not _run_line(worker, line, print):
+                    return "quit"
+            except KeyboardInterrupt:  # Ctrl-C while a command was under way
+                print("Ctrl-C: stopping the fish")
+                _stop_fish(worker, print)
     return "quit"
 
 

@@ -189,14 +189,20 @@ class SilFeeder:
         self._thread.join(timeout=2)
 
 
-def _scenario_names() -> str:
+def _scenario_list() -> str:
+    """Every named scenario with its one-line doc, as a help epilog click does not rewrap."""
+    import json as _json
     from importlib import resources
 
-    return ", ".join(sorted(p.name[:-5] for p in resources.files("hil_sim.scenarios").iterdir()
-                            if p.name.endswith(".json")))
+    files = sorted((p for p in resources.files("hil_sim.scenarios").iterdir() if p.name.endswith(".json")),
+                   key=lambda p: p.name)
+    rows = [(p.name[:-5], _json.loads(p.read_text()).get("doc", "").split(" (")[0]) for p in files]
+    width = max(len(name) for name, _ in rows)
+    lines = [f"  {name:<{width}}  {doc}" for name, doc in rows]
+    return "\b\nNamed scenarios:\n" + "\n".join(lines) + "\n\nThe fault matrix (26 cases): crankfish sim matrix."
 
 
-@sim_group.command("run", epilog=f"Named scenarios: {_scenario_names()}. The fault matrix: crankfish sim matrix.")
+@sim_group.command("run", epilog=_scenario_list())
 @click.argument("scenario")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the metrics to this file")
 @click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True,
@@ -206,8 +212,9 @@ def _scenario_names() -> str:
 @click.option("--seed", type=click.IntRange(0, 2**31 - 1), default=0, show_default=True,
               help="seed of the simulated noise and faults")
 @click.option("--realtime", is_flag=True, help="pace the simulation on wall time (default: lockstep, flat out)")
+@foxglove_option
 def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None,
-            seed: int, realtime: bool) -> None:
+            seed: int, realtime: bool, foxglove: str | None) -> None:
     """Run SCENARIO through the whole stack in lockstep: a named scenario (see the list below) or any scenario
     file (PATH.json; format: hil_sim/scenarios/README.md). A scenario with an `expect` block prints its
     verdict and exits 1 when the expectation is not met; --json writes the metrics, with a timeline every
@@ -222,11 +229,23 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
         raise click.BadParameter(str(exc), param_hint="SCENARIO") from None
     fault_params(faults)  # validate before starting anything
     name = spec["name"]
-    with tempfile.TemporaryDirectory() as tmp:
-        work = Path(out_dir) if out_dir else Path(tmp)
-        result = run_with_progress(sc, spec, work / name, runtime, faults, seed, realtime)
-        if out_dir:
-            sc.write_logs(result, Path(out_dir))
+    live = start_foxglove(foxglove)
+
+    def watched(link) -> Fish:
+        fish = Fish(link)
+        live.attach(fish)
+        return fish
+
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(out_dir) if out_dir else Path(tmp)
+            result = run_with_progress(sc, spec, work / name, runtime, faults, seed, realtime,
+                                       client=Fish if live is None else watched)
+            if out_dir:
+                sc.write_logs(result, Path(out_dir))
+    finally:
+        if live is not None:
+            live.close()
     m = result.metrics
     if result.comparison():
         print_comparison([result])
@@ -281,7 +300,7 @@ def sim_matrix(json_path: str | None, workers: int | None, runtime: str, seed: i
 
 
 def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
-                       realtime: bool = False):
+                       realtime: bool = False, client=Fish):
     spec = name if isinstance(name, dict) else sc.load(name)
     duration = spec["duration_s"]
     with click.progressbar(length=int(duration), label=f"{spec['name']:<8} (sim s)", file=sys.stderr) as bar:
@@ -294,7 +313,7 @@ def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...
                 done[0] += step
 
         result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime,
-                        client=Fish)
+                        client=client)
     return result
 
 
