@@ -517,3 +517,33 @@ def test_the_unix_port_runs_the_example_config_against_sim_serve(tmp_path):
         if firmware is not None:
             firmware.kill()
             firmware.communicate(timeout=10)
+
+
+def test_every_crankfish_command_in_the_readme_exists_with_its_options():
+    """The README's command lines name real commands and options (what a new user copies)."""
+    import shlex
+
+    import click
+
+    from host_sdk.cli import cli
+
+    text = (ROOT / "README.md").read_text()
+    assert ". .venv/bin/activate" in text  # the lists say how `crankfish` gets on the path
+    blocks = re.findall(r"```sh\n(.*?)```", text, re.S)
+    checked = 0
+    for block in blocks:
+        for raw in block.splitlines():
+            line = raw.split("  #", 1)[0].split(" & ", 1)[0].rstrip(" &").strip()
+            if not line.startswith("crankfish "):
+                continue
+            words = shlex.split(line.replace("|", " "))[1:]
+            command: click.Command = cli
+            while isinstance(command, click.Group) and words and words[0] in command.commands:
+                command = command.commands[words.pop(0)]
+            assert not isinstance(command, click.Group), f"README: {line!r} names no command"
+            options = {opt for p in command.params for opt in p.opts}
+            for word in words:
+                if word.startswith("--"):
+                    assert word.split("=")[0] in options, f"README: {line!r}: no option {word}"
+            checked += 1
+    assert checked >= 25, checked
