@@ -219,6 +219,7 @@ def heading_log(tmp_path_factory):
     out = tmp_path_factory.mktemp("log")
     spec = scenario.load("heading")
     spec["duration_s"] = 12.0
+    spec["window_s"] = [2.0, 12.0]  # the figures' window inside the shortened run
     result = scenario.run(spec, out / "run", client=host_sdk.Fish)
     scenario.write_logs(result, out)
     return out / "heading.mcap", result
