@@ -9,6 +9,22 @@ gyro in 1/16 dps, accelerometer in 1/100 m/s^2, magnetometer in 1/16 uT, quatern
 Conventions: the plant's yaw psi is counter-clockwise positive (rad); the BNO055 heading is a compass
 heading, clockwise from magnetic north, 0..360 deg, so heading = -psi (mod 360) plus the magnetometer's
 errors. Body axes: x forward, y left, z up; gyro z = +psi_dot.
+
+Operation modes as the datasheet (§3.3) has them: CONFIG zeroes every output; a non-fusion mode fills only its
+sensors' registers (the fusion ones read 0); IMU (IMUPLUS) fuses gyro and accelerometer only: a relative
+heading, 0 where the mode started, drifting with the gyro's errors; COMPASS is the magnetometer's heading;
+M4G, NDOF_FMC_OFF and NDOF fuse all three. Axis remap (AXIS_MAP_CONFIG/SIGN, §3.4) turns every vector output
+and the heading into the remapped frame. Sensor configuration on page 1 is writable in CONFIG and the
+non-fusion modes, refused in a fusion mode (§3.5: the fusion controls it).
+
+Fusion model (documented so heading control is tested against a chip, not an ideal compass): the estimate
+follows the gyro, turns read (1 + SIM_IMU_GYRO_SCALE) long, and is pulled toward the magnetometer heading with
+time constant SIM_IMU_FUSION_TAU_S. So after a fast turn it overshoots by the scale error times the turn and
+comes back within a few tau; a magnetic disturbance is followed with tau (the heading drifts to it); tau 0 is an
+ideal compass. Calibration levels (CALIB_STAT) rise as the sensor is used: gyro 3 after 0.5 s of a mode with
+the gyro on, accelerometer 3 after 1 s (a chip needs several orientations a fish never shows; simplified),
+magnetometer 1/2/3 once the headings seen cover 60/120/180 deg, system = the magnetometer's once the other two
+are 3.
 """
 
 from __future__ import annotations
@@ -43,8 +59,14 @@ AXIS_MAP_CONFIG, AXIS_MAP_SIGN = 0x41, 0x42
 OFFSETS_FIRST, OFFSETS_LAST = 0x55, 0x6A
 
 MODE_CONFIG = 0x00
+MODE_IMU, MODE_COMPASS = 0x08, 0x09
 MODE_NDOF = 0x0C
 FUSION_MODES = (0x08, 0x09, 0x0A, 0x0B, 0x0C)  # IMU, COMPASS, M4G, NDOF_FMC_OFF, NDOF
+# the sensors each mode runs (accelerometer, magnetometer, gyro), Table 3-3
+SENSORS = {0x01: (1, 0, 0), 0x02: (0, 1, 0), 0x03: (0, 0, 1), 0x04: (1, 1, 0), 0x05: (1, 0, 1), 0x06: (0, 1, 1),
+           0x07: (1, 1, 1), 0x08: (1, 0, 1), 0x09: (1, 1, 0), 0x0A: (1, 1, 0), 0x0B: (1, 1, 1), 0x0C: (1, 1, 1)}
+DEFAULT_AXIS_MAP, DEFAULT_AXIS_SIGN = 0x24, 0x00
+MAG_CALIB_DEG = (60, 120, 180)  # headings covered for magnetometer calibration levels 1, 2, 3
 CONFIG_TO_ANY_S = 0.007
 ANY_TO_CONFIG_S = 0.019
 RESET_S = 0.650
@@ -85,6 +107,8 @@ class EmulatedBno055:
         self.yaw_rate_radps = 0.0
         self.accel_body = (0.0, 0.0)
         self.fusion_since = math.inf
+        self._estimate_deg: float | None = None  # the fused heading (compass degrees), None until a mode starts
+        self._last_true_deg = 0.0
         self._defaults()
 
     # -- registers ------------------------------------------------------------------------------------
@@ -99,6 +123,8 @@ class EmulatedBno055:
         p1[0x08], p1[0x09], p1[0x0A], p1[0x0B] = 0x0D, 0x6D, 0x38, 0x00
         self.pages = [p0, p1]
         self.fusion_since = math.inf
+        self._estimate_deg = None
+        self._seen_sectors = bytearray(36)  # 10-degree heading sectors seen since power-on (magnetometer calibration)
 
     @property
     def page(self) -> int:
@@ -128,35 +154,111 @@ class EmulatedBno055:
     def set_heading_deg(self, heading_deg: float) -> None:
         self.yaw_rad = math.radians(-heading_deg)
 
+    def _true_heading_deg(self) -> float:
+        return (-math.degrees(self.yaw_rad)) % 360.0
+
+    def _fuse(self, mode: int) -> float:
+        """One 100 Hz step of the fusion model (module docstring); the heading estimate in compass degrees."""
+        true = self._true_heading_deg()
+        mag = self.heading_deg()
+        if self._estimate_deg is None:  # a mode just started: from the magnetometer (IMU mode: from 0)
+            self._estimate_deg = 0.0 if mode == MODE_IMU else mag
+            self._last_true_deg = true
+        turned = (true - self._last_true_deg + 180.0) % 360.0 - 180.0
+        self._last_true_deg = true
+        if mode == MODE_COMPASS:
+            self._estimate_deg = mag
+            return mag
+        p = self.params
+        est = self._estimate_deg + turned * (1.0 + p["SIM_IMU_GYRO_SCALE"])
+        est -= p["SIM_IMU_GYRO_BIAS_DPS"] * FUSION_PERIOD_S
+        if mode != MODE_IMU:  # the magnetometer pulls it in (tau 0: an ideal compass, the magnetometer's heading)
+            tau = p["SIM_IMU_FUSION_TAU_S"]
+            if tau <= FUSION_PERIOD_S:
+                est = mag
+            else:
+                est += ((mag - est + 180.0) % 360.0 - 180.0) * FUSION_PERIOD_S / tau
+        self._estimate_deg = est % 360.0
+        return self._estimate_deg
+
+    def _remap(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        """A sensor-frame vector in the frame AXIS_MAP_CONFIG/SIGN selects (an invalid map is not applied)."""
+        p0 = self.pages[0]
+        config, sign = p0[AXIS_MAP_CONFIG], p0[AXIS_MAP_SIGN]
+        if config == DEFAULT_AXIS_MAP and not sign & 0x07:
+            return v
+        axes = (config & 3, (config >> 2) & 3, (config >> 4) & 3)
+        if sorted(axes) != [0, 1, 2]:
+            return v
+        signs = (-1.0 if sign & 4 else 1.0, -1.0 if sign & 2 else 1.0, -1.0 if sign & 1 else 1.0)
+        return (signs[0] * v[axes[0]], signs[1] * v[axes[1]], signs[2] * v[axes[2]])
+
+    def _remapped_heading(self, heading: float) -> float:
+        """The heading of the remapped frame's x axis (tilt-compensated), for a sensor frame at `heading`."""
+        h = math.radians(heading)
+        up = self._remap((0.0, 0.0, 1.0))
+        north = self._remap((math.cos(h), math.sin(h), 0.0))  # horizontal north, in the remapped frame
+        east = (north[1] * up[2] - north[2] * up[1], north[2] * up[0] - north[0] * up[2],
+                north[0] * up[1] - north[1] * up[0])
+        x_up = up[0]
+        x_h = (1.0 - x_up * up[0], -x_up * up[1], -x_up * up[2])
+        return math.degrees(math.atan2(sum(a * b for a, b in zip(x_h, east, strict=True)),
+                                       sum(a * b for a, b in zip(x_h, north, strict=True)))) % 360.0
+
+    def _calibration(self, now: float, acc_on: int, mag_on: int, gyro_on: int) -> int:
+        running = now - self.fusion_since
+        self._seen_sectors[int(self._true_heading_deg() // 10) % 36] = 1
+        covered = 10 * sum(self._seen_sectors)
+        gyro = 3 if gyro_on and running >= 0.5 else 0
+        acc = 3 if acc_on and running >= 1.0 else 0
+        mag = sum(covered >= d for d in MAG_CALIB_DEG) if mag_on else 0
+        system = mag if gyro == 3 and acc == 3 else 0
+        return system << 6 | gyro << 4 | acc << 2 | mag
+
     def _update_outputs(self, now: float) -> None:
-        """The 100 Hz fusion output, written into the data registers."""
+        """The 100 Hz output, written into the data registers (CONFIG: all zero)."""
         p0 = self.pages[0]
         mode = self.mode
-        if mode == MODE_CONFIG or now < self.mode_ready_at or self.params["SIM_IMU_FREEZE"]:
+        if self.params["SIM_IMU_FREEZE"]:
             return
+        if mode == MODE_CONFIG or now < self.mode_ready_at:
+            if mode == MODE_CONFIG:
+                p0[ACC_DATA:TEMP] = bytes(TEMP - ACC_DATA)
+                self._estimate_deg = None
+            return
+        acc_on, mag_on, gyro_on = SENSORS.get(mode, (0, 0, 0))
+        fusion = mode in FUSION_MODES
         unit = p0[UNIT_SEL]
-        heading = self.heading_deg()
-        noise = self.params["SIM_IMU_NOISE_DEG"]
-        if noise:
-            heading = (heading + self.rng.gauss(0.0, noise)) % 360.0
         gyro_dps = math.degrees(self.yaw_rate_radps) + self.params["SIM_IMU_GYRO_BIAS_DPS"]
         if self.params["SIM_IMU_GYRO_NOISE_DPS"]:
             gyro_dps += self.rng.gauss(0.0, self.params["SIM_IMU_GYRO_NOISE_DPS"])
-        euler = math.radians(heading) * 900.0 if unit & 0x04 else heading * 16.0  # 900 LSB/rad, else 16 LSB/deg
-        gyro = gyro_dps * 16.0 if not unit & 0x02 else math.radians(gyro_dps) * 900.0
+        gyro_scale = 16.0 if not unit & 0x02 else 900.0 * math.pi / 180.0  # 16 LSB per dps, or 900 per rad/s
         ax, ay = self.accel_body
         acc_scale = 100.0 if not unit & 0x01 else 1000.0 / GRAVITY
         mx, my = self._mag_body()
-        half = -math.radians(heading) / 2.0
-        # ACC, MAG, GYR, EUL, QUA, LIA, GRV: 22 int16 from 0x08, written at once
-        values = (ax * acc_scale, ay * acc_scale, GRAVITY * acc_scale, mx * 16, my * 16, EARTH_FIELD_VERTICAL_UT * 16,
-                  0, 0, gyro, euler, 0, 0, math.cos(half) * 16384, 0, 0, math.sin(half) * 16384,
-                  ax * acc_scale, ay * acc_scale, 0, 0, 0, GRAVITY * acc_scale)
+        acc = self._remap((ax * acc_scale, ay * acc_scale, GRAVITY * acc_scale)) if acc_on else (0, 0, 0)
+        mag = self._remap((mx * 16, my * 16, EARTH_FIELD_VERTICAL_UT * 16)) if mag_on else (0, 0, 0)
+        gyr = self._remap((0.0, 0.0, gyro_dps * gyro_scale)) if gyro_on else (0, 0, 0)
+        euler, quat, lia, grv = 0.0, (0.0, 0.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0)
+        if fusion:
+            heading = self._fuse(mode)
+            noise = self.params["SIM_IMU_NOISE_DEG"]
+            if noise:
+                heading = (heading + self.rng.gauss(0.0, noise)) % 360.0
+            if p0[AXIS_MAP_CONFIG] != DEFAULT_AXIS_MAP or p0[AXIS_MAP_SIGN] & 0x07:
+                heading = self._remapped_heading(heading)
+            # 900 LSB/rad, else 16 LSB/deg; 0 .. just under a full turn, as the chip has it
+            euler = round(math.radians(heading) * 900.0) % 5655 if unit & 0x04 else round(heading * 16.0) % 5760
+            half = -math.radians(heading) / 2.0
+            quat = (math.cos(half) * 16384, 0.0, 0.0, math.sin(half) * 16384)
+            lia = self._remap((ax * acc_scale, ay * acc_scale, 0.0))
+            grv = self._remap((0.0, 0.0, GRAVITY * acc_scale))
+        # ACC, MAG, GYR, EUL (heading, roll, pitch), QUA (w, x, y, z), LIA, GRV: 22 int16 from 0x08, at once
+        values = (*acc, *mag, *gyr, euler, 0, 0, *quat, *lia, *grv)
         _DATA.pack_into(p0, ACC_DATA, *(max(-32768, min(32767, int(round(v)))) for v in values))
         p0[TEMP] = 25
-        calibrated = now - self.fusion_since >= 1.0
-        p0[CALIB_STAT] = 0xFF if calibrated else 0x30  # gyro calibrates at once, the rest after a second
-        p0[SYS_STATUS] = 5
+        p0[CALIB_STAT] = self._calibration(now, acc_on, mag_on, gyro_on)
+        p0[SYS_STATUS] = 5 if fusion else 4  # fusion algorithm running / sensor system running without it
 
     # -- time ------------------------------------------------------------------------------------------
     def advance(self, now: float) -> None:
@@ -265,7 +367,8 @@ class EmulatedBno055:
             self._status(REGMAP_WRITE_DISABLED, now)
             return
         in_config = self.mode == MODE_CONFIG
-        if not in_config and (page_no == 1 and any(r != PAGE_ID for r in regs)
+        fusion = self.mode in FUSION_MODES  # page 1's sensor configuration: CONFIG or a non-fusion mode (§3.5)
+        if not in_config and (page_no == 1 and fusion and any(r != PAGE_ID for r in regs)
                               or page_no == 0 and any(r in _PAGE0_CONFIG_ONLY for r in regs)):
             self._status(WRITE_FAIL, now)
             return
@@ -280,6 +383,7 @@ class EmulatedBno055:
                 old = self.mode
                 if new != old:
                     self.mode_ready_at = now + (ANY_TO_CONFIG_S if new == MODE_CONFIG else CONFIG_TO_ANY_S)
+                    self._estimate_deg = None  # the fusion starts again in the new mode
                     if new == MODE_CONFIG:
                         self.pages[0][SYS_STATUS] = 0
                         self.fusion_since = math.inf

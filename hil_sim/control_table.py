@@ -154,48 +154,67 @@ class ControlTable:
         return 0, bytes(out)
 
     def write(self, address: int, data: bytes, torque_on: bool, mode: int) -> int:
-        """Check then apply a write; return the error number (0 if applied)."""
-        if not data or address + len(data) > TABLE_SIZE:
-            return ACCESS_ERROR
-        # indirect data: each byte is a write to where its indirect address points
-        if all(OWNER[address + k] is not None and "indirect_of" in OWNER[address + k] for k in range(len(data))):
-            targets = [self._resolve(address + k) for k in range(len(data))]
-            if targets == list(range(targets[0], targets[0] + len(data))):
-                return self.write(targets[0], data, torque_on, mode)
-            for k, target in enumerate(targets):
-                error = self.write(target, data[k : k + 1], torque_on, mode)
-                if error:
-                    return error
-            return 0
-        changes: list[tuple[dict[str, Any], int]] = []
-        a = address
-        end = address + len(data)
-        while a < end:
-            item = OWNER[a]
-            if item is None:
-                return ACCESS_ERROR
-            if item["address"] != a:
-                return DATA_LENGTH_ERROR
-            if item["access"] != "RW":
-                return ACCESS_ERROR
-            if item["area"] == "EEPROM" and torque_on:
-                return ACCESS_ERROR
-            if a + item["size"] > end:
-                return DATA_LENGTH_ERROR
-            value = int.from_bytes(data[a - address : a - address + item["size"]], "little", signed=item["signed"])
-            changes.append((item, value))
-            a += item["size"]
-        pending = {item["name"]: value for item, value in changes}
-        for item, value in changes:
-            error = self._check_value(item, value, pending, mode)
-            if error:
-                return error
+        """Check then apply a write; return the error number (0 if applied, nothing applied otherwise)."""
+        error, changes = self._plan(address, bytes(data), torque_on, mode)
+        if error:
+            return error
         for item, value in changes:
             old = self.get(item["name"])
             self.set(item["name"], value)
             if self.on_write is not None:
                 self.on_write(item, old, value)
         return 0
+
+    def _plan(self, address: int, data: bytes, torque_on: bool, mode: int) -> tuple[int, list]:
+        """(error, [(item, value)]) for a write, applying nothing. Through Indirect Data the bytes go where
+        their Indirect Addresses point, grouped into runs of consecutive targets; each run must cover whole
+        items, as a direct write must (the e-Manual's example: Data 1-4 -> Goal Position 116-119, Data 5 ->
+        LED 65, written in one 5-byte write)."""
+        if not data or address + len(data) > TABLE_SIZE:
+            return ACCESS_ERROR, []
+        if all(OWNER[address + k] is not None and "indirect_of" in OWNER[address + k] for k in range(len(data))):
+            targets = [self._resolve(address + k) for k in range(len(data))]
+            runs: list[tuple[int, int]] = []  # (first target, first byte of data)
+            for k, target in enumerate(targets):
+                if not runs or target != targets[k - 1] + 1:
+                    runs.append((target, k))
+            changes: list = []
+            for n, (target, first) in enumerate(runs):
+                last = runs[n + 1][1] if n + 1 < len(runs) else len(data)
+                if any("indirect_of" in (OWNER[t] or {}) for t in range(target, target + last - first)):
+                    return ACCESS_ERROR, []  # an indirect address pointing at indirect data
+                error, part = self._plan(target, data[first:last], torque_on, mode)
+                if error:
+                    return error, []
+                changes += part
+            return self._check_all(changes, mode)
+        changes = []
+        a = address
+        end = address + len(data)
+        while a < end:
+            item = OWNER[a]
+            if item is None:
+                return ACCESS_ERROR, []
+            if item["address"] != a:
+                return DATA_LENGTH_ERROR, []
+            if item["access"] != "RW":
+                return ACCESS_ERROR, []
+            if item["area"] == "EEPROM" and torque_on:
+                return ACCESS_ERROR, []
+            if a + item["size"] > end:
+                return DATA_LENGTH_ERROR, []
+            value = int.from_bytes(data[a - address : a - address + item["size"]], "little", signed=item["signed"])
+            changes.append((item, value))
+            a += item["size"]
+        return self._check_all(changes, mode)
+
+    def _check_all(self, changes: list, mode: int) -> tuple[int, list]:
+        pending = {item["name"]: value for item, value in changes}
+        for item, value in changes:
+            error = self._check_value(item, value, pending, mode)
+            if error:
+                return error, []
+        return 0, changes
 
     def _value(self, name: str, pending: dict[str, int]) -> int:
         return pending[name] if name in pending else self.get(name)

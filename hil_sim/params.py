@@ -57,6 +57,9 @@ PARAMS: tuple[SimParam, ...] = (
     SimParam("SIM_IMU_HARD_IRON_UT", 0.0, 0.0, 200.0, "uT", "uncompensated hard-iron offset along the body x axis"),
     SimParam("SIM_IMU_MAG_DIST_DEG", 0.0, -180.0, 180.0, "deg", "magnetic disturbance: heading offset"),
     SimParam("SIM_IMU_SEED", 0, 0, 2**31 - 1, "", "random seed of the IMU noise", True),
+    SimParam("SIM_IMU_FUSION_TAU_S", 1.0, 0.0, 60.0, "s",
+             "fusion: time constant pulling the gyro-integrated heading to the magnetometer's (0: an ideal compass)"),
+    SimParam("SIM_IMU_GYRO_SCALE", 0.02, -0.2, 0.2, "", "fusion: gyro scale error (0.02: turns read 2 % long)"),
 )
 
 BY_NAME: dict[str, SimParam] = {p.name: p for p in PARAMS}

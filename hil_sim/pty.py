@@ -17,7 +17,7 @@ from pathlib import Path
 
 # termios speed constants -> bit/s (for a device that wants to see the client's baud rate)
 _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000)
-           if hasattr(termios, f"B{b}")}
+           if hasattr(termios, f"B{b}")}  # others (38400, the pty's default; custom rates): unknown, None
 
 
 class _Channel:

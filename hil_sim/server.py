@@ -40,6 +40,8 @@ class DeviceServer:
         self.device = device
         self.name = name
         self.pty = PtyLink(link)
+        if hasattr(device, "baud_of_client"):  # a servo bus hears only a client at its bit rate
+            device.baud_of_client = self.pty.client_baud
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t0 = time.monotonic()

@@ -56,6 +56,7 @@ class Physics(Protocol):
     def advance(self, n: int, dt: float, now: float) -> float: ...
 
 
+DRIVE_REVERSE, DRIVE_TIME_BASED = 0x01, 0x04  # Drive Mode bits
 _STATUS = ct.ItemRun(("REALTIME_TICK", "MOVING", "MOVING_STATUS"))
 _MOTION = ct.ItemRun(("PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY", "PRESENT_POSITION"))
 _SLOW = ct.ItemRun(("VELOCITY_TRAJECTORY", "POSITION_TRAJECTORY", "PRESENT_INPUT_VOLTAGE", "PRESENT_TEMPERATURE",
@@ -130,6 +131,9 @@ class EmulatedServo:
         self.min_voltage_dv = t.get("MIN_VOLTAGE_LIMIT")
         self.max_voltage_dv = t.get("MAX_VOLTAGE_LIMIT")
         self.watchdog = t.get("BUS_WATCHDOG")
+        drive_mode = t.get("DRIVE_MODE")
+        self.sign = -1 if drive_mode & DRIVE_REVERSE else 1  # registers in the reversed direction
+        self.time_based = bool(drive_mode & DRIVE_TIME_BASED)
         self._version = t.version
         self._sync_goals()
 
@@ -139,6 +143,27 @@ class EmulatedServo:
         self.goal_velocity = t.get("GOAL_VELOCITY")
         self.goal_position = t.get("GOAL_POSITION")
         self._goal_version = t.goal_version
+        if self.time_based and self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION):
+            self._time_based_profile()
+
+    def _time_based_profile(self) -> None:
+        """Drive Mode bit 2: Profile Velocity is the move's whole time and Profile Acceleration its acceleration
+        time (ms, at most half the move); the loops run the trapezoid that takes that time, as the velocity-
+        based profile that covers this move's distance (e-Manual, Drive Mode / Profile Velocity)."""
+        t_ms, ta_ms = float(self.table.get("PROFILE_VELOCITY")), float(self.table.get("PROFILE_ACCELERATION"))
+        if t_ms <= 0:
+            self.profile_velocity = self.profile_acceleration = 0.0
+            return
+        ta_ms = min(ta_ms, t_ms / 2)
+        distance = abs(self.goal_position - self.present_position())  # pulses
+        v_pulse_per_ms = distance / (t_ms - ta_ms) if t_ms > ta_ms else 0.0
+        rpm = v_pulse_per_ms * 1000.0 * 60.0 / PULSES_PER_REV
+        self.profile_velocity = max(rpm / 0.229, 1e-3)  # Profile Velocity LSB (0 would mean no profile)
+        if ta_ms > 0:
+            rev_per_min2 = v_pulse_per_ms / ta_ms * 1e6 * 3600.0 / PULSES_PER_REV
+            self.profile_acceleration = max(rev_per_min2 / 214.577, 1e-3)
+        else:
+            self.profile_acceleration = 0.0
 
     def synced(self) -> None:
         t = self.table
@@ -180,11 +205,13 @@ class EmulatedServo:
         return self.pos_rad / RAD_PER_PULSE
 
     def present_position(self) -> int:
+        """Present Position: the shaft's pulses in the register's direction (Drive Mode bit 0 reverses it)."""
         self.synced()
-        return int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
+        return int(round(self.sign * self.raw_pulses())) - self.base_pulses + self.homing_offset
 
     def present_velocity(self) -> int:
-        return int(round(self.vel_radps / RADPS_PER_VEL_LSB))
+        self.synced()
+        return int(round(self.sign * self.vel_radps / RADPS_PER_VEL_LSB))
 
     # -- control table side effects ----------------------------------------------------------------
     def _on_write(self, item: dict[str, Any], old: int, new: int) -> None:
@@ -203,18 +230,19 @@ class EmulatedServo:
         elif name == "TORQUE_ENABLE" and new == 1 and old == 0:
             if self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION):
                 self.table.set("GOAL_POSITION", self.present_position())
-            self.loops.reset(self._goal_pulses_of(self.present_position()), self.present_velocity())
+            self.loops.reset(self._goal_pulses_of(self.present_position()), self.sign * self.present_velocity())
         elif name == "BUS_WATCHDOG" and new == 0:
             self.table.watchdog_tripped = False
 
     def _rebase(self) -> None:
         """Present Position back within one turn (entering position mode, CLEAR)."""
         self.synced()
-        raw = int(round(self.raw_pulses())) + self.homing_offset
+        raw = int(round(self.sign * self.raw_pulses())) + self.homing_offset
         self.base_pulses = (raw // PULSES_PER_REV) * PULSES_PER_REV
 
     def _goal_pulses_of(self, register_position: int) -> float:
-        return register_position + self.base_pulses - self.homing_offset
+        """A register position as the shaft's raw pulse count (the loops' unit)."""
+        return self.sign * (register_position + self.base_pulses - self.homing_offset)
 
     def write(self, address: int, data: bytes) -> int:
         """A protocol write: the table's rules, plus torque-on refused after a shutdown."""
@@ -232,13 +260,15 @@ class EmulatedServo:
             address, end = 0, ct.TABLE_SIZE  # indirect data can stand for any item
         t = self.table
         self.synced()
+        sign = self.sign
         if address < _MOTION.end and _MOTION.address < end:
-            position = int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
-            _MOTION.store(t, (round(self.duty * 885),  # PRESENT_PWM
-                              max(-1000, min(1000, round(self.torque_nm / STALL_TORQUE_NM_12V * 1000))),  # LOAD
+            position = self.present_position()
+            load = sign * self.torque_nm / STALL_TORQUE_NM_12V * 1000
+            _MOTION.store(t, (round(sign * self.duty * 885),  # PRESENT_PWM
+                              max(-1000, min(1000, round(load))),  # PRESENT_LOAD
                               self.present_velocity(), position))
         if address < _STATUS.end and _STATUS.address < end:
-            position = int(round(self.raw_pulses())) - self.base_pulses + self.homing_offset
+            position = self.present_position()
             in_position = self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION) and \
                 abs(self.goal_position - position) <= 20
             status = int(in_position) | (int(self.loops.profile_active) << 1)
@@ -250,8 +280,8 @@ class EmulatedServo:
                               status | (profile << 4)))  # MOVING_STATUS
         if address < _SLOW.end and _SLOW.address < end:
             traj = self.loops.traj_pos_pulse
-            _SLOW.store(t, (round(self.loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
-                            round(traj - self.base_pulses + self.homing_offset) if traj is not None else 0,
+            _SLOW.store(t, (round(sign * self.loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
+                            round(sign * traj - self.base_pulses + self.homing_offset) if traj is not None else 0,
                             round(self.battery.voltage_v * 10),  # PRESENT_INPUT_VOLTAGE
                             round(self.temperature_c),  # PRESENT_TEMPERATURE
                             int(self.backup is not None)))  # BACKUP_READY
@@ -284,9 +314,9 @@ class EmulatedServo:
         as a raw pulse count."""
         mode = self.mode
         if mode == MODE_PWM:
-            return float(self.goal_pwm)
+            return float(self.sign * self.goal_pwm)
         if mode == MODE_VELOCITY:
-            return float(max(-self.velocity_limit, min(self.velocity_limit, self.goal_velocity)))
+            return float(self.sign * max(-self.velocity_limit, min(self.velocity_limit, self.goal_velocity)))
         return float(self._goal_pulses_of(self.goal_position))
 
     def loop_inputs(self, out: np.ndarray | None = None) -> None:
@@ -348,7 +378,10 @@ class ServoBus:
         self.rng = random.Random(int(self.params["SIM_DXL_SEED"]))
         self.counters = {"packets": 0, "replies": 0, "dropped": 0, "corrupted": 0, "crc_errors": 0}
         self.physics: Physics | None = None  # the plant, when it drives the shafts
+        # the bit rate the client's port is set to (a pty reports it; None: unknown, every servo hears it). A
+        # servo at another rate sees framing garbage: it never answers.
         self.baud_of_client: Callable[[], int | None] | None = None
+        self._p1 = bytearray()  # bytes held by the Protocol 1.0 scanner (servos with Protocol Type 1)
 
     def warm_up(self) -> None:
         """Load (or compile, the first time on a machine) the compiled steps now, not at the first request: a
@@ -403,11 +436,80 @@ class ServoBus:
         return self.replies.pop_due(now)
 
     # -- input -------------------------------------------------------------------------------------------
+    def _hears(self, servo: EmulatedServo, now: float, protocol: int = 2) -> bool:
+        """The servo is up, on the client's bit rate, and speaks this protocol (its Protocol Type)."""
+        if not servo.online(now) or servo.table.get("PROTOCOL_TYPE") != protocol:
+            return False
+        baud = self.baud_of_client() if self.baud_of_client is not None else None
+        return baud is None or BAUD_RATES[servo.table.get("BAUD_RATE")] == baud
+
     def feed(self, data: bytes, now: float) -> None:
         self._rx_time = now
         for packet in self.decoder.feed(data):
             self.counters["packets"] += 1
             self._handle(packet, now)
+        if any(servo.table.get("PROTOCOL_TYPE") == 1 for servo in self.servos):
+            self._feed_protocol1(data, now)
+        else:
+            self._p1.clear()
+
+    # -- Protocol 1.0 (Protocol Type 1): ping, read, write, as a client at that protocol uses them ------------
+    def _feed_protocol1(self, data: bytes, now: float) -> None:
+        """FF FF ID LEN INST PARAMS CHECKSUM, checksum = ~(ID + LEN + INST + PARAMS) & 0xFF."""
+        buf = self._p1
+        buf += data
+        while True:
+            start = buf.find(b"\xff\xff")
+            if start < 0:
+                del buf[:-1]
+                return
+            del buf[:start]
+            if len(buf) >= 3 and buf[2] == 0xFD:  # a Protocol 2.0 header: not ours
+                del buf[:2]
+                continue
+            if len(buf) < 4:
+                return
+            length = buf[3]
+            if length < 2 or buf[2] == 0xFF:
+                del buf[:1]
+                continue
+            if len(buf) < 4 + length:
+                if len(buf) > 260:
+                    del buf[:2]
+                    continue
+                return
+            frame = bytes(buf[: 4 + length])
+            del buf[: 4 + length]
+            if (~sum(frame[2:-1])) & 0xFF != frame[-1]:
+                continue
+            self._handle_protocol1(frame[2], frame[4], frame[5:-1], now)
+
+    def _handle_protocol1(self, dxl_id: int, inst: int, params: bytes, now: float) -> None:
+        """PING (1), READ (2), WRITE (3); broadcast (0xFE) is never answered in Protocol 1.0."""
+        broadcast = dxl_id == 0xFE
+        for servo in [s for s in self.servos if self._hears(s, now, 1) and (broadcast or s.id == dxl_id)]:
+            servo.last_comm_s = now
+            level = 2 if inst == 0x01 else servo.table.get("STATUS_RETURN_LEVEL")
+            if inst == 0x01:
+                error, data, needed = 0, b"", 0
+            elif inst == 0x02 and len(params) == 2:  # READ: one-byte address, length
+                servo.refresh(now, params[0], params[1])
+                error, data = servo.table.read(params[0], params[1])
+                error, data, needed = _P1_ERRORS.get(error, 0), (data if not error else b""), 1
+            elif inst == 0x03 and len(params) >= 2:  # WRITE: one-byte address, data
+                error, data, needed = _P1_ERRORS.get(servo.write(params[0], params[1:]), 0), b"", 2
+            else:
+                error, data, needed = _P1_INSTRUCTION, b"", 2
+            if not broadcast and level >= needed:
+                self._schedule1(servo, error, data, now)
+
+    def _schedule1(self, servo: EmulatedServo, error: int, data: bytes, now: float) -> None:
+        body = bytes([servo.id, len(data) + 2, error | _p1_hw_bits(servo.hw_error)]) + data
+        packet = b"\xff\xff" + body + bytes([(~sum(body)) & 0xFF])
+        t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
+        t += servo.table.get("RETURN_DELAY_TIME") * 2e-6 + self._wire_s(len(packet), servo)
+        self._push(t, packet)
+        self._bus_free_at = t
 
     def line_idle(self, now: float) -> None:
         """Called when no byte has come for longer than the 1.5 ms inter-byte timeout: drop a partial packet."""
@@ -417,7 +519,7 @@ class ServoBus:
     def _bad_crc(self, frame: bytes) -> None:
         self.counters["crc_errors"] += 1
         servo = self.servo(frame[4])
-        if servo is not None and servo.online(self._rx_time) and servo.table.get("STATUS_RETURN_LEVEL") == 2:
+        if servo is not None and self._hears(servo, self._rx_time) and servo.table.get("STATUS_RETURN_LEVEL") == 2:
             self._schedule([(servo, ct.CRC_ERROR, b"")], self._rx_time)
 
     # -- replies -------------------------------------------------------------------------------------------
@@ -465,7 +567,7 @@ class ServoBus:
         if p.is_status:
             return  # another device's status on a shared line
         inst = p.instruction
-        targets = [s for s in self.servos if s.online(now) and (p.id == dxl.BROADCAST_ID or s.id == p.id)]
+        targets = [s for s in self.servos if self._hears(s, now) and (p.id == dxl.BROADCAST_ID or s.id == p.id)]
         for servo in targets:
             servo.last_comm_s = now
             servo.srl_at_rx = servo.table.get("STATUS_RETURN_LEVEL")  # a write to it answers at the old level
@@ -596,7 +698,7 @@ class ServoBus:
         replies = []
         for dxl_id, address, length in requests:
             servo = self.servo(dxl_id)
-            if servo is None or not servo.online(now) or servo.table.get("STATUS_RETURN_LEVEL") < 1:
+            if servo is None or not self._hears(servo, now) or servo.table.get("STATUS_RETURN_LEVEL") < 1:
                 if fast:
                     return
                 continue
@@ -619,7 +721,7 @@ class ServoBus:
             return
         for k in range(0, len(body), length + 1):
             servo = self.servo(body[k])
-            if servo is not None and servo.online(now):
+            if servo is not None and self._hears(servo, now):
                 servo.write(address, body[k + 1 : k + 1 + length])
 
     def _bulk_write(self, p: dxl.Packet, targets: list[EmulatedServo], now: float) -> None:
@@ -634,8 +736,19 @@ class ServoBus:
             data = body[k + 5 : k + 5 + length]
             k += 5 + length
             servo = self.servo(dxl_id)
-            if servo is not None and servo.online(now) and len(data) == length:
+            if servo is not None and self._hears(servo, now) and len(data) == length:
                 servo.write(address, data)
+
+
+# Protocol 1.0's status error bits (a bit set, not a number): 2.0 error numbers mapped to the closest bit
+_P1_RANGE, _P1_CHECKSUM, _P1_INSTRUCTION = 0x08, 0x10, 0x40
+_P1_ERRORS = {ct.DATA_RANGE_ERROR: _P1_RANGE, ct.DATA_LIMIT_ERROR: _P1_RANGE, ct.DATA_LENGTH_ERROR: _P1_RANGE,
+              ct.ACCESS_ERROR: _P1_INSTRUCTION, ct.INSTRUCTION_ERROR: _P1_INSTRUCTION, ct.CRC_ERROR: _P1_CHECKSUM}
+
+
+def _p1_hw_bits(hw_error: int) -> int:
+    """Hardware Error Status in Protocol 1.0's error byte: input voltage bit 0, overheating bit 2, overload bit 5."""
+    return (hw_error & 0x01) | (hw_error & 0x04) | (hw_error & 0x20)
 
 
 def _precheck_write(servo: EmulatedServo, address: int, data: bytes) -> int:

@@ -29,6 +29,7 @@ def sdk(bus_server):
 
 @pytest.fixture
 def imu_server(tmp_path):
-    server = DeviceProcess("imu", tmp_path / "ttyIMU0", heading_deg=0.0)
+    # an ideal compass (no fusion dynamics): these tests check the protocol and the registers
+    server = DeviceProcess("imu", tmp_path / "ttyIMU0", heading_deg=0.0, faults=("SIM_IMU_FUSION_TAU_S=0",))
     yield server
     server.stop()

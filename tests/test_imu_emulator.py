@@ -16,6 +16,11 @@ from hil_sim import bno055 as b
 from hil_sim.params import SimParams
 
 
+def ideal(values: dict | None = None) -> SimParams:
+    """SIM parameters of an ideal compass (no fusion dynamics): for the tests of the protocol and registers."""
+    return SimParams({"SIM_IMU_FUSION_TAU_S": 0.0, **(values or {})})
+
+
 def test_adafruit_driver_initialises_and_reads_the_heading(imu_server):
     import adafruit_bno055
 
@@ -72,7 +77,7 @@ def read_heading(imu: b.EmulatedBno055, t: float) -> float:
 
 
 def test_mode_switch_times_and_fusion_rate():
-    imu = b.EmulatedBno055(heading_deg=90.0)
+    imu = b.EmulatedBno055(ideal(), heading_deg=90.0)
     transact(imu, bytes((0xAA, 0x00, 0x3D, 0x01, 0x0C)), 1.0)
     assert read_heading(imu, 1.005) == 0.0  # CONFIG -> NDOF takes 7 ms
     assert read_heading(imu, 1.020) == 90.0
@@ -97,7 +102,7 @@ def ndof(imu: b.EmulatedBno055, t: float = 0.0) -> float:
 
 
 def test_heading_noise_has_the_configured_sigma():
-    imu = b.EmulatedBno055(SimParams({"SIM_IMU_NOISE_DEG": 2.0, "SIM_IMU_SEED": 3}), heading_deg=180.0)
+    imu = b.EmulatedBno055(ideal({"SIM_IMU_NOISE_DEG": 2.0, "SIM_IMU_SEED": 3}), heading_deg=180.0)
     t = ndof(imu)
     samples = []
     for k in range(400):
@@ -107,7 +112,7 @@ def test_heading_noise_has_the_configured_sigma():
 
 
 def test_gyro_bias_freeze_dropout_and_magnetic_errors():
-    params = SimParams({"SIM_IMU_GYRO_BIAS_DPS": 1.5})
+    params = ideal({"SIM_IMU_GYRO_BIAS_DPS": 1.5})
     imu = b.EmulatedBno055(params, heading_deg=0.0)
     t = ndof(imu)
     reply = transact(imu, bytes((0xAA, 0x01, b.GYR_DATA, 0x06)), t)
