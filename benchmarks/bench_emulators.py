@@ -1,5 +1,7 @@
-"""Servo-bus emulator figures: DynamixelSDK ping round trip over the pty (median, p99), and sync write +
-sync read cycles per second, both end to end with the SDK over the pty and for the emulator alone.
+"""Servo-bus emulator figures: DynamixelSDK ping round trip over the pty (median, p99), sync write + sync read
+cycles per second, both end to end with the SDK over the pty and for the emulator alone, and reply lateness
+(how long after its due time, Return Delay Time plus wire time, each status left: p50, p99, max) idle and beside
+a CPU-bound process, with the DynamixelSDK timeouts per 10,000 reads there.
 
     python benchmarks/bench_emulators.py
 Return Delay Time 0 and 4 Mbit/s for the throughput figures (the emulator models serial time at the baud
@@ -72,9 +74,40 @@ def sdk_figures(results: dict[str, float], tmp: str) -> None:
         proc.wait(timeout=10)
 
 
+def lateness_figures(results: dict[str, float], tmp: str, reads: int = 10_000) -> None:
+    """The emulator in its own process (DeviceProcess, as the tests run it), DynamixelSDK reading Present
+    Position: reply lateness from the emulator's own record, and the reads that timed out, idle and with a
+    CPU-bound process beside it."""
+    from hil_sim.server import DeviceProcess
+
+    for label, hog in (("idle", False), ("cpu_hog", True)):
+        burner = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
+        try:
+            with DeviceProcess("bus", Path(tmp) / f"ttyLAT{label}", ids=(1, 2)) as bus:
+                port = PortHandler(bus.path)
+                port.openPort()
+                port.setBaudRate(57600)
+                ph = PacketHandler(2.0)
+                timeouts = 0
+                for _ in range(reads):
+                    if ph.read4ByteTxRx(port, 1, 132)[1] != COMM_SUCCESS:
+                        timeouts += 1
+                port.closePort()
+                late_ms = sorted(x * 1e3 for x in bus.get("replies.lateness_s"))
+        finally:
+            if burner is not None:
+                burner.kill()
+                burner.wait(timeout=10)
+        results[f"reply_lateness_ms_p50_{label}"] = pct(late_ms, 0.50)
+        results[f"reply_lateness_ms_p99_{label}"] = pct(late_ms, 0.99)
+        results[f"reply_lateness_ms_max_{label}"] = late_ms[-1]
+        results[f"sdk_timeouts_per_10000_reads_{label}"] = timeouts * 10_000 / reads
+
+
 def main() -> int:
     results: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
+        lateness_figures(results, tmp, reads=int(sys.argv[1]) if len(sys.argv) > 1 else 10_000)
         sdk_figures(results, tmp)
     # the emulator alone: decode, dispatch, control table, replies (no pty, no SDK)
     bus = ServoBus((1, 2))

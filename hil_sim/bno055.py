@@ -157,8 +157,9 @@ class EmulatedBno055:
     def _true_heading_deg(self) -> float:
         return (-math.degrees(self.yaw_rad)) % 360.0
 
-    def _fuse(self, mode: int) -> float:
-        """One 100 Hz step of the fusion model (module docstring); the heading estimate in compass degrees."""
+    def _fuse(self, mode: int, missed: int = 0) -> float:
+        """One 100 Hz step of the fusion model (module docstring), after `missed` steps nobody looked at (the
+        magnetometer's pull over them, at once); the heading estimate in compass degrees."""
         true = self._true_heading_deg()
         mag = self.heading_deg()
         if self._estimate_deg is None:  # a mode just started: from the magnetometer (IMU mode: from 0)
@@ -177,7 +178,8 @@ class EmulatedBno055:
             if tau <= FUSION_PERIOD_S:
                 est = mag
             else:
-                est += ((mag - est + 180.0) % 360.0 - 180.0) * FUSION_PERIOD_S / tau
+                kept = (1.0 - FUSION_PERIOD_S / tau) ** (missed + 1)
+                est += ((mag - est + 180.0) % 360.0 - 180.0) * (1.0 - kept)
         self._estimate_deg = est % 360.0
         return self._estimate_deg
 
@@ -215,7 +217,7 @@ class EmulatedBno055:
         system = mag if gyro == 3 and acc == 3 else 0
         return system << 6 | gyro << 4 | acc << 2 | mag
 
-    def _update_outputs(self, now: float) -> None:
+    def _update_outputs(self, now: float, missed: int = 0) -> None:
         """The 100 Hz output, written into the data registers (CONFIG: all zero)."""
         p0 = self.pages[0]
         mode = self.mode
@@ -241,7 +243,7 @@ class EmulatedBno055:
         gyr = self._remap((0.0, 0.0, gyro_dps * gyro_scale)) if gyro_on else (0, 0, 0)
         euler, quat, lia, grv = 0.0, (0.0, 0.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0)
         if fusion:
-            heading = self._fuse(mode)
+            heading = self._fuse(mode, missed)
             noise = self.params["SIM_IMU_NOISE_DEG"]
             if noise:
                 heading = (heading + self.rng.gauss(0.0, noise)) % 360.0
@@ -268,8 +270,9 @@ class EmulatedBno055:
             self._defaults()
         tick = math.floor(now / FUSION_PERIOD_S + 1e-9)  # the fusion output changes on a 100 Hz grid
         if tick > self._fusion_tick:
+            missed = min(tick - self._fusion_tick - 1, 1 << 20)
             self._fusion_tick = tick
-            self._update_outputs(tick * FUSION_PERIOD_S)
+            self._update_outputs(tick * FUSION_PERIOD_S, missed)
 
     def next_due(self) -> float | None:
         return self.replies.next_due()

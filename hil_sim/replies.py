@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import heapq
+from collections import deque
 
 
 class ReplyQueue:
@@ -11,6 +12,7 @@ class ReplyQueue:
     def __init__(self) -> None:
         self._heap: list[tuple[float, int, bytes]] = []
         self._order = 0
+        self.lateness_s: deque[float] = deque(maxlen=100_000)  # how late each reply left (now - its due time)
 
     def push(self, due: float, data: bytes) -> None:
         self._order += 1
@@ -23,7 +25,9 @@ class ReplyQueue:
         """Everything due by `now`, concatenated."""
         out = bytearray()
         while self._heap and self._heap[0][0] <= now:
-            out += heapq.heappop(self._heap)[2]
+            due, _, data = heapq.heappop(self._heap)
+            self.lateness_s.append(now - due)
+            out += data
         return bytes(out)
 
     def due_times(self) -> list[float]:

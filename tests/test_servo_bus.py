@@ -231,7 +231,7 @@ def test_clear_multi_turn_refused_while_moving(sdk):
 def test_client_close_and_reopen_keeps_the_bus(sdk):
     port, ph, _ = sdk
     port.closePort()
-    assert port.openPort() and port.setBaudRate(57600)  # setBaudRate reopens the port
+    assert port.openPort() and port.setBaudRate(1_000_000)  # setBaudRate reopens the port (the bus's rate)
     assert ph.ping(port, 1) == (1070, COMM_SUCCESS, 0)
 
 

@@ -239,10 +239,12 @@ def test_imu_calibration_and_health_are_reported(tmp_path):
         sil.run_until(1.0)
         sil.command("SWIM", token=1, freq_mhz=1000)
         sil.run_until(4.0)
+        chip_calib = sil.imu.pages[0][0x35]  # CALIB_STAT as the chip has it now
         sil.params.update(["SIM_IMU_FREEZE=1"])
         sil.run_until(5.5)
         before = telemetry_between(sil, 3.0, 4.0)
-        assert all(m.imu_calib == 0xFF and m.imu_health == IMU_HEALTH["OK"] for m in before)  # 3/3/3/3
+        assert (chip_calib >> 2) & 0x0F == 0x0F  # gyro and accelerometer calibrated (the magnetometer: by use)
+        assert all(m.imu_calib == chip_calib and m.imu_health == IMU_HEALTH["OK"] for m in before)  # as measured
         after = telemetry_between(sil, 5.0, 5.5)
         assert after and all(m.imu_health == IMU_HEALTH["FROZEN"] and m.fault_flags & FAULT["IMU_FROZEN"]
                              for m in after)
