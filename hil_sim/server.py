@@ -76,6 +76,9 @@ class DeviceServer:
                 readable = self.pty.wait_readable(wait)
                 with self.lock:
                     now = self.now()
+                    out = self.device.poll(now)  # what is due goes out first, before any other work
+                    if out:
+                        self.pty.write(out)
                     if readable:
                         data = self.pty.read()
                         if data:
@@ -106,6 +109,28 @@ class DeviceServer:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def realtime_scheduling() -> None:
+    """Best effort, for a process that serves a device: ahead of its neighbours (nice -10, or a real-time
+    round-robin priority where allowed), timers without slack, and no collector pause for what exists now."""
+    import ctypes
+    import gc
+
+    try:
+        os.nice(-10)
+    except OSError:
+        pass
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+    except (OSError, AttributeError):
+        pass
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK: 1 ns
+    except (OSError, AttributeError):
+        pass
+    gc.freeze()
+    gc.set_threshold(50_000, 50, 100)
 
 
 def make_device(kind: str, ids: tuple[int, ...] = (1, 2), faults: tuple[str, ...] = (), heading_deg: float = 0.0,
@@ -141,10 +166,7 @@ def _resolve(device: Any, path: str) -> tuple[Any, str]:
 def _serve_in_process(kind: str, link: str, options: dict, conn) -> None:
     """The child: the device on its pty, its loop in this process's only busy thread; requests from the
     parent (set a SIM parameter, read or call an attribute) are taken between two turns of the loop."""
-    try:
-        os.nice(-10)  # best effort: ahead of the test process and its neighbours
-    except OSError:
-        pass
+    realtime_scheduling()
     server = DeviceServer(make_device(kind, **options), link, kind)
     server.start()
     conn.send(("ready", server.pty.slave_path))
