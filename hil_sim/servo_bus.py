@@ -5,7 +5,10 @@ Behaves as a real servo where a client can tell (reference/dynamixel.md §1.3-1.
 Level and the broadcast rules (never a late or unasked-for status), Return Delay Time, the error byte and
 the alert bit, EEPROM writes only with torque off, REG_WRITE/ACTION, REBOOT/FACTORY_RESET (silent while
 booting), CLEAR, CONTROL_TABLE_BACKUP, (fast) sync and bulk reads with one status per servo in order or one
-combined unstuffed reply, bus watchdog, hardware errors with the Shutdown mask.
+combined unstuffed reply, bus watchdog, hardware errors with the Shutdown mask; writes through indirect data
+grouped into whole items; Baud Rate (a client at another rate gets no reply; the servo switches after the status
+at its old rate), Protocol Type 1 (Protocol 1.0 ping, read and write), Drive Mode (reverse direction, time-based
+profile).
 """
 
 from __future__ import annotations
