@@ -75,6 +75,7 @@ def sim_bus(link: str, ids: str, faults: tuple[str, ...]) -> None:
     id_list = _parse_ids(ids)
     claim_link_path(link)
     bus = ServoBus(id_list, fault_params(faults))
+    bus.warm_up()  # compiled before the link appears: a client that finds the link gets answers at once
     serve_device(DeviceServer(bus, link, "bus"), f"servo bus (IDs {','.join(map(str, id_list))})")
 
 
