@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import os
 import random
 import select
@@ -50,6 +51,35 @@ from protocol import fishlink
 
 ROOT = Path(__file__).resolve().parent.parent
 _TABLES: dict[int, SwimmerTables] = {}
+
+
+def load_plant(source: str | os.PathLike[str] | dict | None) -> dict:
+    """Plant parameters to override (a plant file: JSON {name: value} or {name: {"value": v}}, as
+    hil_sim/plant/params.json has them); ValueError naming an unknown name or a bad value."""
+    if source is None:
+        return {}
+    if isinstance(source, dict):
+        raw = source
+    else:
+        try:
+            raw = json.loads(Path(source).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"plant file {str(source)!r}: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ValueError("a plant file is a JSON object of parameter names and values")
+    from hil_sim.plant.swimmer import SwimmerParams
+
+    known = SwimmerParams().values
+    out = {}
+    for name, value in raw.items():
+        value = value.get("value") if isinstance(value, dict) else value
+        if name not in known:
+            raise ValueError(f"plant: unknown parameter {name!r} (hil_sim/plant/params.json lists them)")
+        if isinstance(value, bool) or not isinstance(value, (int, float, list)) or (
+                isinstance(value, float) and not math.isfinite(value)):
+            raise ValueError(f"plant: {name} = {value!r} is not a number")
+        out[name] = value
+    return out
 
 
 def _shared_tables() -> SwimmerTables:
@@ -99,7 +129,7 @@ class LockstepSil:
                  history_s: float | None = None, max_messages: int | None = None,
                  servo_ids: tuple[int, ...] = (1, 2), extra_config: dict | None = None,
                  fish_key: bytes | None = None, host_signer: fishlink.Signer | None = None,
-                 external_firmware: bool = False):
+                 external_firmware: bool = False, plant: str | os.PathLike[str] | dict | None = None):
         if external_firmware and not realtime:
             raise ValueError("an external firmware runs on its own clock: external_firmware needs realtime=True")
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
@@ -110,7 +140,16 @@ class LockstepSil:
         for servo in self.bus.servos:
             servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
         self.imu = EmulatedBno055(self.params)
-        self.plant = FishPlant(self.bus.servos, tables=_shared_tables(), history_s=history_s)
+        overrides = load_plant(plant)
+        if overrides:  # a fitted or perturbed plant: its own tables
+            from hil_sim.plant.swimmer import SwimmerParams
+
+            swimmer = SwimmerParams(dict(overrides))
+            self.plant = FishPlant(self.bus.servos, params=swimmer, tables=SwimmerTables(swimmer),
+                                   history_s=history_s)
+        else:
+            self.plant = FishPlant(self.bus.servos, tables=_shared_tables(), history_s=history_s)
+        self.plant_overrides = overrides
         self.plant.set_pose(*pose)
         self.plant.imu = self.imu
         self.imu.set_truth(pose[2], 0.0)

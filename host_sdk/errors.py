@@ -24,7 +24,10 @@ class CommandRejectedError(FishError):
 
     def __init__(self, what: str, result: str, reason: str, detail: str):
         super().__init__(f"{what}: {result} ({reason}): {detail}")
-        self.result, self.reason, self.detail = result, reason, detail
+        self.what, self.result, self.reason, self.detail = what, result, reason, detail
+
+    def __reduce__(self):  # it crosses process boundaries (campaign workers) whole
+        return (type(self), (self.what, self.result, self.reason, self.detail))
 
 
 class FishAuthError(FishError):

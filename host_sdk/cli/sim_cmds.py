@@ -304,6 +304,51 @@ def sim_matrix(json_path: str | None, workers: int | None, runtime: str, seed: i
         raise CliError(f"{len(failed)} of {len(rows)} cases failed: {', '.join(failed)}")
 
 
+@sim_group.command("campaign")
+@click.argument("campaign_file", type=click.Path(exists=True, dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="results go here, a file per case (a rerun skips finished cases: resume)")
+@click.option("--workers", type=click.IntRange(1, 256), default=None, help="local worker processes (default: cores)")
+@click.option("--scheduler", metavar="tcp://HOST:8786", help="run on this Dask distributed cluster instead")
+@click.option("--runtime", type=click.Choice(["micropython", "cpython"]), default="micropython", show_default=True)
+def sim_campaign(campaign_file: str, out_dir: str, workers: int | None, scheduler: str | None, runtime: str) -> None:
+    """Run a campaign: the product of its scenarios, seeds, faults, firmware params and plant files, in
+    parallel (local processes, or a Dask cluster started with `dask scheduler` / `dask worker`). Prints a
+    table; writes OUT/summary.json, OUT/results.csv, plots, and a result file per case. Ctrl-C stops cleanly."""
+    import signal
+    import threading
+
+    from hil_sim import campaign as cp
+
+    try:
+        spec = cp.load(campaign_file)
+        total = len(cp.expand(spec))
+    except cp.CampaignError as exc:
+        raise click.BadParameter(str(exc), param_hint="CAMPAIGN_FILE") from None
+    if scheduler is not None and not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://")):
+        raise click.BadParameter(f"{scheduler!r}: expected tcp://HOST:PORT", param_hint="--scheduler")
+    stopping = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stopping.set())
+    done_before = len(cp.finished(Path(out_dir))) if Path(out_dir).exists() else 0
+    try:
+        with click.progressbar(length=total, label=f"campaign {spec['name']} (cases)", file=sys.stderr) as bar:
+            bar.update(min(done_before, total))
+            summary = cp.run_campaign(campaign_file, out_dir, Fish, workers=workers, scheduler=scheduler,
+                                      runtime=runtime, progress=lambda row: bar.update(1), stop=stopping.is_set)
+    except OSError as exc:
+        raise CliError(f"campaign: {exc}") from None
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    for line in cp.table(summary):
+        click.echo(line)
+    click.echo(f"results: {Path(out_dir) / 'summary.json'}, {Path(out_dir) / 'results.csv'}, plots in {out_dir}")
+    if not summary["complete"]:
+        raise CliError(f"stopped: {summary['cases'] - len(summary['results'])} cases not run; run the same command "
+                       "again to resume")
+    if summary["failed"]:
+        raise CliError(f"{summary['failed']} of {summary['cases']} cases failed")
+
+
 def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
                        realtime: bool = False, client=Fish):
     spec = name if isinstance(name, dict) else sc.load(name)
