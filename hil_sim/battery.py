@@ -1,5 +1,8 @@
 """A 3S LiPo pack (1800 mAh in the paper, about 50 minutes of swimming): open-circuit voltage from the state
-of charge, internal resistance, and a settable extra sag; the servos report its terminal voltage."""
+of charge, internal resistance, and a settable extra sag; the servos report its terminal voltage. It feeds the
+two servos, the MCU board (SIM_BATT_BASE_A) and the onboard computer (the paper's Khadas VIM4, SIM_BATT_PC_W:
+a constant-power load behind a DC-DC converter of SIM_BATT_DCDC_EFF, so it draws more current as the pack
+sags)."""
 
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ _CELL_V = (3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.86, 3.92, 4.00, 4.10, 4.2
 CELLS = 3
 # the pack's state and settings as float arrays (the compiled plant steps the battery with the servos)
 B_SOC, B_CURRENT_A, B_VOLTAGE_V = range(3)
-B_R_OHM, B_SAG_V, B_BASE_A, B_CAPACITY_AS = range(4)
+B_R_OHM, B_SAG_V, B_BASE_A, B_CAPACITY_AS, B_PC_W, B_DCDC_EFF = range(6)
 
 
 @njit
@@ -40,6 +43,8 @@ def battery_voltage(state, settings):
 def battery_step(state, settings, load_current_a, dt_s):
     """Draw the servos' current plus the electronics' for dt_s."""
     current = load_current_a + settings[B_BASE_A]
+    if settings[B_PC_W] > 0.0:  # constant power: at the last step's terminal voltage (never below 6 V)
+        current += settings[B_PC_W] / (max(state[B_VOLTAGE_V], 6.0) * settings[B_DCDC_EFF])
     state[B_CURRENT_A] = current
     state[B_SOC] = max(0.0, state[B_SOC] - current * dt_s / settings[B_CAPACITY_AS])
     battery_voltage(state, settings)
@@ -49,7 +54,7 @@ class Battery:
     def __init__(self, params: SimParams | None = None):
         self.params = params or SimParams()
         self.state = np.zeros(3)
-        self.settings = np.zeros(4)
+        self.settings = np.zeros(6)
         self.soc = float(self.params["SIM_BATT_SOC"])
         self._load()
         self.params.observe(self._changed)
@@ -61,7 +66,7 @@ class Battery:
     def _load(self) -> None:
         p = self.params
         self.settings[:] = (p["SIM_BATT_R_OHM"], p["SIM_BATT_SAG_V"], p["SIM_BATT_BASE_A"],
-                            p["SIM_BATT_CAPACITY_MAH"] * 3.6)
+                            p["SIM_BATT_CAPACITY_MAH"] * 3.6, p["SIM_BATT_PC_W"], p["SIM_BATT_DCDC_EFF"])
         battery_voltage(self.state, self.settings)
 
     def _changed(self, name: str, value: float) -> None:

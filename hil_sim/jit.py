@@ -6,6 +6,30 @@ floats and float arrays; numba compiles them. `func.py_func` is always the plain
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
+# numba's on-disk cache is keyed by the file a compiled function is in, not by the files it calls: an edit to
+# battery.py left plant/core.py's cached kernel with the old battery inlined. The cache goes to a folder named
+# by a hash of every module with compiled code (unless NUMBA_CACHE_DIR is set), so a change to any recompiles.
+_COMPILED_SOURCES = ("jit.py", "battery.py", "xc430.py", "plant/core.py")
+
+
+def _cache_dir() -> str:
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for name in _COMPILED_SOURCES:
+        try:
+            digest.update((root / name).read_bytes())
+        except OSError:
+            pass
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "crankfish" / "numba"
+    return str(base / digest.hexdigest()[:16])
+
+
+os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
+
 try:
     from numba import njit as _njit
 

@@ -47,7 +47,10 @@ PARAMS: tuple[SimParam, ...] = (
     SimParam("SIM_BATT_SOC", 1.0, 0.0, 1.0, "", "state of charge at start"),
     SimParam("SIM_BATT_R_OHM", 0.06, 0.0, 2.0, "ohm", "internal resistance of the pack"),
     SimParam("SIM_BATT_SAG_V", 0.0, 0.0, 12.0, "V", "extra voltage drop (a sagging or failing pack)"),
-    SimParam("SIM_BATT_BASE_A", 0.15, 0.0, 5.0, "A", "current of the electronics besides the servos"),
+    SimParam("SIM_BATT_BASE_A", 0.15, 0.0, 5.0, "A", "current of the MCU board and sensors"),
+    SimParam("SIM_BATT_PC_W", 14.0, 0.0, 100.0, "W",
+             "onboard computer's power (Khadas VIM4 with WiFi and ROS, the paper's; 0: none on board)"),
+    SimParam("SIM_BATT_DCDC_EFF", 0.9, 0.3, 1.0, "", "efficiency of the onboard computer's DC-DC converter"),
     # IMU (BNO055)
     SimParam("SIM_IMU_DROPOUT", 0, 0, 1, "", "1: the IMU stops answering", True),
     SimParam("SIM_IMU_FREEZE", 0, 0, 1, "", "1: the IMU's outputs freeze at their last values", True),

@@ -64,12 +64,21 @@ def peak_loads_nm(w: dict[str, np.ndarray]) -> tuple[float, float]:
     return float(np.max(np.abs(w["tau1"]))), float(np.max(np.abs(w["tau2"])))
 
 
+def beat_frequency_hz(w: dict[str, np.ndarray]) -> float:
+    """The tail-beat frequency the tail really had: motor 1's revolutions over the window (one beat a turn)."""
+    turns = abs(float(np.unwrap(w["theta1"])[-1] - np.unwrap(w["theta1"])[0])) / (2 * math.pi)
+    return turns / float(w["t"][-1] - w["t"][0])
+
+
 def forward_figures(w: dict[str, np.ndarray], freq_hz: float) -> dict[str, float]:
-    """The paper's straight-swimming figures over a window of steady swimming."""
+    """The paper's straight-swimming figures over a window of steady swimming; the Strouhal number from the
+    measured tail-beat frequency (the commanded `freq_hz` is reported beside it)."""
     speed = path_speed_mps(w)
-    amp = tail_pp_amplitude_m(w, freq_hz)
+    beat = beat_frequency_hz(w)
+    amp = tail_pp_amplitude_m(w, beat)
     l1, l2 = peak_loads_nm(w)
-    return {"mean_speed_mps": speed, "tail_pp_amplitude_m": amp, "strouhal": freq_hz * amp / speed,
+    return {"mean_speed_mps": speed, "tail_pp_amplitude_m": amp, "strouhal": beat * amp / speed,
+            "beat_freq_hz": beat, "freq_cmd_hz": freq_hz,
             "yaw_rate_amplitude_radps": yaw_rate_amplitude_radps(w), "peak_load_nm_motor1": l1,
             "peak_load_nm_motor2": l2, "straight_drift_dps": turn_rate_dps(w)}
 

@@ -53,6 +53,23 @@ def claim_link_path(link: str) -> None:
         raise click.BadParameter(str(exc), param_hint="--link") from None
 
 
+def plant_option(f):
+    return click.option("--plant", type=click.Path(dir_okay=False),
+                        help="a plant file: parameters overriding hil_sim/plant/params.json (e.g. from model fit)")(f)
+
+
+def plant_values(path: str | None) -> dict:
+    """The --plant file's overrides (a bad one is a usage error naming it)."""
+    if path is None:
+        return {}
+    from hil_sim.sil import load_plant
+
+    try:
+        return load_plant(path)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--plant") from None
+
+
 def _parse_ids(text: str) -> list[int]:
     try:
         ids = [int(part) for part in text.split(",") if part.strip()]
@@ -107,9 +124,10 @@ SERVE_MAX_MESSAGES = 10_000
 @click.option("--firmware-dir", type=click.Path(file_okay=False),
               help="run no firmware here: publish the servo bus, the IMU and the firmware's end of the link as ptys "
                    "in this folder with a config for `micropython -m firmware_py --config DIR/board.json`")
+@plant_option
 @foxglove_option
 def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | None, firmware_dir: str | None,
-              foxglove: str | None) -> None:
+              plant: str | None, foxglove: str | None) -> None:
     """A simulated fish in real time whose host link is a pty: drive it with `crankfish swim --port LINK ...`,
     `crankfish console --port LINK` or host_sdk.connect(LINK). Runs until Ctrl-C or SIGTERM."""
     import contextlib
@@ -129,7 +147,7 @@ def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | 
     with folder as tmp:
         sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False,
                           history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES, fish_key=fish_key,
-                          external_firmware=firmware_dir is not None)
+                          external_firmware=firmware_dir is not None, plant=plant_values(plant))
         keyed = f" --key {key_path}" if key_path else ""
         if firmware_dir:
             click.echo(f"simulated servos, IMU and plant in {firmware_dir}: start the firmware with `micropython -m "
@@ -217,9 +235,10 @@ def _scenario_list() -> str:
 @click.option("--seed", type=click.IntRange(0, 2**31 - 1), default=0, show_default=True,
               help="seed of the simulated noise and faults")
 @click.option("--realtime", is_flag=True, help="pace the simulation on wall time (default: lockstep, flat out)")
+@plant_option
 @foxglove_option
 def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None,
-            seed: int, realtime: bool, foxglove: str | None) -> None:
+            seed: int, realtime: bool, plant: str | None, foxglove: str | None) -> None:
     """Run SCENARIO through the whole stack in lockstep: a named scenario (see the list below) or any scenario
     file (PATH.json; format: hil_sim/scenarios/README.md). A scenario with an `expect` block prints its
     verdict and exits 1 when the expectation is not met; --json writes the metrics, with a timeline every
@@ -233,6 +252,7 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
     except sc.ScenarioError as exc:
         raise click.BadParameter(str(exc), param_hint="SCENARIO") from None
     fault_params(faults)  # validate before starting anything
+    overrides = plant_values(plant)
     name = spec["name"]
     live = start_foxglove(foxglove)
 
@@ -245,7 +265,7 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(out_dir) if out_dir else Path(tmp)
             result = run_with_progress(sc, spec, work / name, runtime, faults, seed, realtime,
-                                       client=Fish if live is None else watched)
+                                       client=Fish if live is None else watched, plant=overrides)
             if out_dir:
                 sc.write_logs(result, Path(out_dir))
     finally:
@@ -350,7 +370,7 @@ def sim_campaign(campaign_file: str, out_dir: str, workers: int | None, schedule
 
 
 def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
-                       realtime: bool = False, client=Fish):
+                       realtime: bool = False, client=Fish, plant: dict | None = None):
     spec = name if isinstance(name, dict) else sc.load(name)
     duration = spec["duration_s"]
     with click.progressbar(length=int(duration), label=f"{spec['name']:<8} (sim s)", file=sys.stderr) as bar:
@@ -363,7 +383,7 @@ def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...
                 done[0] += step
 
         result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime,
-                        client=client)
+                        client=client, plant=plant or None)
     return result
 
 

@@ -1,0 +1,68 @@
+"""Whole-stack fidelity figures that are not the paper's table: the Strouhal number from the beat the tail
+really had, battery endurance with the onboard computer, and plant files changing the plant."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import host_sdk
+from hil_sim.plant import metrics
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_strouhal_uses_the_measured_beat_not_the_command():
+    with host_sdk.connect("sim://") as fish:
+        fish.params.set("FREQ_MAX", 1.7)
+        fish.swim(1.6)  # more than two XC430s turn under the tail's load
+        fish.wait(10.0)
+        w = metrics.window(fish.truth(), 5.0, 10.0)
+    figures = metrics.forward_figures(w, 1.6)
+    assert figures["freq_cmd_hz"] == 1.6 and figures["beat_freq_hz"] == pytest.approx(1.26, rel=0.03)
+    expected = figures["beat_freq_hz"] * figures["tail_pp_amplitude_m"] / figures["mean_speed_mps"]
+    assert figures["strouhal"] == pytest.approx(expected)
+
+
+def endurance_min(url: str) -> float:
+    """Minutes a full pack lasts at the drain of steady 1 Hz swimming (60 s measured after 5 s)."""
+    with host_sdk.connect(url) as fish:
+        fish.swim(1.0)
+        fish.wait(5.0)
+        battery = fish.sim.bus.battery
+        soc0, t0 = battery.soc, fish.link.now_s()
+        fish.wait(60.0)
+        per_s = (soc0 - battery.soc) / (fish.link.now_s() - t0)
+    return 1.0 / per_s / 60.0
+
+
+def test_battery_endurance_is_the_papers_50_minutes_with_the_onboard_computer():
+    """Paper: 3S 1800 mAh, "approximately 50 min of swimming" (tolerance 10 %); without the onboard computer
+    (SIM_BATT_PC_W=0) the servos and the MCU alone would last more than twice as long."""
+    assert endurance_min("sim://") == pytest.approx(50.0, rel=0.10)
+    assert endurance_min("sim://?fault=SIM_BATT_PC_W=0") > 100.0
+
+
+def test_a_plant_file_changes_the_plant_everywhere(tmp_path):
+    plant = tmp_path / "heavy-drag.json"
+    plant.write_text(json.dumps({"Cdn_head": {"value": 4.0}, "Cdn_tail": 4.0}))
+    speeds = []
+    for url in ("sim://", f"sim://?plant={plant}"):
+        with host_sdk.connect(url) as fish:
+            fish.swim(1.0)
+            fish.wait(8.0)
+            speeds.append(metrics.path_speed_mps(metrics.window(fish.truth(), 4.0, 8.0)))
+    assert speeds[1] < 0.9 * speeds[0]  # more drag, slower
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"warp_factor": 9}))
+    for args in (["sim", "run", "forward", "--plant", str(bad)], ["sim", "serve", "--link", str(tmp_path / "f"),
+                                                                    "--plant", str(bad)]):
+        proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", *args], capture_output=True, text=True,
+                              timeout=60, cwd=str(ROOT))
+        assert proc.returncode == 2 and "warp_factor" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    with pytest.raises(ValueError, match="warp_factor"):
+        host_sdk.connect(f"sim://?plant={bad}")
