@@ -251,6 +251,26 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def map_parallel(fn: Callable[[Any], Any], items: list, workers: int | None = None,
+                 scheduler: str | None = None) -> list:
+    """fn over items on the campaign engine's workers (local processes, or the Dask cluster at `scheduler`),
+    results in the order of items (a model fit's trial runs go this way)."""
+    if not items:
+        return []
+    if scheduler is not None:
+        from distributed import Client
+
+        with Client(scheduler, timeout="30s") as dask:
+            return dask.gather(dask.map(fn, items, pure=False))
+    workers = min(workers or os.cpu_count() or 1, len(items))
+    if workers == 1:
+        return [fn(item) for item in items]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts) as pool:
+        return list(pool.map(fn, items))
+
+
 def _fault_label(faults: list[str]) -> str:
     return ",".join(faults) if faults else "none"
 

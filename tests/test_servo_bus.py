@@ -427,7 +427,7 @@ def test_battery_model_and_motor_line():
     from hil_sim.xc430 import motor_torque
 
     assert open_circuit_voltage(1.0) == pytest.approx(12.6) and open_circuit_voltage(0.0) == pytest.approx(9.81)
-    battery = Battery(SimParams())
+    battery = Battery(SimParams({"SIM_BATT_PC_W": 0.0}))  # the servos and the MCU board only
     for _ in range(600):
         battery.step(2.0 - 0.15, 0.1)  # 2 A in all for 60 s
     assert battery.soc == pytest.approx(1 - 2.0 * 60 / (1800 * 3.6), rel=1e-6)

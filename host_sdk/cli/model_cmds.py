@@ -73,3 +73,45 @@ def model_calibrate(sweep: bool, json_path: str | None) -> None:
     if json_path:
         Path(json_path).write_text(json.dumps({"figures": [f.__dict__ for f in figures], "symmetric": sym,
                                                "turning": turn}, indent=1) + "\n")
+
+
+@model_group.command("fit")
+@click.argument("log", required=False, type=click.Path(exists=True, dir_okay=False))
+@click.option("--paper", is_flag=True, help="fit to the paper's table instead of a log")
+@click.option("--truth", "truth_csv", type=click.Path(exists=True, dir_okay=False),
+              help="a ground-truth track (CSV: t, x, y, psi[, tip_x, tip_y]), as motion capture gives it")
+@click.option("--fit", "names", default=",".join(("C_Dx", "head_yaw_inertia_kgm2", "efficiency")),
+              show_default=True, help="plant parameters to fit (comma-separated, hil_sim/plant/params.json)")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help="the fitted plant file")
+@click.option("--workers", type=click.IntRange(1, 256), default=None, help="parallel trial runs (default: cores)")
+@click.option("--scheduler", metavar="tcp://HOST:8786", help="farm the trial runs out to this Dask cluster")
+@click.option("--max-iterations", type=click.IntRange(1, 100), default=8, show_default=True)
+def model_fit(log: str | None, paper: bool, truth_csv: str | None, names: str, out_path: str, workers: int | None,
+              scheduler: str | None, max_iterations: int) -> None:
+    """Fit plant parameters to a recorded run (its MCAP log, or NAME_truth.csv, and optionally a motion-capture
+    track) or, with --paper, to the paper's table: the commands replayed through the whole stack, the figures'
+    squared relative errors minimised (scipy.optimize.least_squares). Use the result with --plant PATH or
+    sim://?plant=PATH."""
+    import sys
+
+    from hil_sim import fit as ft
+    from host_sdk.cli.base import CliError, write_file
+    from host_sdk.client import Fish
+
+    if paper == (log is not None):
+        raise click.UsageError("give a LOG or --paper (one of them)")
+    chosen = tuple(n.strip() for n in names.split(",") if n.strip())
+    kwargs = {"client": Fish, "workers": workers, "scheduler": scheduler, "max_iterations": max_iterations,
+              "progress": lambda line: click.echo(f"  {line}", err=True)}
+    try:
+        ft.check_names(chosen)
+        result = ft.fit_paper(chosen, **kwargs) if paper else ft.fit_log(log, truth_csv, chosen, **kwargs)
+    except ft.FitError as exc:
+        raise click.BadParameter(str(exc)) from None
+    except OSError as exc:
+        raise CliError(f"model fit: {exc}") from None
+    for line in ft.report(result):
+        click.echo(line)
+    write_file(out_path, json.dumps({k: {"value": v, "provenance": "fitted"} for k, v in result["plant"].items()},
+                                    indent=1) + "\n")
+    click.echo(f"plant file: {out_path} (use it with --plant {out_path} or sim://?plant={out_path})", file=sys.stdout)
