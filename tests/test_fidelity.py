@@ -66,3 +66,31 @@ def test_a_plant_file_changes_the_plant_everywhere(tmp_path):
         assert proc.returncode == 2 and "warp_factor" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     with pytest.raises(ValueError, match="warp_factor"):
         host_sdk.connect(f"sim://?plant={bad}")
+
+
+def test_a_synthetic_real_fish_is_fitted_back_within_5_percent(tmp_path):
+    """A log recorded with the plant perturbed by 30 % (unknown to the fit: it starts from params.json) is
+    fitted back by `crankfish model fit`: every figure of the fitted replay within 5 % of the log's."""
+    from hil_sim import scenario
+
+    perturbed = {"C_Dx": 1.3 * 1.3, "head_yaw_inertia_kgm2": 0.006 * 0.7, "efficiency": 0.45 * 1.3}
+    spec = {"name": "realfish", "kind": "fault", "duration_s": 34.0, "freq_hz": 1.0,
+            "steps": [{"at_s": 0.5, "command": "SWIM", "freq_hz": 1.0},
+                      {"at_s": 12.5, "command": "TURN", "freq_hz": 1.0, "theta2_rad": -1.5707}]}
+    result = scenario.run(spec, tmp_path / "run", client=host_sdk.Fish, plant=perturbed)
+    scenario.write_logs(result, tmp_path)
+    out = tmp_path / "fitted.json"
+    proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "model", "fit", str(tmp_path / "realfish.mcap"),
+                           "--fit", ",".join(perturbed), "--out", str(out), "--workers", "2", "--max-iterations", "5"],
+                          capture_output=True, text=True, timeout=600, cwd=str(ROOT))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = [line.split() for line in proc.stdout.splitlines() if line[:2] in ("0:", "1:")]
+    assert len(rows) >= 9, proc.stdout
+    before = {r[0]: float(r[3].rstrip("%")) for r in rows}
+    after = {r[0]: float(r[5].rstrip("%")) for r in rows}
+    assert max(abs(v) for v in before.values()) > 20  # the perturbation showed
+    assert all(abs(v) <= 5.0 for v in after.values()), proc.stdout
+    fitted = {k: v["value"] for k, v in json.loads(out.read_text()).items()}
+    for name, value in perturbed.items():
+        assert fitted[name] == pytest.approx(value, rel=0.10), (name, fitted[name], value)
+    assert "plant runs" in proc.stdout
