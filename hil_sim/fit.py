@@ -166,7 +166,9 @@ def replay_spec(steps: list[dict], duration_s: float, pose: tuple[float, float, 
 def check_names(names: tuple[str, ...]) -> dict[str, float]:
     """The defaults of the parameters to fit; FitError for one the plant file cannot set or that is not a
     positive number."""
-    defaults = SwimmerParams().values
+    from hil_sim.plant.tail import param_values
+
+    defaults = {**SwimmerParams().values, **param_values("mechanism")}
     out = {}
     for name in names:
         value = defaults.get(name)

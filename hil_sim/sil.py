@@ -68,8 +68,10 @@ def load_plant(source: str | os.PathLike[str] | dict | None) -> dict:
     if not isinstance(raw, dict):
         raise ValueError("a plant file is a JSON object of parameter names and values")
     from hil_sim.plant.swimmer import SwimmerParams
+    from hil_sim.plant.tail import param_values
 
-    known = SwimmerParams().values
+    known = {**SwimmerParams().values, **{k: v for k, v in param_values("mechanism").items()
+                                          if isinstance(v, (int, float)) and k != "sigma"}}
     out = {}
     for name, value in raw.items():
         value = value.get("value") if isinstance(value, dict) else value
@@ -141,11 +143,15 @@ class LockstepSil:
             servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
         self.imu = EmulatedBno055(self.params)
         overrides = load_plant(plant)
-        if overrides:  # a fitted or perturbed plant: its own tables
+        if overrides:  # a fitted or perturbed plant: its own tables (and mechanism)
+            from hil_sim.plant.kinematics import Mechanism
             from hil_sim.plant.swimmer import SwimmerParams
+            from hil_sim.plant.tail import param_values
 
-            swimmer = SwimmerParams(dict(overrides))
-            self.plant = FishPlant(self.bus.servos, params=swimmer, tables=SwimmerTables(swimmer),
+            geometry = param_values("mechanism")
+            mech = Mechanism(**{**geometry, **{k: v for k, v in overrides.items() if k in geometry}})
+            swimmer = SwimmerParams({k: v for k, v in overrides.items() if k not in geometry})
+            self.plant = FishPlant(self.bus.servos, mech=mech, params=swimmer, tables=SwimmerTables(swimmer),
                                    history_s=history_s)
         else:
             self.plant = FishPlant(self.bus.servos, tables=_shared_tables(), history_s=history_s)
