@@ -60,12 +60,15 @@ def main(cycles, keyed=False):
     allocs = []
     gc.collect()
     heap_start = mem_alloc()
+    heap_peak = heap_start
     for k in range(cycles):
         link.host_silent_ms = 0
         a0 = mem_alloc()
         t0 = clock.ticks_us()
         fish.step(0.01)  # ends with gc.collect(), as in the loop
         times[k] = clock.ticks_diff(clock.ticks_us(), t0)
+        if a0 > heap_peak:  # in use just before the cycle: the most the heap held
+            heap_peak = a0
         if k < 200:
             # allocation: one more step without the collection at its end
             fish.gc_each_cycle = False
@@ -84,6 +87,7 @@ def main(cycles, keyed=False):
     print("alloc_bytes_per_cycle_max", max(allocs))
     print("heap_growth_bytes", heap_end - heap_start)
     print("heap_in_use_bytes", heap_end)
+    print("heap_peak_bytes", heap_peak)
     print("keyed", 1 if fish.auth.mac is not None else 0)
     print("mode", fish.scheduler.mode, "faults", fish.failsafe.flags(), "link_bytes", hal.ports["link"].sent)
     return 0

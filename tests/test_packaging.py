@@ -121,3 +121,26 @@ def test_the_micropython_codec_benchmark_still_runs():
     keys = [line.split()[0] for line in proc.stdout.strip().splitlines()]
     assert keys == ["us_sync_write_encode_2_servos", "us_sync_read_reply_decode_2_statuses",
                     "us_fishlink_telemetry_encode", "us_fishlink_command_decode"]
+
+
+def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
+    """`crankfish bench firmware --json`: the cycle, allocation and heap figures, and each board's projected
+    p99 and its share of the 100 Hz period (the pystone ratio of the same run)."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "300",
+                           "--board", "rp2040", "--board", "stm32h7", "--json", str(out)], capture_output=True,
+                          text=True, timeout=300, cwd=str(ROOT))
+    assert proc.returncode == 0, proc.stderr
+    figures = json.loads(out.read_text())
+    assert {"cycle_median_us", "cycle_p99_us", "alloc_bytes_per_cycle", "heap_peak_kib", "boards"} <= set(figures)
+    assert set(figures["boards"]) == {"rp2040", "stm32h7"}
+    assert 0 < figures["cycle_median_us"] <= figures["cycle_p99_us"] and figures["heap_peak_kib"] > 10
+    for board in figures["boards"].values():
+        ratio = figures["host_pystones_per_s"] / board["pystones_per_s"]
+        assert board["cycle_p99_ms"] == pytest.approx(figures["cycle_p99_us"] * ratio / 1000)
+        assert board["period_share"] == pytest.approx(board["cycle_p99_ms"] / 10.0)
+    assert "RP2040" in proc.stdout and "of 10 ms" in proc.stdout

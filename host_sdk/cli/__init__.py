@@ -12,6 +12,7 @@ import subprocess
 import click
 
 from host_sdk.cli import (  # noqa: F401
+    bench_cmd,
     console_cmd,
     demo_cmd,
     drive_cmds,

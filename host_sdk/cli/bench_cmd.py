@@ -1,0 +1,40 @@
+"""crankfish bench: the firmware's budget on the boards labs put in a fish."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from host_sdk.cli.base import CliError, cli, write_file
+
+
+@cli.group("bench")
+def bench_group() -> None:
+    """Measurements (not tests): what the firmware costs."""
+
+
+@bench_group.command("firmware")
+@click.option("--board", "boards", multiple=True, type=click.Choice(["stm32h7", "esp32", "rp2040"]),
+              help="only this board (repeatable; default: all)")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the figures to this file")
+@click.option("--cycles", type=click.IntRange(100, 1_000_000), default=10_000, show_default=True)
+@click.option("--runs", type=click.IntRange(1, 20), default=3, show_default=True)
+def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, runs: int) -> None:
+    """The control cycle under the MicroPython unix port (median, p99, bytes allocated, heap peak) and its
+    projection on STM32H7, ESP32 and RP2040 by the pystone ratio measured in the same run (method and error
+    bars: hil_sim/firmware_bench.py)."""
+    import subprocess
+
+    from hil_sim import firmware_bench
+
+    try:
+        figures = firmware_bench.measure(runs=runs, cycles=cycles)
+    except (FileNotFoundError, subprocess.CalledProcessError) as exc:
+        raise CliError(f"bench firmware: {exc}") from None
+    if boards:
+        figures["boards"] = {k: v for k, v in figures["boards"].items() if k in boards}
+    for line in firmware_bench.table(figures):
+        click.echo(line)
+    if json_path:
+        write_file(json_path, json.dumps(figures, indent=1) + "\n")
