@@ -350,7 +350,7 @@ def _call(fish, step: dict) -> None:
 
 def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
         progress: Callable[[float, float], None] | None = None, seed: int = 0, realtime: bool = False, *,
-        client: Callable[[SimLink], Any], plant: str | dict | None = None) -> Result:
+        client: Callable[[SimLink], Any], plant: str | dict | None = None, heap_kib: int | None = None) -> Result:
     """Run a scenario (a name, a path, or the spec itself) and return its Result with metrics (the paper's
     figures for its kind, the expect verdict, the timeline, speed). `client` makes the host's side from the
     simulated fish's link: `host_sdk.Fish` (the scenario's steps are the SDK calls a user makes; hil_sim does
@@ -366,7 +366,8 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
     before = spec.get("clock_start_before_wrap_s")
     offset = TICK_CIRCLE_US - int(round(before * 1e6)) if before else 0
     link = SimLink(runtime=runtime, faults=seeded, pose=pose, workdir=str(workdir), realtime=realtime,
-                   host_heartbeat=spec.get("host_heartbeat", True), clock_offset_us=offset, plant=plant)
+                   host_heartbeat=spec.get("host_heartbeat", True), clock_offset_us=offset, plant=plant,
+                   heap_kib=heap_kib)
     step_results: dict[str, str] = {}
     try:
         with client(link) as fish:

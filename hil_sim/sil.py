@@ -93,9 +93,12 @@ def _shared_tables() -> SwimmerTables:
     return _TABLES[0]
 
 
-def firmware_command(runtime: str, firmware_root: Path | None = None) -> tuple[list[str], dict[str, str]]:
-    """How to start the firmware; firmware_root is the folder holding firmware_py (default: this package's)."""
-    return firmware.command(runtime, ["-m", "firmware_py"], firmware_root or ROOT)
+def firmware_command(runtime: str, firmware_root: Path | None = None,
+                     heap_kib: int | None = None) -> tuple[list[str], dict[str, str]]:
+    """How to start the firmware; firmware_root is the folder holding firmware_py (default: this package's);
+    heap_kib: the unix port's heap (default firmware.HEAP, 512K)."""
+    heap = f"{int(heap_kib)}K" if heap_kib else firmware.HEAP
+    return firmware.command(runtime, ["-m", "firmware_py"], firmware_root or ROOT, heapsize=heap)
 
 
 class _ExternalFirmware:
@@ -131,7 +134,8 @@ class LockstepSil:
                  history_s: float | None = None, max_messages: int | None = None,
                  servo_ids: tuple[int, ...] = (1, 2), extra_config: dict | None = None,
                  fish_key: bytes | None = None, host_signer: fishlink.Signer | None = None,
-                 external_firmware: bool = False, plant: str | os.PathLike[str] | dict | None = None):
+                 external_firmware: bool = False, plant: str | os.PathLike[str] | dict | None = None,
+                 heap_kib: int | None = None):
         if external_firmware and not realtime:
             raise ValueError("an external firmware runs on its own clock: external_firmware needs realtime=True")
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
@@ -210,7 +214,7 @@ class LockstepSil:
         self.error: BaseException | None = None
         # an external host (a pty published at `bridge`) instead of this harness's own host side
         self.bridge = PtyLink(bridge) if bridge is not None else None
-        cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None)
+        cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib)
         if realtime:
             gc.freeze()  # what exists now is never collected again: no long gen-2 pause while serving replies
         if external_firmware:  # the user starts it: micropython -m firmware_py --config WORKDIR/board.json

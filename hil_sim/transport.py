@@ -3,7 +3,8 @@ it under the entry-point group `crankfish.transports` (pyproject.toml), so `host
 it without the SDK knowing of the simulator.
 
 URL: `sim://?runtime=micropython|cpython&fault=SIM_X=V&x=M&y=M&psi=RAD&seed=N&realtime=1&history_s=S&workdir=D
-&key=PATH&plant=PATH` (plant: a plant file, parameters overriding hil_sim/plant/params.json;
+&key=PATH&plant=PATH&heap_kib=N` (heap_kib: the MicroPython heap, 512 by default; plant: a plant file,
+parameters overriding hil_sim/plant/params.json;
 key: a keyed fish, its signing key read from PATH; the host still signs only with the key it is
 given itself)
 (lockstep by default: time moves only when the host waits; the initial pose in metres and radians, CCW from
@@ -24,7 +25,8 @@ from hil_sim.sil import LockstepSil
 from protocol import fishlink
 
 SIM_HISTORY_S = 600.0  # ground truth kept (and 200 frames a second of it) unless the URL says otherwise
-OPTIONS = ("runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed", "history_s", "key", "plant")
+OPTIONS = ("runtime", "fault", "x", "y", "psi", "realtime", "workdir", "seed", "history_s", "key", "plant",
+           "heap_kib")
 _TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off", "")
 
 
@@ -38,14 +40,15 @@ class SimLink:
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0), workdir: str | None = None,
                  realtime: bool = False, host_heartbeat: bool = True, firmware_params: dict | None = None,
                  clock_offset_us: int = 0, history_s: float | None = None, max_messages: int | None = None,
-                 fish_key: bytes | None = None, signer: fishlink.Signer | None = None, plant: str | dict | None = None):
+                 fish_key: bytes | None = None, signer: fishlink.Signer | None = None, plant: str | dict | None = None,
+                 heap_kib: int | None = None):
         self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="crankfish-sim-")
         path = Path(workdir) if workdir else Path(self._tmp.name)
         self.realtime = realtime
         self.sim = LockstepSil(path, runtime=runtime, faults=faults, pose=pose, realtime=realtime,
                                host_heartbeat=host_heartbeat, firmware_params=firmware_params,
                                clock_offset_us=clock_offset_us, history_s=history_s, max_messages=max_messages,
-                               fish_key=fish_key, host_signer=signer, plant=plant)
+                               fish_key=fish_key, host_signer=signer, plant=plant, heap_kib=heap_kib)
         self._seen = 0
 
     @property
@@ -148,6 +151,12 @@ def parse_url(url: str) -> dict:
             raise ValueError(f"sim://: key {path!r}: {exc.strerror or exc}") from None
         except ValueError:
             raise ValueError(f"sim://: key {path!r} is not a {fishlink.KEY_BYTES}-byte key file") from None
+    heap_kib = None
+    if "heap_kib" in query:
+        text = query["heap_kib"][0]
+        if not text.isdigit() or not 16 <= int(text) <= 1 << 20:
+            raise ValueError(f"sim://: heap_kib {text!r} is not a heap size in KiB (16 .. 1048576)")
+        heap_kib = int(text)
     plant = None
     if "plant" in query:
         from hil_sim.sil import load_plant
@@ -156,4 +165,4 @@ def parse_url(url: str) -> dict:
     faults = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", f"SIM_LINK_SEED={seed}", *query.get("fault", []))
     return {"runtime": runtime, "faults": faults, "pose": pose, "workdir": query.get("workdir", [None])[0],
             "realtime": _boolean("realtime", query.get("realtime", ["0"])[0]), "history_s": history_s,
-            "max_messages": int(history_s * 200), "fish_key": fish_key, "plant": plant}
+            "max_messages": int(history_s * 200), "fish_key": fish_key, "plant": plant, "heap_kib": heap_kib}

@@ -100,3 +100,20 @@ def test_sim_params_lists_every_parameter():
     assert proc.returncode == 0
     for p in PARAMS:
         assert p.name in proc.stdout
+
+
+def test_the_firmware_heap_is_settable_and_too_small_a_heap_is_one_line():
+    import subprocess
+    import sys
+
+    from hil_sim.transport import parse_url
+
+    assert parse_url("sim://?heap_kib=256")["heap_kib"] == 256
+    with pytest.raises(ValueError, match="heap_kib"):
+        parse_url("sim://?heap_kib=lots")
+    base = [sys.executable, "-m", "host_sdk.cli", "sim", "run", "forward"]
+    ok = subprocess.run([*base, "--heap-kib", "256"], capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    small = subprocess.run([*base, "--heap-kib", "48"], capture_output=True, text=True, timeout=300)
+    assert small.returncode == 1 and "the firmware died: MemoryError" in small.stderr
+    assert "Traceback" not in small.stderr and small.stderr.strip().splitlines()[-1].startswith("crankfish: error")

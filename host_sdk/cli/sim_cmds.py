@@ -236,9 +236,11 @@ def _scenario_list() -> str:
               help="seed of the simulated noise and faults")
 @click.option("--realtime", is_flag=True, help="pace the simulation on wall time (default: lockstep, flat out)")
 @plant_option
+@click.option("--heap-kib", type=click.IntRange(16, 1 << 20), default=None,
+              help="the MicroPython heap of the firmware (KiB; default 512, what a board gives it)")
 @foxglove_option
 def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None,
-            seed: int, realtime: bool, plant: str | None, foxglove: str | None) -> None:
+            seed: int, realtime: bool, plant: str | None, heap_kib: int | None, foxglove: str | None) -> None:
     """Run SCENARIO through the whole stack in lockstep: a named scenario (see the list below) or any scenario
     file (PATH.json; format: hil_sim/scenarios/README.md). A scenario with an `expect` block prints its
     verdict and exits 1 when the expectation is not met; --json writes the metrics, with a timeline every
@@ -261,13 +263,19 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
         live.attach(fish)
         return fish
 
+    from hil_sim.sil import FirmwareDiedError
+
     try:
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(out_dir) if out_dir else Path(tmp)
             result = run_with_progress(sc, spec, work / name, runtime, faults, seed, realtime,
-                                       client=Fish if live is None else watched, plant=overrides)
+                                       client=Fish if live is None else watched, plant=overrides,
+                                       heap_kib=heap_kib)
             if out_dir:
                 sc.write_logs(result, Path(out_dir))
+    except FirmwareDiedError as exc:
+        last = [line for line in str(exc).splitlines() if line.strip()]
+        raise CliError(f"{name}: the firmware died: {last[-1].strip() if last else exc}") from None
     finally:
         if live is not None:
             live.close()
@@ -370,7 +378,7 @@ def sim_campaign(campaign_file: str, out_dir: str, workers: int | None, schedule
 
 
 def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
-                       realtime: bool = False, client=Fish, plant: dict | None = None):
+                       realtime: bool = False, client=Fish, plant: dict | None = None, heap_kib: int | None = None):
     spec = name if isinstance(name, dict) else sc.load(name)
     duration = spec["duration_s"]
     with click.progressbar(length=int(duration), label=f"{spec['name']:<8} (sim s)", file=sys.stderr) as bar:
@@ -383,7 +391,7 @@ def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...
                 done[0] += step
 
         result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime,
-                        client=client, plant=plant or None)
+                        client=client, plant=plant or None, heap_kib=heap_kib)
     return result
 
 
