@@ -29,6 +29,7 @@ from hil_sim.plant.swimmer import SwimmerParams
 
 DEFAULT_FIT = ("C_Dx", "head_yaw_inertia_kgm2", "efficiency")
 STALL_NM = 1.6  # Present Load 1000 = stall torque at 12 V
+MIN_LOAD_NM = 0.05  # a motor holding still (motor 2 in a turn: ~5 mN m) gives no load figure worth a ratio
 STEADY_AFTER_S = {"SYMMETRIC": 5.0, "ASYMMETRIC": 8.0}  # a stretch's figures from this long after it began
 MIN_STEADY_S = 3.0
 LOG_STEP = 0.05  # finite-difference step of the Jacobian, in ln(parameter)
@@ -106,7 +107,8 @@ def figures(truth: dict[str, np.ndarray], telemetry: list[tuple[float, dict]],
             keys = ("mean_speed_mps", "tail_pp_amplitude_m") if kind == "SYMMETRIC" else \
                 ("turn_radius_m", "turn_rate_dps")
             for key in (*keys, "yaw_rate_amplitude_radps", "peak_load_nm_motor1", "peak_load_nm_motor2"):
-                out[f"{n}:{key}"] = float(figs[key])
+                if not key.startswith("peak_load") or figs[key] >= MIN_LOAD_NM:
+                    out[f"{n}:{key}"] = float(figs[key])
             continue
         sel = [f for t, f in telemetry if start <= t <= stop]
         if kind == "SYMMETRIC":
@@ -121,7 +123,8 @@ def figures(truth: dict[str, np.ndarray], telemetry: list[tuple[float, dict]],
             out[f"{n}:yaw_rate_amplitude_radps"] = float((np.percentile(yaw, 95) - np.percentile(yaw, 5)) / 2)
             for motor in (1, 2):
                 loads = np.abs([f[f"load{motor}_permille"] for f in sel]) / 1000 * STALL_NM
-                out[f"{n}:peak_load_nm_motor{motor}"] = float(np.percentile(loads, 95))
+                if np.percentile(loads, 95) >= MIN_LOAD_NM:
+                    out[f"{n}:peak_load_nm_motor{motor}"] = float(np.percentile(loads, 95))
     return out
 
 
@@ -166,14 +169,18 @@ def replay_spec(steps: list[dict], duration_s: float, pose: tuple[float, float, 
 def check_names(names: tuple[str, ...]) -> dict[str, float]:
     """The defaults of the parameters to fit; FitError for one the plant file cannot set or that is not a
     positive number."""
-    from hil_sim.plant.tail import param_values
+    from hil_sim.plant.tail import load_params, param_values
 
     defaults = {**SwimmerParams().values, **param_values("mechanism")}
+    provenance = {k: v.get("provenance") for group in load_params().values() if isinstance(group, dict)
+                  for k, v in group.items() if isinstance(v, dict)}
     out = {}
     for name in names:
         value = defaults.get(name)
         if value is None:
             raise FitError(f"--fit: {name!r} is not a plant parameter (hil_sim/plant/params.json)")
+        if provenance.get(name) in ("paper", "datasheet"):
+            raise FitError(f"--fit: {name} is stated by the {provenance[name]} (params.json): measured, not fitted")
         if isinstance(value, (list, str)) or not value > 0:
             raise FitError(f"--fit: {name} cannot be fitted (not a positive number)")
         out[name] = float(value)

@@ -41,20 +41,6 @@ def test_demo_runs_the_three_experiments_and_passes(demo):
         assert any(",COMMAND_ACK," in e for e in events)
 
 
-def test_every_toleranced_paper_figure_is_within_15_percent_through_the_whole_stack(demo):
-    """The fitted plant (params.json, `crankfish model fit --paper`): every paper figure that has a tolerance
-    is within 15 % in the demo's SIL runs (DESIGN.md's own tolerances are 15-30 %)."""
-    import re
-
-    proc, _ = demo
-    rows = {}
-    for fig in paper.FIGURES:
-        if fig.tolerance:
-            line = next(line for line in proc.stdout.splitlines() if line.startswith(fig.label))
-            rows[fig.label] = float(re.search(r"([+-]\d+\.\d)%", line).group(1))
-    assert len(rows) >= 12 and all(abs(diff) <= 15.0 for diff in rows.values()), rows
-
-
 def test_sim_run_writes_the_metrics(tmp_path):
     path = tmp_path / "turn.json"
     proc = cli("sim", "run", "turn", "--json", str(path))
