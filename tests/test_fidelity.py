@@ -94,3 +94,19 @@ def test_a_synthetic_real_fish_is_fitted_back_within_5_percent(tmp_path):
     for name, value in perturbed.items():
         assert fitted[name] == pytest.approx(value, rel=0.10), (name, fitted[name], value)
     assert "plant runs" in proc.stdout
+
+
+def test_the_plant_fitted_to_the_paper_puts_every_toleranced_figure_within_15_percent(tmp_path):
+    """hil_sim/plant/fitted-paper.json (`crankfish model fit --paper` over nine parameters the paper does not
+    state; its own figures are untouched): forward, turn and heading through the whole stack, every paper figure
+    with a tolerance within 15 % (DESIGN.md's tolerances are 15-30 %)."""
+    from hil_sim import scenario
+
+    plant = ROOT / "hil_sim" / "plant" / "fitted-paper.json"
+    diffs = {}
+    for name in ("forward", "turn", "heading"):
+        result = scenario.run(name, tmp_path / name, client=host_sdk.Fish, plant=str(plant))
+        for fig, value in result.comparison():
+            if fig.tolerance:
+                diffs[fig.label] = value / fig.value - 1
+    assert len(diffs) >= 12 and all(abs(d) <= 0.15 for d in diffs.values()), diffs
