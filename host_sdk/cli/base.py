@@ -3,11 +3,12 @@ fish, the status line, and writing files (an unwritable path is a one-line error
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import click
@@ -68,19 +69,27 @@ def fault_params(faults: tuple[str, ...]):
     return params
 
 
-def until_signal(check: Callable[[], str | None], period_s: float = 0.2) -> None:
-    """Block until SIGINT or SIGTERM; `check()` is asked every period and returns a reason to stop (raised as
-    a CliError) or None."""
+@contextlib.contextmanager
+def interrupted() -> Iterator[threading.Event]:
+    """An event that SIGINT or SIGTERM sets while the block runs (the previous handlers back afterwards): a
+    command that holds a fish or runs a campaign stops cleanly instead of dying mid-step."""
     done = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        yield done
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def until_signal(check: Callable[[], str | None], period_s: float = 0.2) -> None:
+    """Block until SIGINT or SIGTERM; `check()` is asked every period and returns a reason to stop (raised as
+    a CliError) or None."""
+    with interrupted() as done:
         while not done.wait(period_s):
             why = check()
             if why is not None:
                 raise CliError(why)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 KEY_HELP = "signing key file (crankfish key generate); also $CRANKFISH_KEY"

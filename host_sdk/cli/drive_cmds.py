@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
-import threading
 from collections.abc import Callable
 
 import click
@@ -21,6 +19,7 @@ from host_sdk.cli.base import (
     cli,
     connect,
     foxglove_option,
+    interrupted,
     port_options,
     print_status,
     start_foxglove,
@@ -80,18 +79,6 @@ class StatusDisplay:
             self._drawn = False
 
 
-def _interrupt_event() -> tuple[threading.Event, Callable[[], None]]:
-    """An event set by SIGINT or SIGTERM, and the function that puts the previous handlers back."""
-    done = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def restore() -> None:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-    return done, restore
-
-
 def attached(port: str, timeout_s: float, action: Callable[[client.Fish], None], for_s: float | None, detach: bool,
              foxglove: str | None) -> None:
     """Connect, send the command, then hold the link (heartbeats go out) with a live status line until Ctrl-C,
@@ -121,10 +108,9 @@ def attached(port: str, timeout_s: float, action: Callable[[client.Fish], None],
 
 def _hold(fish: client.Fish, for_s: float | None, timeout_s: float) -> None:
     display = StatusDisplay(fish)
-    done, restore = _interrupt_event()
     end = None if for_s is None else fish.link.now_s() + for_s
     why_stop = "Ctrl-C"
-    try:
+    with interrupted() as done:
         while not done.is_set():
             if end is not None and fish.link.now_s() >= end:
                 why_stop = f"{for_s:g} s"
@@ -142,8 +128,6 @@ def _hold(fish: client.Fish, for_s: float | None, timeout_s: float) -> None:
         except client.FishError as exc:
             raise CliError(f"after {why_stop}: stop: {exc}") from None
         click.echo(f"stopped after {why_stop}: " + status_line(fish))
-    finally:
-        restore()
 
 
 @cli.command("swim")

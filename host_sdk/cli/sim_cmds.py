@@ -15,6 +15,7 @@ from host_sdk.cli.base import (
     cli,
     fault_params,
     foxglove_option,
+    interrupted,
     start_foxglove,
     table,
     until_signal,
@@ -343,9 +344,6 @@ def sim_campaign(campaign_file: str, out_dir: str, workers: int | None, schedule
     """Run a campaign: the product of its scenarios, seeds, faults, firmware params and plant files, in
     parallel (local processes, or a Dask cluster started with `dask scheduler` / `dask worker`). Prints a
     table; writes OUT/summary.json, OUT/results.csv, plots, and a result file per case. Ctrl-C stops cleanly."""
-    import signal
-    import threading
-
     from hil_sim import campaign as cp
 
     try:
@@ -355,18 +353,15 @@ def sim_campaign(campaign_file: str, out_dir: str, workers: int | None, schedule
         raise click.BadParameter(str(exc), param_hint="CAMPAIGN_FILE") from None
     if scheduler is not None and not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://")):
         raise click.BadParameter(f"{scheduler!r}: expected tcp://HOST:PORT", param_hint="--scheduler")
-    stopping = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *_: stopping.set())
     done_before = len(cp.finished(Path(out_dir))) if Path(out_dir).exists() else 0
     try:
-        with click.progressbar(length=total, label=f"campaign {spec['name']} (cases)", file=sys.stderr) as bar:
+        with interrupted() as stopping, click.progressbar(length=total, label=f"campaign {spec['name']} (cases)",
+                                                          file=sys.stderr) as bar:
             bar.update(min(done_before, total))
             summary = cp.run_campaign(campaign_file, out_dir, Fish, workers=workers, scheduler=scheduler,
                                       runtime=runtime, progress=lambda row: bar.update(1), stop=stopping.is_set)
     except OSError as exc:
         raise CliError(f"campaign: {exc}") from None
-    finally:
-        signal.signal(signal.SIGINT, previous)
     for line in cp.table(summary):
         click.echo(line)
     click.echo(f"results: {Path(out_dir) / 'summary.json'}, {Path(out_dir) / 'results.csv'}, plots in {out_dir}")
