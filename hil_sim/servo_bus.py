@@ -384,6 +384,7 @@ class ServoBus:
         # the bit rate the client's port is set to (a pty reports it; None: unknown, every servo hears it). A
         # servo at another rate sees framing garbage: it never answers.
         self.baud_of_client: Callable[[], int | None] | None = None
+        self._client_baud: int | None = None  # baud_of_client() as read at the latest input
         self._p1 = bytearray()  # bytes held by the Protocol 1.0 scanner (servos with Protocol Type 1)
 
     def warm_up(self) -> None:
@@ -443,11 +444,16 @@ class ServoBus:
         """The servo is up, on the client's bit rate, and speaks this protocol (its Protocol Type)."""
         if not servo.online(now) or servo.table.get("PROTOCOL_TYPE") != protocol:
             return False
-        baud = self.baud_of_client() if self.baud_of_client is not None else None
+        baud = self._client_baud
         return baud is None or BAUD_RATES[servo.table.get("BAUD_RATE")] == baud
+
+    def _read_client_baud(self) -> None:
+        """The client's bit rate, read once per input (a termios call), not once per servo and packet."""
+        self._client_baud = self.baud_of_client() if self.baud_of_client is not None else None
 
     def feed(self, data: bytes, now: float) -> None:
         self._rx_time = now
+        self._read_client_baud()
         for packet in self.decoder.feed(data):
             self.counters["packets"] += 1
             self._handle(packet, now)
@@ -516,6 +522,7 @@ class ServoBus:
 
     def line_idle(self, now: float) -> None:
         """Called when no byte has come for longer than the 1.5 ms inter-byte timeout: drop a partial packet."""
+        self._read_client_baud()
         for packet in self.decoder.flush():
             self._handle(packet, now)
 
