@@ -292,6 +292,6 @@ def report(result: dict[str, Any]) -> list[str]:
     return lines
 
 
-def write_plant(result: dict[str, Any], path: str | Path) -> None:
-    Path(path).write_text(json.dumps({k: {"value": v, "provenance": "fitted"} for k, v in result["plant"].items()},
-                                     indent=1) + "\n")
+def plant_json(result: dict[str, Any]) -> str:
+    """The fitted values as a plant file (params.json's form, provenance "fitted")."""
+    return json.dumps({k: {"value": v, "provenance": "fitted"} for k, v in result["plant"].items()}, indent=1) + "\n"

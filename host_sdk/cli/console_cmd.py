@@ -180,7 +180,7 @@ def _run_line(worker: FishWorker, line: str, echo: Callable[[str], None]) -> boo
     return True
 
 
-def _stop_fish(worker: FishWorker, echo: Callable[[str], None]) -> None:
+def _stop_fish(worker: FishWorker) -> None:
     worker.submit("stop", lambda fish: (fish.stop(), "stopped")[1]).wait(timeout=worker.fish.timeout_s * 2)
 
 
@@ -205,7 +205,7 @@ def _prompt_loop(worker: FishWorker, history_file: str | None) -> str:
                 line = session.prompt("fish> ")
             except KeyboardInterrupt:  # Ctrl-C: stop the fish, stay here
                 print("Ctrl-C: stopping the fish")
-                _stop_fish(worker, print)
+                _stop_fish(worker)
                 continue
             except EOFError:
                 return "quit"
@@ -216,7 +216,7 @@ def _prompt_loop(worker: FishWorker, history_file: str | None) -> str:
                     return "quit"
             except KeyboardInterrupt:  # Ctrl-C while a command was under way
                 print("Ctrl-C: stopping the fish")
-                _stop_fish(worker, print)
+                _stop_fish(worker)
     return "quit"
 
 
@@ -261,7 +261,7 @@ def console_cmd(port: str, timeout_s: float, foxglove: str | None, history_file:
             try:
                 how = _prompt_loop(worker, history_file) if interactive else _plain_loop(worker)
                 if worker.error is None and how == "quit":
-                    _stop_fish(worker, click.echo)
+                    _stop_fish(worker)
             finally:
                 worker.close()
             if how == "detach":

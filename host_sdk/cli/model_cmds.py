@@ -112,6 +112,5 @@ def model_fit(log: str | None, paper: bool, truth_csv: str | None, names: str, o
         raise CliError(f"model fit: {exc}") from None
     for line in ft.report(result):
         click.echo(line)
-    write_file(out_path, json.dumps({k: {"value": v, "provenance": "fitted"} for k, v in result["plant"].items()},
-                                    indent=1) + "\n")
+    write_file(out_path, ft.plant_json(result))
     click.echo(f"plant file: {out_path} (use it with --plant {out_path} or sim://?plant={out_path})", file=sys.stdout)
