@@ -139,10 +139,10 @@ def read_log(log: str | Path, truth_csv: str | Path | None = None) -> tuple[dict
     except Exception as exc:  # noqa: BLE001 - a foreign or damaged file: one line
         raise FitError(f"{log}: cannot read it as a crankfish log ({exc})") from None
     if truth_csv is not None:
-        data = np.genfromtxt(truth_csv, delimiter=",", names=True)
-        if data.dtype.names is None or not {"t", "x", "y", "psi"} <= set(data.dtype.names):
-            raise FitError(f"{truth_csv}: a track needs the columns t, x, y, psi")
-        truth = {name: np.atleast_1d(data[name]).astype(float) for name in data.dtype.names}
+        try:
+            truth = logs.read_track(truth_csv)
+        except (OSError, ValueError) as exc:
+            raise FitError(str(exc)) from None
     if not telemetry:
         raise FitError(f"{log}: no telemetry in it")
     return truth, telemetry, samples

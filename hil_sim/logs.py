@@ -88,16 +88,22 @@ def read_mcap(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[float, dict
     return truth, telemetry, samples
 
 
+def read_track(path: str | Path) -> dict[str, np.ndarray]:
+    """A track CSV (a run's NAME_truth.csv, or motion capture): its columns, at least t, x, y, psi; ValueError
+    naming the file otherwise."""
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    if data.dtype.names is None or not {"t", "x", "y", "psi"} <= set(data.dtype.names) or not data.size:
+        raise ValueError(f"{path}: a track needs the columns t, x, y, psi")
+    return {name: np.atleast_1d(data[name]).astype(float) for name in data.dtype.names}
+
+
 def read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[float, dict]], list[tuple[float, dict]]]:
     """The same from a run's CSV files: NAME_truth.csv (given), NAME_telemetry.csv and NAME_events.csv beside
     it when present."""
     stem = path.name[:-len("_truth.csv")] if path.name.endswith("_truth.csv") else None
     if stem is None:
         raise ValueError(f"{path}: expected a NAME_truth.csv file written by sim run / demo")
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    if data.dtype.names is None or "t" not in data.dtype.names or not data.size:
-        raise ValueError(f"{path}: no ground-truth columns (t, x, y, psi, ...)")
-    truth = {name: np.atleast_1d(data[name]).astype(float) for name in data.dtype.names}
+    truth = read_track(path)
     telemetry, samples = [], []
     tel = path.with_name(f"{stem}_telemetry.csv")
     if tel.exists():
