@@ -10,10 +10,11 @@ that rebooted has lost that mapping (RAM defaults): its read then gives Torque E
 acts on.
 
 Replies are timed by the servo's own clock: Realtime Tick is the servo's millisecond counter when it took the
-instruction, so (request time - tick) is the same for every fresh answer. A reply that came after its timeout
-and is taken for the answer to a later, identical read (DynamixelSDK's weakness) carries an older tick: more
-than LATE_MS older than the freshest seen, it is stale, counted and dropped. So a read is either fresh or
-failed, and no state older than the timeout is ever acted on.
+instruction, so (request time - tick) is the same for every prompt answer (smaller when the request reached
+the servo late: its data is then fresher, not older). A reply that came after its timeout and is taken for the
+answer to a later, identical read (DynamixelSDK's weakness) carries an older tick: more than LATE_MS older
+than that baseline, it is stale, counted and dropped. So a read is either fresh or failed, and no state older
+than the timeout is ever acted on.
 """
 
 from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i16, i32, u16
@@ -60,7 +61,9 @@ STATE_ITEMS = (
 )
 STATE_LEN = 18  # bytes per servo; offsets below
 _LOAD, _VEL, _POS, _TORQUE, _HW, _WATCHDOG, _TEMP, _VOLTS, _TICK = 0, 2, 6, 10, 11, 12, 13, 14, 16
-LATE_MS = 2  # a reply whose tick is older than this (beyond the freshest seen) answered an earlier read
+LATE_MS = 2  # a reply whose tick is older than this (beyond the baseline) answered an earlier read
+FOLLOW_REPLIES = 16  # replies in a row on one side of the baseline before it follows the clocks' drift by 1 ms
+REBASE_LATE = 12  # replies of one servo in a row judged late: the baseline is wrong, taken again
 TICK_MASK = 0x7FFF  # Realtime Tick counts ms modulo 32768
 MOTOR2_HOMING_OFFSET = 2048  # theta2 = 0 at register 2048: +-90 deg never crosses 0/4095 in position mode
 BUS_WATCHDOG_20MS = 25  # the servos stop on their own after 500 ms without an instruction (a hung board)
@@ -112,8 +115,10 @@ class ServoMaster:
         self.temperature_c = [0] * self.n  # Present Temperature
         self.mode = [MODE_VELOCITY] * self.n  # the mode this master set
         self.fresh = [False] * self.n
-        self.tick_offset = [-1] * self.n  # (request ms - Realtime Tick) of the freshest reply, -1 unknown
-        self._drift = [0] * self.n
+        self.tick_offset = [-1] * self.n  # (request ms - Realtime Tick) of a prompt reply, -1 unknown
+        self._drift = [0] * self.n  # replies in a row above (+) or below (-) the baseline
+        self._late_run = [0] * self.n  # replies in a row judged late
+        self.rebased = 0  # baselines taken again after REBASE_LATE late replies in a row
         self.late = 0  # state replies that answered an earlier read (too old), dropped
         self._req_ms = 0  # this master's own ms counter (mod 32768) at the last state request
         self._ms_us = 0
@@ -366,28 +371,49 @@ class ServoMaster:
 
     # -- cyclic ------------------------------------------------------------------------------------------------
     def _fresh(self, k, tick, torque):
-        """Is a state reply with this Realtime Tick the answer to the last request (not an earlier one)?"""
+        """Is a state reply with this Realtime Tick the answer to the last request (not an earlier one)?
+
+        d = (request ms - tick) is the clocks' offset less the request's transit delay: a request that reached
+        the servo late (a busy board, a slow adapter) gives a smaller d and fresher data, and is taken without
+        moving the baseline; a reply to an earlier request gives a larger d. The baseline follows the clocks'
+        slow drift (FOLLOW_REPLIES replies in a row to one side move it 1 ms), and REBASE_LATE replies in a
+        row judged late say the baseline itself is wrong (a stale reply cannot repeat: input is flushed
+        before every request), so it is taken again from the reply."""
         if not torque:
             return True  # a servo that rebooted reads all zeros (tick included): the supervisor must see it
         d = (self._req_ms - tick) & TICK_MASK
         off = self.tick_offset[k]
         if off < 0:
             self.tick_offset[k] = d
+            self._drift[k] = 0
+            self._late_run[k] = 0
             return True
         diff = (d - off) & TICK_MASK
         if diff >= 16384:
             diff -= 32768
         if diff > LATE_MS:
             self.late += 1
-            return False
-        if diff < 0:
+            run = self._late_run[k] + 1
+            if run < REBASE_LATE:
+                self._late_run[k] = run
+                return False
+            self.rebased += 1
             self.tick_offset[k] = d
             self._drift[k] = 0
-        elif diff > 0:  # the two clocks drift apart slowly: follow once it is consistent
-            self._drift[k] += 1
-            if self._drift[k] >= 16:
-                self.tick_offset[k] = (off + 1) & TICK_MASK
-                self._drift[k] = 0
+            self._late_run[k] = 0
+            return True
+        self._late_run[k] = 0
+        drift = self._drift[k]
+        if diff > 0:
+            drift = drift + 1 if drift > 0 else 1
+        elif diff < 0:
+            drift = drift - 1 if drift < 0 else -1
+        else:
+            drift = 0
+        if drift >= FOLLOW_REPLIES or drift <= -FOLLOW_REPLIES:
+            self.tick_offset[k] = (off + (1 if drift > 0 else -1)) & TICK_MASK
+            drift = 0
+        self._drift[k] = drift
         return True
 
     def _on_state(self, k):

@@ -50,6 +50,7 @@ from hil_sim.servo_bus import ServoBus
 from protocol import fishlink
 
 ROOT = Path(__file__).resolve().parent.parent
+HOST_TX_BUFFER = 65536  # host bytes that may wait for the fish to read its link (then the oldest are lost)
 _TABLES: dict[int, SwimmerTables] = {}
 
 
@@ -203,7 +204,10 @@ class LockstepSil:
         self.link_rng = random.Random(int(self.params["SIM_LINK_SEED"]))
         self._garbage_due = 0.0  # garbage bytes owed to the link (fractions carried over)
         self._garbage_t_us = 0
-        self.link_counters = {"garbage": 0, "echoed": 0, "dropped": 0, "stalls": 0}
+        # dropped: garbage or echoes the fish's full input did not take; host_dropped: host bytes lost when the
+        # adapter's buffer (HOST_TX_BUFFER bytes waiting for the fish to read) overflowed
+        self.link_counters = {"garbage": 0, "echoed": 0, "dropped": 0, "host_dropped": 0, "stalls": 0}
+        self._host_tx = bytearray()  # host bytes the fish's input has not taken yet (a USB adapter's buffer)
         self.host_heartbeat = host_heartbeat  # the harness plays a host that sends HEARTBEAT at 1 Hz
         self._next_heartbeat_us = 0
         self._host_seq = 0
@@ -396,6 +400,23 @@ class LockstepSil:
         sent = self.links["link"].write_some(data)
         self.link_counters["dropped"] += len(data) - sent
 
+    def _to_fish_from_host(self, data: bytes = b"") -> bool:
+        """Host bytes into the fish's link input, never blocking the simulation: what the input cannot take now
+        waits in a bounded buffer (as in a USB-serial adapter) and goes on the next call; True if any went."""
+        pending = self._host_tx
+        if data:
+            pending += data
+            excess = len(pending) - HOST_TX_BUFFER
+            if excess > 0:
+                del pending[:excess]  # the oldest bytes are lost, as an overrun adapter loses them
+                self.link_counters["host_dropped"] += excess
+        if not pending:
+            return False
+        sent = self.links["link"].write_some(bytes(pending))
+        if sent:
+            del pending[:sent]
+        return sent > 0
+
     def _inject_garbage(self) -> None:
         rate = self.params["SIM_LINK_GARBAGE_BPS"]
         elapsed_us = self.sim_us - self._garbage_t_us
@@ -421,8 +442,8 @@ class LockstepSil:
         data = self.links["link"].read()
         if self.bridge is not None:
             incoming = self.bridge.read()
-            if incoming:
-                self.links["link"].write(incoming)
+            if incoming or self._host_tx:
+                self._to_fish_from_host(incoming)
             if data:
                 self.bridge.write(data)
         if data:
@@ -485,6 +506,8 @@ class LockstepSil:
                                    s2.present_position(), t.get("GOAL_VELOCITY")))
             if self._outbox:
                 wrote = self._deliver() or wrote
+            elif self._host_tx:
+                wrote = self._to_fish_from_host() or wrote
             self._inject_garbage()
             if until_io and wrote:
                 until_io = False  # deliver what else falls due in this millisecond, then stop there
@@ -513,5 +536,5 @@ class LockstepSil:
             due = [f for t, f in self._outbox if t <= self.sim_us]
             self._outbox = [(t, f) for t, f in self._outbox if t > self.sim_us]
         for frame in due:
-            self.links["link"].write(frame)
+            self._to_fish_from_host(frame)
         return bool(due)

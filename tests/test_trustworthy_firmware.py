@@ -215,6 +215,52 @@ def test_a_fault_lasting_twenty_minutes_stays_latched_across_tick_wraps():
     assert times == sorted(times)  # never wrapped back at 1073.7 s
 
 
+def _swim_cycles(fish, clock, cycles):
+    for _ in range(cycles):
+        fish.link.host_silent_ms = 0
+        clock.t += 10_000
+        fish.step(0.01)
+        assert fish.scheduler.mode == MODE_SYMMETRIC, fish.failsafe.cause
+
+
+def test_a_servo_request_delivered_late_does_not_make_every_later_reply_stale():
+    """Defect: one state request that reached the servos 20 ms late (the board or a USB adapter busy between
+    the time stamp and the send) moved the freshness baseline, so every prompt reply after it was taken for a
+    stale one and the fish went to FAILSAFE SERVO_COMM 25 cycles later (seen on CI with sim serve)."""
+    fish, clock, ports = _stepped_fish(1_000_000)
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, 30)
+    servos = ports["dxl"]
+    servos._us += 20_000  # the servo's clock reads 20 ms more at this request: it took it 20 ms late
+    _swim_cycles(fish, clock, 1)
+    servos._us -= 20_000
+    _swim_cycles(fish, clock, 100)
+    assert fish.master.late == 0 and fish.master.consecutive_failures == 0
+
+
+def test_a_wrong_freshness_baseline_is_taken_again_not_kept():
+    """A servo clock that jumped back 20 ms (or a baseline taken from a delayed first reply) makes prompt
+    replies look stale; REBASE_LATE of them in a row re-take the baseline well before FS_SERVO_MISS, while a
+    reply more than LATE_MS older than a good baseline is still dropped."""
+    from firmware_py.dxl_master import LATE_MS, REBASE_LATE
+
+    fish, clock, ports = _stepped_fish(1_000_000)
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, 30)
+    master = fish.master
+    servos = ports["dxl"]
+    servos._us -= 20_000
+    _swim_cycles(fish, clock, 100)
+    assert master.rebased == 2 and master.late == 2 * REBASE_LATE
+    assert master.consecutive_failures == 0 and all(master.fresh)
+    late = master.late
+    servos._us -= (LATE_MS + 1) * 1000  # one reply older than the baseline by more than LATE_MS: dropped
+    fish.link.host_silent_ms = 0
+    clock.t += 10_000
+    fish.step(0.01)
+    assert master.late > late
+
+
 def test_uptime_wraps_at_2_to_the_32():
     fish, clock, ports = _stepped_fish(0, {"uptime_start_ms": 2**32 - 1500})
     for _ in range(30):
@@ -508,7 +554,7 @@ def test_sim_serve_answers_commands_through_100_kb_per_s_of_garbage(tmp_path):
                     pass
             t = f.last_telemetry
         assert answered >= 9, answered
-        assert t.link_discarded > 0 and t.mode == MODE["IDLE"] and t.fault_flags == 0
+        assert t.link_discarded > 0 and t.mode == MODE["IDLE"] and t.fault_flags == 0, (t, f.status_texts)
     finally:
         serve.send_signal(signal.SIGTERM)
         serve.communicate(timeout=20)
