@@ -22,7 +22,7 @@ TABLE = (
     ("THETA2_MAX", "f", THETA2_RAD_MAX, 0.1, THETA2_RAD_MAX, "rad", "theta2 saturation"),
     ("HDG_SOURCE", "i", 0, 0, 1, "", "heading used: 0 sample at theta1 = 0 (paper), 1 revolution average"),
     ("PHASE_KP", "f", 3.0, 0.0, 20.0, "1/s", "symmetric mode: motor-2 speed correction per rad of phase error"),
-    ("FREQ_MAX", "f", 1.2, 0.1, FREQ_HZ_MAX, "Hz", "highest accepted beat (two XC430s follow 1.2 Hz)"),
+    ("FREQ_MAX", "f", 1.0, 0.1, FREQ_HZ_MAX, "Hz", "highest accepted beat (two XC430s follow 1.0 Hz under load)"),
     ("FS_LINK_MS", "i", 3000, 100, 60000, "ms", "host-link silence (while swimming) before the failsafe"),
     ("FS_SERVO_MISS", "i", 25, 1, 1000, "", "consecutive failed servo reads before the failsafe (> a reboot)"),
     ("FS_IMU_MS", "i", 500, 50, 10000, "ms", "IMU silence before the failsafe"),

@@ -2,13 +2,14 @@
 
 The log's commands are recovered from its telemetry (mode, commanded frequency and theta2, the heading target)
 and replayed through the whole stack in lockstep with candidate plant parameters; the figures of each steady
-stretch (straight: speed, tail amplitude, yaw-rate amplitude, peak loads; turning: radius, rate, yaw-rate
-amplitude, loads) are compared with the log's. Cost: the sum of squared relative errors of those figures,
-minimised by scipy.optimize.least_squares (trust-region reflective) over the logarithms of the chosen
-parameters (each within a factor 2 of params.json); the Jacobian's trial runs are farmed out in parallel through
-the campaign engine (local processes or a Dask cluster). The track (x, y, psi, and the fin tip when a tracker
-sees it) comes from the log's ground truth or a motion-capture CSV; yaw rate and loads from telemetry, as the
-fish measured them.
+stretch (straight: speed, tail amplitude, yaw-rate amplitude, peak loads, heading drift; turning: radius, rate,
+yaw-rate amplitude, loads) are compared with the log's. Cost: the sum of squared relative errors of those
+figures (the drift, near zero, by its absolute error over DRIFT_SCALE_DPS), minimised by
+scipy.optimize.least_squares (trust-region reflective) over the logarithms of the chosen parameters (each within
+a factor 2 of where it starts: params.json, or --start); the Jacobian's trial runs are farmed out in parallel
+through the campaign engine (local processes or a Dask cluster). The track (x, y, psi, and the fin tip when a
+tracker sees it) comes from the log's ground truth or a motion-capture CSV; yaw rate and loads from telemetry,
+as the fish measured them.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ STALL_NM = 1.6  # Present Load 1000 = stall torque at 12 V
 MIN_LOAD_NM = 0.05  # a motor holding still (motor 2 in a turn: ~5 mN m) gives no load figure worth a ratio
 STEADY_AFTER_S = {"SYMMETRIC": 5.0, "ASYMMETRIC": 8.0}  # a stretch's figures from this long after it began
 MIN_STEADY_S = 3.0
+DRIFT = "straight_drift_dps"  # a straight stretch's mean turn rate (signed): near zero, so fitted absolutely
+DRIFT_SCALE_DPS = 2.0  # a drift error of this many deg/s costs as much as a 100 % error of another figure
 LOG_STEP = 0.05  # finite-difference step of the Jacobian, in ln(parameter)
 BOUND = math.log(2.0)
 
@@ -109,10 +112,13 @@ def figures(truth: dict[str, np.ndarray], telemetry: list[tuple[float, dict]],
             for key in (*keys, "yaw_rate_amplitude_radps", "peak_load_nm_motor1", "peak_load_nm_motor2"):
                 if not key.startswith("peak_load") or figs[key] >= MIN_LOAD_NM:
                     out[f"{n}:{key}"] = float(figs[key])
+            if kind == "SYMMETRIC":
+                out[f"{n}:{DRIFT}"] = float(figs[DRIFT])
             continue
         sel = [f for t, f in telemetry if start <= t <= stop]
         if kind == "SYMMETRIC":
             out[f"{n}:mean_speed_mps"] = metrics.path_speed_mps(w)
+            out[f"{n}:{DRIFT}"] = metrics.drift_rate_dps(w)
             if "tip_x" in w:
                 out[f"{n}:tail_pp_amplitude_m"] = metrics.tail_pp_amplitude_m(w, metrics.beat_frequency_hz(w))
         else:
@@ -166,6 +172,13 @@ def replay_spec(steps: list[dict], duration_s: float, pose: tuple[float, float, 
 
 
 # -- the fit ----------------------------------------------------------------------------------------------------
+def error(key: str, value: float, target: float) -> float:
+    """A figure's residual: relative, or for a straight stretch's drift absolute over DRIFT_SCALE_DPS."""
+    if key.endswith(DRIFT):
+        return (value - target) / DRIFT_SCALE_DPS
+    return value / target - 1.0
+
+
 def check_names(names: tuple[str, ...]) -> dict[str, float]:
     """The defaults of the parameters to fit; FitError for one the plant file cannot set or that is not a
     positive number."""
@@ -189,22 +202,27 @@ def check_names(names: tuple[str, ...]) -> dict[str, float]:
 
 def fit(targets: dict[str, float], spec: dict, parts: list, names: tuple[str, ...] = DEFAULT_FIT, *,
         client: Callable[..., Any], full: bool = True, workers: int | None = None, scheduler: str | None = None,
-        runtime: str = "micropython", max_iterations: int = 8,
+        runtime: str = "micropython", max_iterations: int = 8, start: dict[str, float] | None = None,
         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Plant values that make the replay's figures match `targets` (`client`: host_sdk.Fish, handed in as
-    hil_sim does not import the SDK); returns {plant, before, after, runs, wall_s, cost_before, cost_after}."""
+    hil_sim does not import the SDK); returns {plant, before, after, runs, wall_s, cost_before, cost_after}.
+    `start` (a plant file's values): where the fit begins for the names it has, fixed for the others."""
     from scipy.optimize import least_squares
 
     from hil_sim.campaign import map_parallel
 
     defaults = check_names(names)
+    start = dict(start or {})
+    for name in names:
+        if name in start:
+            defaults[name] = float(start.pop(name))
     keys = sorted(targets)
     wall0 = time.monotonic()
     runs = [0]
     cache: dict[tuple, dict[str, float]] = {}
 
     def plant_of(x: np.ndarray) -> dict[str, float]:
-        return {name: defaults[name] * math.exp(float(v)) for name, v in zip(names, x, strict=True)}
+        return {**start, **{name: defaults[name] * math.exp(float(v)) for name, v in zip(names, x, strict=True)}}
 
     def evaluate(points: list[np.ndarray]) -> list[dict[str, float]]:
         todo = [p for p in points if tuple(np.round(p, 9)) not in cache]
@@ -216,7 +234,7 @@ def fit(targets: dict[str, float], spec: dict, parts: list, names: tuple[str, ..
         return [cache[tuple(np.round(p, 9))] for p in points]
 
     def residual_of(figs: dict[str, float]) -> np.ndarray:
-        return np.array([figs.get(k, 0.0) / targets[k] - 1.0 for k in keys])
+        return np.array([error(k, figs.get(k, 0.0), targets[k]) for k in keys])
 
     def fun(x: np.ndarray) -> np.ndarray:
         r = residual_of(evaluate([x])[0])
@@ -273,6 +291,7 @@ def fit_paper(names: tuple[str, ...] = DEFAULT_FIT, **kwargs: Any) -> dict[str, 
     theta2 = -90 deg, their figures against the paper's."""
     targets = {key: fig.value for fig in paper.FIGURES for (exp, name), key in PAPER_KEYS.items()
                if fig.experiment == exp and fig.key == name}
+    targets[f"0:{DRIFT}"] = 0.0  # the paper's forward run swims straight (Fig. exp_swim a)
     parts = stretches(PAPER_RUN, PAPER_END_S)
     spec = replay_spec(PAPER_RUN, PAPER_END_S, (0.0, 0.0, 0.0))
     return {**fit(targets, spec, parts, names, **kwargs), "steps": PAPER_RUN, "parts": parts}
@@ -284,6 +303,9 @@ def report(result: dict[str, Any]) -> list[str]:
     for key in sorted(result["targets"]):
         target = result["targets"][key]
         b, a = result["before"].get(key, float("nan")), result["after"].get(key, float("nan"))
+        if key.endswith(DRIFT):  # near zero: the error in deg/s, not in per cent
+            lines.append(f"{key:<34} {target:9.4f} {b:9.4f} {b - target:+6.2f}  {a:9.4f} {a - target:+6.2f}  deg/s")
+            continue
         lines.append(f"{key:<34} {target:9.4f} {b:9.4f} {100 * (b / target - 1):+6.1f}% {a:9.4f} "
                      f"{100 * (a / target - 1):+6.1f}%")
     lines.append("fitted: " + ", ".join(f"{k} = {v:.5g}" for k, v in result["plant"].items()))

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import host_sdk
@@ -23,7 +24,9 @@ def test_strouhal_uses_the_measured_beat_not_the_command():
         fish.wait(10.0)
         w = metrics.window(fish.truth(), 5.0, 10.0)
     figures = metrics.forward_figures(w, 1.6)
-    assert figures["freq_cmd_hz"] == 1.6 and figures["beat_freq_hz"] == pytest.approx(1.26, rel=0.03)
+    motor1_hz = float(np.mean(w["omega1"])) / (2 * np.pi)  # one motor-1 turn per beat, measured independently
+    assert figures["freq_cmd_hz"] == 1.6 and figures["beat_freq_hz"] == pytest.approx(motor1_hz, rel=0.03)
+    assert figures["beat_freq_hz"] < 0.85 * 1.6
     expected = figures["beat_freq_hz"] * figures["tail_pp_amplitude_m"] / figures["mean_speed_mps"]
     assert figures["strouhal"] == pytest.approx(expected)
 
@@ -49,7 +52,7 @@ def test_battery_endurance_is_the_papers_50_minutes_with_the_onboard_computer():
 
 def test_a_plant_file_changes_the_plant_everywhere(tmp_path):
     plant = tmp_path / "heavy-drag.json"
-    plant.write_text(json.dumps({"Cdn_head": {"value": 4.0}, "Cdn_tail": 4.0}))
+    plant.write_text(json.dumps({"C_Dx": {"value": 3.0}, "Cdn_tail": 4.0}))
     speeds = []
     for url in ("sim://", f"sim://?plant={plant}"):
         with host_sdk.connect(url) as fish:
@@ -96,16 +99,17 @@ def test_a_synthetic_real_fish_is_fitted_back_within_5_percent(tmp_path):
     assert "plant runs" in proc.stdout
 
 
-def test_the_plant_fitted_to_the_paper_puts_every_toleranced_figure_within_15_percent(tmp_path):
-    """hil_sim/plant/fitted-paper.json (`crankfish model fit --paper` over nine parameters the paper does not
+def test_the_default_plant_puts_every_toleranced_figure_within_15_percent(tmp_path):
+    """The default plant (params.json: `crankfish model fit --paper` over nine parameters the paper does not
     state; its own figures are untouched): forward, turn and heading through the whole stack, every paper figure
-    with a tolerance within 15 % (DESIGN.md's tolerances are 15-30 %)."""
+    with a tolerance within 15 % (DESIGN.md's tolerances are 15-30 %), and straight swimming straight."""
     from hil_sim import scenario
 
-    plant = ROOT / "hil_sim" / "plant" / "fitted-paper.json"
     diffs = {}
     for name in ("forward", "turn", "heading"):
-        result = scenario.run(name, tmp_path / name, client=host_sdk.Fish, plant=str(plant))
+        result = scenario.run(name, tmp_path / name, client=host_sdk.Fish)
+        if name == "forward":
+            assert abs(result.metrics["straight_drift_dps"]) < 2.0, result.metrics["straight_drift_dps"]
         for fig, value in result.comparison():
             if fig.tolerance:
                 diffs[fig.label] = value / fig.value - 1

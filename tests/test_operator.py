@@ -407,9 +407,9 @@ def test_one_frequency_limit_the_fishs_own():
 
     with host_sdk.connect("sim://") as fish:
         limit = fish.freq_max_hz()
-        assert limit == pytest.approx(1.2)
-        with pytest.raises(ValueError, match="FREQ_MAX 1.2"):
-            fish.swim(1.3)
+        assert limit == pytest.approx(1.0)
+        with pytest.raises(ValueError, match="FREQ_MAX 1 Hz"):
+            fish.swim(1.1)
         fish.swim(limit)
         fish.wait(6.0)
         achieved = []
@@ -424,7 +424,7 @@ def test_one_frequency_limit_the_fishs_own():
         fish.params.set("FREQ_MAX", 1.5)
         fish.swim(1.4)  # the new limit, as the fish has it now
     proc = run_cli("swim", "--port", "sim://?runtime=cpython", "--freq-hz", "1.5")
-    assert proc.returncode == 2 and "FREQ_MAX 1.2" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert proc.returncode == 2 and "FREQ_MAX 1 Hz" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_sim_url_booleans_are_strict():

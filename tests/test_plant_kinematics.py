@@ -176,7 +176,11 @@ def test_model_torque_cli_writes_json_and_plot(tmp_path):
     )
     data = json.loads(out.read_text())
     assert data["mode"] == "asymmetric" and data["theta2_deg"] == pytest.approx(-90)
-    assert 0.2 < data["peak_tau1_nm"] < 0.35 and png.stat().st_size > 10_000
+    from hil_sim.plant.tail import param_values
+
+    model = estimate_torque("asymmetric", 1.0, -math.pi / 2, mech=Mechanism(**param_values("mechanism")))
+    assert data["peak_tau1_nm"] == pytest.approx(model.peak_tau1_nm, rel=1e-6) and png.stat().st_size > 10_000
+    assert 0.1 < data["peak_tau1_nm"] < 1.6  # within what an XC430 gives
     assert main(["model", "torque", "--mode", "symmetric", "--freq-hz", "0"]) == 2
 
 

@@ -35,10 +35,18 @@ def test_turning_direction_and_motor2_load(comparison):
 
 
 def test_head_yaw_inertia_is_dominated_by_added_mass():
-    row = SwimmerTables(SwimmerParams()).lookup(0.0)
-    m = _sym(row, 0)
+    """With the parameters before the fit (params.json keeps them as "before") the model gives the reference
+    prototype's 0.080 kg m^2; with the fitted ones the head's own inertia stays a small part of it."""
+    from hil_sim.plant.tail import load_params
+
+    before = {k: v["before"]["value"] for group in load_params().values() if isinstance(group, dict)
+              for k, v in group.items() if isinstance(v, dict) and "before" in v}
+    swimmer_before = {k: v for k, v in before.items() if k in SwimmerParams().values}
+    m = _sym(SwimmerTables(SwimmerParams(swimmer_before)).lookup(0.0), 0)
     assert m[2, 2] == pytest.approx(0.08, rel=0.15)  # reference prototype: 0.080 kg m^2
-    assert m[2, 2] > 10 * 0.006  # the head's own 0.006 is a small part
+    params = SwimmerParams()
+    m = _sym(SwimmerTables(params).lookup(0.0), 0)
+    assert m[2, 2] > 10 * params.values["head_yaw_inertia_kgm2"]
 
 
 def test_zero_input_stays_at_rest():
@@ -111,8 +119,9 @@ def test_motor_load_feeds_back_on_swimming():
 
 def test_stalled_motor_one():
     """Motor 1 jammed: it does not turn and its servo pushes at its limit; motor 2 alone still works the
-    2-DoF mechanism (asymmetric mode the other way round)."""
-    truth = calibrate.run("symmetric", 3.0, sim=SimParams({"SIM_DXL1_STALL": 1}))
+    2-DoF mechanism (asymmetric mode the other way round) when it runs free (the firmware's phase lock would
+    slow it down to motor 1's angle, and its supervisor stop both)."""
+    truth = calibrate.run("symmetric", 3.0, sim=SimParams({"SIM_DXL1_STALL": 1}), phase_lock=False)
     w = metrics.window(truth, 1.0, 3.0)
     assert np.all(w["omega1"] == 0.0)
     assert np.max(np.abs(w["tau1"])) > 0.9 * 1.6 * 11.5 / 12

@@ -142,7 +142,7 @@ def test_signed_and_unsigned_fish_side_by_side(tmp_path):
     keyed_url = f"sim://?key={key_file}"
     with host_sdk.connect(keyed_url, key=key_file) as keyed, host_sdk.connect("sim://") as plain:
         keyed.swim(1.0)
-        plain.swim(1.2)
+        plain.swim(0.8)
         keyed.wait(1.0)
         plain.wait(1.0)
         assert (keyed.last_telemetry.mode, keyed.last_telemetry.auth) == (1, "VERIFIED")

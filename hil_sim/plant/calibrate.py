@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_py.params import TABLE as FIRMWARE_PARAMS
 from hil_sim import paper
 from hil_sim.params import SimParams
 from hil_sim.plant import metrics
@@ -25,6 +26,9 @@ from hil_sim.plant.tail import param_values
 from hil_sim.servo_bus import ServoBus
 from hil_sim.xc430 import PULSES_PER_REV
 from protocol import units
+
+CONTROL_PERIOD_S = 0.01  # the firmware's cycle
+PHASE_KP = next(p[2] for p in FIRMWARE_PARAMS if p[0] == "PHASE_KP")  # the firmware's default
 
 
 def goal_velocity_lsb(freq_hz: float) -> int:
@@ -60,10 +64,28 @@ def command(bus: ServoBus, mode: str, freq_hz: float, theta2_rad: float = 0.0) -
 
 
 def run(mode: str, duration_s: float, freq_hz: float = 1.0, theta2_rad: float = -math.pi / 2, dt_s: float = 0.001,
-        **plant_kw) -> dict[str, np.ndarray]:
+        phase_lock: bool = True, **plant_kw) -> dict[str, np.ndarray]:
+    """The plant alone, driven as the firmware drives it: in symmetric mode motor 2's Goal Velocity is corrected
+    every 10 ms by PHASE_KP x (theta1 - theta2), as firmware_py/modes.py does (two free-running velocity loops
+    under unequal loads slip out of phase, and the fish turns); phase_lock=False lets them run free."""
     plant, bus = make_plant(**plant_kw)
     command(bus, mode, freq_hz, theta2_rad)
-    plant.advance(int(round(duration_s / dt_s)), dt_s, 0.0)
+    steps = int(round(duration_s / dt_s))
+    if mode != "symmetric" or not phase_lock:
+        plant.advance(steps, dt_s, 0.0)
+        return plant.truth()
+    s1, s2 = bus.servos
+    goal1 = goal_velocity_lsb(freq_hz)
+    lsb_per_radps = goal1 / (2 * math.pi * freq_hz) if freq_hz else 0.0
+    per_cycle = max(1, int(round(CONTROL_PERIOD_S / dt_s)))
+    now, done = 0.0, 0
+    while done < steps:
+        n = min(per_cycle, steps - done)
+        now = plant.advance(n, dt_s, now)
+        done += n
+        error = (s1.present_position() - s2.present_position()) * 2 * math.pi / PULSES_PER_REV
+        error = (error + math.pi) % (2 * math.pi) - math.pi
+        s2.table.set("GOAL_VELOCITY", int(round(goal1 + lsb_per_radps * PHASE_KP * error)))
     return plant.truth()
 
 

@@ -50,6 +50,12 @@ def turn_rate_dps(w: dict[str, np.ndarray]) -> float:
     return math.degrees(float(w["psi"][-1] - w["psi"][0]) / float(w["t"][-1] - w["t"][0]))
 
 
+def drift_rate_dps(w: dict[str, np.ndarray]) -> float:
+    """The mean turn rate of (nearly) straight swimming: the least-squares slope of the heading, as its end
+    points carry the yaw oscillation (+-20 deg at 1 Hz: several deg/s over a few seconds)."""
+    return math.degrees(float(np.polyfit(w["t"], w["psi"], 1)[0]))
+
+
 def turn_radius_m(w: dict[str, np.ndarray]) -> float:
     """Kasa least-squares circle through the head positions."""
     x, y = w["x"], w["y"]
@@ -80,7 +86,7 @@ def forward_figures(w: dict[str, np.ndarray], freq_hz: float) -> dict[str, float
     return {"mean_speed_mps": speed, "tail_pp_amplitude_m": amp, "strouhal": beat * amp / speed,
             "beat_freq_hz": beat, "freq_cmd_hz": freq_hz,
             "yaw_rate_amplitude_radps": yaw_rate_amplitude_radps(w), "peak_load_nm_motor1": l1,
-            "peak_load_nm_motor2": l2, "straight_drift_dps": turn_rate_dps(w)}
+            "peak_load_nm_motor2": l2, "straight_drift_dps": drift_rate_dps(w)}
 
 
 def turning_figures(w: dict[str, np.ndarray]) -> dict[str, float]:

@@ -86,8 +86,10 @@ def model_calibrate(sweep: bool, json_path: str | None) -> None:
 @click.option("--workers", type=click.IntRange(1, 256), default=None, help="parallel trial runs (default: cores)")
 @click.option("--scheduler", metavar="tcp://HOST:8786", help="farm the trial runs out to this Dask cluster")
 @click.option("--max-iterations", type=click.IntRange(1, 100), default=8, show_default=True)
+@click.option("--start", "start_path", type=click.Path(exists=True, dir_okay=False),
+              help="a plant file to start from (an earlier fit): its values begin the fit, or stay fixed")
 def model_fit(log: str | None, paper: bool, truth_csv: str | None, names: str, out_path: str, workers: int | None,
-              scheduler: str | None, max_iterations: int) -> None:
+              scheduler: str | None, max_iterations: int, start_path: str | None) -> None:
     """Fit plant parameters to a recorded run (its MCAP log, or NAME_truth.csv, and optionally a motion-capture
     track) or, with --paper, to the paper's table: the commands replayed through the whole stack, the figures'
     squared relative errors minimised (scipy.optimize.least_squares). Use the result with --plant PATH or
@@ -104,6 +106,13 @@ def model_fit(log: str | None, paper: bool, truth_csv: str | None, names: str, o
     kwargs = {"client": Fish, "workers": workers, "scheduler": scheduler, "max_iterations": max_iterations,
               "progress": lambda line: click.echo(f"  {line}", err=True)}
     try:
+        if start_path:
+            from hil_sim.sil import load_plant
+
+            try:
+                kwargs["start"] = load_plant(start_path)
+            except ValueError as exc:
+                raise click.BadParameter(str(exc), param_hint="--start") from None
         ft.check_names(chosen)
         result = ft.fit_paper(chosen, **kwargs) if paper else ft.fit_log(log, truth_csv, chosen, **kwargs)
     except ft.FitError as exc:
