@@ -3,15 +3,12 @@ with mpy-cross), a board config as /board.json and firmware_py/board_main.py as 
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import tempfile
 from pathlib import Path
 
 import firmware_py
-from protocol.toolchain import find_tool
-
-SKIP = ("selftest_", "__pycache__")
+from protocol.toolchain import StageError, find_tool, stage_firmware
 
 
 class FlashError(RuntimeError):
@@ -20,27 +17,10 @@ class FlashError(RuntimeError):
 
 def stage(target: Path, compile_mpy: bool = False, march: str | None = None) -> Path:
     """A clean copy of firmware_py in target (sources, or .mpy files), without the self-tests."""
-    src = Path(firmware_py.__file__).resolve().parent
-    out = target / "firmware_py"
-    for path in sorted(src.rglob("*")):
-        rel = path.relative_to(src)
-        if any(part.startswith(SKIP) for part in rel.parts) or path.is_dir():
-            continue
-        dest = out / rel
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix == ".py" and compile_mpy and path.name != "__init__.py":
-            native = "@micropython.viper" in path.read_text()
-            if native and march is None:
-                shutil.copy2(path, dest)  # a board compiles viper itself at import; mpy needs the arch
-                continue
-            cmd = [_tool("mpy-cross"), *([f"-march={march}"] if march else []), "-o", str(dest.with_suffix(".mpy")),
-                   str(path)]
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
-            if proc.returncode:
-                raise FlashError(f"mpy-cross {rel}: {proc.stderr.strip().splitlines()[-1]}")
-        elif path.suffix in (".py", ".json"):
-            shutil.copy2(path, dest)
-    return out
+    try:
+        return stage_firmware(Path(firmware_py.__file__).resolve().parent, target, compile_mpy, march)
+    except StageError as exc:
+        raise FlashError(str(exc)) from None
 
 
 def _tool(name: str) -> str:

@@ -1,13 +1,55 @@
-"""Where the command-line tools of the `test` extra are: next to this Python (a venv), else on PATH."""
+"""The firmware's toolchain: where the command-line tools of the `test` extra are (next to this Python, a venv,
+else on PATH), and staging the firmware package as a board gets it (sources, or .mpy files from mpy-cross).
+One staging for `crankfish flash` and for the SIL, so what is flashed is what is tested."""
 
 from __future__ import annotations
 
+import platform
 import shutil
+import subprocess
 import sys
+from collections.abc import Iterable
 from pathlib import Path
+
+FLASH_SKIP = ("selftest_", "__pycache__")  # not copied to a board
+HOST_MARCH = {"x86_64": "x64", "amd64": "x64", "i686": "x86", "i386": "x86"}.get(platform.machine().lower())
+
+
+class StageError(RuntimeError):
+    """mpy-cross refused a file, or is not installed: one line naming it."""
 
 
 def find_tool(name: str) -> str | None:
     """The path of `micropython`, `mpy-cross`, `mpremote`..., or None."""
     here = Path(sys.executable).parent / name
     return str(here) if here.exists() else shutil.which(name)
+
+
+def stage_firmware(src: Path, target: Path, compile_mpy: bool = False, march: str | None = None,
+                   skip: Iterable[str] = FLASH_SKIP) -> Path:
+    """A clean copy of the firmware package `src` in target/<its name> (sources, or .mpy files compiled for
+    `march`), without the files whose path has a part starting with one of `skip`. A module with viper code is
+    copied as source when no `march` is given: a board compiles viper itself at import, an .mpy needs the arch."""
+    skip = tuple(skip)
+    out = target / src.name
+    mpy_cross = None
+    for path in sorted(src.rglob("*")):
+        rel = path.relative_to(src)
+        if any(part.startswith(skip) for part in rel.parts) or path.is_dir():
+            continue
+        dest = out / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix == ".py" and compile_mpy and path.name != "__init__.py":
+            if march is None and "@micropython.viper" in path.read_text():
+                shutil.copy2(path, dest)
+                continue
+            mpy_cross = mpy_cross or find_tool("mpy-cross")
+            if mpy_cross is None:
+                raise StageError("mpy-cross is not installed (pip install mpy-cross)")
+            cmd = [mpy_cross, *([f"-march={march}"] if march else []), "-o", str(dest.with_suffix(".mpy")), str(path)]
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+            if proc.returncode:
+                raise StageError(f"mpy-cross {rel}: {(proc.stderr.strip() or 'failed').splitlines()[-1]}")
+        elif path.suffix in (".py", ".json"):
+            shutil.copy2(path, dest)
+    return out

@@ -2,9 +2,9 @@
 
 `make_hal(config)` returns an object with `clock`, `open_port(name)`, `storage` (parameters), `key_file` and
 `link_state` (the signing key and the newest timestamps accepted per link id), chosen by the board
-config: `"hal": "board"` (machine.UART + direction pin, time.ticks_*), `"unix"` (pty paths, real time) or
-`"lockstep"` (pty paths, time owned by the simulator over a pair of FIFOs, "clock_fifos"). On the last two,
-`"clock_offset_us"` starts the 30-bit tick counter that far along its circle (tests cross the wrap).
+config: `"hal": "board"` (machine.UART + direction pin or the USB serial, time.ticks_*), `"unix"` (pty paths,
+real time) or `"lockstep"` (pty paths, time owned by the simulator over a pair of FIFOs, "clock_fifos"). On the
+last two, `"clock_offset_us"` starts the 30-bit tick counter that far along its circle (tests cross the wrap).
 """
 
 
@@ -30,9 +30,9 @@ def make_hal(config):
         from firmware_py.hal import board
 
         clock = board.BoardClock()
-        storage = FileStorage(config, "/crankfish_params.json")
-        return Hal(clock, lambda name: board.UartPort(ports[name], clock), storage, KeyFile(config, "/crankfish.key"),
-                   FileStorage(config, "/crankfish_link.json", "link_state_file"))
+        storage = FileStorage(config, "crankfish_params.json")
+        return Hal(clock, lambda name: board.open_port(ports[name], clock), storage, KeyFile(config, "crankfish.key"),
+                   FileStorage(config, "crankfish_link.json", "link_state_file"))
     from firmware_py.hal import unix
 
     offset = config.get("clock_offset_us", 0)  # tests: start the tick counter just before its wrap

@@ -1,6 +1,7 @@
 """HAL for a MicroPython board: machine.UART with a half-duplex direction pin for the DYNAMIXEL bus
-(reference/micropython.md §3), time.ticks_* and the board's flash filesystem. Imported only on a board:
-`machine` on the unix port has no UART."""
+(reference/micropython.md §3), the USB CDC serial (the REPL's) for a host link on a board whose UARTs are
+taken (RP2040, ESP32), time.ticks_* and the board's flash filesystem. Imported only on a board, or on the
+unix port under the SIL's machine shim (hil_sim/mp_shim): `machine` on the unix port has no UART."""
 
 import time
 
@@ -33,6 +34,60 @@ class BoardClock:
             if time.ticks_diff(time.ticks_us(), start) >= timeout_us:
                 return False
         return True
+
+
+def open_port(cfg, clock):
+    """The port a board config's entry describes: {"usb_cdc": true} or a UART."""
+    if cfg.get("usb_cdc"):
+        return UsbCdcPort(clock)
+    return UartPort(cfg, clock)
+
+
+class UsbCdcPort:
+    """The host link over the board's USB serial (sys.stdin / sys.stdout as bytes). Ctrl-C is switched off
+    (micropython.kbd_intr(-1)): a 0x03 in a frame is data, not a KeyboardInterrupt. Read a byte at a time
+    while poll says one waits (a board's stdin read blocks until its buffer is full)."""
+
+    def __init__(self, clock):
+        import select
+        import sys
+
+        import micropython
+
+        micropython.kbd_intr(-1)
+        self.clock = clock
+        self._in = sys.stdin.buffer
+        self._out = sys.stdout.buffer
+        self._poll = select.poll()
+        self._poll.register(sys.stdin, select.POLLIN)
+        self._ipoll = self._poll.ipoll
+        for _ in self._ipoll(0):  # the first ipoll allocates its result tuple
+            pass
+        self._one = bytearray(1)
+
+    def _ready(self, timeout_ms):
+        for _ in self._ipoll(timeout_ms):
+            return True
+        return False
+
+    def send(self, data):
+        self._out.write(data)
+
+    def recv_into(self, buf):
+        n = 0
+        one = self._one
+        while n < len(buf) and self._ready(0):
+            if not self._in.readinto(one):
+                break
+            buf[n] = one[0]
+            n += 1
+        return n
+
+    def any(self):
+        return 1 if self._ready(0) else 0
+
+    def wait(self, timeout_us):
+        return self._ready(timeout_us // 1000 if timeout_us > 1000 else 1)
 
 
 class UartPort:
