@@ -21,7 +21,7 @@ TABLE = (
     ("HDG_SLEW", "f", 3.0, 0.1, 20.0, "rad/s", "slew limit of the theta2 command"),
     ("THETA2_MAX", "f", THETA2_RAD_MAX, 0.1, THETA2_RAD_MAX, "rad", "theta2 saturation"),
     ("HDG_SOURCE", "i", 0, 0, 1, "", "heading used: 0 sample at theta1 = 0 (paper), 1 revolution average"),
-    ("PHASE_KP", "f", 3.0, 0.0, 20.0, "1/s", "symmetric mode: motor-2 speed correction per rad of phase error"),
+    ("PHASE_KP", "f", 12.0, 0.0, 20.0, "1/s", "symmetric mode: motor-2 speed correction per rad of phase error"),
     ("FREQ_MAX", "f", 1.0, 0.1, FREQ_HZ_MAX, "Hz", "highest accepted beat (two XC430s follow 1.0 Hz under load)"),
     ("FS_LINK_MS", "i", 3000, 100, 60000, "ms", "host-link silence (while swimming) before the failsafe"),
     ("FS_SERVO_MISS", "i", 25, 1, 1000, "", "consecutive failed servo reads before the failsafe (> a reboot)"),

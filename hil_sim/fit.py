@@ -4,12 +4,12 @@ The log's commands are recovered from its telemetry (mode, commanded frequency a
 and replayed through the whole stack in lockstep with candidate plant parameters; the figures of each steady
 stretch (straight: speed, tail amplitude, yaw-rate amplitude, peak loads, heading drift; turning: radius, rate,
 yaw-rate amplitude, loads) are compared with the log's. Cost: the sum of squared relative errors of those
-figures (the drift, near zero, by its absolute error over DRIFT_SCALE_DPS), minimised by
-scipy.optimize.least_squares (trust-region reflective) over the logarithms of the chosen parameters (each within
-a factor 2 of where it starts: params.json, or --start); the Jacobian's trial runs are farmed out in parallel
-through the campaign engine (local processes or a Dask cluster). The track (x, y, psi, and the fin tip when a
-tracker sees it) comes from the log's ground truth or a motion-capture CSV; yaw rate and loads from telemetry,
-as the fish measured them.
+figures (the drift, near zero, by its absolute error over DRIFT_SCALE_DPS), and a steep penalty on any beyond
+MARGIN, minimised by scipy.optimize.least_squares (trust-region reflective) over the logarithms of the chosen
+parameters (each within a factor 2 of where it starts: params.json, or --start); the Jacobian's trial runs are
+farmed out in parallel through the campaign engine (local processes or a Dask cluster). The track (x, y, psi,
+and the fin tip when a tracker sees it) comes from the log's ground truth or a motion-capture CSV; yaw rate and
+loads from telemetry, as the fish measured them.
 """
 
 from __future__ import annotations
@@ -37,6 +37,8 @@ DRIFT = "straight_drift_dps"  # a straight stretch's mean turn rate (signed): ne
 DRIFT_SCALE_DPS = 2.0  # a drift error of this many deg/s costs as much as a 100 % error of another figure
 LOG_STEP = 0.05  # finite-difference step of the Jacobian, in ln(parameter)
 BOUND = math.log(2.0)
+MARGIN = 0.12  # a relative error beyond this (the drift's absolute one is not) is penalised ...
+MARGIN_WEIGHT = 10.0  # ... this steeply: the fit aims to keep every figure within 15 %
 
 
 class FitError(ValueError):
@@ -163,7 +165,12 @@ def replay(job: dict) -> dict[str, float]:
         result = scenario.run(spec, Path(tmp) / "replay", runtime=job.get("runtime", "micropython"),
                               client=job["client"], plant=job["plant"] or None)
     tel = [(t, dict(m.fields)) for t, m in result.telemetry]
-    return figures(result.truth, tel, [tuple(p) for p in job["parts"]], full=job["full"])
+    figs = figures(result.truth, tel, [tuple(p) for p in job["parts"]], full=job["full"])
+    first = job.get("first_part", 0)  # this run's stretches are numbered on from the runs before it
+    if not first:
+        return figs
+    return {f"{int(n) + first}:{key}": value for n, key, value in
+            ((*k.split(":", 1), v) for k, v in figs.items())}
 
 
 def replay_spec(steps: list[dict], duration_s: float, pose: tuple[float, float, float]) -> dict:
@@ -200,12 +207,13 @@ def check_names(names: tuple[str, ...]) -> dict[str, float]:
     return out
 
 
-def fit(targets: dict[str, float], spec: dict, parts: list, names: tuple[str, ...] = DEFAULT_FIT, *,
+def fit(targets: dict[str, float], runs: list[tuple[dict, list]], names: tuple[str, ...] = DEFAULT_FIT, *,
         client: Callable[..., Any], full: bool = True, workers: int | None = None, scheduler: str | None = None,
         runtime: str = "micropython", max_iterations: int = 8, start: dict[str, float] | None = None,
         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Plant values that make the replay's figures match `targets` (`client`: host_sdk.Fish, handed in as
-    hil_sim does not import the SDK); returns {plant, before, after, runs, wall_s, cost_before, cost_after}.
+    """Plant values that make the replays' figures match `targets` (`runs`: (scenario spec, its stretches) each,
+    their stretches numbered on across the runs; `client`: host_sdk.Fish, handed in as hil_sim does not import
+    the SDK); returns {plant, before, after, runs, wall_s, cost_before, cost_after}.
     `start` (a plant file's values): where the fit begins for the names it has, fixed for the others."""
     from scipy.optimize import least_squares
 
@@ -217,8 +225,10 @@ def fit(targets: dict[str, float], spec: dict, parts: list, names: tuple[str, ..
         if name in start:
             defaults[name] = float(start.pop(name))
     keys = sorted(targets)
+    relative = np.array([not k.endswith(DRIFT) for k in keys], dtype=bool)
     wall0 = time.monotonic()
-    runs = [0]
+    count = [0]
+    firsts = [sum(len(parts) for _, parts in runs[:k]) for k in range(len(runs))]
     cache: dict[tuple, dict[str, float]] = {}
 
     def plant_of(x: np.ndarray) -> dict[str, float]:
@@ -227,19 +237,26 @@ def fit(targets: dict[str, float], spec: dict, parts: list, names: tuple[str, ..
     def evaluate(points: list[np.ndarray]) -> list[dict[str, float]]:
         todo = [p for p in points if tuple(np.round(p, 9)) not in cache]
         jobs = [{"spec": spec, "parts": parts, "plant": plant_of(p), "runtime": runtime, "client": client,
-                 "full": full} for p in todo]
-        for p, figs in zip(todo, map_parallel(replay, jobs, workers=workers, scheduler=scheduler), strict=True):
-            cache[tuple(np.round(p, 9))] = figs
-        runs[0] += len(todo)
+                 "full": full, "first_part": first}
+                for p in todo for (spec, parts), first in zip(runs, firsts, strict=True)]
+        results = iter(map_parallel(replay, jobs, workers=workers, scheduler=scheduler))
+        for p in todo:
+            merged: dict[str, float] = {}
+            for _ in runs:
+                merged.update(next(results))
+            cache[tuple(np.round(p, 9))] = merged
+        count[0] += len(todo) * len(runs)
         return [cache[tuple(np.round(p, 9))] for p in points]
 
     def residual_of(figs: dict[str, float]) -> np.ndarray:
-        return np.array([error(k, figs.get(k, 0.0), targets[k]) for k in keys])
+        r = np.array([error(k, figs.get(k, 0.0), targets[k]) for k in keys])
+        # beyond MARGIN a figure costs steeply more: least squares alone trades one figure far out for many in
+        return np.concatenate([r, MARGIN_WEIGHT * np.maximum(0.0, np.abs(r[relative]) - MARGIN)])
 
     def fun(x: np.ndarray) -> np.ndarray:
         r = residual_of(evaluate([x])[0])
         if progress:
-            progress(f"run {runs[0]}: cost {0.5 * float(r @ r):.5f}")
+            progress(f"run {count[0]}: cost {0.5 * float(r @ r):.5f}")
         return r
 
     def jac(x: np.ndarray) -> np.ndarray:
@@ -253,8 +270,8 @@ def fit(targets: dict[str, float], spec: dict, parts: list, names: tuple[str, ..
     solution = least_squares(fun, x0, jac=jac, bounds=(-BOUND, BOUND), method="trf", x_scale=1.0,
                              xtol=1e-3, ftol=1e-4, max_nfev=max_iterations)
     after = evaluate([solution.x])[0]
-    r0, r1 = residual_of(before), residual_of(after)
-    return {"plant": plant_of(solution.x), "targets": targets, "before": before, "after": after, "runs": runs[0],
+    r0, r1 = residual_of(before), residual_of(after)  # (costs include the margin penalty)
+    return {"plant": plant_of(solution.x), "targets": targets, "before": before, "after": after, "runs": count[0],
             "wall_s": time.monotonic() - wall0, "cost_before": 0.5 * float(r0 @ r0),
             "cost_after": 0.5 * float(r1 @ r1), "names": list(names)}
 
@@ -272,29 +289,30 @@ def fit_log(log: str | Path, truth_csv: str | Path | None = None, names: tuple[s
     targets = figures(truth, telemetry, parts, full)
     pose = (float(truth["x"][0]), float(truth["y"][0]), float(truth["psi"][0]))
     spec = replay_spec(steps, math.ceil(end_s * 10) / 10, pose)
-    return {**fit(targets, spec, parts, names, full=full, **kwargs), "steps": steps, "parts": parts}
+    return {**fit(targets, [(spec, parts)], names, full=full, **kwargs), "steps": steps, "parts": parts}
 
 
-PAPER_RUN = [{"at_s": 0.5, "command": "SWIM", "freq_hz": 1.0},
-             {"at_s": 12.5, "command": "TURN", "freq_hz": 1.0, "theta2_rad": -math.pi / 2}]
-PAPER_END_S = 36.5
 PAPER_KEYS = {("forward", "mean_speed_mps"): "0:mean_speed_mps", ("forward", "tail_pp_amplitude_m"):
               "0:tail_pp_amplitude_m", ("forward", "yaw_rate_amplitude_radps"): "0:yaw_rate_amplitude_radps",
               ("forward", "peak_load_nm_motor1"): "0:peak_load_nm_motor1",
               ("forward", "peak_load_nm_motor2"): "0:peak_load_nm_motor2", ("turn", "turn_radius_m"): "1:turn_radius_m",
               ("turn", "turn_rate_dps"): "1:turn_rate_dps", ("turn", "yaw_rate_amplitude_radps"):
               "1:yaw_rate_amplitude_radps"}
+PAPER_SCENARIOS = (("forward", "SYMMETRIC"), ("turn", "ASYMMETRIC"))  # stretch 0 and stretch 1
 
 
 def fit_paper(names: tuple[str, ...] = DEFAULT_FIT, **kwargs: Any) -> dict[str, Any]:
-    """Fit the plant to the paper's table (DESIGN.md section 4): 12 s straight at 1 Hz, then 24 s turning at
-    theta2 = -90 deg, their figures against the paper's."""
+    """Fit the plant to the paper's table (DESIGN.md section 4) through the very runs `crankfish sim run
+    forward` and `turn` make (their steps, their windows): their figures against the paper's."""
     targets = {key: fig.value for fig in paper.FIGURES for (exp, name), key in PAPER_KEYS.items()
                if fig.experiment == exp and fig.key == name}
     targets[f"0:{DRIFT}"] = 0.0  # the paper's forward run swims straight (Fig. exp_swim a)
-    parts = stretches(PAPER_RUN, PAPER_END_S)
-    spec = replay_spec(PAPER_RUN, PAPER_END_S, (0.0, 0.0, 0.0))
-    return {**fit(targets, spec, parts, names, **kwargs), "steps": PAPER_RUN, "parts": parts}
+    runs = []
+    for name, kind in PAPER_SCENARIOS:
+        spec = scenario.load(name)
+        runs.append((spec, [(kind, *spec["window_s"])]))
+    return {**fit(targets, runs, names, **kwargs), "steps": [s for spec, _ in runs for s in spec["steps"]],
+            "parts": [p for _, parts in runs for p in parts]}
 
 
 def report(result: dict[str, Any]) -> list[str]:

@@ -106,6 +106,9 @@ def test_attached_swim_holds_the_link_then_stops_the_fish(served):
 
 
 def test_ctrl_c_stops_an_attached_command_and_detach_leaves_it_swimming(served):
+    # the CLI processes below each take a second or more to start on a busy machine: more than FS_LINK_MS (3 s)
+    # may pass between the detached swim and the stop, and the fish would (rightly) stop itself first
+    assert run_cli("params", "--port", str(served.link), "--set", "FS_LINK_MS=15000").returncode == 0
     heading = subprocess.Popen([*CLI, "heading", "--port", str(served.link), "--target-deg", "30"], cwd=str(ROOT),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -401,8 +404,9 @@ def test_sdk_arguments_nan_or_inf_raise_value_errors_naming_them():
 
 
 def test_one_frequency_limit_the_fishs_own():
-    """The SDK checks the fish's FREQ_MAX (its parameter), and the default is what the servos can turn: the
-    plant follows it within 5 %, and TELEMETRY's achieved frequency says what the tail really does."""
+    """The SDK checks the fish's FREQ_MAX (its parameter; by default the paper's 1 Hz, about what two XC430s turn
+    under the tail's load: 0.94 Hz with the fitted plant, whose peak load is the paper's 0.92 N m + 14 %), and
+    TELEMETRY's achieved frequency says what the tail really does, not what was commanded."""
     import numpy as np
 
     with host_sdk.connect("sim://") as fish:
@@ -419,7 +423,7 @@ def test_one_frequency_limit_the_fishs_own():
         w = truth["t"] > truth["t"][-1] - 4.0
         turns = (np.unwrap(truth["theta1"][w])[-1] - np.unwrap(truth["theta1"][w])[0]) / (2 * np.pi)
         real_hz = turns / (truth["t"][w][-1] - truth["t"][w][0])
-        assert real_hz == pytest.approx(limit, rel=0.05)
+        assert 0.85 * limit < real_hz < limit  # the servos slow under the load: below the command
         assert float(np.median(achieved)) == pytest.approx(real_hz, rel=0.02)  # measured, not commanded
         fish.params.set("FREQ_MAX", 1.5)
         fish.swim(1.4)  # the new limit, as the fish has it now

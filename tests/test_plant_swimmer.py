@@ -90,7 +90,10 @@ def test_the_plant_drives_the_servo_registers_and_the_imu():
     s1 = bus.servos[0]
     s1.refresh(3.0)
     assert s1.table.get("PRESENT_POSITION") == round(plant.theta[0] / (2 * math.pi) * 4096)
-    assert s1.table.get("PRESENT_VELOCITY") == pytest.approx(262, abs=25)
+    from hil_sim.xc430 import RADPS_PER_VEL_LSB
+
+    assert s1.table.get("PRESENT_VELOCITY") == round(plant.omega[0] / RADPS_PER_VEL_LSB)  # the plant's motor speed
+    assert s1.table.get("PRESENT_VELOCITY") == pytest.approx(262, rel=0.25)  # about 1 Hz, with the load's ripple
     assert s1.table.get("PRESENT_LOAD") == round(s1.torque_nm / 1.6 * 1000)
     assert imu.yaw_rad == plant.psi and imu.yaw_rate_radps == plant.xi[2]
     truth = plant.truth()

@@ -281,22 +281,26 @@ def test_telemetry_time_runs_on_across_the_tick_wrap_in_sil(tmp_path):
 
 # -- IMU health ------------------------------------------------------------------------------------------------
 def test_imu_calibration_and_health_are_reported(tmp_path):
+    """CALIB_STAT as the chip has it (read once a second), then a frozen IMU. The magnetometer's level rises as
+    the heading sweeps (60 deg of it for level 1, about 3.5 s into straight swimming) and then holds (120 deg
+    for level 2: straight swimming never covers it), so the window compared is after that."""
     with LockstepSil(tmp_path) as sil:
         sil.run_until(1.0)
         sil.command("SWIM", token=1, freq_mhz=1000)
-        sil.run_until(4.0)
+        sil.run_until(6.0)
         chip_calib = sil.imu.pages[0][0x35]  # CALIB_STAT as the chip has it now
         sil.params.update(["SIM_IMU_FREEZE=1"])
-        sil.run_until(5.5)
-        before = telemetry_between(sil, 3.0, 4.0)
+        sil.run_until(7.5)
+        before = telemetry_between(sil, 5.0, 6.0)
         assert (chip_calib >> 2) & 0x0F == 0x0F  # gyro and accelerometer calibrated (the magnetometer: by use)
-        assert all(m.imu_calib == chip_calib and m.imu_health == IMU_HEALTH["OK"] for m in before)  # as measured
-        after = telemetry_between(sil, 5.0, 5.5)
+        assert all(m.imu_calib == chip_calib and m.imu_health == IMU_HEALTH["OK"] for m in before), (
+            chip_calib, [(m.time_ms, m.imu_calib, m.imu_health) for m in before])  # as measured
+        after = telemetry_between(sil, 7.0, 7.5)
         assert after and all(m.imu_health == IMU_HEALTH["FROZEN"] and m.fault_flags & FAULT["IMU_FROZEN"]
                              for m in after)
         assert all(m.mode == MODE["SYMMETRIC"] for m in after)  # straight swimming does not steer by it
         sil.command("HOLD_HEADING", token=2, freq_mhz=1000, target_mrad=0)
-        sil.run_until(6.0)
+        sil.run_until(8.0)
         assert (acks(sil)[2].result, acks(sil)[2].detail) == (REJECTED, "no trusted IMU heading")
 
 
