@@ -1,5 +1,6 @@
 """Protocol codec speed: ours against DynamixelSDK 4.1.0 in the same process, fishlink decode rate on the
-host, and µs per operation under the MicroPython unix port. Prints figures; not a pass/fail test.
+host against pymavlink's on a MAVLink 2 message of about the same size (pip install '.[bench]'), and µs per
+operation under the MicroPython unix port. Prints figures; not a pass/fail test.
 
     python benchmarks/bench_protocol.py [--json FILE]
 
@@ -131,6 +132,27 @@ def main() -> int:
     burst = frame * 1000
     t = statistics.median(timeit.repeat(lambda: fishlink.LinkStream().feed(burst), number=1, repeat=REPEATS))
     results["fishlink_telemetry_decode_frames_per_s"] = 1000 / t
+    results["fishlink_telemetry_frame_bytes"] = len(frame)
+
+    # -- pymavlink, the peer: a MAVLink 2 message of about the same size, decoded from the same kind of burst ---
+    try:
+        from pymavlink.dialects.v20 import common as mavlink2
+    except ImportError:  # pip install '.[bench]'
+        print("pymavlink not installed (pip install '.[bench]'): no MAVLink comparison", file=sys.stderr)
+    else:
+        mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        msg = mav.highres_imu_encode(123456789, 1.5, -2.5, 9.81, 0.1, -0.2, 0.3, 0.4, -0.5, 0.6, 1013.25, 1.5,
+                                     120.5, 21.5, 0x1FFF, 1)
+        mav_frame = msg.pack(mav)
+        mav_burst = mav_frame * 1000
+        assert len(mavlink2.MAVLink(None).parse_buffer(mav_burst)) == 1000
+        t = statistics.median(timeit.repeat(lambda: mavlink2.MAVLink(None).parse_buffer(mav_burst), number=1,
+                                            repeat=REPEATS))
+        results["pymavlink_highres_imu_decode_frames_per_s"] = 1000 / t
+        results["pymavlink_highres_imu_frame_bytes"] = len(mav_frame)
+        results["speedup_vs_pymavlink_decode_per_frame"] = (
+            results["fishlink_telemetry_decode_frames_per_s"] / results["pymavlink_highres_imu_decode_frames_per_s"]
+        )
 
     # -- MicroPython unix port -----------------------------------------------------------------------
     exe = Path(sys.executable).parent / "micropython"

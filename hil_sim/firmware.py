@@ -4,6 +4,7 @@ tools that run a firmware module."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -29,6 +30,14 @@ def firmware_root() -> Path:
     return Path(firmware_py.__file__).resolve().parent.parent
 
 
+_COMPILED: dict[tuple, Path] = {}
+
+
+@functools.cache
+def _mpy_cross_version(mpy_cross: str) -> str:
+    return subprocess.run([mpy_cross, "--version"], capture_output=True, text=True, timeout=30).stdout
+
+
 def _cache_base() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "crankfish" / "mpy"
 
@@ -44,13 +53,17 @@ def compiled_root(root: Path | None = None) -> Path:
     mpy_cross = find_tool("mpy-cross")
     if mpy_cross is None or next(src.rglob("*.mpy"), None) is not None:
         return root  # no compiler, or compiled already (a flashed copy): as it is
+    files = sorted(p for p in src.rglob("*") if p.suffix in (".py", ".json") and "__pycache__" not in p.parts)
+    stamp = (str(src), mpy_cross, tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for p in files))
+    known = _COMPILED.get(stamp)
+    if known is not None and (known / "firmware_py").is_dir():
+        return known  # this process compiled or found it already: no hashing, no mpy-cross run per SIL start
     digest = hashlib.sha256()
-    version = subprocess.run([mpy_cross, "--version"], capture_output=True, text=True, timeout=30).stdout
-    digest.update(f"{version}{HOST_MARCH}".encode())
-    for path in sorted(src.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".json"):
-            digest.update(str(path.relative_to(src)).encode() + b"\0" + path.read_bytes() + b"\0")
+    digest.update(f"{_mpy_cross_version(mpy_cross)}{HOST_MARCH}".encode())
+    for path in files:
+        digest.update(str(path.relative_to(src)).encode() + b"\0" + path.read_bytes() + b"\0")
     out = _cache_base() / digest.hexdigest()[:16]
+    _COMPILED[stamp] = out
     if (out / "firmware_py").is_dir():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -350,11 +350,13 @@ def _call(fish, step: dict) -> None:
 
 def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython", faults: tuple[str, ...] = (),
         progress: Callable[[float, float], None] | None = None, seed: int = 0, realtime: bool = False, *,
-        client: Callable[[SimLink], Any], plant: str | dict | None = None, heap_kib: int | None = None) -> Result:
+        client: Callable[[SimLink], Any], plant: str | dict | None = None, heap_kib: int | None = None,
+        board: str | None = None) -> Result:
     """Run a scenario (a name, a path, or the spec itself) and return its Result with metrics (the paper's
     figures for its kind, the expect verdict, the timeline, speed). `client` makes the host's side from the
     simulated fish's link: `host_sdk.Fish` (the scenario's steps are the SDK calls a user makes; hil_sim does
-    not import the SDK, its caller hands it in)."""
+    not import the SDK, its caller hands it in). `board`: a board config, run as a board runs it (main.py, the
+    board HAL, the machine shim) in real time."""
     spec = ref if isinstance(ref, dict) else load(ref)
     if isinstance(ref, dict):
         validate(spec)
@@ -367,7 +369,8 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
     offset = TICK_CIRCLE_US - int(round(before * 1e6)) if before else 0
     link = SimLink(runtime=runtime, faults=seeded, pose=pose, workdir=str(workdir), realtime=realtime,
                    host_heartbeat=spec.get("host_heartbeat", True), clock_offset_us=offset, plant=plant,
-                   heap_kib=heap_kib)
+                   heap_kib=heap_kib, board=board)
+    realtime = link.realtime
     step_results: dict[str, str] = {}
     try:
         with client(link) as fish:

@@ -33,6 +33,7 @@ import math
 import os
 import random
 import select
+import shutil
 import signal
 import struct
 import subprocess
@@ -50,6 +51,7 @@ from hil_sim.servo_bus import ServoBus
 from protocol import fishlink
 
 ROOT = Path(__file__).resolve().parent.parent
+SHIM_DIR = Path(__file__).resolve().parent / "mp_shim"  # `machine` for the unix port (BoardRun)
 HOST_TX_BUFFER = 65536  # host bytes that may wait for the fish to read its link (then the oldest are lost)
 _TABLES: dict[int, SwimmerTables] = {}
 
@@ -126,6 +128,93 @@ class FirmwareDiedError(RuntimeError):
     pass
 
 
+class BoardRun:
+    """The firmware as a board runs it: firmware_py compiled to .mpy (as `crankfish flash --mpy`), main.py =
+    firmware_py/board_main.py, board.json = a board config (its UART ids, direction pin, USB serial) with the
+    files in the work folder, `machine` from hil_sim/mp_shim (UARTs over the SIL's ptys, the half-duplex line
+    modelled) and the board HAL's own clock (time.ticks_us: real time)."""
+
+    @staticmethod
+    def read_config(config_path: Path) -> dict:
+        """The board config, or ValueError naming what is wrong with it (as the firmware's check would)."""
+        from firmware_py.boot import check_config
+
+        try:
+            board = json.loads(Path(config_path).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"board config {str(config_path)!r}: {exc}") from None
+        problem = check_config(board)
+        if problem is None and board.get("hal") != "board":
+            problem = 'not a board config ("hal": "board")'
+        if problem is not None:
+            raise ValueError(f"board config {str(config_path)!r}: {problem}")
+        return board
+
+    def __init__(self, sil: LockstepSil, config_path: Path, firmware_root: Path | None, heap_kib: int | None,
+                 dir_pin_wired: str | int | None = None):
+        """dir_pin_wired: the pin the bus buffer's direction input is really wired to (default: the config's
+        dir_pin; another one is a wiring mistake the shim then reproduces: the master never gets the line)."""
+        board = self.read_config(config_path)
+        ports = board.get("ports", {})
+        uarts: dict[str, str] = {}
+        self.usb_cdc = None
+        for name in ("dxl", "imu", "link"):
+            cfg = ports.get(name) if isinstance(ports, dict) else None
+            if not isinstance(cfg, dict):
+                raise ValueError(f"board config {str(config_path)!r}: ports: no {name!r} port")
+            if cfg.get("usb_cdc"):
+                if name != "link":
+                    raise ValueError(f"board config {str(config_path)!r}: ports.{name}: only the link can be USB")
+                self.usb_cdc = sil.links[name].slave_path
+            elif "uart" not in cfg:
+                raise ValueError(f"board config {str(config_path)!r}: ports.{name}: no \"uart\" (or \"usb_cdc\")")
+            else:
+                uarts[str(cfg["uart"])] = sil.links[name].slave_path
+        workdir = sil.workdir
+        self.workdir = workdir
+        self.shim_log = workdir / "machine_log.json"
+        config = {**board, "servo_ids": sil.config["servo_ids"], "params_file": "params.json",
+                  "key_file": "crankfish.key", "link_state_file": "crankfish_link.json"}
+        (workdir / "board.json").write_text(json.dumps(config, indent=1))
+        sil.config = config
+        shutil.copy2(Path(firmware.firmware_root() if firmware_root is None else firmware_root) / "firmware_py" /
+                     "board_main.py", workdir / "main.py")
+        wired = ports["dxl"].get("dir_pin") if dir_pin_wired is None else dir_pin_wired
+        half = {"uart": ports["dxl"].get("uart"), "dir_pin": wired} if wired is not None else {}
+        (workdir / "machine.json").write_text(json.dumps({"uarts": uarts, "half_duplex": half,
+                                                           "log": str(self.shim_log)}))
+        cmd, env = firmware.command("micropython", ["main.py"], firmware_root,
+                                    heapsize=f"{int(heap_kib)}K" if heap_kib else firmware.HEAP)
+        env["MICROPYPATH"] = env["MICROPYPATH"] + os.pathsep + str(SHIM_DIR)
+        env["CRANKFISH_MACHINE"] = str(workdir / "machine.json")
+        self.cmd, self.env = cmd, env
+        self._cdc = None
+
+    def start(self) -> subprocess.Popen:
+        stdout = subprocess.PIPE
+        stdin = None
+        if self.usb_cdc is not None:  # the host link is the board's USB serial: the process's stdin and stdout
+            import tty
+
+            self._cdc = os.open(self.usb_cdc, os.O_RDWR | os.O_NOCTTY)
+            tty.setraw(self._cdc)
+            stdin = stdout = self._cdc
+        return subprocess.Popen(self.cmd, env=self.env, cwd=str(self.workdir), stdin=stdin, stdout=stdout,
+                                stderr=subprocess.PIPE)
+
+    def line_losses(self) -> dict[str, dict[str, int]]:
+        """What the half-duplex model dropped, per UART id (written by the shim when the firmware exits)."""
+        try:
+            return json.loads(self.shim_log.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def close(self) -> None:
+        if self._cdc is not None:
+            os.close(self._cdc)
+            self._cdc = None
+
+
 class LockstepSil:
     def __init__(self, workdir: str | os.PathLike[str], runtime: str = "micropython", faults: tuple[str, ...] = (),
                  params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -136,9 +225,12 @@ class LockstepSil:
                  servo_ids: tuple[int, ...] = (1, 2), extra_config: dict | None = None,
                  fish_key: bytes | None = None, host_signer: fishlink.Signer | None = None,
                  external_firmware: bool = False, plant: str | os.PathLike[str] | dict | None = None,
-                 heap_kib: int | None = None):
+                 heap_kib: int | None = None, board: str | os.PathLike[str] | None = None,
+                 board_dir_pin_wired: str | int | None = None):
         if external_firmware and not realtime:
             raise ValueError("an external firmware runs on its own clock: external_firmware needs realtime=True")
+        if board is not None and (not realtime or runtime != "micropython" or external_firmware):
+            raise ValueError("board: a board config runs on the board's clock, under micropython: realtime=True")
         self.workdir = Path(workdir).resolve()  # the firmware runs with this as its working directory
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
@@ -219,10 +311,16 @@ class LockstepSil:
         # an external host (a pty published at `bridge`) instead of this harness's own host side
         self.bridge = PtyLink(bridge) if bridge is not None else None
         cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib)
+        self.board = None
+        if board is not None:
+            self.board = BoardRun(self, Path(board), Path(firmware_root) if firmware_root else None, heap_kib,
+                                  board_dir_pin_wired)
         if realtime:
             gc.freeze()  # what exists now is never collected again: no long gen-2 pause while serving replies
         if external_firmware:  # the user starts it: micropython -m firmware_py --config WORKDIR/board.json
             self.proc = _ExternalFirmware()
+        elif self.board is not None:
+            self.proc = self.board.start()
         else:
             self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -309,6 +407,8 @@ class LockstepSil:
         for stream in (self.proc.stdout, self.proc.stderr):
             if stream is not None:
                 stream.close()
+        if self.board is not None:
+            self.board.close()
 
     def __enter__(self) -> LockstepSil:
         return self

@@ -41,14 +41,15 @@ class SimLink:
                  realtime: bool = False, host_heartbeat: bool = True, firmware_params: dict | None = None,
                  clock_offset_us: int = 0, history_s: float | None = None, max_messages: int | None = None,
                  fish_key: bytes | None = None, signer: fishlink.Signer | None = None, plant: str | dict | None = None,
-                 heap_kib: int | None = None):
+                 heap_kib: int | None = None, board: str | None = None):
         self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="crankfish-sim-")
         path = Path(workdir) if workdir else Path(self._tmp.name)
+        realtime = realtime or board is not None  # a board config runs on the board's own clock
         self.realtime = realtime
         self.sim = LockstepSil(path, runtime=runtime, faults=faults, pose=pose, realtime=realtime,
                                host_heartbeat=host_heartbeat, firmware_params=firmware_params,
                                clock_offset_us=clock_offset_us, history_s=history_s, max_messages=max_messages,
-                               fish_key=fish_key, host_signer=signer, plant=plant, heap_kib=heap_kib)
+                               fish_key=fish_key, host_signer=signer, plant=plant, heap_kib=heap_kib, board=board)
         self._seen = 0
 
     @property

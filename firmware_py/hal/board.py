@@ -5,15 +5,17 @@ unix port under the SIL's machine shim (hil_sim/mp_shim): `machine` on the unix 
 
 import time
 
-_MASK = (1 << 30) - 1
-
 
 class BoardClock:
+    """time.ticks_* as they are: on a board they count on a 2**30 circle, and ticks_diff / ticks_add follow the
+    port's own period (masking here broke them on the unix port, whose period is 2**62: deadlines were passed
+    at once)."""
+
     def ticks_us(self):
-        return time.ticks_us() & _MASK
+        return time.ticks_us()
 
     def cpu_us(self):
-        return time.ticks_us() & _MASK
+        return time.ticks_us()
 
     def ticks_diff(self, a, b):
         return time.ticks_diff(a, b)

@@ -61,7 +61,6 @@ class Pin:
     def __init__(self, name, mode=-1, pull=-1, value=None):
         self.name = name
         self._value = 0
-        self._watchers = []
         _PINS[name] = self
         if value is not None:
             self.value(value)
@@ -72,9 +71,10 @@ class Pin:
         v = 1 if v else 0
         was = self._value
         self._value = v
-        if was != v:
-            for uart in self._watchers:
-                uart._direction(v)
+        if was != v and self.name == _HALF.get("dir_pin"):
+            for uart in _UARTS:
+                if uart.half_duplex:
+                    uart._direction(v)
         return None
 
     def on(self):
@@ -112,11 +112,9 @@ class UART:
         self._transmit = False
         self.lost_tx = 0
         self.lost_rx = 0
-        if self.half_duplex:
+        if self.half_duplex:  # the buffer's direction input: receive until the pin drives it (pulled down)
             pin = _PINS.get(_HALF.get("dir_pin"))
-            if pin is not None:
-                pin._watchers.append(self)
-                self._transmit = pin._value == 1
+            self._transmit = pin is not None and pin._value == 1
         _UARTS.append(self)
 
     def _direction(self, transmit):

@@ -239,9 +239,13 @@ def _scenario_list() -> str:
 @plant_option
 @click.option("--heap-kib", type=click.IntRange(16, 1 << 20), default=None,
               help="the MicroPython heap of the firmware (KiB; default 512, what a board gives it)")
+@click.option("--board", "board", type=click.Path(exists=True, dir_okay=False),
+              help="run the firmware as a board does, with this board config (firmware_py/boards/*.json): "
+                   "main.py, the board HAL, UARTs and pins from a machine shim; in real time")
 @foxglove_option
 def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[str, ...], out_dir: str | None,
-            seed: int, realtime: bool, plant: str | None, heap_kib: int | None, foxglove: str | None) -> None:
+            seed: int, realtime: bool, plant: str | None, heap_kib: int | None, board: str | None,
+            foxglove: str | None) -> None:
     """Run SCENARIO through the whole stack in lockstep: a named scenario (see the list below) or any scenario
     file (PATH.json; format: hil_sim/scenarios/README.md). A scenario with an `expect` block prints its
     verdict and exits 1 when the expectation is not met; --json writes the metrics, with a timeline every
@@ -256,6 +260,15 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
         raise click.BadParameter(str(exc), param_hint="SCENARIO") from None
     fault_params(faults)  # validate before starting anything
     overrides = plant_values(plant)
+    if board is not None:
+        from hil_sim.sil import BoardRun
+
+        if runtime != "micropython":
+            raise click.BadParameter("a board config runs the firmware on micropython", param_hint="--board")
+        try:
+            BoardRun.read_config(Path(board))
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--board") from None
     name = spec["name"]
     live = start_foxglove(foxglove)
 
@@ -271,7 +284,7 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
             work = Path(out_dir) if out_dir else Path(tmp)
             result = run_with_progress(sc, spec, work / name, runtime, faults, seed, realtime,
                                        client=Fish if live is None else watched, plant=overrides,
-                                       heap_kib=heap_kib)
+                                       heap_kib=heap_kib, board=board)
             if out_dir:
                 sc.write_logs(result, Path(out_dir))
     except FirmwareDiedError as exc:
@@ -373,7 +386,8 @@ def sim_campaign(campaign_file: str, out_dir: str, workers: int | None, schedule
 
 
 def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...] = (), seed: int = 0,
-                       realtime: bool = False, client=Fish, plant: dict | None = None, heap_kib: int | None = None):
+                       realtime: bool = False, client=Fish, plant: dict | None = None, heap_kib: int | None = None,
+                       board: str | None = None):
     spec = name if isinstance(name, dict) else sc.load(name)
     duration = spec["duration_s"]
     with click.progressbar(length=int(duration), label=f"{spec['name']:<8} (sim s)", file=sys.stderr) as bar:
@@ -386,7 +400,7 @@ def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...
                 done[0] += step
 
         result = sc.run(spec, work, runtime=runtime, faults=faults, progress=progress, seed=seed, realtime=realtime,
-                        client=client, plant=plant or None, heap_kib=heap_kib)
+                        client=client, plant=plant or None, heap_kib=heap_kib, board=board)
     return result
 
 
