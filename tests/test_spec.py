@@ -55,18 +55,30 @@ def test_control_table_items_are_consistent():
         assert item["area"] == ("EEPROM" if item["address"] < 64 else "RAM")
         if "min" in item and "max" in item:
             assert item["min"] <= item["default"] <= item["max"] or "limit" in item, item["name"]
-        assert getattr(dxl_consts, f"ADDR_{item['name']}") == item["address"]
-        assert getattr(dxl_consts, f"SIZE_{item['name']}") == item["size"]
+        # the firmware's table holds only what it uses (each name is heap on a board); what it holds is right
+        assert getattr(dxl_consts, f"ADDR_{item['name']}", item["address"]) == item["address"]
+        assert getattr(dxl_consts, f"SIZE_{item['name']}", item["size"]) == item["size"]
     assert spec["items"]["MODEL_NUMBER"]["default"] == 1070 == dxl_consts.MODEL_NUMBER
     assert spec["items"]["PRESENT_LOAD"]["address"] == 126  # the XC430 has no Present Current
+
+
+def test_the_firmware_constants_are_the_ones_it_uses():
+    """Every generated DYNAMIXEL name is used by a firmware module (and every one a module imports exists: the
+    imports would fail); the firmware reads the cyclic items it maps, so those are there."""
+    from protocol.codegen import firmware_names
+
+    names = {n for n in vars(dxl_consts) if n.isupper()}
+    assert names - {"CRC16_TABLE", "ERROR_NAMES", "HW_ERROR_NAMES"} <= firmware_names()
+    assert len(names) < 60  # the whole table: 186
+    assert {"ADDR_PRESENT_POSITION", "ADDR_REALTIME_TICK", "INST_SYNC_READ", "INST_BULK_WRITE"} <= names
 
 
 def test_instruction_and_error_codes_are_generated():
     spec = protocol.dynamixel2_spec()
     for ins in spec["instructions"]:
-        assert getattr(dxl_consts, f"INST_{ins['name']}") == ins["code"]
+        assert getattr(dxl_consts, f"INST_{ins['name']}", ins["code"]) == ins["code"]
     for err in spec["errors"]:
-        assert getattr(dxl_consts, f"ERR_{err['name']}") == err["code"]
+        assert getattr(dxl_consts, f"ERR_{err['name']}", err["code"]) == err["code"]
         assert dxl_consts.ERROR_NAMES[err["code"]] == err["name"]
 
 
