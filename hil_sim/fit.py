@@ -95,14 +95,15 @@ FULL_TRACK = ("tip_x", "tip_y", "r", "tau1", "tau2")  # what the SIL's ground tr
 
 
 def figures(truth: dict[str, np.ndarray], telemetry: list[tuple[float, dict]],
-            parts: list[tuple[str, float, float]], full: bool | None = None) -> dict[str, float]:
-    """Each stretch's figures, keyed "<n>:<figure>". With a full track (the SIL's ground truth: fin tip, yaw
+            parts: list[tuple[str, float, float]], full: bool | None = None, first: int = 0) -> dict[str, float]:
+    """Each stretch's figures, keyed "<n>:<figure>" (n counted from `first`: a run's stretches numbered on from
+    the runs before it). With a full track (the SIL's ground truth: fin tip, yaw
     rate, torques) the paper's definitions (hil_sim.plant.metrics); with a tracker's (x, y, psi) the track's
     figures and, for yaw rate and loads, the telemetry's (95th percentiles of what the fish measured)."""
     if full is None:
         full = all(c in truth for c in FULL_TRACK)
     out: dict[str, float] = {}
-    for n, (kind, start, stop) in enumerate(parts):
+    for n, (kind, start, stop) in enumerate(parts, start=first):
         w = metrics.window(truth, start, stop)
         if len(w["t"]) < 10:
             continue
@@ -165,12 +166,8 @@ def replay(job: dict) -> dict[str, float]:
         result = scenario.run(spec, Path(tmp) / "replay", runtime=job.get("runtime", "micropython"),
                               client=job["client"], plant=job["plant"] or None)
     tel = [(t, dict(m.fields)) for t, m in result.telemetry]
-    figs = figures(result.truth, tel, [tuple(p) for p in job["parts"]], full=job["full"])
-    first = job.get("first_part", 0)  # this run's stretches are numbered on from the runs before it
-    if not first:
-        return figs
-    return {f"{int(n) + first}:{key}": value for n, key, value in
-            ((*k.split(":", 1), v) for k, v in figs.items())}
+    return figures(result.truth, tel, [tuple(p) for p in job["parts"]], full=job["full"],
+                   first=job.get("first_part", 0))
 
 
 def replay_spec(steps: list[dict], duration_s: float, pose: tuple[float, float, float]) -> dict:

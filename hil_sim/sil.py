@@ -96,12 +96,12 @@ def _shared_tables() -> SwimmerTables:
     return _TABLES[0]
 
 
-def firmware_command(runtime: str, firmware_root: Path | None = None,
-                     heap_kib: int | None = None) -> tuple[list[str], dict[str, str]]:
+def firmware_command(runtime: str, firmware_root: Path | None = None, heap_kib: int | None = None,
+                     args: tuple[str, ...] = ("-m", "firmware_py")) -> tuple[list[str], dict[str, str]]:
     """How to start the firmware; firmware_root is the folder holding firmware_py (default: this package's);
-    heap_kib: the unix port's heap (default firmware.HEAP, 512K)."""
+    heap_kib: the unix port's heap (default firmware.HEAP, 512K); args: what to run (a board runs main.py)."""
     heap = f"{int(heap_kib)}K" if heap_kib else firmware.HEAP
-    return firmware.command(runtime, ["-m", "firmware_py"], firmware_root or ROOT, heapsize=heap)
+    return firmware.command(runtime, list(args), firmware_root or ROOT, heapsize=heap)
 
 
 class _ExternalFirmware:
@@ -177,14 +177,12 @@ class BoardRun:
                   "key_file": "crankfish.key", "link_state_file": "crankfish_link.json"}
         (workdir / "board.json").write_text(json.dumps(config, indent=1))
         sil.config = config
-        shutil.copy2(Path(firmware.firmware_root() if firmware_root is None else firmware_root) / "firmware_py" /
-                     "board_main.py", workdir / "main.py")
+        shutil.copy2(Path(firmware_root or ROOT) / "firmware_py" / "board_main.py", workdir / "main.py")
         wired = ports["dxl"].get("dir_pin") if dir_pin_wired is None else dir_pin_wired
         half = {"uart": ports["dxl"].get("uart"), "dir_pin": wired} if wired is not None else {}
         (workdir / "machine.json").write_text(json.dumps({"uarts": uarts, "half_duplex": half,
                                                            "log": str(self.shim_log)}))
-        cmd, env = firmware.command("micropython", ["main.py"], firmware_root,
-                                    heapsize=f"{int(heap_kib)}K" if heap_kib else firmware.HEAP)
+        cmd, env = firmware_command("micropython", firmware_root, heap_kib, ("main.py",))
         env["MICROPYPATH"] = env["MICROPYPATH"] + os.pathsep + str(SHIM_DIR)
         env["CRANKFISH_MACHINE"] = str(workdir / "machine.json")
         self.cmd, self.env = cmd, env
@@ -203,7 +201,8 @@ class BoardRun:
                                 stderr=subprocess.PIPE)
 
     def line_losses(self) -> dict[str, dict[str, int]]:
-        """What the half-duplex model dropped, per UART id (written by the shim when the firmware exits)."""
+        """What the half-duplex model dropped, per UART id (the shim writes it as losses happen, at most every
+        200 ms; {} while there were none)."""
         try:
             return json.loads(self.shim_log.read_text())
         except (OSError, ValueError):
@@ -310,7 +309,6 @@ class LockstepSil:
         self.error: BaseException | None = None
         # an external host (a pty published at `bridge`) instead of this harness's own host side
         self.bridge = PtyLink(bridge) if bridge is not None else None
-        cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib)
         self.board = None
         if board is not None:
             self.board = BoardRun(self, Path(board), Path(firmware_root) if firmware_root else None, heap_kib,
@@ -322,6 +320,7 @@ class LockstepSil:
         elif self.board is not None:
             self.proc = self.board.start()
         else:
+            cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib)
             self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self._stall_timer: threading.Timer | None = None
@@ -512,7 +511,7 @@ class LockstepSil:
                 self.link_counters["host_dropped"] += excess
         if not pending:
             return False
-        sent = self.links["link"].write_some(bytes(pending))
+        sent = self.links["link"].write_some(pending)
         if sent:
             del pending[:sent]
         return sent > 0

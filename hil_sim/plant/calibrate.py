@@ -24,7 +24,7 @@ from hil_sim.plant.kinematics import Mechanism
 from hil_sim.plant.swimmer import FishPlant, SwimmerParams, SwimmerTables
 from hil_sim.plant.tail import param_values
 from hil_sim.servo_bus import ServoBus
-from hil_sim.xc430 import PULSES_PER_REV
+from hil_sim.xc430 import PULSES_PER_REV, RADPS_PER_VEL_LSB
 from protocol import units
 
 CONTROL_PERIOD_S = 0.01  # the firmware's cycle
@@ -76,7 +76,6 @@ def run(mode: str, duration_s: float, freq_hz: float = 1.0, theta2_rad: float = 
         return plant.truth()
     s1, s2 = bus.servos
     goal1 = goal_velocity_lsb(freq_hz)
-    lsb_per_radps = goal1 / (2 * math.pi * freq_hz) if freq_hz else 0.0
     per_cycle = max(1, int(round(CONTROL_PERIOD_S / dt_s)))
     now, done = 0.0, 0
     while done < steps:
@@ -85,7 +84,7 @@ def run(mode: str, duration_s: float, freq_hz: float = 1.0, theta2_rad: float = 
         done += n
         error = (s1.present_position() - s2.present_position()) * 2 * math.pi / PULSES_PER_REV
         error = (error + math.pi) % (2 * math.pi) - math.pi
-        s2.table.set("GOAL_VELOCITY", int(round(goal1 + lsb_per_radps * PHASE_KP * error)))
+        s2.table.set("GOAL_VELOCITY", int(round(goal1 + PHASE_KP * error / RADPS_PER_VEL_LSB)))
     return plant.truth()
 
 
