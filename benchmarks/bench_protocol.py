@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from dynamixel_sdk import GroupSyncRead, GroupSyncWrite, PacketHandler  # noqa: E402
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder  # noqa: E402
+from firmware_py.dxl2_full import FullEncoder, FullReceiver  # noqa: E402
 from host_sdk import dxl, fishlink  # noqa: E402
 from tests.helpers import MemoryPort  # noqa: E402
 
@@ -58,7 +58,7 @@ def main() -> int:
         sw.changeParam(2, d2)
         sw.txPacket()
 
-    enc = InstructionEncoder()
+    enc = FullEncoder()
     ids, values = bytearray((1, 2)), [100, -100]
     results["sync_write_build_us_sdk"] = per_call_us(sdk_sync_write, 20000)
     results["sync_write_build_us_host"] = per_call_us(lambda: dxl.encode_sync_write(104, 4, goals), 20000)
@@ -93,7 +93,7 @@ def main() -> int:
             b.params[4:8], "little", signed=True
         )
 
-    rx = Dxl2Receiver()
+    rx = FullReceiver()
 
     def firmware_parse():
         rx.feed(reply)

@@ -3,7 +3,7 @@ checkout: `MICROPYPATH=. micropython benchmarks/mp_bench.py`."""
 
 import time
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
+from firmware_py.dxl2_full import FullEncoder, FullReceiver
 from firmware_py.fishlink import LinkEncoder, LinkReceiver
 from firmware_py.gen.fishlink_msgs import Command, Telemetry
 
@@ -61,8 +61,8 @@ def command_decode(rig, n):
 
 
 def main():
-    enc = InstructionEncoder()
-    status = InstructionEncoder()
+    enc = FullEncoder()
+    status = FullEncoder()
     n1 = status.status(1, 0, b"\x64\x00\x00\x00\x00\x08\x00\x00", 8)
     reply = bytes(status.buf[:n1])
     n2 = status.status(2, 0, b"\x9c\xff\xff\xff\x00\xf0\xff\xff", 8)
@@ -76,7 +76,7 @@ def main():
         enc,
         bytearray((1, 2)),
         [100, -100],
-        Dxl2Receiver(),
+        FullReceiver(),
         reply,
         link,
         Telemetry(),

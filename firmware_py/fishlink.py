@@ -4,7 +4,8 @@ Frame: A5 5A LEN FLAGS SEQ MSGID PAYLOAD[LEN] CRC_L CRC_H [LINK_ID TIMESTAMP[6] 
 (FROM_FISH) says which side sent the frame, bit 1 (SIGNED) that the signature block follows (firmware_py.signing
 makes and checks it); the CRC-16/BUYPASS covers LEN..PAYLOAD and then the message's CRC_EXTRA byte, so a peer built from
 another spec fails the CRC (as in MAVLink). The message classes (`firmware_py.gen.fishlink_msgs`) are
-generated from `protocol/fishlink.json`; a u32 field is two attributes, `<name>_hi` and `<name>_lo`.
+generated from `protocol/fishlink.json`; a u32 field is two attributes, `<name>_hi` and `<name>_lo`. By-name
+field access (get_field, set_field) is in firmware_py.msgfields, which the fish does not import.
 
     enc = LinkEncoder(from_fish=True)
     port.send(enc.encode(telemetry))      # a pre-sliced memoryview, valid until the next encode
@@ -57,38 +58,6 @@ def get_text(src):
     while n < len(src) and src[n]:
         n += 1
     return bytes(src[:n]).decode()
-
-
-def get_field(msg, name):
-    """A field's value as the spec defines it: str for char[N], one int for a u32 (allocates: not for the hot
-    path; the firmware itself keeps u32 values as halves)."""
-    if name in msg.U32_FIELDS:
-        return (getattr(msg, name + "_hi") << 16) | getattr(msg, name + "_lo")
-    if name in msg.BYTES_FIELDS:
-        return bytes(getattr(msg, name))
-    value = getattr(msg, name)
-    return get_text(value) if isinstance(value, bytearray) else value
-
-
-def set_field(msg, name, value):
-    """Set a field by its spec name (str for char[N], one int for a u32); ValueError names an unknown one."""
-    if name not in msg.FIELDS:
-        raise ValueError(msg.NAME + "." + name + ": unknown field")
-    if name in msg.U32_FIELDS:
-        if not isinstance(value, int) or value < 0 or value >> 32:
-            raise ValueError(msg.NAME + "." + name + ": not an integer in [0, 2**32)")
-        setattr(msg, name + "_hi", value >> 16)
-        setattr(msg, name + "_lo", value & 0xFFFF)
-        return
-    current = getattr(msg, name)
-    if name in msg.BYTES_FIELDS:
-        if len(value) != len(current):
-            raise ValueError(msg.NAME + "." + name + ": must be " + str(len(current)) + " bytes")
-        current[:] = value
-    elif isinstance(current, bytearray):
-        set_text(current, value)
-    else:
-        setattr(msg, name, value)
 
 
 class LinkEncoder:

@@ -47,9 +47,9 @@ class FrameReceiver:
         self.capacity = max_frame + chunk
         self.chunk = chunk
         self.buf = bytearray(self.capacity)
-        mv = memoryview(self.buf)
-        # where a read may start: after compaction fewer than max_frame bytes are held, so w <= max_frame
-        self._tails = [mv[k:] for k in range(max_frame + 1)]
+        # one read lands here and is copied in whole (a slice store of equal length allocates nothing; one
+        # memoryview per offset it could land at would be 40 bytes each)
+        self._read = bytearray(chunk)
         self.r = 0  # first unconsumed byte
         self.w = 0  # one past the last byte held
         self.frame_start = 0  # the last frame found is buf[frame_start:frame_start + frame_len]
@@ -111,10 +111,14 @@ class FrameReceiver:
             self._compact()
 
     def fill(self, port):
-        """One read from `port` (an object with recv_into) straight into the buffer; the count read."""
-        self._make_room(self.chunk)
-        n = port.recv_into(self._tails[self.w])
-        self.w += n
+        """One read (at most `chunk` bytes) from `port` (an object with recv_into) into the buffer; the count
+        read."""
+        self._make_room(self.chunk)  # after it w + chunk <= capacity: the store below never resizes buf
+        n = port.recv_into(self._read)
+        if n:
+            w = self.w
+            self.buf[w:w + self.chunk] = self._read
+            self.w = w + n
         return n
 
     def feed(self, data, n=-1, start=0):

@@ -8,7 +8,8 @@ import sys
 
 import micropython
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i32
+from firmware_py.dxl2 import i32
+from firmware_py.dxl2_full import FullEncoder, FullReceiver
 from firmware_py.fishlink import LinkEncoder, LinkReceiver, set_text
 from firmware_py.gen.dxl_consts import ADDR_GOAL_VELOCITY, ADDR_PRESENT_LOAD, ADDR_PRESENT_VELOCITY
 from firmware_py.gen.fishlink_msgs import Command, HeadingSample, StatusText, Telemetry
@@ -39,9 +40,11 @@ class Rig:
     """Every buffer and object the checks use, made before the heap is locked."""
 
     def __init__(self):
-        self.enc = InstructionEncoder()
-        self.status_enc = InstructionEncoder()
-        self.rx = Dxl2Receiver()
+        self.enc = FullEncoder()
+        for n in range(64):  # the views the checks ask for (each is made at its first use)
+            self.enc.view(n)
+        self.status_enc = FullEncoder()
+        self.rx = FullReceiver()
         self.ids = bytearray((1, 2))
         self.goals = [100, -100]
         self.addrs = [ADDR_PRESENT_VELOCITY, ADDR_PRESENT_LOAD]

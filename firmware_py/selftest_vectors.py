@@ -7,10 +7,11 @@ Prints one line per failure and a last line 'vectors: N checked, M failed'; exit
 import json
 import sys
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
+from firmware_py.dxl2_full import FullEncoder, FullReceiver
+from firmware_py.fishlink import LinkEncoder, LinkReceiver
 from firmware_py.framing import crc16
 from firmware_py.gen.fishlink_msgs import KEY_WRAP_LABEL, MESSAGE_CLASSES, SIG_LEN
+from firmware_py.msgfields import get_field, is_bytes, set_field
 from firmware_py.signing import FrameMac, Hmac, newer, read_hi, read_lo
 
 _failures = []
@@ -37,8 +38,8 @@ def load(vector_dir, name):
 
 
 def dxl_vectors(vectors):
-    enc = InstructionEncoder(256)
-    rx = Dxl2Receiver(512, 512)
+    enc = FullEncoder(256)
+    rx = FullReceiver(512, 512)
     for v in vectors:
         name = v["name"]
         if v["kind"] == "crc_check":
@@ -96,7 +97,7 @@ def fishlink_vectors(vectors):
             msg = rx.decode_into(cls())
             for key in v["fields"]:
                 value = get_field(msg, key)
-                if key in msg.BYTES_FIELDS:
+                if is_bytes(msg, key):
                     value = _hex(value)
                 if value != v["fields"][key]:
                     ok = False
@@ -110,7 +111,7 @@ def fishlink_vectors(vectors):
         msg = cls()
         for key in v["fields"]:
             value = v["fields"][key]
-            set_field(msg, key, unhex(value) if key in msg.BYTES_FIELDS else value)
+            set_field(msg, key, unhex(value) if is_bytes(msg, key) else value)
         enc = LinkEncoder(from_fish)
         enc.seq = v["seq"]
         frame = bytes(enc.encode(msg))

@@ -14,7 +14,7 @@ import re
 import sys
 from pathlib import Path
 
-from protocol import FIELD_TYPES, dynamixel2_spec, fishlink_spec
+from protocol import dynamixel2_spec, fishlink_spec
 
 FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware_py"
 GEN_DIR = FIRMWARE_DIR / "gen"
@@ -136,71 +136,34 @@ def _class_name(name: str) -> str:
     return "".join(part.capitalize() for part in name.split("_"))
 
 
-def _gen_pack(field: dict, off: int, msg_name: str) -> list[str]:
-    name = field["name"]
-    base = field["base"]
-    lines = []
-    if base in ("char", "bytes"):
-        n = field["size"]
-        lines.append(f"        s = self.{name}")
-        lines.append(f"        if len(s) != {n}:")
-        lines.append(f"            raise ValueError('{msg_name}.{name}: must be {n} bytes')")
-        lines.append(f"        for i in range({n}):")
-        lines.append(f"            b[o + {off} + i] = s[i]")
-        return lines
-    size, signed, _ = FIELD_TYPES[base]
-    if base == "u32":
-        # two 16-bit halves: a u32 is never a boxed integer on a 32-bit board (small ints stop at 2**30)
-        lines.append(f"        h = self.{name}_hi")
-        lines.append(f"        v = self.{name}_lo")
-        lines.append("        if not _isinstance(h, _int) or not _isinstance(v, _int) or h >> 16 or v >> 16 or h < 0 "
-                     "or v < 0:")
-        lines.append(f"            raise ValueError('{msg_name}.{name}: _hi and _lo must be integers in [0, 65535]')")
-        lines.append(f"        b[o + {off}] = v & 255")
-        lines.append(f"        b[o + {off + 1}] = v >> 8")
-        lines.append(f"        b[o + {off + 2}] = h & 255")
-        lines.append(f"        b[o + {off + 3}] = h >> 8")
-        return lines
-    lo = -(1 << (8 * size - 1)) if signed else 0
-    hi = (1 << (8 * size - 1)) - 1 if signed else (1 << (8 * size)) - 1
-    lines.append(f"        v = self.{name}")
-    if size == 4:
-        # compare the top half, so that no literal needs more than 30 bits on a 32-bit board
-        lo16, hi16 = (-32768, 32767) if signed else (0, 65535)
-        lines.append(f"        if not _isinstance(v, _int) or (v >> 16) < {lo16} or (v >> 16) > {hi16}:")
-    else:
-        lines.append(f"        if not _isinstance(v, _int) or v < {lo} or v > {hi}:")
-    lines.append(f"            raise ValueError('{msg_name}.{name}: not an integer in [{lo}, {hi}]')")
-    for k in range(size):
-        value = f"(v >> {8 * k})" if k else "v"
-        lines.append(f"        b[o + {off + k}] = {value} & 255")
-    return lines
+# firmware_py.message's layout codes (a test checks they agree): a u32 is two slots, U32_LO then U16; a char[n]
+# field is _LAYOUT_CHAR + n, a bytes[n] field _LAYOUT_BYTES + n
+_LAYOUT = {"u8": 0, "i8": 1, "u16": 2, "i16": 3, "i32": 4}
+_LAYOUT_U32_LO = 5
+_LAYOUT_CHAR = 16
+_LAYOUT_BYTES = 128
 
 
-def _gen_unpack(field: dict, off: int) -> list[str]:
-    name = field["name"]
-    base = field["base"]
-    if base in ("char", "bytes"):
-        n = field["size"]
-        return [f"        s = self.{name}", f"        for i in range({n}):", f"            s[i] = b[o + {off} + i]"]
-    size, signed, _ = FIELD_TYPES[base]
-    if base == "u32":
-        return [f"        self.{name}_lo = b[o + {off}] | (b[o + {off + 1}] << 8)",
-                f"        self.{name}_hi = b[o + {off + 2}] | (b[o + {off + 3}] << 8)"]
-    terms = [f"b[o + {off}]"] + [f"(b[o + {off + k}] << {8 * k})" for k in range(1, size)]
-    expr = " | ".join(terms)
-    if not signed:
-        return [f"        self.{name} = {expr}"]
-    bits = 8 * size
-    if size == 4:
-        # keep the arithmetic below 2**30 where the value is: sign from the top byte
-        return [
-            f"        v = b[o + {off + 3}]",
-            "        if v & 128:",
-            "            v -= 256",
-            f"        self.{name} = (v << 24) | " + " | ".join(terms[:3]),
-        ]
-    return [f"        v = {expr}", f"        self.{name} = v - {1 << bits} if v & {1 << (bits - 1)} else v"]
+_FISHLINK_KEEP = {"SPEC_HASH", "VERSION_MAJOR", "VERSION_MINOR", "MESSAGE_CLASSES", "PAYLOAD_LEN", "CRC_EXTRA"}
+
+
+def _slots(msg: dict) -> tuple[list[str], bytes]:
+    """The attribute names in wire order and one layout byte each (firmware_py.message)."""
+    names: list[str] = []
+    codes: list[int] = []
+    for f in msg["field_list"]:
+        base = f["base"]
+        if base in ("char", "bytes"):
+            assert f["size"] < 112, f"{msg['name']}.{f['name']}: too long for a layout byte"
+            names.append(f["name"])
+            codes.append((_LAYOUT_CHAR if base == "char" else _LAYOUT_BYTES) + f["size"])
+        elif base == "u32":  # two u16 halves: never a boxed integer on a 32-bit board (small ints stop at 2**30)
+            names += [f"{f['name']}_lo", f"{f['name']}_hi"]
+            codes += [_LAYOUT_U32_LO, _LAYOUT["u16"]]
+        else:
+            names.append(f["name"])
+            codes.append(_LAYOUT[base])
+    return names, bytes(codes)
 
 
 def gen_fishlink() -> str:
@@ -209,8 +172,9 @@ def gen_fishlink() -> str:
     major, minor = spec["version"]
     out = [
         _BANNER.format(src="fishlink.json"),
-        '"""fishlink constants and message classes (allocation-free pack/unpack)."""\n',
+        '"""fishlink constants and message classes: data only, packed and unpacked by firmware_py.message."""\n',
         _CONST_IMPORT,
+        "from firmware_py.message import Message\n",
     ]
     out.append("\n# framing")
     out.append(f"VERSION_MAJOR = const({major})")
@@ -261,48 +225,22 @@ def gen_fishlink() -> str:
         msg = spec["by_id"][mid]
         cls = _class_name(msg["name"])
         out.append("\n")
-        out.append(f"class {cls}:")
+        out.append(f"class {cls}(Message):")
         out.append(f'    """{msg["name"]} (id {mid}, {msg["payload_size"]} bytes): {msg["doc"]}."""')
         out.append("")
         out.append(f"    MSG_ID = {mid}")
         out.append(f"    NAME = {msg['name']!r}")
         out.append(f"    PAYLOAD_LEN = {msg['payload_size']}")
         out.append(f"    CRC_EXTRA = {msg['crc_extra']}")
-        out.append("    FIELDS = (" + "".join(f"{f['name']!r}, " for f in msg["field_list"]).rstrip() + ")")
-        wide = [f["name"] for f in msg["field_list"] if f["base"] == "u32"]
-        out.append("    U32_FIELDS = (" + "".join(f"{n!r}, " for n in wide).rstrip() + ")  # stored as _hi, _lo")
-        raw = [f["name"] for f in msg["field_list"] if f["base"] == "bytes"]
-        out.append("    BYTES_FIELDS = (" + "".join(f"{n!r}, " for n in raw).rstrip() + ")  # raw bytes, not text")
-        out.append("")
-        out.append("    def __init__(self):")
-        if not msg["field_list"]:
-            out.append("        pass")
-        for f in msg["field_list"]:
-            if f["base"] == "u32":
-                out.append(f"        self.{f['name']}_hi = 0")
-                out.append(f"        self.{f['name']}_lo = 0")
-                continue
-            init = f"bytearray({f['size']})" if f["base"] in ("char", "bytes") else "0"
-            out.append(f"        self.{f['name']} = {init}")
-        out.append("")
-        out.append("    def pack_into(self, b, o, _isinstance=isinstance, _int=int):")
-        out.append(f'        """Write the payload at b[o:o + {msg["payload_size"]}]; ValueError names a bad field (the'
-                   ' builtins are bound as defaults: locals, no global lookup per field)."""')
-        for f in msg["field_list"]:
-            out.extend(_gen_pack(f, f["offset"], msg["name"]))
-        if not msg["field_list"]:
-            out.append("        pass")
-        out.append("")
-        out.append("    def unpack_from(self, b, o):")
-        out.append(f'        """Read the payload from b[o:o + {msg["payload_size"]}] into this object."""')
-        for f in msg["field_list"]:
-            out.extend(_gen_unpack(f, f["offset"]))
-        if not msg["field_list"]:
-            out.append("        pass")
+        names, layout = _slots(msg)
+        out.append("    SLOTS = (" + "".join(f"{n!r}, " for n in names).rstrip() + ")")
+        out.append(f"    LAYOUT = {layout!r}")
     classes = ", ".join(_class_name(spec["by_id"][mid]["name"]) for mid in sorted(spec["by_id"]))
     out.append("\n")
     out.append(f"MESSAGE_CLASSES = ({classes},)")
-    return "\n".join(out) + "\n"
+    # module-level names the firmware never mentions cost heap on the board: only the used ones, and the ones a
+    # peer checks the build against
+    return "\n".join(_only_used(out, firmware_names() | _FISHLINK_KEEP)) + "\n"
 
 
 def outputs() -> dict[Path, str]:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, set_field, set_text
+from firmware_py.dxl2_full import FullEncoder, FullReceiver
+from firmware_py.fishlink import LinkEncoder, set_text
 from firmware_py.gen.fishlink_msgs import Command, CommandAck, Telemetry
+from firmware_py.msgfields import set_field
 from protocol import dxl, fishlink
 
 
@@ -94,7 +95,7 @@ def test_firmware_fishlink_other_errors():
 )
 def test_firmware_dxl_encoder_names_the_bad_field(call, field):
     with pytest.raises(ValueError, match=field):
-        call(InstructionEncoder())
+        call(FullEncoder())
 
 
 @pytest.mark.parametrize(
@@ -128,7 +129,7 @@ def test_corrupt_frames_are_counted_and_skipped():
     out = stream.feed(b"\xff\xff" + bytes(bad) + good)
     assert [p.id for p in out] == [1]
     assert stream.counters.crc_errors == 1 and stream.counters.garbage_bytes == 2 + len(bad)  # every byte
-    rx = Dxl2Receiver()
+    rx = FullReceiver()
     rx.feed(b"\xff\xff" + bytes(bad) + good)
     assert rx.poll_packet() and rx.id == 1 and rx.crc_errors == 1
     assert rx.garbage_bytes == stream.counters.garbage_bytes
@@ -145,6 +146,6 @@ def test_a_crc_valid_status_without_error_byte_is_malformed_not_fatal():
     raw = dxl.encode_raw(1, 0x55, b"")
     stream = dxl.stream_decoder()
     assert stream.feed(raw + dxl.encode_ping(4)) and stream.counters.malformed == 1
-    rx = Dxl2Receiver()
+    rx = FullReceiver()
     rx.feed(raw + dxl.encode_ping(4))
     assert rx.poll_packet() and rx.id == 4 and rx.malformed == 1

@@ -6,9 +6,11 @@ import hypothesis.strategies as st
 from hypothesis import HealthCheck, assume, given, settings
 
 import protocol
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
+from firmware_py.dxl2_full import FullEncoder, FullReceiver
+from firmware_py.fishlink import LinkEncoder, LinkReceiver
 from firmware_py.gen import fishlink_msgs
+from firmware_py.msgfields import fields as field_names
+from firmware_py.msgfields import get_field, set_field
 from firmware_py.signing import FrameMac, write_ts
 from protocol import dxl, fishlink
 
@@ -37,7 +39,7 @@ def _feed_in_chunks(rx, data: bytes, step: int, drain) -> None:
 
 # -- DYNAMIXEL --------------------------------------------------------------------------------------
 def _firmware_decode(data: bytes, chunk: int = 0) -> list[tuple]:
-    rx = Dxl2Receiver(512)
+    rx = FullReceiver(512)
     out = []
 
     def drain(idle):
@@ -49,7 +51,7 @@ def _firmware_decode(data: bytes, chunk: int = 0) -> list[tuple]:
     return out
 
 
-def _fw_tuple(rx: Dxl2Receiver, m: int) -> tuple:
+def _fw_tuple(rx: FullReceiver, m: int) -> tuple:
     error = None if rx.error < 0 else rx.error
     return rx.id, rx.instruction, error, bytes(rx.packet[rx.params_start : m])
 
@@ -68,7 +70,7 @@ def _host_decode(data: bytes, chunk: int = 0) -> list[tuple]:
 @given(dxl_id=dxl_ids, instruction=st.integers(0, 255).filter(lambda i: i != 0x55), params=stuffy_bytes)
 def test_dxl_instructions_agree_both_ways(dxl_id, instruction, params):
     host = dxl.encode_raw(dxl_id, instruction, params)
-    enc = InstructionEncoder(256)
+    enc = FullEncoder(256)
     firmware = bytes(enc.view(enc.raw(dxl_id, instruction, params, len(params))))
     assert firmware == host
     assert dxl.decode_packet(firmware).params == params
@@ -80,7 +82,7 @@ def test_dxl_instructions_agree_both_ways(dxl_id, instruction, params):
 @given(dxl_id=st.integers(0, 252), error=st.integers(0, 255), data=stuffy_bytes)
 def test_dxl_statuses_agree_both_ways(dxl_id, error, data):
     host = dxl.encode_status(dxl_id, error, data)
-    enc = InstructionEncoder(256)
+    enc = FullEncoder(256)
     assert bytes(enc.view(enc.status(dxl_id, error, data, len(data)))) == host
     p = dxl.decode_packet(host)
     assert (p.id, p.error, p.params) == (dxl_id, error, data)
@@ -94,7 +96,7 @@ def test_fast_read_replies_are_not_stuffed_and_decode_in_both(blocks):
     wire = dxl.encode_fast_status(blocks)
     lens = [len(d) for _, _, d in blocks]
     assert dxl.split_fast_status(dxl.decode_packet(wire), lens) == [(e, i, bytes(d)) for e, i, d in blocks]
-    rx = Dxl2Receiver(512)
+    rx = FullReceiver(512)
     rx.feed(wire)
     assert rx.poll_packet() and rx.fast_blocks_ok(lens, len(lens))
     for k, (error, dxl_id, data) in enumerate(blocks):
@@ -115,7 +117,7 @@ def test_sync_write_fast_path_equals_the_declarative_build(values, address):
     items = [{"id": i, "data": (v & 0xFFFFFFFF).to_bytes(4, "little")} for i, v in values.items()]
     declarative = dxl.build_instruction("SYNC_WRITE", 254, address=address, length=4, items=items)
     assert dxl.encode_sync_write(address, 4, values) == declarative
-    enc = InstructionEncoder(256)
+    enc = FullEncoder(256)
     assert bytes(enc.view(enc.sync_write(address, 4, list(values), list(values.values()), len(values)))) == declarative
     assert dxl.parse_packet(declarative) == dxl.decode_packet(declarative)
     assert [(c.id, c.data) for c in dxl.decode_packet(declarative).fields()["items"]] == [
@@ -164,7 +166,7 @@ def _firmware_link_decode(data: bytes, chunk: int = 0, sender: str = "FISH") -> 
         while (mid := rx.poll_message(idle)) >= 0:
             cls = fishlink_msgs.MESSAGE_CLASSES[mid]
             msg = rx.decode_into(cls())
-            out.append((cls.NAME, rx.seq, {key: get_field(msg, key) for key in cls.FIELDS}))
+            out.append((cls.NAME, rx.seq, {key: get_field(msg, key) for key in field_names(cls)}))
 
     _feed_in_chunks(rx, data, chunk or max(1, len(data)), drain)
     return out
@@ -378,7 +380,7 @@ def test_counters_account_for_garbage_and_bad_crcs():
 def test_firmware_receiver_takes_what_fits_and_loses_nothing():
     """A feed larger than the room takes what fits and says how much (the rest is the caller's, counted in
     `overflows`); after a poll the rest fits, and every byte ends up in a frame or counted as garbage."""
-    rx = Dxl2Receiver(64, 64)
+    rx = FullReceiver(64, 64)
     assert rx.feed(b"\x00" * 200) == 128 and rx.overflows == 72
     ping = dxl.encode_ping(3)
     assert rx.poll_packet() == 0 and rx.garbage_bytes == 128

@@ -21,7 +21,7 @@ from dynamixel_sdk import (
 )
 
 import protocol
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
+from firmware_py.dxl2_full import FullEncoder, FullReceiver
 from protocol import dxl
 
 from .helpers import MemoryPort
@@ -31,7 +31,7 @@ PH = PacketHandler(2.0)
 
 def _both_decode(raw: bytes) -> dxl.Packet:
     host = dxl.decode_packet(raw)
-    rx = Dxl2Receiver()
+    rx = FullReceiver()
     rx.feed(raw)
     m = rx.poll_packet()
     assert m, "firmware receiver found no packet"
@@ -105,7 +105,7 @@ def test_sdk_instruction_packets_decode_in_both_codecs():
 
 def _status_encoders():
     def firmware(dxl_id, error, data):
-        enc = InstructionEncoder()
+        enc = FullEncoder()
         return bytes(enc.view(enc.status(dxl_id, error, data, len(data))))
 
     return [("host", dxl.encode_status), ("firmware", firmware)]

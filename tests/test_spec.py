@@ -9,6 +9,7 @@ import crcmod.predefined
 import protocol
 from firmware_py import framing
 from firmware_py.gen import dxl_consts, fishlink_msgs
+from firmware_py.msgfields import fields as field_names
 from protocol import codegen
 
 
@@ -82,6 +83,16 @@ def test_instruction_and_error_codes_are_generated():
         assert dxl_consts.ERROR_NAMES[err["code"]] == err["name"]
 
 
+def test_codegen_layout_codes_are_the_firmwares():
+    from firmware_py import message
+    from protocol import codegen
+
+    assert codegen._LAYOUT == {"u8": message.U8, "i8": message.I8, "u16": message.U16, "i16": message.I16,
+                               "i32": message.I32}
+    assert (codegen._LAYOUT_U32_LO, codegen._LAYOUT_CHAR, codegen._LAYOUT_BYTES) == (
+        message.U32_LO, message.CHAR, message.BYTES)
+
+
 def test_fishlink_messages_and_hash():
     spec = protocol.fishlink_spec()
     assert fishlink_msgs.SPEC_HASH == spec["spec_hash"]
@@ -93,7 +104,7 @@ def test_fishlink_messages_and_hash():
         assert cls.NAME == m["name"]
         assert cls.PAYLOAD_LEN == m["payload_size"] == fishlink_msgs.PAYLOAD_LEN[cls.MSG_ID]
         assert cls.CRC_EXTRA == m["crc_extra"] == fishlink_msgs.CRC_EXTRA[cls.MSG_ID]
-        assert cls.FIELDS == tuple(f["name"] for f in m["field_list"])
+        assert field_names(cls) == tuple(f["name"] for f in m["field_list"])
         for f in m["field_list"]:
             # units are in the names of physical quantities
             if f["unit"] in ("mrad", "mrad/s", "mHz", "ms", "us", "mV"):

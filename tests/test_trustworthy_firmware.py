@@ -15,7 +15,7 @@ import pytest
 
 from firmware_py.app import Firmware
 from firmware_py.boot import check_config
-from firmware_py.dxl2 import Dxl2Receiver
+from firmware_py.dxl2_full import FullReceiver
 from firmware_py.hal import fake
 from firmware_py.modes import MODE_FAILSAFE, MODE_SYMMETRIC
 from hil_sim.sil import LockstepSil
@@ -440,7 +440,7 @@ def test_an_out_of_range_entry_keeps_its_default_and_says_so(tmp_path):
 
 # -- the servo receiver --------------------------------------------------------------------------------------------
 def test_dxl_receiver_keeps_a_real_frame_hidden_behind_a_false_header():
-    """Defect: Dxl2Receiver(256) fed 64-byte reads could drop the start of a real frame hidden behind a false
+    """Defect: FullReceiver(256) fed 64-byte reads could drop the start of a real frame hidden behind a false
     header (its largest frame equalled its buffer)."""
     false = b"\xff\xff\xfd\x00\x01\xf0\x00"  # claims a 247-byte status
     real = dxl.encode_status(1, 0, bytes(range(40)))
@@ -456,7 +456,7 @@ def test_dxl_receiver_keeps_a_real_frame_hidden_behind_a_false_header():
             self.data = self.data[n:]
             return n
 
-    rx = Dxl2Receiver(256)
+    rx = FullReceiver(256)
     port = Port()
     found = []
     while rx.fill(port):

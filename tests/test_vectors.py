@@ -6,9 +6,10 @@ from __future__ import annotations
 import pytest
 
 import protocol
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder
-from firmware_py.fishlink import LinkEncoder, LinkReceiver, get_field, set_field
+from firmware_py.dxl2_full import FullEncoder, FullReceiver
+from firmware_py.fishlink import LinkEncoder, LinkReceiver
 from firmware_py.gen import fishlink_msgs
+from firmware_py.msgfields import get_field, set_field
 from protocol import dxl, fishlink
 
 from .helpers import VECTOR_DIR, run_cpython, run_micropython
@@ -78,7 +79,7 @@ def test_dxl_vector_host_encode(v):
 def test_dxl_vector_firmware_on_cpython(v):
     dxl_id, inst, error, params = _expected(v)
     wire = bytes.fromhex(v["wire"])
-    rx = Dxl2Receiver()
+    rx = FullReceiver()
     for chunk in (len(wire), 1, 3):
         rx.reset()
         found = 0
@@ -88,7 +89,7 @@ def test_dxl_vector_firmware_on_cpython(v):
         assert found
         assert (rx.id, rx.instruction, rx.error) == (dxl_id, inst, -1 if error is None else error)
         assert bytes(rx.packet[rx.params_start : rx.params_start + rx.params_len]) == params
-    enc = InstructionEncoder(256)
+    enc = FullEncoder(256)
     if v["kind"] == "instruction":
         assert bytes(enc.view(enc.raw(dxl_id, inst, params, len(params)))) == wire
     elif v["kind"] == "status":
@@ -180,7 +181,7 @@ EMANUAL_BUILDS = [
 @pytest.mark.parametrize("name,firmware_build,host_build", EMANUAL_BUILDS, ids=[b[0] for b in EMANUAL_BUILDS])
 def test_emanual_packets_from_the_instruction_builders(name, firmware_build, host_build):
     wire = bytes.fromhex(next(v["wire"] for v in DXL_VECTORS if v["name"] == name))
-    enc = InstructionEncoder()
+    enc = FullEncoder()
     assert bytes(enc.view(firmware_build(enc))) == wire
     assert host_build() == wire
 
@@ -193,7 +194,7 @@ def test_emanual_status_meanings():
     assert int.from_bytes(bulk.params, "little") == 119  # 11.9 V
     fast = dxl.split_fast_status(dxl.decode_packet(by_name["fast_sync_read_status"]), [4, 4, 4])
     assert [(i, int.from_bytes(d, "little")) for _, i, d in fast] == [(3, 166), (7, 2079), (4, 1023)]
-    rx = Dxl2Receiver()
+    rx = FullReceiver()
     rx.feed(by_name["fast_bulk_read_status"])
     assert rx.poll_packet() and rx.fast_blocks_ok([4, 2, 1], 3)
     assert not rx.fast_blocks_ok([4, 4, 4], 3)
@@ -206,7 +207,7 @@ def test_emanual_errata_printed_crc_is_rejected(name):
     assert printed != bytes.fromhex(v["wire"])
     with pytest.raises(dxl.CrcError):
         dxl.decode_packet(printed)
-    rx = Dxl2Receiver()
+    rx = FullReceiver()
     rx.feed(printed)
     assert rx.poll_packet(idle=True) == 0 and rx.crc_errors == 1
     stream = dxl.stream_decoder()

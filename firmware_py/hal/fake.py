@@ -3,7 +3,7 @@ ports that answer like the two servos, the BNO055 and a silent host link (firmwa
 
 import time
 
-from firmware_py.dxl2 import InstructionEncoder
+from firmware_py.dxl2_full import FullEncoder
 from firmware_py.framing import crc16
 from firmware_py.gen.dxl_consts import INST_PING, INST_SYNC_READ, MODEL_NUMBER
 
@@ -72,7 +72,7 @@ class FakeServos(FakePort):
     def __init__(self, clock):
         FakePort.__init__(self)
         self.clock = clock
-        enc = InstructionEncoder(128)
+        enc = FullEncoder(128)
         # load 0, velocity 262 (1 Hz), position 0, torque 1, hardware error 0, watchdog 25, 30 C, 12.6 V, tick
         state = bytes((0, 0, 6, 1, 0, 0, 0, 0, 0, 0, 1, 0, 25, 30, 126, 0, 0, 0))
         n1 = enc.status(1, 0, state, 18)
