@@ -66,6 +66,7 @@ class Firmware:
         self.uptime = Uptime(self.clock, config.get("uptime_start_ms", 0))
         p.on_change = self.apply_params
         self.period_us = 1000000 // p.get("LOOP_HZ")
+        self._dt_period_us = self.period_us
         self.cycles_hi = 0  # the cycle counter as u32 halves (TELEMETRY.cycle)
         self.cycles_lo = 0
         self.cycle = 0  # cycles modulo 2**30, for scheduling slow work
@@ -124,10 +125,14 @@ class Firmware:
         clock = self.clock
         deadline = clock.ticks_add(clock.ticks_us(), self.period_us)
         n = 0
+        dt_s = self.period_us / 1e6
         while max_cycles < 0 or n < max_cycles:
             period = self.period_us
+            if period != self._dt_period_us:  # LOOP_HZ changed: one float per change, none per cycle
+                self._dt_period_us = period
+                dt_s = period / 1e6
             start = clock.ticks_us()
-            self.step(period / 1e6)
+            self.step(dt_s)
             now = clock.ticks_us()
             n += 1
             long_work = self.commands.long_work or self.supervisor.recovered
@@ -157,7 +162,7 @@ class Firmware:
         self.imu.collect()
         if self.cycle % 100 == 50:
             self.imu.read_calibration()
-        if m.fresh[0] and sch.sampler.update(m.pos[0], self.imu.yaw_mrad, now, clock.ticks_diff):
+        if m.fresh[0] and sch.sampler.update(m.pos[0], self.imu.yaw_mrad, now, clock):
             self.on_sample(now)
         self.imu_monitor.update(step_ms, self.imu, m.vel[0])
         stopped = self.supervisor.check(step_ms, sch.goal1, sch.goal2)
@@ -165,8 +170,8 @@ class Firmware:
         if new:
             sch.failsafe()
             self.outbox.text(fl.SEVERITY_CRITICAL, "failsafe: " + self.failsafe.cause)
-        goal1, goal2 = sch.drive(dt_s)
-        m.write_goals(goal1, goal2)
+        sch.drive(dt_s)
+        m.write_goals(sch.goal1, sch.goal2)
         self.telemetry.tick(step_ms)
         self.param_server.tick()
         self.cycle = (self.cycle + 1) & 0x3FFFFFFF

@@ -11,6 +11,7 @@ command moves towards that value at a slew limit.
 import math
 
 from firmware_py.gen.dxl_consts import PULSES_PER_REV
+from firmware_py.units import q8_to_rad, rad_to_q8
 
 TURN = PULSES_PER_REV  # pulses per motor turn
 AGE_MAX_US = 1 << 29  # a crossing's age saturates here (small ints; 537 s is "long ago")
@@ -51,15 +52,16 @@ class HeadingSampler:
             return -1
         return 1000000000 // p
 
-    def update(self, pos1, yaw_mrad, t_us, ticks_diff):
-        """Feed one control cycle: motor-1 Present Position (multi-turn pulses), unwrapped yaw, time."""
+    def update(self, pos1, yaw_mrad, t_us, clock):
+        """Feed one control cycle: motor-1 Present Position (multi-turn pulses), unwrapped yaw, time (ticks of
+        `clock`, whose ticks_diff is used: the clock itself is passed, a bound method would be an allocation)."""
         if not self._have:
             self._have = True
             self._prev_pos, self._prev_yaw, self._prev_t = pos1, yaw_mrad, t_us
             return False
         self._sum += yaw_mrad
         self._n += 1
-        dt = ticks_diff(t_us, self._prev_t)
+        dt = clock.ticks_diff(t_us, self._prev_t)
         self.age_us = min(self.age_us + dt, AGE_MAX_US) if dt > 0 else self.age_us
         p0, p1 = self._prev_pos, pos1
         turn0, turn1 = p0 // TURN, p1 // TURN
@@ -70,8 +72,8 @@ class HeadingSampler:
             frac_num = boundary - p0  # fraction = frac_num / span
             crossing_us = (self._prev_t + dt * frac_num // span) & ((1 << 30) - 1)
             if self.count and self.age_us < AGE_MAX_US:
-                self.period_us = ticks_diff(crossing_us, self.time_us)
-            self.age_us = ticks_diff(t_us, crossing_us)
+                self.period_us = clock.ticks_diff(crossing_us, self.time_us)
+            self.age_us = clock.ticks_diff(t_us, crossing_us)
             self.time_us = crossing_us
             self.heading_mrad = self._prev_yaw + (yaw_mrad - self._prev_yaw) * frac_num // span
             if self._n:
@@ -84,27 +86,36 @@ class HeadingSampler:
 
 
 class HeadingController:
+    """theta2 target and command in Q8 (1/256 pulse) integers: the per-cycle slew allocates nothing; the control
+    law itself (once per heading sample) works in floats."""
+
     def __init__(self, params):
         self.params = params
         self.integral = 0.0  # rad s
-        self.theta2_target_rad = 0.0  # theta2 the controller asks for
-        self.command_rad = 0.0  # slew-limited theta2 sent to motor 2
+        self.target_q8 = 0  # theta2 the controller asks for
+        self.command_q8 = 0  # slew-limited theta2 sent to motor 2
         self.error_rad = 0.0
         self._last_sample_us = None
 
-    def reset(self, theta2_now_rad=0.0):
+    def theta2_target_rad(self):
+        return q8_to_rad(self.target_q8)
+
+    def command_rad(self):
+        return q8_to_rad(self.command_q8)
+
+    def reset(self, theta2_now_q8=0):
         self.integral = 0.0
-        self.theta2_target_rad = theta2_now_rad
-        self.command_rad = theta2_now_rad
+        self.target_q8 = theta2_now_q8
+        self.command_q8 = theta2_now_q8
         self._last_sample_us = None
 
-    def on_sample(self, psi_target_rad, psi_rad, t_us, ticks_diff):
-        """A new heading sample: recompute the theta2 target (P, or PI with anti-windup)."""
+    def on_sample(self, psi_target_rad, psi_rad, t_us, clock):
+        """A new heading sample: recompute the theta2 target (P, or PI with anti-windup); returns it (rad)."""
         p = self.params
         kp, ki, i_max, lim = p.get("HDG_KP"), p.get("HDG_KI"), p.get("HDG_I_MAX"), p.get("THETA2_MAX")
         error = wrap_rad(psi_target_rad - psi_rad)
         self.error_rad = error
-        dt = 0.0 if self._last_sample_us is None else ticks_diff(t_us, self._last_sample_us) / 1e6
+        dt = 0.0 if self._last_sample_us is None else clock.ticks_diff(t_us, self._last_sample_us) / 1e6
         self._last_sample_us = t_us
         unsat = kp * error + ki * self.integral
         if ki > 0 and dt > 0:
@@ -121,16 +132,15 @@ class HeadingController:
             value = lim
         elif value < -lim:
             value = -lim
-        self.theta2_target_rad = value
+        self.target_q8 = rad_to_q8(value)
         return value
 
-    def step(self, dt_s):
-        """Move the command towards the target at the slew limit; returns the command (rad)."""
-        slew = self.params.get("HDG_SLEW") * dt_s
-        delta = self.theta2_target_rad - self.command_rad
-        if delta > slew:
-            delta = slew
-        elif delta < -slew:
-            delta = -slew
-        self.command_rad += delta
-        return self.command_rad
+    def step(self, slew_q8):
+        """Move the command towards the target by at most slew_q8 (this cycle's slew limit); returns it (Q8)."""
+        delta = self.target_q8 - self.command_q8
+        if delta > slew_q8:
+            delta = slew_q8
+        elif delta < -slew_q8:
+            delta = -slew_q8
+        self.command_q8 += delta
+        return self.command_q8

@@ -173,8 +173,8 @@ class ServoMaster:
                 return k
         return -1
 
-    def _collect(self, count, handler, nparams):
-        """Receive `count` statuses (one per servo) with `nparams` parameters, calling handler(k) for each;
+    def _collect(self, count, nparams):
+        """Receive `count` statuses (one per servo) with `nparams` parameters, calling _on_state(k) for each;
         False on timeout. A status of another length answers something else: skipped and counted stale."""
         seen = self._seen
         for k in range(self.n):
@@ -197,7 +197,7 @@ class ServoMaster:
                     continue
                 if rx.error & 0x7F:
                     self.errors += 1
-                elif not handler(k):
+                elif not self._on_state(k):  # a method call, not a bound method passed in: no allocation
                     continue  # not an answer to this request: keep waiting for the real one
                 if rx.error & ALERT_BIT:
                     self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the state read gives the bits
@@ -458,7 +458,7 @@ class ServoMaster:
                 self.retried += 1
                 self._stamp()
                 self._request(self._req_state)
-            if self._collect(self.n, self._on_state, STATE_LEN):
+            if self._collect(self.n, STATE_LEN):
                 self.consecutive_failures = 0
                 return True
         self.consecutive_failures += 1

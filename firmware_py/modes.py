@@ -6,7 +6,16 @@ from firmware_py.control import HeadingController, HeadingSampler, wrap_rad
 from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.gen.dxl_consts import DEFAULT_VELOCITY_LIMIT, MODE_POSITION, MODE_VELOCITY
-from firmware_py.units import hz_to_velocity_lsb, pulses_to_rad, rad_to_pulses, radps_to_velocity_lsb
+from firmware_py.units import (
+    LSB_PER_RADPS,
+    Q8_PER_PULSE,
+    RAD_PER_PULSE,
+    hz_to_velocity_lsb,
+    pulses_to_rad,
+    rad_to_q8,
+    to_milli,
+    wrap_pulses,
+)
 
 MODE_IDLE = fl.MODE_IDLE
 MODE_SYMMETRIC = fl.MODE_SYMMETRIC
@@ -26,6 +35,7 @@ LEGAL = {
 }
 
 VELOCITY_LIMIT_LSB = DEFAULT_VELOCITY_LIMIT  # the servos' Velocity Limit (left at its default)
+_GAIN_ONE = 1 << 16  # the phase lock's gain in Q16 (Goal Velocity LSB per pulse of phase error)
 
 
 class ModeScheduler:
@@ -36,12 +46,21 @@ class ModeScheduler:
         self.controller = HeadingController(params)
         self.mode = MODE_IDLE
         self.freq_hz = 0.0
+        self.freq_mhz = 0  # the same, as TELEMETRY carries it
         self.theta2_target_rad = 0.0  # TURN's theta2
         self.heading_target_rad = 0.0  # HOLD_HEADING's target
-        self.theta2_cmd_rad = 0.0  # what motor 2 is sent (slew-limited)
-        self.phase_error_rad = 0.0
+        # the cycle works in integers (no float is made per cycle): theta2 in Q8 (1/256 pulse), the phase error
+        # in pulses, the goals in register units
+        self.theta2_target_q8 = 0
+        self.theta2_cmd_q8 = 0  # what motor 2 is sent (slew-limited)
+        self.phase_error_pulses = 0
+        self.goal1_lsb = 0  # motor 1's Goal Velocity for freq_hz
         self.goal1 = 0  # the last goals written (register units)
         self.goal2 = 0
+        self._dt_s = -1.0  # the cycle the derived integers were made for, and the parameters' version
+        self._params_version = -1
+        self._phase_gain_q16 = 0
+        self._slew_q8 = 0
 
     def theta(self, k):
         """Motor angle (rad) as read back: motor 1 from 0, motor 2 from its homing offset; multi-turn."""
@@ -64,67 +83,83 @@ class ModeScheduler:
             m.read_state()
         elif mode == MODE_SYMMETRIC and m.mode[1] != MODE_VELOCITY:
             m.set_mode(1, MODE_VELOCITY)
-        theta2_now = wrap_rad(self.theta(1))
         if want_position and (old not in (MODE_ASYMMETRIC, MODE_HEADING) or mode == MODE_FAILSAFE):
-            self.theta2_cmd_rad = theta2_now
-        self.controller.reset(self.theta2_cmd_rad)
-        if mode == MODE_HEADING:
-            self.controller.theta2_target_rad = self.theta2_cmd_rad
+            self.theta2_cmd_q8 = wrap_pulses(m.pos[1] - MOTOR2_HOMING_OFFSET) * Q8_PER_PULSE  # from where it is
+        self.controller.reset(self.theta2_cmd_q8)
         self.sampler.reset()
+
+    def _set_freq(self, freq_hz):
+        self.freq_hz = freq_hz
+        self.freq_mhz = to_milli(freq_hz)
+        self.goal1_lsb = hz_to_velocity_lsb(freq_hz)  # one motor-1 turn per tail beat
 
     def stop(self):
         """Propulsion off (IDLE; in FAILSAFE the mode stays)."""
-        self.freq_hz = 0.0
+        self._set_freq(0.0)
         if self.mode != MODE_FAILSAFE:
             self.enter(MODE_IDLE)
 
     def command(self, mode, freq_hz, theta2_rad, heading_rad):
         """A validated command: set its targets and switch."""
-        self.freq_hz = freq_hz if mode in SWIMMING else 0.0
+        self._set_freq(freq_hz if mode in SWIMMING else 0.0)
         self.theta2_target_rad = theta2_rad
+        self.theta2_target_q8 = rad_to_q8(theta2_rad)
         self.heading_target_rad = wrap_rad(heading_rad)
         self.enter(mode)
 
     def failsafe(self):
-        self.freq_hz = 0.0
+        self._set_freq(0.0)
         if self.mode != MODE_FAILSAFE:
             self.enter(MODE_FAILSAFE)
 
+    def _derive(self, dt_s):
+        """The integers the cycle uses, from the parameters and the cycle length (again when either changes)."""
+        p = self.params
+        self._dt_s = dt_s
+        self._params_version = p.version
+        # PHASE_KP (1/s) per rad of phase error, as Goal Velocity LSB per pulse, Q16
+        self._phase_gain_q16 = int(round(p.get("PHASE_KP") * RAD_PER_PULSE * LSB_PER_RADPS * _GAIN_ONE))
+        self._slew_q8 = int(p.get("HDG_SLEW") * dt_s / RAD_PER_PULSE * Q8_PER_PULSE)
+
     def drive(self, dt_s):
-        """Goals for this cycle: (motor-1 Goal Velocity, motor-2 goal) in register units."""
-        goal1 = hz_to_velocity_lsb(self.freq_hz)  # one motor-1 turn per tail beat
+        """This cycle's goals into goal1 (motor-1 Goal Velocity) and goal2 (motor 2's goal), register units; in
+        integers (floats only when the parameters or dt_s change)."""
+        if dt_s != self._dt_s or self.params.version != self._params_version:
+            self._derive(dt_s)
+        goal1 = self.goal1_lsb
         mode = self.mode
         if mode == MODE_SYMMETRIC:
-            err = wrap_rad(self.theta(0) - self.theta(1))
-            self.phase_error_rad = err
-            goal2 = goal1 + radps_to_velocity_lsb(self.params.get("PHASE_KP") * err)  # motor 2 locked in phase
+            pos = self.master.pos
+            err = wrap_pulses(pos[0] - (pos[1] - MOTOR2_HOMING_OFFSET))
+            self.phase_error_pulses = err
+            goal2 = goal1 + ((self._phase_gain_q16 * err + (_GAIN_ONE >> 1)) >> 16)  # motor 2 locked in phase
             if goal2 > VELOCITY_LIMIT_LSB:
                 goal2 = VELOCITY_LIMIT_LSB
             elif goal2 < -VELOCITY_LIMIT_LSB:
                 goal2 = -VELOCITY_LIMIT_LSB
         else:
-            self.phase_error_rad = 0.0
-            if mode in (MODE_ASYMMETRIC, MODE_HEADING, MODE_FAILSAFE):
+            self.phase_error_pulses = 0
+            if mode == MODE_ASYMMETRIC or mode == MODE_HEADING or mode == MODE_FAILSAFE:
+                c = self.controller
                 if mode == MODE_ASYMMETRIC:
-                    self.controller.theta2_target_rad = self.theta2_target_rad
+                    c.target_q8 = self.theta2_target_q8
                 elif mode == MODE_FAILSAFE:
-                    self.controller.theta2_target_rad = 0.0
+                    c.target_q8 = 0
                     goal1 = 0
-                self.theta2_cmd_rad = self.controller.step(dt_s)
-                goal2 = MOTOR2_HOMING_OFFSET + rad_to_pulses(self.theta2_cmd_rad)
+                self.theta2_cmd_q8 = c.step(self._slew_q8)
+                goal2 = MOTOR2_HOMING_OFFSET + ((self.theta2_cmd_q8 + (Q8_PER_PULSE >> 1)) >> 8)
             elif self.master.mode[1] == MODE_POSITION:
                 # IDLE: motor 1 stopped; motor 2 stopped where it is (velocity) or held (position)
                 goal1 = 0
-                goal2 = MOTOR2_HOMING_OFFSET + rad_to_pulses(self.theta2_cmd_rad)
+                goal2 = MOTOR2_HOMING_OFFSET + ((self.theta2_cmd_q8 + (Q8_PER_PULSE >> 1)) >> 8)
             else:
                 goal1 = 0
                 goal2 = 0
         self.goal1 = goal1
         self.goal2 = goal2
-        return goal1, goal2
 
     def on_sample(self, psi_rad):
         """A heading sample (the controller's input in HEADING mode)."""
         if self.mode == MODE_HEADING:
             s = self.sampler
-            self.controller.on_sample(self.heading_target_rad, psi_rad, s.time_us, self.master.clock.ticks_diff)
+            self.controller.on_sample(self.heading_target_rad, psi_rad, s.time_us, self.master.clock)

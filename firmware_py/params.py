@@ -48,6 +48,7 @@ class ParamTable:
         for k, row in enumerate(TABLE):
             self.index[row[0]] = k
             self.values.append(row[2])
+        self.version = 0  # counts every change of a value: parts that keep derived integers recompute on it
         self.loaded = False
         self.load_errors = []  # one line each: what was wrong with the params file
         self.on_change = None  # called with no arguments after any value changed
@@ -107,6 +108,7 @@ class ParamTable:
                 raise ValueError(name + " must be an integer")
             value = milli // 1000
         self.values[k] = value
+        self.version = (self.version + 1) & 0x3FFFFFFF
         if self.on_change is not None:
             self.on_change()
         return value
@@ -141,6 +143,7 @@ class ParamTable:
     def reset(self):
         for k, row in enumerate(TABLE):
             self.values[k] = row[2]
+        self.version = (self.version + 1) & 0x3FFFFFFF
         if self.on_change is not None:
             self.on_change()
 

@@ -3,13 +3,21 @@ heap growth over many cycles. The ports are in-memory fakes that answer like the
 only the firmware's own work is timed.
 
     micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES]
-Prints `key value` lines: cycles, us_median, us_p99, alloc_bytes_per_cycle, heap_growth_bytes.
+Prints `key value` lines: cycles, us_median, us_p99, alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles
+without collection), alloc_cycles (how many of those cycles allocate at all: under heap_lock), heap_growth_bytes.
 """
 
 import gc
 import sys
 
+try:
+    import micropython
+except ImportError:  # CPython
+    micropython = None
+
 from firmware_py.hal.fake import FakeHal
+
+ALLOC_CYCLES = 200  # two tail beats of the fakes (a heading sample each, ~100 cycles apart)
 
 
 def percentile(values, q):
@@ -57,7 +65,6 @@ def main(cycles, keyed=False):
     from array import array
 
     times = array("i", bytearray(4 * cycles))  # made before measuring, so it does not count as heap growth
-    allocs = []
     gc.collect()
     heap_start = mem_alloc()
     heap_peak = heap_start
@@ -69,22 +76,41 @@ def main(cycles, keyed=False):
         times[k] = clock.ticks_diff(clock.ticks_us(), t0)
         if a0 > heap_peak:  # in use just before the cycle: the most the heap held
             heap_peak = a0
-        if k < 200:
-            # allocation: one more step without the collection at its end
-            fish.gc_each_cycle = False
-            a1 = mem_alloc()
-            fish.step(0.01)
-            allocs.append(mem_alloc() - a1)
-            fish.gc_each_cycle = True
-            gc.collect()
         del a0
     gc.collect()
     heap_end = mem_alloc()
+    # allocation: ALLOC_CYCLES cycles with no collection at all, the bytes they left on the heap
+    fish.gc_each_cycle = False
+    gc.collect()
+    gc.disable()
+    a1 = mem_alloc()
+    for _ in range(ALLOC_CYCLES):
+        link.host_silent_ms = 0
+        fish.step(0.01)
+    alloc_total = mem_alloc() - a1
+    gc.enable()
+    gc.collect()
+    # which cycles allocate at all: each under heap_lock (MicroPython), an allocation aborts that cycle
+    alloc_cycles = -1
+    lock = getattr(micropython, "heap_lock", None) if micropython is not None else None
+    if lock is not None:
+        alloc_cycles = 0
+        for _ in range(ALLOC_CYCLES):
+            link.host_silent_ms = 0
+            gc.collect()
+            lock()
+            try:
+                fish.step(0.01)
+            except MemoryError:
+                alloc_cycles += 1
+            micropython.heap_unlock()
+    fish.gc_each_cycle = True
     print("cycles", cycles)
     print("us_median", percentile(times, 0.5))
     print("us_p99", percentile(times, 0.99))
-    print("alloc_bytes_per_cycle", percentile(allocs, 0.5))
-    print("alloc_bytes_per_cycle_max", max(allocs))
+    print("alloc_bytes_per_cycle", (alloc_total + ALLOC_CYCLES - 1) // ALLOC_CYCLES)
+    print("alloc_cycles", alloc_cycles)
+    print("alloc_window_cycles", ALLOC_CYCLES)
     print("heap_growth_bytes", heap_end - heap_start)
     print("heap_in_use_bytes", heap_end)
     print("heap_peak_bytes", heap_peak)

@@ -4,10 +4,18 @@ Watchdog as read back, the IMU's health and calibration), except the fields name
 uptime (u32 ms since boot, wraps at 2**32), built from its 16-bit halves."""
 
 from firmware_py.control import wrap_rad
-from firmware_py.dxl_master import WATCHDOG_TRIPPED
+from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET, WATCHDOG_TRIPPED
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.timebase import age_add
-from firmware_py.units import from_milli, to_i16, to_milli, velocity_lsb_to_mhz, velocity_lsb_to_radps
+from firmware_py.units import (
+    from_milli,
+    pulses_to_mrad,
+    q8_to_mrad,
+    to_i16,
+    velocity_lsb_to_mhz,
+    velocity_lsb_to_mradps,
+    wrap_pulses,
+)
 from firmware_py.units import rad_to_mrad as mrad
 
 
@@ -21,6 +29,7 @@ class TelemetryPublisher:
         self.m_hb.spec_version_minor = fl.VERSION_MINOR
         self.m_hb.spec_hash_hi = fl.SPEC_HASH_HI
         self.m_hb.spec_hash_lo = fl.SPEC_HASH_LO
+        self.sample_heading_mrad = 0  # the last sample's heading, wrapped
         self._telem_ms = 1 << 20  # due at once
         self._beat_ms = 1 << 20
 
@@ -53,11 +62,11 @@ class TelemetryPublisher:
         e.time_ms_lo = f.uptime.stamp_lo
         e.sample_count_hi = (s.count >> 16) & 0xFFFF
         e.sample_count_lo = s.count & 0xFFFF
-        e.heading_mrad = mrad(wrap_rad(from_milli(s.heading_mrad)))
+        e.heading_mrad = self.sample_heading_mrad = mrad(wrap_rad(from_milli(s.heading_mrad)))
         e.heading_avg_mrad = mrad(wrap_rad(from_milli(s.average_mrad)))
         sch = f.scheduler
         e.target_mrad = mrad(sch.heading_target_rad)
-        e.theta2_target_mrad = mrad(sch.controller.theta2_target_rad)
+        e.theta2_target_mrad = to_i16(q8_to_mrad(sch.controller.target_q8))
         e.error_mrad = mrad(wrap_rad(sch.heading_target_rad - f.sample_psi_rad))
         f.outbox.send(e)
 
@@ -73,24 +82,25 @@ class TelemetryPublisher:
         t.cycle_lo = f.cycles_lo
         t.mode = sch.mode
         t.fault_flags = f.failsafe.flags()
-        t.theta1_mrad = mrad(wrap_rad(sch.theta(0)))
-        t.theta2_mrad = mrad(wrap_rad(sch.theta(1)))
-        t.omega1_mradps = mrad(velocity_lsb_to_radps(m.vel[0]))
-        t.omega2_mradps = mrad(velocity_lsb_to_radps(m.vel[1]))
+        # integers only: TELEMETRY is sent every few cycles, it must not make floats
+        t.theta1_mrad = pulses_to_mrad(wrap_pulses(m.pos[0]))
+        t.theta2_mrad = pulses_to_mrad(wrap_pulses(m.pos[1] - MOTOR2_HOMING_OFFSET))
+        t.omega1_mradps = to_i16(velocity_lsb_to_mradps(m.vel[0]))
+        t.omega2_mradps = to_i16(velocity_lsb_to_mradps(m.vel[1]))
         t.load1_permille = m.load[0]
         t.load2_permille = m.load[1]
         t.voltage_mv = f.failsafe.voltage_mv
         t.heading_mrad = imu.heading_mrad
         t.yaw_rate_mradps = max(-32768, min(32767, imu.yaw_rate_mradps))
-        t.sample_heading_mrad = mrad(wrap_rad(from_milli(sch.sampler.heading_mrad)))
-        t.theta2_cmd_mrad = mrad(sch.theta2_cmd_rad)
-        t.freq_mhz = to_milli(sch.freq_hz)
+        t.sample_heading_mrad = self.sample_heading_mrad  # wrapped when the sample came (heading_sample)
+        t.theta2_cmd_mrad = to_i16(q8_to_mrad(sch.theta2_cmd_q8))
+        t.freq_mhz = sch.freq_mhz
         beat = sch.sampler.beat_mhz()  # the beat measured over the last revolution, else motor 1's speed now
         if beat >= 0:
             t.freq_meas_mhz = to_i16(beat if m.vel[0] >= 0 else -beat)
         else:
             t.freq_meas_mhz = to_i16(velocity_lsb_to_mhz(m.vel[0]))
-        t.phase_error_mrad = mrad(sch.phase_error_rad)
+        t.phase_error_mrad = pulses_to_mrad(sch.phase_error_pulses)
         t.dxl_errors = (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF
         t.imu_errors = imu.errors & 0xFFFF
         t.link_errors = f.link.rx.crc_errors & 0xFFFF

@@ -11,7 +11,7 @@ from firmware_py.gen.dxl_consts import PULSES_PER_REV, SCALE_GOAL_VELOCITY, SCAL
 
 RAD_PER_PULSE = 2 * math.pi / PULSES_PER_REV
 _RPM_PER_LSB = SCALE_GOAL_VELOCITY  # Goal Velocity and Present Velocity share the scale (0.229 rpm)
-_LSB_PER_RADPS = 60.0 / (2 * math.pi) / _RPM_PER_LSB
+LSB_PER_RADPS = 60.0 / (2 * math.pi) / _RPM_PER_LSB
 # Present Velocity to mHz of the beat in integers: lsb * 229 // 60 (0.229 rpm = 229/60 mrev/s)
 _VEL_MHZ_NUM = int(SCALE_PRESENT_VELOCITY * 1000 + 0.5)
 _VEL_MHZ_DEN = 60
@@ -23,11 +23,11 @@ def hz_to_velocity_lsb(freq_hz):
 
 
 def radps_to_velocity_lsb(omega_radps):
-    return int(round(omega_radps * _LSB_PER_RADPS))
+    return int(round(omega_radps * LSB_PER_RADPS))
 
 
 def velocity_lsb_to_radps(lsb):
-    return lsb / _LSB_PER_RADPS
+    return lsb / LSB_PER_RADPS
 
 
 def velocity_lsb_to_mhz(lsb):
@@ -41,6 +41,48 @@ def pulses_to_rad(pulses):
 
 def rad_to_pulses(angle_rad):
     return int(round(angle_rad / RAD_PER_PULSE))
+
+
+# theta2 in the controller and the mode scheduler: Q8 units, 1/256 of a pulse (integers on the hot path)
+Q8_PER_PULSE = 256
+_HALF_TURN = PULSES_PER_REV // 2
+# milliradians per pulse as a ratio of small integers: 2 pi 1000 / 4096 = 6283.185 / 4096
+_MRAD_PER_TURN = 6283
+# Present Velocity to mrad/s: 0.229 rpm = 0.229 * 2 pi / 60 rad/s = 23.981 mrad/s per LSB
+_MRADPS_PER_LSB_NUM = int(SCALE_PRESENT_VELOCITY * 2 * math.pi / 60 * 1e6 + 0.5)  # / 1000
+
+
+def div_round(a, b):
+    """a / b rounded half away from zero, in integers (b > 0)."""
+    return (a + b // 2) // b if a >= 0 else -((b // 2 - a) // b)
+
+
+def wrap_pulses(p):
+    """A motor angle in pulses into [-2048, 2048): one turn, centred on 0."""
+    return ((p + _HALF_TURN) % PULSES_PER_REV) - _HALF_TURN
+
+
+def pulses_to_mrad(p):
+    """Pulses (|p| up to a few turns) to milliradians, in integers."""
+    return div_round(p * _MRAD_PER_TURN, PULSES_PER_REV)
+
+
+def q8_to_mrad(q):
+    """A Q8 angle (1/256 pulse) to milliradians, in integers (16 bits of precision kept, below 2**30)."""
+    return div_round((q >> 4) * _MRAD_PER_TURN, PULSES_PER_REV * 16)
+
+
+def rad_to_q8(angle_rad):
+    return int(round(angle_rad / RAD_PER_PULSE * Q8_PER_PULSE))
+
+
+def q8_to_rad(q):
+    return q * RAD_PER_PULSE / Q8_PER_PULSE
+
+
+def velocity_lsb_to_mradps(lsb):
+    """Present Velocity in mrad/s of the shaft, in integers."""
+    return div_round(lsb * _MRADPS_PER_LSB_NUM, 1000)
 
 
 def to_milli(x):

@@ -51,6 +51,7 @@ def measure(runs: int = 3, cycles: int = 10_000) -> dict:
     p99 = statistics.median(r["us_p99"] for r in results)
     out = {"cycle_median_us": median, "cycle_p99_us": p99, "runs_median_us": [r["us_median"] for r in results],
            "alloc_bytes_per_cycle": statistics.median(r["alloc_bytes_per_cycle"] for r in results),
+           "alloc_cycles_share": statistics.median(r["alloc_cycles"] / r["alloc_window_cycles"] for r in results),
            "heap_peak_kib": max(r.get("heap_peak_bytes", r["heap_in_use_bytes"]) for r in results) / 1024,
            "heap_growth_bytes": results[0]["heap_growth_bytes"], "host_pystones_per_s": stones, "boards": {}}
     for name, (label, rate) in BOARDS.items():

@@ -3,6 +3,7 @@ sides convert alike, and the SDK, the CLI and the firmware enforce one frequency
 
 from __future__ import annotations
 
+import copy
 import math
 import subprocess
 import sys
@@ -33,7 +34,7 @@ def test_every_field_name_says_its_unit():
 
 
 def test_the_unit_check_can_fail(monkeypatch):
-    bad = [dict(m) for m in SPEC["messages"]]
+    bad = copy.deepcopy(SPEC["messages"])  # a shallow copy would change the cached spec for every later test
     assert any(f["unit"] == "mrad" for m in bad for f in m["field_list"])
     for m in bad:
         for f in m["field_list"]:
@@ -95,3 +96,44 @@ def test_the_cli_refuses_a_frequency_beyond_the_spec_in_one_line():
     proc = subprocess.run([sys.executable, "-c", code, "swim", "--port", "sim://", "--freq-hz", "1.8"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "1.8" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_the_firmwares_integer_conversions_equal_the_float_ones():
+    """The cycle converts in integers (no float per cycle); each agrees with the float formula it replaces."""
+    for p in range(-3 * 4096, 3 * 4096, 7):
+        w = fw_units.wrap_pulses(p)
+        assert -2048 <= w < 2048 and (w - p) % 4096 == 0
+        want = fw_units.to_milli(fw_units.pulses_to_rad(w))
+        assert abs(fw_units.pulses_to_mrad(w) - want) <= 1
+    for q in range(-2048 * 256, 2048 * 256, 977):
+        assert abs(fw_units.q8_to_mrad(q) - fw_units.to_milli(fw_units.q8_to_rad(q))) <= 1
+    for lsb in range(-1023, 1024, 3):
+        want = fw_units.to_milli(fw_units.velocity_lsb_to_radps(lsb))
+        assert abs(fw_units.velocity_lsb_to_mradps(lsb) - want) <= 1
+    for a in range(-50, 51):
+        assert fw_units.div_round(a, 10) == (int(a / 10 + 0.5) if a >= 0 else -int(-a / 10 + 0.5))
+    assert fw_units.rad_to_q8(fw_units.q8_to_rad(12345)) == 12345
+
+
+def test_the_phase_lock_in_integers_follows_the_float_law():
+    """Symmetric mode's motor-2 goal: goal1 + PHASE_KP * phase error, within one Goal Velocity LSB."""
+    from firmware_py.modes import MODE_SYMMETRIC, ModeScheduler
+    from firmware_py.params import ParamTable
+
+    class Master:
+        pos = [0, 2048]
+        mode = [1, 1]
+
+    p = ParamTable()
+    sch = ModeScheduler(Master(), p)
+    sch.mode = MODE_SYMMETRIC
+    sch._set_freq(1.0)
+    for kp in (0.0, 3.0, 12.0, 20.0):
+        p.set("PHASE_KP", kp)
+        for err in range(-2047, 2048, 13):
+            Master.pos[0] = 4096 * 3 + err  # motor 1 three turns on, err pulses ahead of motor 2
+            sch.drive(0.01)
+            law = sch.goal1 + fw_units.radps_to_velocity_lsb(kp * fw_units.pulses_to_rad(err))
+            law = max(-460, min(460, law))
+            assert abs(sch.goal2 - law) <= 1, (kp, err)
+            assert sch.phase_error_pulses == err

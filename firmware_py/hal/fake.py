@@ -101,25 +101,32 @@ class FakeServos(FakePort):
             self._load(r, len(r))
             b = self.buf
             now = self.clock.ticks_us()
-            self._us += self.clock.ticks_diff(now, self._last)  # the servo's own ms clock (Realtime Tick)
+            # the servo's own ms clock (Realtime Tick), kept below 2**30 (no boxed integer)
+            self._us = (self._us + self.clock.ticks_diff(now, self._last)) % 32768000
             self._last = now
             tick = (self._us // 1000) & 0x7FFF
-            for start, p in ((0, self.pos1), (29, self.pos1 + 2048)):
-                b[start + 15] = p & 0xFF
-                b[start + 16] = (p >> 8) & 0xFF
-                b[start + 17] = (p >> 16) & 0xFF
-                b[start + 18] = (p >> 24) & 0xFF
-                b[start + 25] = tick & 0xFF
-                b[start + 26] = tick >> 8
-                crc = crc16(b, start, start + 27)  # the CRC is now wrong for that packet: recompute it in place
-                b[start + 27] = crc & 0xFF
-                b[start + 28] = crc >> 8
+            self._patch(b, 0, self.pos1, tick)  # no tuples: the fake allocates nothing, so what is measured is
+            self._patch(b, 29, self.pos1 + 2048, tick)  # the firmware's own allocation
         elif inst == INST_PING:
             r = self.ping[data[4]]
             self._load(r, len(r))
         elif data[4] != 0xFE:
             r = self.empty[data[4]]
             self._load(r, len(r))
+
+
+    @staticmethod
+    def _patch(b, start, p, tick):
+        """Position p and the tick into the status packet at b[start:], its CRC recomputed in place."""
+        b[start + 15] = p & 0xFF
+        b[start + 16] = (p >> 8) & 0xFF
+        b[start + 17] = (p >> 16) & 0xFF
+        b[start + 18] = (p >> 24) & 0xFF
+        b[start + 25] = tick & 0xFF
+        b[start + 26] = tick >> 8
+        crc = crc16(b, start, start + 27)
+        b[start + 27] = crc & 0xFF
+        b[start + 28] = crc >> 8
 
 
 class FakeImu(FakePort):

@@ -120,7 +120,9 @@ class LockstepClock:
             got += n
         if self._rep[0] != 0x74:  # 't'
             raise OSError("lockstep clock: bad reply")
-        self.now_us = struct.unpack_from("<Q", self._rep, 1)[0]
+        r = self._rep  # u64 little-endian, by hand: unpack_from would make a tuple per round trip
+        self.now_us = (r[1] | (r[2] << 8) | (r[3] << 16) | (r[4] << 24) | (r[5] << 32) | (r[6] << 40)
+                       | (r[7] << 48) | (r[8] << 56))
 
     def sleep_until(self, t_us):
         """t_us is a 30-bit tick; advance to it (it is at most half a circle ahead)."""
