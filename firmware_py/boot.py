@@ -8,6 +8,30 @@ import json
 
 HALS = ("board", "unix", "lockstep")
 
+# The firmware's modules, each after the firmware_py modules it imports (tests/test_layers.py checks the order
+# and that nothing is missing). preload() loads them one at a time with a collection after each: a nested import
+# keeps every outer module's half-run top level alive until it returns: on the unix port importing app in one
+# chain failed in a 136 KiB heap, preloaded the same modules load in 128 KiB.
+MODULES = (
+    "firmware_py.message", "firmware_py.gen.fishlink_msgs", "firmware_py.gen.dxl_consts", "firmware_py.units",
+    "firmware_py.control", "firmware_py.framing", "firmware_py.dxl2", "firmware_py.dxl_master",
+    "firmware_py.modes", "firmware_py.commands", "firmware_py.timebase", "firmware_py.failsafe", "firmware_py.imu",
+    "firmware_py.imu_health", "firmware_py.signing", "firmware_py.link_auth", "firmware_py.fishlink",
+    "firmware_py.link_server", "firmware_py.outbox", "firmware_py.param_server", "firmware_py.params",
+    "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.app", "firmware_py.hal.storage",
+)
+HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
+
+
+def preload(hal="unix"):
+    """Import the firmware leaf first, collecting after each module (the smallest heap peak at start)."""
+    import gc
+
+    gc.collect()
+    for name in MODULES + (HAL_MODULES[hal], "firmware_py.hal"):
+        __import__(name)
+        gc.collect()
+
 
 def load_config(path):
     with open(path) as f:
@@ -39,9 +63,6 @@ def check_config(config):
 
 
 def run(config_path, max_cycles=-1):
-    from firmware_py.app import Firmware
-    from firmware_py.hal import make_hal
-
     try:
         config = load_config(config_path)
     except (OSError, ValueError) as exc:
@@ -51,6 +72,10 @@ def run(config_path, max_cycles=-1):
     if problem is not None:
         print("crankfish firmware: config " + str(config_path) + ": " + problem)
         return 2
+    preload(config.get("hal", "unix"))
+    from firmware_py.app import Firmware
+    from firmware_py.hal import make_hal
+
     fish = Firmware(make_hal(config), config)
     fish.boot()
     fish.run(max_cycles)

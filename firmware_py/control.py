@@ -11,7 +11,7 @@ command moves towards that value at a slew limit.
 import math
 
 from firmware_py.gen.dxl_consts import PULSES_PER_REV
-from firmware_py.units import q8_to_rad, rad_to_q8
+from firmware_py.units import rad_to_q8
 
 TURN = PULSES_PER_REV  # pulses per motor turn
 AGE_MAX_US = 1 << 29  # a crossing's age saturates here (small ints; 537 s is "long ago")
@@ -96,12 +96,6 @@ class HeadingController:
         self.command_q8 = 0  # slew-limited theta2 sent to motor 2
         self.error_rad = 0.0
         self._last_sample_us = None
-
-    def theta2_target_rad(self):
-        return q8_to_rad(self.target_q8)
-
-    def command_rad(self):
-        return q8_to_rad(self.command_q8)
 
     def reset(self, theta2_now_q8=0):
         self.integral = 0.0

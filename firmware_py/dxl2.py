@@ -17,7 +17,7 @@ stuffed bytes. Fast Sync/Bulk Read replies (status with ID 0xFE) are never stuff
         rx.id, rx.error, rx.param_i32(0)
 """
 
-from firmware_py.framing import FrameReceiver, crc16
+from firmware_py.framing import FrameReceiver, copy_bytes, crc16
 from firmware_py.gen.dxl_consts import (
     BROADCAST_ID,
     INST_BULK_WRITE,
@@ -76,7 +76,7 @@ def stuff_in_place(buf, start, end, capacity):
     return end
 
 
-def unstuff_copy(src, start, end, dst, dst_start):
+def unstuff_copy_bytecode(src, start, end, dst, dst_start):
     """Copy src[start:end] to dst[dst_start:], dropping the FD after each FF FF FD; return bytes written."""
     d = dst_start
     i = start
@@ -90,6 +90,12 @@ def unstuff_copy(src, start, end, dst, dst_start):
                 i += 1
         i += 1
     return d - dst_start
+
+
+try:  # the viper version where the runtime has the emitter
+    from firmware_py.viper import unstuff_copy
+except (ImportError, SyntaxError, NameError):
+    unstuff_copy = unstuff_copy_bytecode
 
 
 class InstructionEncoder:
@@ -279,15 +285,12 @@ class Dxl2Receiver(FrameReceiver):
             i = self.frame_start
             src = self.buf
             dst = self.packet
-            for k in range(7):
-                dst[k] = src[i + k]
+            copy_bytes(src, i, i + 7, dst, 0)
             instruction = src[i + 7]
             dxl_id = src[i + 4]
             if instruction == INST_STATUS and dxl_id == BROADCAST_ID:
                 # fast read reply: not stuffed
-                for k in range(7, n - 2):
-                    dst[k] = src[i + k]
-                m = n - 2
+                m = 7 + copy_bytes(src, i + 7, i + n - 2, dst, 7)
             else:
                 m = 7 + unstuff_copy(src, i + 7, i + n - 2, dst, 7)
             if instruction == INST_STATUS:

@@ -12,22 +12,33 @@ from firmware_py.gen.dxl_consts import CRC16_TABLE
 
 
 def crc16_bytecode(buf, start, end, crc=0):
-    """CRC-16/BUYPASS (poly 0x8005, init 0) of buf[start:end], continuing from `crc`."""
+    """CRC-16/BUYPASS (poly 0x8005, init 0) of buf[start:end], continuing from `crc` (CRC16_TABLE: big-endian
+    pairs)."""
     table = CRC16_TABLE
     for i in range(start, end):
-        crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ buf[i]) & 0xFF]
+        k = (((crc >> 8) ^ buf[i]) & 0xFF) << 1
+        crc = ((crc << 8) & 0xFFFF) ^ ((table[k] << 8) | table[k + 1])
     return crc
 
 
-try:  # the viper version where the runtime has the emitter (MicroPython), else the bytecode loop
-    from firmware_py.crc_viper import crc16
+def copy_bytes_bytecode(src, start, end, dst, dst_start):
+    """dst[dst_start:] = src[start:end] without a slice object (the buffers may be one, dst_start <= start)."""
+    for i in range(end - start):
+        dst[dst_start + i] = src[start + i]
+    return end - start
+
+
+try:  # the viper versions where the runtime has the emitter (MicroPython), else the bytecode loops
+    from firmware_py.viper import copy_bytes, crc16
 except (ImportError, SyntaxError, NameError):
     crc16 = crc16_bytecode
+    copy_bytes = copy_bytes_bytecode
 
 
 def crc16_byte(crc, byte):
     """One CRC step; used for bytes that are covered but not stored (fishlink's CRC_EXTRA)."""
-    return ((crc << 8) & 0xFFFF) ^ CRC16_TABLE[((crc >> 8) ^ byte) & 0xFF]
+    k = (((crc >> 8) ^ byte) & 0xFF) << 1
+    return ((crc << 8) & 0xFFFF) ^ ((CRC16_TABLE[k] << 8) | CRC16_TABLE[k + 1])
 
 
 class FrameReceiver:
@@ -143,10 +154,8 @@ class FrameReceiver:
         r = self.r
         if r == 0:
             return
-        buf = self.buf
         n = self.w - r
-        for i in range(n):
-            buf[i] = buf[r + i]
+        copy_bytes(self.buf, r, self.w, self.buf, 0)
         self.r = 0
         self.w = n
 

@@ -11,7 +11,6 @@ from firmware_py.units import (
     Q8_PER_PULSE,
     RAD_PER_PULSE,
     hz_to_velocity_lsb,
-    pulses_to_rad,
     rad_to_q8,
     to_milli,
     wrap_pulses,
@@ -61,13 +60,6 @@ class ModeScheduler:
         self._params_version = -1
         self._phase_gain_q16 = 0
         self._slew_q8 = 0
-
-    def theta(self, k):
-        """Motor angle (rad) as read back: motor 1 from 0, motor 2 from its homing offset; multi-turn."""
-        pos = self.master.pos[k]
-        if k == 1:
-            pos -= MOTOR2_HOMING_OFFSET
-        return pulses_to_rad(pos)
 
     def swimming(self):
         return self.mode in SWIMMING

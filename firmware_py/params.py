@@ -1,4 +1,4 @@
-"""The parameter table: one place for every tunable (name, type, default, min, max, unit, description),
+"""The parameter table: one place for every tunable (name, type, default, min, max, unit, and what it does),
 bounds enforced on set, saved to the board's filesystem and reloaded at boot.
 
 Values travel in milli-units (PARAM_SET.value_milli): `set_milli` checks the bounds at that resolution (so
@@ -11,29 +11,30 @@ reported too.
 from firmware_py.gen.fishlink_msgs import FREQ_HZ_MAX, THETA2_RAD_MAX
 from firmware_py.units import from_milli, to_milli
 
-# type: "i" integer, "f" float, "b" bool (0/1)
+# name, type ("i" integer, "f" float, "b" bool 0/1), default, min, max, unit; what each does is the comment (a
+# description string per row would be heap on the board)
 TABLE = (
-    ("LOOP_HZ", "i", 100, 10, 400, "Hz", "control loop rate"),
-    ("TELEM_HZ", "i", 10, 0, 100, "Hz", "telemetry rate (0 = off)"),
-    ("HDG_KP", "f", 2.0, 0.0, 20.0, "rad/rad", "heading control proportional gain"),
-    ("HDG_KI", "f", 0.0, 0.0, 5.0, "1/s", "heading control integral gain (0 = P only, as in the paper)"),
-    ("HDG_I_MAX", "f", 0.8, 0.0, THETA2_RAD_MAX, "rad", "largest theta2 the integral term may contribute"),
-    ("HDG_SLEW", "f", 3.0, 0.1, 20.0, "rad/s", "slew limit of the theta2 command"),
-    ("THETA2_MAX", "f", THETA2_RAD_MAX, 0.1, THETA2_RAD_MAX, "rad", "theta2 saturation"),
-    ("HDG_SOURCE", "i", 0, 0, 1, "", "heading used: 0 sample at theta1 = 0 (paper), 1 revolution average"),
-    ("PHASE_KP", "f", 12.0, 0.0, 20.0, "1/s", "symmetric mode: motor-2 speed correction per rad of phase error"),
-    ("FREQ_MAX", "f", 1.0, 0.1, FREQ_HZ_MAX, "Hz", "highest accepted beat (two XC430s follow 1.0 Hz under load)"),
-    ("FS_LINK_MS", "i", 3000, 100, 60000, "ms", "host-link silence (while swimming) before the failsafe"),
-    ("FS_SERVO_MISS", "i", 25, 1, 1000, "", "consecutive failed servo reads before the failsafe (> a reboot)"),
-    ("FS_IMU_MS", "i", 500, 50, 10000, "ms", "IMU silence before the failsafe"),
-    ("FS_BATT_MV", "i", 10500, 6000, 12600, "mV", "battery voltage below which the low-battery timer runs"),
-    ("FS_BATT_MS", "i", 2000, 0, 60000, "ms", "time below FS_BATT_MV before the failsafe"),
-    ("FS_STALL_MS", "i", 300, 100, 5000, "ms", "a motor not following its goal this long has stopped obeying"),
-    ("IMU_FREEZE_MS", "i", 300, 50, 5000, "ms", "identical IMU output this long while the tail beats: frozen"),
-    ("IMU_DIST_MRAD", "i", 300, 50, 3142, "mrad", "magnetic heading vs integrated gyro beyond this: disturbed"),
-    ("DXL_TIMEOUT_US", "i", 3000, 300, 50000, "us", "servo reply timeout"),
-    ("DXL_RETRIES", "i", 1, 0, 5, "", "retries of a failed servo read within a cycle"),
-    ("IMU_TIMEOUT_US", "i", 5000, 500, 50000, "us", "IMU reply timeout"),
+    ("LOOP_HZ", "i", 100, 10, 400, "Hz"),  # control loop rate
+    ("TELEM_HZ", "i", 10, 0, 100, "Hz"),  # telemetry rate (0 = off)
+    ("HDG_KP", "f", 2.0, 0.0, 20.0, "rad/rad"),  # heading control proportional gain
+    ("HDG_KI", "f", 0.0, 0.0, 5.0, "1/s"),  # heading control integral gain (0 = P only, as in the paper)
+    ("HDG_I_MAX", "f", 0.8, 0.0, THETA2_RAD_MAX, "rad"),  # largest theta2 the integral term may contribute
+    ("HDG_SLEW", "f", 3.0, 0.1, 20.0, "rad/s"),  # slew limit of the theta2 command
+    ("THETA2_MAX", "f", THETA2_RAD_MAX, 0.1, THETA2_RAD_MAX, "rad"),  # theta2 saturation
+    ("HDG_SOURCE", "i", 0, 0, 1, ""),  # heading used: 0 sample at theta1 = 0 (paper), 1 revolution average
+    ("PHASE_KP", "f", 12.0, 0.0, 20.0, "1/s"),  # symmetric mode: motor-2 speed correction per rad of phase error
+    ("FREQ_MAX", "f", 1.0, 0.1, FREQ_HZ_MAX, "Hz"),  # highest accepted beat (two XC430s follow 1.0 Hz under load)
+    ("FS_LINK_MS", "i", 3000, 100, 60000, "ms"),  # host-link silence (while swimming) before the failsafe
+    ("FS_SERVO_MISS", "i", 25, 1, 1000, ""),  # consecutive failed servo reads before the failsafe (> a reboot)
+    ("FS_IMU_MS", "i", 500, 50, 10000, "ms"),  # IMU silence before the failsafe
+    ("FS_BATT_MV", "i", 10500, 6000, 12600, "mV"),  # battery voltage below which the low-battery timer runs
+    ("FS_BATT_MS", "i", 2000, 0, 60000, "ms"),  # time below FS_BATT_MV before the failsafe
+    ("FS_STALL_MS", "i", 300, 100, 5000, "ms"),  # a motor not following its goal this long has stopped obeying
+    ("IMU_FREEZE_MS", "i", 300, 50, 5000, "ms"),  # identical IMU output this long while the tail beats: frozen
+    ("IMU_DIST_MRAD", "i", 300, 50, 3142, "mrad"),  # magnetic heading vs integrated gyro beyond this: disturbed
+    ("DXL_TIMEOUT_US", "i", 3000, 300, 50000, "us"),  # servo reply timeout
+    ("DXL_RETRIES", "i", 1, 0, 5, ""),  # retries of a failed servo read within a cycle
+    ("IMU_TIMEOUT_US", "i", 5000, 500, 50000, "us"),  # IMU reply timeout
 )
 
 INT, FLOAT, BOOL = 1, 2, 3  # fishlink PARAM_TYPE
@@ -96,7 +97,7 @@ class ParamTable:
     def set_milli(self, k, milli):
         """Set parameter k from a value in milli-units, the bounds checked at that resolution; returns the
         value stored (clamped into the SI bounds). ValueError naming the parameter if out of range."""
-        name, kind, _, lo, hi, _, _ = TABLE[k]
+        name, kind, _, lo, hi, _ = TABLE[k]
         lo_m, hi_m = self.bounds_milli(k)
         if milli < lo_m or milli > hi_m:
             raise ValueError(name + " outside [" + str(lo) + ", " + str(hi) + "]")
@@ -149,5 +150,5 @@ class ParamTable:
 
     def describe(self, k):
         """(name, fishlink type, value, min, max, default, unit) of parameter k."""
-        name, kind, default, lo, hi, unit, _ = TABLE[k]
+        name, kind, default, lo, hi, unit = TABLE[k]
         return name, _TYPES[kind], self.values[k], lo, hi, default, unit

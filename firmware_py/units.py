@@ -22,14 +22,6 @@ def hz_to_velocity_lsb(freq_hz):
     return int(round(freq_hz * 60.0 / _RPM_PER_LSB))
 
 
-def radps_to_velocity_lsb(omega_radps):
-    return int(round(omega_radps * LSB_PER_RADPS))
-
-
-def velocity_lsb_to_radps(lsb):
-    return lsb / LSB_PER_RADPS
-
-
 def velocity_lsb_to_mhz(lsb):
     """Present Velocity as a beat frequency in mHz, in integers (no float on the hot path)."""
     return lsb * _VEL_MHZ_NUM // _VEL_MHZ_DEN
@@ -37,10 +29,6 @@ def velocity_lsb_to_mhz(lsb):
 
 def pulses_to_rad(pulses):
     return pulses * RAD_PER_PULSE
-
-
-def rad_to_pulses(angle_rad):
-    return int(round(angle_rad / RAD_PER_PULSE))
 
 
 # theta2 in the controller and the mode scheduler: Q8 units, 1/256 of a pulse (integers on the hot path)

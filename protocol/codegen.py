@@ -41,10 +41,12 @@ def crc16_table(poly: int = 0x8005) -> list[int]:
     return table
 
 
-def _tuple_literal(values: list[int], per_line: int = 8) -> str:
+def _u16_bytes_literal(values: list[int], per_line: int = 8) -> str:
+    """16-bit values as one bytes literal, big-endian pairs (a 512-byte object where a tuple of 256 ints takes 2 KiB
+    of a 64-bit heap)."""
     lines = []
     for i in range(0, len(values), per_line):
-        lines.append("    " + ", ".join(f"0x{v:04X}" for v in values[i : i + per_line]) + ",")
+        lines.append('    b"' + "".join(f"\\x{v >> 8:02x}\\x{v & 0xFF:02x}" for v in values[i : i + per_line]) + '"')
     return "(\n" + "\n".join(lines) + "\n)"
 
 
@@ -127,8 +129,8 @@ def gen_dxl() -> str:
     out.append(f"ADDR_INDIRECT_ADDRESS_1 = const({block['address_first']})")
     out.append(f"ADDR_INDIRECT_DATA_1 = const({block['data_first']})")
     out.append(f"INDIRECT_COUNT = const({block['count']})")
-    out.append("\n# CRC-16/BUYPASS table, MSB first")
-    out.append("CRC16_TABLE = " + _tuple_literal(crc16_table(spec["crc"]["poly"])))
+    out.append("\n# CRC-16/BUYPASS table: entry k is CRC16_TABLE[2k] << 8 | CRC16_TABLE[2k + 1]")
+    out.append("CRC16_TABLE = " + _u16_bytes_literal(crc16_table(spec["crc"]["poly"])))
     return "\n".join(_only_used(out, firmware_names() | {"CRC16_TABLE", "ERROR_NAMES", "HW_ERROR_NAMES"})) + "\n"
 
 

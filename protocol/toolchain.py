@@ -39,14 +39,16 @@ def stage_firmware(src: Path, target: Path, compile_mpy: bool = False, march: st
             continue
         dest = out / rel
         dest.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix == ".py" and compile_mpy and path.name != "__init__.py":
+        if path.suffix == ".py" and compile_mpy:  # __init__ too: a package's source would be compiled at boot
             if march is None and "@micropython.viper" in path.read_text():
                 shutil.copy2(path, dest)
                 continue
             mpy_cross = mpy_cross or find_tool("mpy-cross")
             if mpy_cross is None:
                 raise StageError("mpy-cross is not installed (pip install mpy-cross)")
-            cmd = [mpy_cross, *([f"-march={march}"] if march else []), "-o", str(dest.with_suffix(".mpy")), str(path)]
+            # -s: tracebacks name firmware_py/x.py, not the build machine's path (a qstr per module, too)
+            cmd = [mpy_cross, *([f"-march={march}"] if march else []), "-s", f"{src.name}/{rel.as_posix()}",
+                   "-o", str(dest.with_suffix(".mpy")), str(path)]
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
             if proc.returncode:
                 raise StageError(f"mpy-cross {rel}: {(proc.stderr.strip() or 'failed').splitlines()[-1]}")

@@ -81,3 +81,38 @@ def test_the_rule_catches_a_forbidden_import(tmp_path, package, source, flagged)
     (tmp_path / "host_sdk" / "cli" / "ok.py").write_text("import hil_sim\nimport host_sdk\n")  # the top may
     found = violations(tmp_path)
     assert len(found) == 1 and flagged in found[0], found
+
+
+def _firmware_imports(module: str) -> list[str]:
+    """The firmware_py modules `module` imports (a `from package import module` counts as the module)."""
+    path = ROOT / Path(*module.split("."))
+    source = path.with_suffix(".py") if path.with_suffix(".py").exists() else path / "__init__.py"
+    out = []
+    for node in ast.walk(ast.parse(source.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("firmware_py"):
+            out.append(node.module)
+            for alias in node.names:
+                sub = ROOT / Path(*f"{node.module}.{alias.name}".split("."))
+                if sub.with_suffix(".py").exists() or (sub / "__init__.py").exists():
+                    out.append(f"{node.module}.{alias.name}")
+        elif isinstance(node, ast.Import):
+            out += [a.name for a in node.names if a.name.startswith("firmware_py")]
+    packages = {"firmware_py", "firmware_py.gen", "firmware_py.viper"}  # viper: framing's optional import
+    return [m for m in out if m not in packages]
+
+
+@pytest.mark.parametrize("hal", ["unix", "board"])
+def test_boot_preloads_every_firmware_module_after_what_it_imports(hal):
+    """boot.preload() keeps the heap peak at start small only if it loads each module after its imports, and
+    loads all of them (a module it misses would be imported inside another one's import)."""
+    from firmware_py import boot
+
+    order = list(boot.MODULES) + [boot.HAL_MODULES[hal], "firmware_py.hal"]
+    position = {m: k for k, m in enumerate(order)}
+    other_hals = set(boot.HAL_MODULES.values()) - {boot.HAL_MODULES[hal]}  # make_hal imports only the one named
+    for m in order:
+        for dep in _firmware_imports(m):
+            if dep == m or dep in other_hals:
+                continue
+            assert dep in position, f"{m} imports {dep}, which preload() does not load"
+            assert position[dep] < position[m], f"preload() loads {m} before {dep}, which it imports"

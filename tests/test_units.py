@@ -69,7 +69,8 @@ def test_firmware_and_host_turn_a_frequency_into_the_same_servo_goal(freq_hz):
     assert fw_units.hz_to_velocity_lsb(freq_hz) == units.velocity_lsb(freq_hz)
     lsb = units.velocity_lsb(freq_hz)
     assert fw_units.velocity_lsb_to_mhz(lsb) == pytest.approx(1000 * freq_hz, abs=4)  # one LSB is 3.8 mHz
-    assert fw_units.velocity_lsb_to_radps(lsb) == pytest.approx(units.register_to_si("PRESENT_VELOCITY", lsb))
+    assert fw_units.velocity_lsb_to_mradps(lsb) == pytest.approx(1000 * units.register_to_si("PRESENT_VELOCITY", lsb),
+                                                                abs=0.55)  # rounded
     assert fw_units.pulses_to_rad(1024) == pytest.approx(units.register_to_si("PRESENT_POSITION", 1024)) == \
         pytest.approx(math.pi / 2)
 
@@ -108,7 +109,7 @@ def test_the_firmwares_integer_conversions_equal_the_float_ones():
     for q in range(-2048 * 256, 2048 * 256, 977):
         assert abs(fw_units.q8_to_mrad(q) - fw_units.to_milli(fw_units.q8_to_rad(q))) <= 1
     for lsb in range(-1023, 1024, 3):
-        want = fw_units.to_milli(fw_units.velocity_lsb_to_radps(lsb))
+        want = fw_units.to_milli(units.register_to_si("PRESENT_VELOCITY", lsb))
         assert abs(fw_units.velocity_lsb_to_mradps(lsb) - want) <= 1
     for a in range(-50, 51):
         assert fw_units.div_round(a, 10) == (int(a / 10 + 0.5) if a >= 0 else -int(-a / 10 + 0.5))
@@ -133,7 +134,7 @@ def test_the_phase_lock_in_integers_follows_the_float_law():
         for err in range(-2047, 2048, 13):
             Master.pos[0] = 4096 * 3 + err  # motor 1 three turns on, err pulses ahead of motor 2
             sch.drive(0.01)
-            law = sch.goal1 + fw_units.radps_to_velocity_lsb(kp * fw_units.pulses_to_rad(err))
+            law = sch.goal1 + round(kp * fw_units.pulses_to_rad(err) * fw_units.LSB_PER_RADPS)
             law = max(-460, min(460, law))
             assert abs(sch.goal2 - law) <= 1, (kp, err)
             assert sch.phase_error_pulses == err

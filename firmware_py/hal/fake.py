@@ -36,17 +36,18 @@ class FakeClock:
 
 
 class FakePort:
-    """Serves a reply chosen by the request; all buffers made up front."""
+    """Serves a reply chosen by the request (a whole bytes-like object, never copied); all buffers made up front.
+    A reply that fits the reader's buffer is delivered in one C copy, as a UART driver's readinto does: the
+    fake's own time stays out of the cycle it measures."""
 
     def __init__(self):
-        self.buf = bytearray(256)
+        self.cur = b""
         self.n = 0
         self.pos = 0
         self.sent = 0
 
     def _load(self, data, n):
-        for k in range(n):
-            self.buf[k] = data[k]
+        self.cur = data
         self.n = n
         self.pos = 0
 
@@ -57,9 +58,15 @@ class FakePort:
         return self.pos < self.n
 
     def recv_into(self, out):
+        n = self.n
+        if self.pos == 0 and 0 < n <= len(out) and n == len(self.cur):
+            out[0:n] = self.cur  # equal lengths: a memcpy, no allocation
+            self.pos = n
+            return n
         k = 0
-        while self.pos < self.n and k < len(out):
-            out[k] = self.buf[self.pos]
+        cur = self.cur
+        while self.pos < n and k < len(out):
+            out[k] = cur[self.pos]
             k += 1
             self.pos += 1
         return k
@@ -78,7 +85,7 @@ class FakeServos(FakePort):
         n1 = enc.status(1, 0, state, 18)
         a = bytes(enc.buf[:n1])
         n2 = enc.status(2, 0, state, 18)
-        self.state_reply = a + bytes(enc.buf[:n2])
+        self.state_reply = bytearray(a + bytes(enc.buf[:n2]))  # patched in place at each read
         self.ping = [None, None, None]
         self.empty = [None, None, None]
         for dxl_id in (1, 2):
@@ -99,7 +106,7 @@ class FakeServos(FakePort):
             self.pos1 += 41
             r = self.state_reply
             self._load(r, len(r))
-            b = self.buf
+            b = r
             now = self.clock.ticks_us()
             # the servo's own ms clock (Realtime Tick), kept below 2**30 (no boxed integer)
             self._us = (self._us + self.clock.ticks_diff(now, self._last)) % 32768000
