@@ -42,3 +42,34 @@ def test_viper_crc_equals_the_bytecode_crc_under_micropython(tmp_path):
     for c, line in zip(cases, lines, strict=True):
         a, b = map(int, line.split())
         assert a == b == framing.crc16_bytecode(c, 0, len(c))
+
+
+def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_path):
+    """The receivers' viper byte loops (compaction, header copy, DYNAMIXEL unstuffing) give what the bytecode
+    fallbacks give, on packets full of FF FF FD runs."""
+    rng = random.Random(5)
+    cases = [bytes(rng.choice((0xFF, 0xFD, 0x00, rng.randrange(256))) for _ in range(rng.randrange(3, 80)))
+             for _ in range(60)]
+    script = tmp_path / "loops.py"
+    script.write_text(
+        "from firmware_py import dxl2, framing\n"
+        f"cases = {cases!r}\n"
+        "assert dxl2.unstuff_copy is not dxl2.unstuff_copy_bytecode, 'viper unstuff not in use'\n"
+        "assert framing.copy_bytes is not framing.copy_bytes_bytecode, 'viper copy not in use'\n"
+        "for c in cases:\n"
+        "    src = bytearray(c)\n"
+        "    a = bytearray(100)\n"
+        "    b = bytearray(100)\n"
+        "    na = dxl2.unstuff_copy(src, 1, len(src), a, 3)\n"
+        "    nb = dxl2.unstuff_copy_bytecode(src, 1, len(src), b, 3)\n"
+        "    ca = bytearray(src)\n"
+        "    cb = bytearray(src)\n"
+        "    framing.copy_bytes(ca, 2, len(ca), ca, 0)\n"
+        "    framing.copy_bytes_bytecode(cb, 2, len(cb), cb, 0)\n"
+        "    print(na == nb and a == b and ca == cb, na)\n"
+    )
+    proc = run_micropython(str(script))
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.split("\n")[:-1]
+    assert len(lines) == 60 and all(line.startswith("True") for line in lines), proc.stdout
+    assert any(int(line.split()[1]) < len(c) - 1 for line, c in zip(lines, cases, strict=True))  # some were stuffed
