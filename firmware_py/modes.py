@@ -7,9 +7,11 @@ from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.gen.dxl_consts import DEFAULT_VELOCITY_LIMIT, MODE_POSITION, MODE_VELOCITY
 from firmware_py.units import (
-    LSB_PER_RADPS,
+    PHASE_DEN,
+    PHASE_NUM,
     Q8_PER_PULSE,
     RAD_PER_PULSE,
+    div_round_even,
     hz_to_velocity_lsb,
     rad_to_q8,
     to_milli,
@@ -34,7 +36,6 @@ LEGAL = {
 }
 
 VELOCITY_LIMIT_LSB = DEFAULT_VELOCITY_LIMIT  # the servos' Velocity Limit (left at its default)
-_GAIN_ONE = 1 << 16  # the phase lock's gain in Q16 (Goal Velocity LSB per pulse of phase error)
 
 
 class ModeScheduler:
@@ -58,7 +59,7 @@ class ModeScheduler:
         self.goal2 = 0
         self._dt_s = -1.0  # the cycle the derived integers were made for, and the parameters' version
         self._params_version = -1
-        self._phase_gain_q16 = 0
+        self._phase_kp_milli = 0
         self._slew_q8 = 0
 
     def swimming(self):
@@ -109,8 +110,7 @@ class ModeScheduler:
         p = self.params
         self._dt_s = dt_s
         self._params_version = p.version
-        # PHASE_KP (1/s) per rad of phase error, as Goal Velocity LSB per pulse, Q16
-        self._phase_gain_q16 = int(round(p.get("PHASE_KP") * RAD_PER_PULSE * LSB_PER_RADPS * _GAIN_ONE))
+        self._phase_kp_milli = to_milli(p.get("PHASE_KP"))  # exact: parameters travel in milli-units
         self._slew_q8 = int(p.get("HDG_SLEW") * dt_s / RAD_PER_PULSE * Q8_PER_PULSE)
 
     def drive(self, dt_s):
@@ -124,7 +124,8 @@ class ModeScheduler:
             pos = self.master.pos
             err = wrap_pulses(pos[0] - (pos[1] - MOTOR2_HOMING_OFFSET))
             self.phase_error_pulses = err
-            goal2 = goal1 + ((self._phase_gain_q16 * err + (_GAIN_ONE >> 1)) >> 16)  # motor 2 locked in phase
+            # motor 2 locked in phase: goal1 + round(PHASE_KP * error), as an exact ratio of integers
+            goal2 = goal1 + div_round_even(err * self._phase_kp_milli * PHASE_NUM, PHASE_DEN)
             if goal2 > VELOCITY_LIMIT_LSB:
                 goal2 = VELOCITY_LIMIT_LSB
             elif goal2 < -VELOCITY_LIMIT_LSB:

@@ -40,6 +40,28 @@ _MRAD_PER_TURN = 6283
 _MRADPS_PER_LSB_NUM = int(SCALE_PRESENT_VELOCITY * 2 * math.pi / 60 * 1e6 + 0.5)  # / 1000
 
 
+# the phase lock's gain: PHASE_KP (1/s) times a phase error in pulses, as Goal Velocity LSB, is
+# KP * (2 pi / 4096) * (60 / (2 pi 0.229)) = KP_milli * 60 / (4096 * 229): 2 pi cancels, an exact ratio of integers
+# (reduced, so that error * KP_milli * numerator stays below 2**30 for |error| <= 2048, KP <= 20)
+def _reduced(num, den):
+    a, b = num, den
+    while b:
+        a, b = b, a % b
+    return num // a, den // a
+
+
+PHASE_NUM, PHASE_DEN = _reduced(60, PULSES_PER_REV * int(SCALE_GOAL_VELOCITY * 1000 + 0.5))
+
+
+def div_round_even(a, b):
+    """a / b rounded half to even (as round() of the float), in integers (b > 0)."""
+    q = a // b
+    r2 = 2 * (a - q * b)
+    if r2 > b or (r2 == b and q & 1):
+        q += 1
+    return q
+
+
 def div_round(a, b):
     """a / b rounded half away from zero, in integers (b > 0)."""
     return (a + b // 2) // b if a >= 0 else -((b // 2 - a) // b)

@@ -117,7 +117,8 @@ def test_the_firmwares_integer_conversions_equal_the_float_ones():
 
 
 def test_the_phase_lock_in_integers_follows_the_float_law():
-    """Symmetric mode's motor-2 goal: goal1 + PHASE_KP * phase error, within one Goal Velocity LSB."""
+    """Symmetric mode's motor-2 goal: goal1 + round(PHASE_KP * phase error), in integers, exactly what the float
+    law gives (an exact ratio: a rounding differing in a few cases moved a fit of the closed loop elsewhere)."""
     from firmware_py.modes import MODE_SYMMETRIC, ModeScheduler
     from firmware_py.params import ParamTable
 
@@ -129,12 +130,12 @@ def test_the_phase_lock_in_integers_follows_the_float_law():
     sch = ModeScheduler(Master(), p)
     sch.mode = MODE_SYMMETRIC
     sch._set_freq(1.0)
-    for kp in (0.0, 3.0, 12.0, 20.0):
+    for kp in (0.0, 3.0, 12.0, 12.345, 20.0):
         p.set("PHASE_KP", kp)
         for err in range(-2047, 2048, 13):
             Master.pos[0] = 4096 * 3 + err  # motor 1 three turns on, err pulses ahead of motor 2
             sch.drive(0.01)
             law = sch.goal1 + round(kp * fw_units.pulses_to_rad(err) * fw_units.LSB_PER_RADPS)
             law = max(-460, min(460, law))
-            assert abs(sch.goal2 - law) <= 1, (kp, err)
+            assert sch.goal2 == law, (kp, err)
             assert sch.phase_error_pulses == err
