@@ -2,7 +2,7 @@
 heap growth over many cycles. The ports are in-memory fakes that answer like the servos and the IMU, so
 only the firmware's own work is timed.
 
-    micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES]
+    micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES [plain|keyed [SOAK_CYCLES]]]
 Prints `key value` lines: cycles, us_median, us_p99, alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles
 without collection), alloc_cycles (how many of those cycles allocate at all: under heap_lock), heap_growth_bytes.
 """
@@ -43,7 +43,7 @@ def percentile(values, q):
     return top
 
 
-def main(cycles, keyed=False):
+def main(cycles, keyed=False, soak_cycles=0):
     from firmware_py.app import Firmware
     from firmware_py.modes import MODE_SYMMETRIC
 
@@ -115,9 +115,22 @@ def main(cycles, keyed=False):
     print("heap_in_use_bytes", heap_end)
     print("heap_peak_bytes", heap_peak)
     print("keyed", 1 if fish.auth.mac is not None else 0)
+    if soak_cycles:
+        # fragmentation: soak_cycles more cycles (360,000: an hour of swimming at 100 Hz), then the heap's largest
+        # free block, from mem_info's "max free sz" (in GC blocks of 4 words)
+        for _ in range(soak_cycles):
+            link.host_silent_ms = 0
+            fish.step(0.01)
+        gc.collect()
+        print("soak_cycles", soak_cycles)
+        print("soak_heap_in_use_bytes", mem_alloc())
+        print("gc_block_bytes", 32 if sys.maxsize > 2**32 else 16)
+        if micropython is not None:
+            micropython.mem_info()  # prints "... max free sz: N" (blocks)
     print("mode", fish.scheduler.mode, "faults", fish.failsafe.flags(), "link_bytes", hal.ports["link"].sent)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000, len(sys.argv) > 2 and sys.argv[2] == "keyed"))
+    sys.exit(main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000, len(sys.argv) > 2 and sys.argv[2] == "keyed",
+                  int(sys.argv[3]) if len(sys.argv) > 3 else 0))

@@ -11,6 +11,7 @@ does float math and memory traffic, which scale differently on a Cortex-M: treat
 
 from __future__ import annotations
 
+import re
 import statistics
 import subprocess
 from pathlib import Path
@@ -31,6 +32,9 @@ def _run(args: list[str]) -> dict[str, float]:
         raise FileNotFoundError(str(exc)) from None
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=True).stdout
     values = {}
+    free = re.search(r"max free sz: (\d+)", out)
+    if free:
+        values["max_free_blocks"] = float(free.group(1))
     for line in out.splitlines():
         parts = line.split()
         if len(parts) == 2:
@@ -41,11 +45,16 @@ def _run(args: list[str]) -> dict[str, float]:
     return values
 
 
-def measure(runs: int = 3, cycles: int = 10_000) -> dict:
+SOAK_CYCLES = 360_000  # an hour of swimming at 100 Hz
+
+
+def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES) -> dict:
     """The figures of `crankfish bench firmware --json`: cycle_median_us, cycle_p99_us, alloc_bytes_per_cycle,
-    heap_peak_kib, host_pystones_per_s, and boards {name: {label, pystones_per_s, cycle_median_ms, cycle_p99_ms,
-    period_share}} (period_share: p99 over the 100 Hz period, 1.0 = all of it)."""
+    heap_peak_kib, host_pystones_per_s, boards {name: {label, pystones_per_s, cycle_median_ms, cycle_p99_ms,
+    period_share}} (period_share: p99 over the 100 Hz period, 1.0 = all of it), and after soak_cycles more
+    cycles (an hour) soak_heap_in_use_kib and largest_free_block_kib (fragmentation)."""
     results = [_run(["-m", "firmware_py.selftest_cycle", str(cycles)]) for _ in range(runs)]
+    soak = _run(["-m", "firmware_py.selftest_cycle", "1000", "plain", str(soak_cycles)]) if soak_cycles else {}
     stones = _run([str(PYSTONE)])["pystones_per_s"]
     median = statistics.median(r["us_median"] for r in results)
     p99 = statistics.median(r["us_p99"] for r in results)
@@ -54,6 +63,10 @@ def measure(runs: int = 3, cycles: int = 10_000) -> dict:
            "alloc_cycles_share": statistics.median(r["alloc_cycles"] / r["alloc_window_cycles"] for r in results),
            "heap_peak_kib": max(r.get("heap_peak_bytes", r["heap_in_use_bytes"]) for r in results) / 1024,
            "heap_growth_bytes": results[0]["heap_growth_bytes"], "host_pystones_per_s": stones, "boards": {}}
+    if soak:
+        out["soak_cycles"] = soak["soak_cycles"]
+        out["soak_heap_in_use_kib"] = soak["soak_heap_in_use_bytes"] / 1024
+        out["largest_free_block_kib"] = soak.get("max_free_blocks", 0) * soak["gc_block_bytes"] / 1024
     for name, (label, rate) in BOARDS.items():
         ratio = stones / rate
         out["boards"][name] = {"label": label, "pystones_per_s": rate, "cycle_median_ms": median * ratio / 1000,
@@ -67,6 +80,10 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
              f"allocated per cycle: {figures['alloc_bytes_per_cycle']:.0f} B; heap peak in use "
              f"{figures['heap_peak_kib']:.0f} KiB; pystones on this machine, same run: "
              f"{figures['host_pystones_per_s']:.0f}/s",
+             *([f"after {figures['soak_cycles'] / 360_000:.2f} h of swimming: heap in use "
+                f"{figures['soak_heap_in_use_kib']:.0f} KiB, largest free block "
+                f"{figures['largest_free_block_kib']:.0f} KiB (of a 512 KiB heap)"]
+               if "soak_cycles" in figures else []),
              f"{'board':<22} {'pystone/s':>9} {'median ms':>10} {'p99 ms':>8} {'of 10 ms':>9}"]
     for name, b in figures["boards"].items():
         if boards and name not in boards:

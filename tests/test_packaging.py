@@ -132,8 +132,8 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
 
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "300",
-                           "--board", "rp2040", "--board", "stm32h7", "--json", str(out)], capture_output=True,
-                          text=True, timeout=300, cwd=str(ROOT))
+                           "--soak-cycles", "2000", "--board", "rp2040", "--board", "stm32h7", "--json", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=str(ROOT))
     assert proc.returncode == 0, proc.stderr
     figures = json.loads(out.read_text())
     assert {"cycle_median_us", "cycle_p99_us", "alloc_bytes_per_cycle", "heap_peak_kib", "boards"} <= set(figures)
@@ -144,3 +144,6 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
         assert board["cycle_p99_ms"] == pytest.approx(figures["cycle_p99_us"] * ratio / 1000)
         assert board["period_share"] == pytest.approx(board["cycle_p99_ms"] / 10.0)
     assert "RP2040" in proc.stdout and "of 10 ms" in proc.stdout
+    # fragmentation after the soak: a free block, smaller than the heap, larger than nothing
+    assert figures["soak_cycles"] == 2000 and 0 < figures["largest_free_block_kib"] < 512
+    assert 10 < figures["soak_heap_in_use_kib"] < figures["heap_peak_kib"] + 64

@@ -20,16 +20,18 @@ def bench_group() -> None:
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the figures to this file")
 @click.option("--cycles", type=click.IntRange(100, 1_000_000), default=10_000, show_default=True)
 @click.option("--runs", type=click.IntRange(1, 20), default=3, show_default=True)
-def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, runs: int) -> None:
+@click.option("--soak-cycles", type=click.IntRange(0, 10_000_000), default=360_000, show_default=True,
+              help="cycles swum before the fragmentation figure (360000: an hour at 100 Hz; 0: none)")
+def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, runs: int, soak_cycles: int) -> None:
     """The control cycle under the MicroPython unix port (median, p99, bytes allocated, heap peak) and its
     projection on STM32H7, ESP32 and RP2040 by the pystone ratio measured in the same run (method and error
-    bars: hil_sim/firmware_bench.py)."""
+    bars: hil_sim/firmware_bench.py), and the heap's largest free block after an hour of swimming."""
     import subprocess
 
     from hil_sim import firmware_bench
 
     try:
-        figures = firmware_bench.measure(runs=runs, cycles=cycles)
+        figures = firmware_bench.measure(runs=runs, cycles=cycles, soak_cycles=soak_cycles)
     except (FileNotFoundError, subprocess.CalledProcessError) as exc:
         raise CliError(f"bench firmware: {exc}") from None
     if boards:
