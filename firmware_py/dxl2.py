@@ -105,12 +105,14 @@ class InstructionEncoder:
         self.capacity = capacity
         self.buf = bytearray(capacity)
         self._mv = memoryview(self.buf)
-        self._views = [None] * (capacity + 1)  # made at the first use of each length: 129 views would be 5 KiB
+        self._views = {}  # length -> view, made at its first use (129 made up front were 5 KiB; a master uses few)
 
     def view(self, n):
         """The first n bytes of the buffer; allocates only the first time a length is asked for."""
-        v = self._views[n]
+        v = self._views.get(n)
         if v is None:
+            if not 0 <= n <= self.capacity:
+                raise ValueError("n: must be 0.." + str(self.capacity))
             v = self._mv[:n]
             self._views[n] = v
         return v

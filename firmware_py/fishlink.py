@@ -26,7 +26,6 @@ from firmware_py.gen.fishlink_msgs import (
     HEADER_LEN,
     MAX_MSG_ID,
     MAX_PAYLOAD,
-    MESSAGE_CLASSES,
     OVERHEAD,
     PAYLOAD_LEN,
     SENDERS,
@@ -68,12 +67,10 @@ class LinkEncoder:
     def __init__(self, from_fish=True):
         self.flags = FRAME_FLAG_FROM_FISH if from_fish else 0
         self.buf = bytearray(OVERHEAD + MAX_PAYLOAD + SIG_LEN)
-        mv = memoryview(self.buf)
-        self._views = [None] * (MAX_MSG_ID + 1)
-        self._signed_views = [None] * (MAX_MSG_ID + 1)
-        for cls in MESSAGE_CLASSES:
-            self._views[cls.MSG_ID] = mv[: OVERHEAD + cls.PAYLOAD_LEN]
-            self._signed_views[cls.MSG_ID] = mv[: OVERHEAD + cls.PAYLOAD_LEN + SIG_LEN]
+        self._mv = memoryview(self.buf)
+        # the frame's view per message id (signed: + SIG_LEN), made when that message is first sent: a side
+        # sends half the messages only
+        self._views = [None] * (2 * (MAX_MSG_ID + 1))
         self.seq = 0
         self.signer = None
 
@@ -93,10 +90,16 @@ class LinkEncoder:
         b[HEADER_LEN + n] = crc & 0xFF
         b[HEADER_LEN + n + 1] = crc >> 8
         self.seq = (self.seq + 1) & 0xFF
+        k = msg.MSG_ID
         if signer is not None:
             signer.sign_into(b, OVERHEAD + n)
-            return self._signed_views[msg.MSG_ID]
-        return self._views[msg.MSG_ID]
+            k += MAX_MSG_ID + 1
+            n += SIG_LEN
+        v = self._views[k]
+        if v is None:
+            v = self._mv[:OVERHEAD + n]
+            self._views[k] = v
+        return v
 
 
 def _longest(from_fish):
