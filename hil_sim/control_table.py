@@ -93,6 +93,7 @@ class ControlTable:
         self.goal_version = 0  # bumped by a change of a goal item (every control cycle: re-read only those)
         self.on_write: Callable[[dict[str, Any], int, int], None] | None = None
         self.watchdog_tripped = False
+        self._indirect_reads: dict[tuple[int, int], tuple[int, int, bytes, list[int]]] = {}
         self.reset(eeprom=True)
         self.set("MODEL_NUMBER", model_number)
         self.set("FIRMWARE_VERSION", firmware_version)
@@ -147,11 +148,25 @@ class ControlTable:
             return ACCESS_ERROR, b""
         if not any(lo < address + length and address < hi for lo, hi in INDIRECT_DATA):
             return 0, bytes(self.mem[address : address + length])  # undefined bytes are never written: 0
-        out = bytearray(length)
+        mem = self.mem
+        plan = self._indirect_reads.get((address, length))
+        if plan is None or mem[plan[0]:plan[1]] != plan[2]:  # the Indirect Address items it used have changed
+            plan = self._plan_read(address, length)
+            self._indirect_reads[(address, length)] = plan
+        return 0, bytes([mem[a] if a >= 0 else 0 for a in plan[3]])
+
+    def _plan_read(self, address: int, length: int) -> tuple[int, int, bytes, list[int]]:
+        """How a read through indirect data resolves, byte by byte (-1: nothing there, reads 0), and the Indirect
+        Address bytes [lo, hi) it depends on with their values: the cyclic read of a master resolves once, not 18
+        items per request."""
+        sources = [OWNER[address + k]["indirect_of"] for k in range(length)
+                   if OWNER[address + k] is not None and "indirect_of" in OWNER[address + k]]
+        lo, hi = (min(sources), max(sources) + 2) if sources else (0, 0)
+        targets = []
         for k in range(length):
             a = self._resolve(address + k)
-            out[k] = self.mem[a] if 0 <= a < TABLE_SIZE else 0
-        return 0, bytes(out)
+            targets.append(a if 0 <= a < TABLE_SIZE else -1)
+        return lo, hi, bytes(self.mem[lo:hi]), targets
 
     def write(self, address: int, data: bytes, torque_on: bool, mode: int) -> int:
         """Check then apply a write; return the error number (0 if applied, nothing applied otherwise)."""
