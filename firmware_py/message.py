@@ -3,8 +3,9 @@
 A generated message class (firmware_py.gen.fishlink_msgs) is data only: SLOTS, its attribute names in wire
 order (a u32 is two slots, `<name>_lo` (U32_LO) then `<name>_hi` (U16): never a boxed integer on a 32-bit
 board), and LAYOUT, one byte per slot: U8, I8, U16, I16, I32, U32_LO, CHAR + n for a char[n] field or BYTES + n
-for a bytes[n] one (both a bytearray). Twelve classes sharing these three methods take 6 KiB of heap on the unix
-port where twelve generated sets of unrolled methods took 34 KiB. By-name access (tools, tests): msgfields.
+for a bytes[n] one (both a bytearray). On the unix port the generated module with its constants and field names
+takes 17.5 KiB of heap where twelve generated sets of unrolled methods took 34 KiB. By-name access (tools,
+tests): msgfields.
 """
 
 try:
