@@ -6,7 +6,10 @@ CRANKFISH_MACHINE names a JSON file: {"uarts": {"<id>": "/dev/pts/N", ...}, "hal
 "dir_pin": "<name>"}, "log": path or null}. On the half-duplex UART, as on a board with a tri-state buffer:
 bytes written while the direction pin says receive (0) never reach the line, and bytes that arrive while it
 says transmit (1) are lost (a servo reply that starts before the master let go of the line, Return Delay Time
-after the request). Both are counted (UART.lost_tx, UART.lost_rx) and written to "log" as they happen.
+after the request). Both are counted (UART.lost_tx, UART.lost_rx) and written to "log" as they happen. A
+reply waiting in the pty when the pin is released is lost only if the master held the line longer than the
+request's wire time (+ RELEASE_SLACK_US) in the board's own time: time the host spent running other processes
+is not counted (Linux schedstat), so a busy host does not turn a prompt release into a late one.
 """
 
 import json
@@ -39,6 +42,18 @@ _HALF = _CONFIG.get("half_duplex") or {}
 _PINS = {}  # name -> Pin
 _UARTS = []
 _logged = [time.ticks_ms() - 1000]
+
+
+RELEASE_SLACK_US = 50  # a master's code between the write's end and the pin (a board: a few us)
+
+
+def _runqueue_ns():
+    """Time this process has spent runnable but not running (Linux schedstat), 0 where it cannot be read."""
+    try:
+        with open("/proc/self/schedstat") as f:
+            return int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def _report():
@@ -112,15 +127,31 @@ class UART:
         self._transmit = False
         self.lost_tx = 0
         self.lost_rx = 0
+        self._tx_end_us = None  # when the last write on the half-duplex line ended, and its wire time
+        self._tx_wait_ns = 0
+        self._tx_wire_us = 0
         if self.half_duplex:  # the buffer's direction input: receive until the pin drives it (pulled down)
             pin = _PINS.get(_HALF.get("dir_pin"))
             self._transmit = pin is not None and pin._value == 1
         _UARTS.append(self)
 
     def _direction(self, transmit):
+        if not transmit and self._transmit and self._released_in_time():
+            self._transmit = False  # on the line, the reply waiting in the pty started after the release: heard
         if not transmit:
             self._pull()  # what came while the line was ours was heard by nobody: drop it
         self._transmit = transmit
+
+    def _released_in_time(self):
+        """True if the master let go of the line before a reply to its last write could have started, in the
+        board's own time: the wall time since the write less the time this process waited for a CPU (a busy host
+        preempting it is not the board holding the line) within the request's wire time plus RELEASE_SLACK_US."""
+        if self._tx_end_us is None:
+            return False
+        now_us = time.ticks_us()
+        held_us = time.ticks_diff(now_us, self._tx_end_us) - (_runqueue_ns() - self._tx_wait_ns) // 1000
+        self._tx_end_us = None
+        return held_us <= self._tx_wire_us + RELEASE_SLACK_US
 
     def _pull(self):
         """Move what the pty has into the receive ring (or drop it while transmitting on a half-duplex line)."""
@@ -174,6 +205,10 @@ class UART:
         sent = 0
         while sent < n:
             sent += self._f.write(data[sent:] if sent else data) or 0
+        if self.half_duplex:
+            self._tx_wait_ns = _runqueue_ns()
+            self._tx_end_us = time.ticks_us()  # after the schedstat read: its own time is not the master's hold
+            self._tx_wire_us = n * 10 * 1000000 // self.baudrate
         return n
 
     def flush(self):
