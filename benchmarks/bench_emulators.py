@@ -3,13 +3,14 @@ cycles per second, both end to end with the SDK over the pty and for the emulato
 (how long after its due time, Return Delay Time plus wire time, each status left: p50, p99, max) idle and beside
 a CPU-bound process, with the DynamixelSDK timeouts per 10,000 reads there.
 
-    python benchmarks/bench_emulators.py
+    python benchmarks/bench_emulators.py [--reads N] [--fresh-starts N]
 Return Delay Time 0 and 4 Mbit/s for the throughput figures (the emulator models serial time at the baud
 rate set in the servos; at the default 57600 a 2-servo sync read alone takes ~5 ms of wire time).
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import struct
 import subprocess
@@ -104,10 +105,45 @@ def lateness_figures(results: dict[str, float], tmp: str, reads: int = 10_000) -
         results[f"sdk_timeouts_per_10000_reads_{label}"] = timeouts * 10_000 / reads
 
 
+def fresh_start_figures(results: dict[str, float], tmp: str, starts: int) -> None:
+    """What a test suite does: a fresh emulator process, DynamixelSDK at 1 Mbit/s writing an item and reading it
+    back, beside a CPU-bound process; the transactions that failed (a reply the client never saw in its 34 ms)."""
+    from hil_sim.server import DeviceProcess
+
+    cases = [(65, 1, 1), (84, 2, 800), (112, 4, 1000), (9, 1, 0)]
+    failed = 0
+    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        for k in range(starts):
+            address, size, value = cases[k % len(cases)]
+            with DeviceProcess("bus", Path(tmp) / f"ttyFRESH{k}", ids=(1, 2), baud_code=3) as bus:
+                port = PortHandler(bus.path)
+                port.openPort()
+                port.setBaudRate(1_000_000)
+                ph = PacketHandler(2.0)
+                write = {1: ph.write1ByteTxRx, 2: ph.write2ByteTxRx, 4: ph.write4ByteTxRx}[size]
+                read = {1: ph.read1ByteTxRx, 2: ph.read2ByteTxRx, 4: ph.read4ByteTxRx}[size]
+                failed += write(port, 2, address, value) != (COMM_SUCCESS, 0)
+                failed += read(port, 2, address) != (value, COMM_SUCCESS, 0)
+                port.closePort()
+    finally:
+        burner.kill()
+        burner.wait(timeout=10)
+    results["fresh_emulators"] = starts
+    results["fresh_emulator_failed_transactions_per_1000_cpu_hog"] = failed * 1000 / (2 * starts)
+
+
 def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reads", type=int, default=10_000, help="reads per lateness run (idle, CPU-bound)")
+    parser.add_argument("--fresh-starts", type=int, default=0,
+                        help="also start this many fresh emulators beside a CPU-bound process (~2 s each)")
+    args = parser.parse_args()
     results: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        lateness_figures(results, tmp, reads=int(sys.argv[1]) if len(sys.argv) > 1 else 10_000)
+        lateness_figures(results, tmp, reads=args.reads)
+        if args.fresh_starts:
+            fresh_start_figures(results, tmp, args.fresh_starts)
         sdk_figures(results, tmp)
     # the emulator alone: decode, dispatch, control table, replies (no pty, no SDK)
     bus = ServoBus((1, 2))
