@@ -112,18 +112,18 @@ class DeviceServer:
 
 
 def realtime_scheduling() -> None:
-    """Best effort, for a process that serves a device: ahead of its neighbours (nice -10 where allowed), timers
-    without slack, and no collector pause for what exists now. Not a real-time policy: an emulator thread at
-    SCHED_RR stalled for 34 ms in its select on the pty, and its reply reached the client only when the
-    client's busy poll gave up (3 DynamixelSDK timeouts in 400 fresh emulators beside a CPU-bound process, none
-    in 600 without it); nice -10 keeps replies within 0.05 ms at the 99th percentile beside one CPU-bound
-    process (benchmarks/bench_emulators.py)."""
+    """Best effort, for a process that serves a device: ahead of its neighbours (nice -10, or a real-time
+    round-robin priority where allowed), timers without slack, and no collector pause for what exists now."""
     import ctypes
     import gc
 
     try:
         os.nice(-10)
     except OSError:
+        pass
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+    except (OSError, AttributeError):
         pass
     try:
         ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK: 1 ns
