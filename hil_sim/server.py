@@ -36,8 +36,10 @@ class Device(Protocol):
 class DeviceServer:
     """Real-time server: replies go out when due (Return Delay Time etc.), within about a millisecond."""
 
-    def __init__(self, device: Device, link: str | os.PathLike[str] | None = None, name: str = "device"):
+    def __init__(self, device: Device, link: str | os.PathLike[str] | None = None, name: str = "device",
+                 realtime: bool = False):
         self.device = device
+        self.realtime = realtime  # the loop's thread (only it) at a real-time priority, where the system allows
         self.name = name
         self.pty = PtyLink(link)
         if hasattr(device, "baud_of_client"):  # a servo bus hears only a client at its bit rate
@@ -64,6 +66,8 @@ class DeviceServer:
         return self
 
     def _run(self) -> None:
+        if self.realtime:
+            realtime_thread()
         last_rx = -1.0
         partial = False
         try:
@@ -112,8 +116,10 @@ class DeviceServer:
 
 
 def realtime_scheduling() -> None:
-    """Best effort, for a process that serves a device: ahead of its neighbours (nice -10, or a real-time
-    round-robin priority where allowed), timers without slack, and no collector pause for what exists now."""
+    """Best effort, for a process that serves a device: ahead of its neighbours (nice -10), timers without
+    slack, and no collector pause for what exists now. The real-time policy is the device loop's thread's
+    alone (`DeviceServer(realtime=True)`): with the whole process at SCHED_RR, a fresh emulator's loop stalled
+    34 ms in its select and DynamixelSDK timed out (`bench_emulators.py --fresh-starts N`)."""
     import ctypes
     import gc
 
@@ -122,15 +128,19 @@ def realtime_scheduling() -> None:
     except OSError:
         pass
     try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-    except (OSError, AttributeError):
-        pass
-    try:
         ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK: 1 ns
     except (OSError, AttributeError):
         pass
     gc.freeze()
     gc.set_threshold(50_000, 50, 100)
+
+
+def realtime_thread() -> None:
+    """The calling thread at a real-time round-robin priority, where allowed (Linux: per thread)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+    except (OSError, AttributeError):
+        pass
 
 
 def make_device(kind: str, ids: tuple[int, ...] = (1, 2), faults: tuple[str, ...] = (), heading_deg: float = 0.0,
@@ -167,7 +177,7 @@ def _serve_in_process(kind: str, link: str, options: dict, conn) -> None:
     """The child: the device on its pty, its loop in this process's only busy thread; requests from the
     parent (set a SIM parameter, read or call an attribute) are taken between two turns of the loop."""
     realtime_scheduling()
-    server = DeviceServer(make_device(kind, **options), link, kind)
+    server = DeviceServer(make_device(kind, **options), link, kind, realtime=True)
     server.start()
     conn.send(("ready", server.pty.slave_path))
     try:

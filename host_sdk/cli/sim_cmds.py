@@ -94,7 +94,7 @@ def sim_bus(link: str, ids: str, faults: tuple[str, ...]) -> None:
     claim_link_path(link)
     bus = ServoBus(id_list, fault_params(faults))
     bus.warm_up()  # compiled before the link appears: a client that finds the link gets answers at once
-    serve_device(DeviceServer(bus, link, "bus"), f"servo bus (IDs {','.join(map(str, id_list))})")
+    serve_device(DeviceServer(bus, link, "bus", realtime=True), f"servo bus (IDs {','.join(map(str, id_list))})")
 
 
 @sim_group.command("imu")
@@ -109,7 +109,7 @@ def sim_imu(link: str, heading_deg: float, faults: tuple[str, ...]) -> None:
 
     claim_link_path(link)
     imu = EmulatedBno055(fault_params(faults), heading_deg=heading_deg)
-    serve_device(DeviceServer(imu, link, "imu"), f"BNO055 (heading {heading_deg:g} deg)")
+    serve_device(DeviceServer(imu, link, "imu", realtime=True), f"BNO055 (heading {heading_deg:g} deg)")
 
 
 SERVE_HISTORY_S = 60.0  # sim serve keeps this much ground truth, and this many frames: memory stays flat
