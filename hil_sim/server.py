@@ -39,7 +39,7 @@ class DeviceServer:
     def __init__(self, device: Device, link: str | os.PathLike[str] | None = None, name: str = "device",
                  realtime: bool = False):
         self.device = device
-        self.realtime = realtime  # the loop's thread (only it) at a real-time priority, where the system allows
+        self.realtime = realtime  # this process serves only this device: realtime_scheduling() at start()
         self.name = name
         self.pty = PtyLink(link)
         if hasattr(device, "baud_of_client"):  # a servo bus hears only a client at its bit rate
@@ -61,6 +61,8 @@ class DeviceServer:
         warm_up = getattr(self.device, "warm_up", None)
         if warm_up is not None:
             warm_up()  # compiled steps loaded before the first request, not while a client waits
+        if self.realtime:
+            realtime_scheduling()
         self._thread = threading.Thread(target=self._run, name=f"hil-{self.name}", daemon=True)
         self._thread.start()
         return self
@@ -116,10 +118,11 @@ class DeviceServer:
 
 
 def realtime_scheduling() -> None:
-    """Best effort, for a process that serves a device: ahead of its neighbours (nice -10), timers without
-    slack, and no collector pause for what exists now. The real-time policy is the device loop's thread's
-    alone (`DeviceServer(realtime=True)`): with the whole process at SCHED_RR, a fresh emulator's loop stalled
-    34 ms in its select and DynamixelSDK timed out (`bench_emulators.py --fresh-starts N`)."""
+    """Best effort, for a process that serves a device (`DeviceServer(realtime=True).start()`): ahead of its
+    neighbours (nice -10, inherited by the loop's thread), timers without slack, and no collector pause for what
+    exists now. The real-time policy is the loop's thread's alone (`realtime_thread()`, from the loop): with the
+    whole process at SCHED_RR, a fresh emulator's loop stalled 34 ms in its select and DynamixelSDK timed out
+    (`bench_emulators.py --fresh-starts N`)."""
     import ctypes
     import gc
 
@@ -176,7 +179,6 @@ def _resolve(device: Any, path: str) -> tuple[Any, str]:
 def _serve_in_process(kind: str, link: str, options: dict, conn) -> None:
     """The child: the device on its pty, its loop in this process's only busy thread; requests from the
     parent (set a SIM parameter, read or call an attribute) are taken between two turns of the loop."""
-    realtime_scheduling()
     server = DeviceServer(make_device(kind, **options), link, kind, realtime=True)
     server.start()
     conn.send(("ready", server.pty.slave_path))

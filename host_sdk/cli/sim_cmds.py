@@ -31,10 +31,7 @@ def sim_group() -> None:
 
 def serve_device(server, what: str) -> None:
     """An emulator on its pty until Ctrl-C or SIGTERM (or until it fails); this process serves only it, ahead of
-    its neighbours where the system allows (hil_sim.server.realtime_scheduling)."""
-    from hil_sim.server import realtime_scheduling
-
-    realtime_scheduling()
+    its neighbours where the system allows (a DeviceServer made with realtime=True)."""
     server.start()
     click.echo(f"{what} on {server.path} ({server.pty.slave_path}); Ctrl-C or SIGTERM to stop", err=True)
     try:
