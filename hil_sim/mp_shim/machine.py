@@ -47,11 +47,17 @@ _logged = [time.ticks_ms() - 1000]
 RELEASE_SLACK_US = 50  # a master's code between the write's end and the pin (a board: a few us)
 
 
+_SCHEDSTAT = []  # /proc/self/schedstat, opened once (read twice a cycle on the half-duplex line)
+
+
 def _runqueue_ns():
     """Time this process has spent runnable but not running (Linux schedstat), 0 where it cannot be read."""
     try:
-        with open("/proc/self/schedstat") as f:
-            return int(f.read().split()[1])
+        if not _SCHEDSTAT:
+            _SCHEDSTAT.append(open("/proc/self/schedstat"))
+        f = _SCHEDSTAT[0]
+        f.seek(0)
+        return int(f.read().split()[1])
     except (OSError, ValueError, IndexError):
         return 0
 
