@@ -170,3 +170,41 @@ def test_compiled_plant_equals_its_plain_python_source(tmp_path):
     compiled = np.array([[r[k] for k in sorted(r)] for r in compiled])
     assert np.max(np.abs(compiled)) > 0.1  # it moved
     np.testing.assert_allclose(compiled, plain, rtol=0, atol=1e-9)
+
+
+def test_truth_can_be_read_while_another_thread_runs_the_plant():
+    """The SIL's test thread reads the truth while its simulation thread records it: the copy must never hold the
+    live history's buffer (an append there then fails: BufferError, the lockstep server dies)."""
+    import threading
+
+    plant, bus = calibrate.make_plant()
+    calibrate.command(bus, "symmetric", 1.0)
+    errors: list[BaseException] = []
+    done = threading.Event()
+
+    def run() -> None:
+        t = 0.0
+        try:
+            while not done.is_set() and t < 60.0:
+                t += 0.001
+                bus.advance(t)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    import sys
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # the threads take turns often: the race shows in a second, not once a day
+    runner = threading.Thread(target=run, daemon=True)
+    runner.start()
+    try:
+        for _ in range(3000):
+            truth = plant.truth()
+            assert len(truth["t"]) == len(truth["psi"])
+            if errors or not runner.is_alive():
+                break
+    finally:
+        done.set()
+        runner.join(timeout=10)
+        sys.setswitchinterval(interval)
+    assert not errors, errors

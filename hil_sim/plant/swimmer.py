@@ -361,5 +361,7 @@ class FishPlant:
 
     def truth(self) -> dict[str, np.ndarray]:
         """The recorded ground truth as columns."""
-        data = np.frombuffer(self.history, dtype=float).reshape(-1, len(self.COLUMNS)).copy()
+        # the slice copies in one C call under the GIL: a view of the live array would be exporting its buffer
+        # while the simulation thread appends to it (BufferError there, "cannot resize an array...")
+        data = np.frombuffer(self.history[:], dtype=float).reshape(-1, len(self.COLUMNS))
         return {name: data[:, k] for k, name in enumerate(self.COLUMNS)}
