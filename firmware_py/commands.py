@@ -59,8 +59,12 @@ class CommandHandler:
             return
         mode = self.scheduler.mode
         if target not in LEGAL[mode]:
-            self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAILSAFE_ACTIVE if mode == MODE_FAILSAFE
-                      else fl.REASON_ILLEGAL_TRANSITION, MODE_NAMES[mode] + " -> " + MODE_NAMES[target])
+            if mode == MODE_FAILSAFE:  # the refusal names what put the fish there (detail is 40 characters)
+                self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAILSAFE_ACTIVE,
+                          "failsafe: " + (self.failsafe.cause or "cause unknown"))
+            else:
+                self._ack(c, fl.RESULT_REJECTED, fl.REASON_ILLEGAL_TRANSITION, MODE_NAMES[mode] + " -> "
+                          + MODE_NAMES[target])
             return
         if target in SWIMMING and not 0 < c.freq_mhz <= to_milli(self.params.get("FREQ_MAX")):
             self._ack(c, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE,

@@ -193,6 +193,7 @@ def test_failsafe_trips_reports_and_holds(tmp_path, name, options, fault, cause,
         sil.command("SWIM", token=3, freq_mhz=1000)
         sil.run_until(now + 1.2)
         assert (acks(sil)[3].result, acks(sil)[3].reason) == (REJECTED, REASON["FAILSAFE_ACTIVE"])
+        assert text in acks(sil)[3].detail  # the refusal names the cause
         if fault:
             sil.params.update([fault.split("=")[0] + "=0"])
         sil.run_until(now + 2.5)
