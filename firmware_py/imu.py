@@ -10,6 +10,8 @@ _GYR_Z_AND_HEADING = 0x18  # gyro z (2) then Euler heading (2)
 MRAD_PER_LSB_NUM = 31416  # 1/16 deg in mrad = pi*1000/(180*16) = 1.0908...: x 31416 / 28800
 MRAD_PER_LSB_DEN = 28800
 FULL_TURN_MRAD = 6283
+CHIP_WAIT_US = 1000000  # the chip answers ~650 ms after power-up or a reset (POR time, datasheet Table 0-2)
+WRITE_TRIES = 3
 
 
 class Bno055:
@@ -77,19 +79,43 @@ class Bno055:
         return -1
 
     def init(self):
-        """Chip id, reset (the chip does not acknowledge it), normal power, page 0, NDOF. None or a reason."""
+        """Chip id, reset (the chip does not acknowledge it), normal power, page 0, NDOF. None or a reason.
+        The chip is silent for 650 ms after power-up or a reset: its id is polled until it answers, and each
+        write is tried WRITE_TRIES times (a late or lost acknowledgement at boot is not a dead IMU)."""
         clock = self.clock
-        if self.read_reg(_CHIP_ID) != 0xA0:
-            return "IMU: no BNO055 (chip id)"
+        error = self._wait_for_chip(CHIP_WAIT_US)
+        if error is not None:
+            return error
         self.write(_OPR_MODE, 0x00)
         self._request(_WRITE, _SYS_TRIGGER, 1, 0x20)
-        clock.sleep_until(clock.ticks_add(clock.ticks_us(), 700000))
-        self._drain()
+        clock.sleep_until(clock.ticks_add(clock.ticks_us(), 650000))
+        error = self._wait_for_chip(CHIP_WAIT_US)
+        if error is not None:
+            return error + " after reset"
         for reg, value in ((_PWR_MODE, 0x00), (_PAGE_ID, 0x00), (_SYS_TRIGGER, 0x00), (_OPR_MODE, 0x0C)):
-            if not self.write(reg, value):
-                return "IMU: write " + str(reg) + " failed"
+            tries = 1
+            while not self.write(reg, value):
+                if tries >= WRITE_TRIES:
+                    return "IMU: write " + str(reg) + " failed"
+                tries += 1
+                self._drain()
         clock.sleep_until(clock.ticks_add(clock.ticks_us(), 20000))
         return None
+
+    def _wait_for_chip(self, within_us):
+        """Read the chip id until it answers (every 10 ms, up to within_us): None, or why not."""
+        clock = self.clock
+        start = clock.ticks_us()
+        while True:
+            chip = self.read_reg(_CHIP_ID)
+            if chip == 0xA0:
+                return None
+            if chip >= 0:
+                return "IMU: not a BNO055 (chip id " + str(chip) + ")"
+            if clock.ticks_diff(clock.ticks_us(), start) >= within_us:
+                return "IMU: no BNO055 (chip id)"
+            self._drain()
+            clock.sleep_until(clock.ticks_add(clock.ticks_us(), 10000))
 
     def _drain(self):
         while self.port.recv_into(self._rx):

@@ -183,6 +183,58 @@ def _stepped_fish(start_us, config=None):
     return fish, clock, hal.ports
 
 
+class SlowBootImu(fake.FakeImu):
+    """A BNO055 silent for `boot_us` after its reset (the datasheet's 650 ms is typical, not a bound) that loses
+    the acknowledgement of the first write after it, as a late reply on a busy UART is lost."""
+
+    def __init__(self, clock, boot_us, answers=True):
+        super().__init__()
+        self.clock = clock
+        self.boot_us = boot_us
+        self.answers = answers
+        self.reset_at = None
+        self.writes_after_reset = 0
+
+    def send(self, data):
+        if self.reset_at is not None:
+            if not self.answers or self.clock.ticks_diff(self.clock.ticks_us(), self.reset_at) < self.boot_us:
+                return  # still booting: silent
+            if data[1] == 0x00:
+                self.writes_after_reset += 1
+                if self.writes_after_reset == 1:
+                    return  # the acknowledgement is lost
+        if data[1] == 0x00 and data[2] == 0x3F and data[4] == 0x20:
+            self.reset_at = self.clock.ticks_us()
+        super().send(data)
+
+
+@pytest.mark.parametrize("boot_ms", [650, 900])
+def test_a_slow_imu_boot_or_a_lost_acknowledgement_is_not_a_boot_failure(boot_ms):
+    """Defect: the firmware slept 700 ms after the BNO055's reset and gave up on the first write that went
+    unanswered ("boot: IMU: write 62 failed", FAILSAFE at boot; seen in a board run beside a busy process)."""
+    clock = SteppedClock(0)
+    hal = fake.FakeHal()
+    hal.clock = clock
+    imu = SlowBootImu(clock, boot_ms * 1000)
+    hal.ports = {"dxl": fake.FakeServos(clock), "imu": imu, "link": HostLink()}
+    fish = Firmware(hal, {"servo_ids": [1, 2]})
+    fish.boot()
+    assert fish.commands.boot_error is None and fish.scheduler.mode != MODE_FAILSAFE
+    assert imu.writes_after_reset == 5  # PWR_MODE twice (its first acknowledgement lost), PAGE_ID, SYS_TRIGGER, OPR
+
+
+def test_an_imu_that_never_comes_back_from_its_reset_fails_the_boot_with_its_reason():
+    clock = SteppedClock(0)
+    hal = fake.FakeHal()
+    hal.clock = clock
+    hal.ports = {"dxl": fake.FakeServos(clock), "imu": SlowBootImu(clock, 0, answers=False), "link": HostLink()}
+    fish = Firmware(hal, {"servo_ids": [1, 2]})
+    fish.boot()
+    assert fish.scheduler.mode == MODE_FAILSAFE and fish.failsafe.latched & FAULT["IMU_LOSS"]
+    assert fish.commands.boot_error == "IMU: no BNO055 (chip id) after reset"
+    assert 1_600_000 <= clock.t <= 1_800_000  # 650 ms, then a second of polling
+
+
 def test_a_fault_lasting_twenty_minutes_stays_latched_across_tick_wraps():
     """Defect: ticks compared without wrap handling: an IMU-loss failsafe cleared itself after 537 s and
     CLEAR_FAULT was accepted with the fault present; TELEMETRY.time_ms wrapped at 1073.7 s."""
