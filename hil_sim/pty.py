@@ -9,11 +9,17 @@ ICANON/ECHO/ICRNL. The slave can be published under a stable name as a symlink.
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
 import select
+import struct
 import termios
+import time
 import tty
 from pathlib import Path
+
+COUNT_MASK = (1 << 30) - 1  # byte counts wrap at 30 bits, as the lockstep firmware's do
+SLAVE_QUEUE_MAX = 4000  # a tty's input queue holds 4096 bytes (N_TTY_BUF_SIZE): no more can be waited for
 
 # termios speed constants -> bit/s (for a device that wants to see the client's baud rate)
 _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000)
@@ -24,6 +30,7 @@ class _Channel:
     """The emulator's end of a byte channel: a non-blocking fd `master` to read and wait on."""
 
     master: int
+    read_total = 0  # bytes read, 30 bits wrapping (the lockstep clock's counts are compared with it)
 
     def wait_readable(self, timeout_s: float) -> bool:
         ready, _, _ = select.select([self.master], [], [], max(0.0, timeout_s))
@@ -31,13 +38,15 @@ class _Channel:
 
     def read(self, n: int = 4096) -> bytes:
         try:
-            return os.read(self.master, n)
+            data = os.read(self.master, n)
         except BlockingIOError:
             return b""
         except OSError as exc:
             if exc.errno == errno.EIO:  # a pty with no client holding the slave open right now
                 return b""
             raise
+        self.read_total = (self.read_total + len(data)) & COUNT_MASK
+        return data
 
 
 class LinkPathError(FileExistsError):
@@ -68,6 +77,11 @@ class PtyLink(_Channel):
         tty.setraw(self.master)
         os.set_blocking(self.master, False)
         self.slave_path = os.ttyname(self.slave)
+        # lockstep: writes are counted so that settle() can wait until the client's side can read them (a pty
+        # passes bytes on through a kernel work queue: late under load, and the client would miss them)
+        self.settling = False
+        self._unsettled = 0  # bytes written since the last settle()
+        self._queued_before = 0  # the slave's input queue before the first of them
         self.link: Path | None = None
         if link is not None:
             self.link = Path(link)
@@ -89,6 +103,8 @@ class PtyLink(_Channel):
             return None
 
     def write(self, data: bytes) -> int:
+        if self.settling and not self._unsettled:
+            self._queued_before = self.client_queued()
         view = memoryview(data)
         sent = 0
         while sent < len(view):
@@ -96,14 +112,45 @@ class PtyLink(_Channel):
                 sent += os.write(self.master, view[sent:])
             except BlockingIOError:
                 select.select([], [self.master], [], 0.01)
+        if self.settling:
+            self._unsettled += sent
         return sent
 
     def write_some(self, data: bytes) -> int:
         """Write what the pty takes now, never waiting (a UART overruns the same way); the count written."""
+        if self.settling and not self._unsettled:
+            self._queued_before = self.client_queued()
         try:
-            return os.write(self.master, data)
+            sent = os.write(self.master, data)
         except BlockingIOError:
             return 0
+        if self.settling:
+            self._unsettled += sent
+        return sent
+
+    def client_queued(self) -> int:
+        """Bytes waiting in the client's input queue (FIONREAD on the slave)."""
+        try:
+            return struct.unpack("i", fcntl.ioctl(self.slave, termios.FIONREAD, b"\0\0\0\0"))[0]
+        except OSError:
+            return 0
+
+    def settle(self, timeout_s: float = 1.0) -> bool:
+        """Wait until every byte written since the last call can be read at the client's side (the client must
+        not read meanwhile: the lockstep firmware is held at its clock request). False if they did not get
+        there within timeout_s."""
+        if not self._unsettled:
+            return True
+        want = min(self._queued_before + self._unsettled, SLAVE_QUEUE_MAX)
+        self._unsettled = 0
+        if self.client_queued() >= want:
+            return True
+        deadline = time.monotonic() + timeout_s
+        while self.client_queued() < want:
+            if time.monotonic() > deadline:
+                return False
+            os.sched_yield()  # the kernel's work queue needs the CPU, perhaps this one
+        return True
 
     def close(self) -> None:
         if self.closed:

@@ -46,12 +46,13 @@ from hil_sim import firmware
 from hil_sim.bno055 import EmulatedBno055
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
-from hil_sim.pty import FifoPair, PtyLink
+from hil_sim.pty import COUNT_MASK, FifoPair, PtyLink
 from hil_sim.servo_bus import ServoBus
 from protocol import fishlink
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIM_DIR = Path(__file__).resolve().parent / "mp_shim"  # `machine` for the unix port (BoardRun)
+CLOCK_REQUEST_LEN = 21  # 'T'|'W', u64 target (us), u32 bytes written to dxl, imu, link (firmware_py.hal.unix)
 HOST_TX_BUFFER = 65536  # host bytes that may wait for the fish to read its link (then the oldest are lost)
 _TABLES: dict[int, SwimmerTables] = {}
 
@@ -260,6 +261,10 @@ class LockstepSil:
         self.realtime = realtime
         self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in ("dxl", "imu", "link")}
         self.clock_link = None if realtime else FifoPair(self.workdir, "clock")
+        if not realtime:
+            for link in self.links.values():
+                link.settling = True  # every reply readable by the firmware before its clock answer goes
+        self.lockstep_late = 0  # lockstep rounds where bytes were not through a pty within a second (run not exact)
         params_file = self.workdir / "params.json"
         if firmware_params:
             params_file.write_text(json.dumps(firmware_params))
@@ -434,19 +439,23 @@ class LockstepSil:
                         return
                     continue
                 pending += clock.read()
-                while len(pending) >= 9:
+                while len(pending) >= CLOCK_REQUEST_LEN:
                     if pending[0] not in (0x54, 0x57):  # 'T' advance to, 'W' advance until a reply
                         del pending[0]
                         continue
                     until_io = pending[0] == 0x57
-                    target = struct.unpack_from("<Q", pending, 1)[0]
-                    del pending[:9]
+                    # the target, then the bytes the firmware has written to dxl, imu, link (firmware_py.hal.unix)
+                    target, *written = struct.unpack_from("<QIII", pending, 1)
+                    del pending[:CLOCK_REQUEST_LEN]
                     stall_ms = self.params["SIM_FW_STALL_MS"]
                     if stall_ms and not until_io:  # the board hangs between two cycles; all else runs on
                         self.params.set("SIM_FW_STALL_MS", 0)
                         self.link_counters["stalls"] += 1
                         target = max(target, self.sim_us + int(stall_ms * 1000))
-                    self._advance(target, until_io)
+                    self._advance(target, until_io, written)
+                    for link in self.links.values():
+                        if not link.settle():
+                            self.lockstep_late += 1
                     clock.write(b"t" + struct.pack("<Q", self.sim_us))
         except BaseException as exc:  # noqa: BLE001 - reported to run_until
             self.error = exc
@@ -556,8 +565,30 @@ class LockstepSil:
                     self.received.extend((now, m) for m in msgs)
                     self.received_count += len(msgs)
 
-    def _advance(self, target_us: int, until_io: bool = False) -> None:
+    def _await_firmware_bytes(self, written: list[int]) -> None:
+        """Read on until every byte the firmware says it wrote (its clock request's counts) has come through
+        its pty: what it sent before the request is then handled at this instant of sim time, every run."""
+        links = self.links
+        deadline = None
+        while True:
+            missing = [link.master for link, count in zip((links["dxl"], links["imu"], links["link"]), written,
+                                                          strict=True)
+                       if 0 < (count - link.read_total) & COUNT_MASK < 1 << 29]
+            if not missing:
+                return
+            if deadline is None:
+                deadline = time.monotonic() + 1.0
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.lockstep_late += 1
+                return
+            select.select(missing, [], [], left)
+            self._pump_inputs()
+
+    def _advance(self, target_us: int, until_io: bool = False, written: list[int] | None = None) -> None:
         self._pump_inputs()
+        if written is not None:
+            self._await_firmware_bytes(written)
         bus, imu, links = self.bus, self.imu, self.links
         dxl_link, imu_link = links["dxl"], links["imu"]
         while self.sim_us < target_us:

@@ -40,7 +40,18 @@ def comparable(summary: dict) -> dict:
     out = {}
     for r in summary["results"]:
         metrics = {k: v for k, v in r["metrics"].items() if k not in cp.WALL_CLOCK}
-        out[r["key"]] = (r["inputs"], r["passed"], r.get("error"), metrics)
+        out[r["key"]] = {"inputs": r["inputs"], "passed": r["passed"], "error": r.get("error"), **metrics}
+    return out
+
+
+def differences(a: dict, b: dict) -> dict:
+    """Case key -> {field: (in a, in b)} for every field that differs (a failing run names what differed)."""
+    out = {}
+    for key in sorted(set(a) | set(b)):
+        ca, cb = a.get(key, {}), b.get(key, {})
+        diff = {f: (ca.get(f), cb.get(f)) for f in sorted(set(ca) | set(cb)) if ca.get(f) != cb.get(f)}
+        if diff:
+            out[key] = diff
     return out
 
 
@@ -52,7 +63,9 @@ def test_a_campaign_on_a_dask_cluster_gives_what_it_gives_locally(small_campaign
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         remote = cp.run_campaign(small_campaign, tmp_path / "dask", host_sdk.Fish,
                                  scheduler=cluster.scheduler_address)
-    assert remote["ran"] == 12 and comparable(remote) == comparable(local)
+    assert remote["ran"] == 12
+    diff = differences(comparable(remote), comparable(local))
+    assert not diff, diff
     failed = [r for r in local["results"] if not r["passed"]]
     assert all(r["inputs"]["faults"] == ["SIM_DXL_DROP=1"] for r in failed)  # the servos never answered
     out = tmp_path / "local"
@@ -77,7 +90,8 @@ def test_a_rerun_skips_finished_cases_and_a_killed_campaign_resumes(small_campai
     summary = cp.run_campaign(small_campaign, out, host_sdk.Fish, workers=2)
     assert summary["ran"] == 12 - before and len(summary["results"]) == 12 and summary["complete"]
     again = cp.run_campaign(small_campaign, out, host_sdk.Fish, workers=2)
-    assert again["ran"] == 0 and comparable(again) == comparable(summary)
+    diff = differences(comparable(again), comparable(summary))
+    assert again["ran"] == 0 and not diff, diff
 
 
 def test_ctrl_c_stops_a_campaign_cleanly(small_campaign, tmp_path):

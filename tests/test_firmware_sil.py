@@ -13,7 +13,7 @@ import pytest
 from firmware_py import params as firmware_params
 from hil_sim.plant import metrics
 from hil_sim.sil import LockstepSil
-from protocol import fishlink
+from protocol import dxl, fishlink
 
 ACCEPTED, REJECTED, UNSUPPORTED = 0, 1, 2
 REASON = fishlink.ENUMS["REASON"]
@@ -367,3 +367,44 @@ def test_late_servo_replies_are_dropped_not_taken_for_the_next_answer(tmp_path):
         assert all(m.mode == MODE["SYMMETRIC"] for m in tel), sorted({(m.mode, m.fault_flags) for m in tel})
         assert all(m.hw_error1 == 0 and m.hw_error2 == 0 for m in tel)
         assert tel[-1].dxl_errors > 10  # the late replies were seen and counted
+
+
+_LATE_PTY_FIRMWARE = """
+import json, os, select, struct, sys, threading, time, tty
+config = json.load(open(sys.argv[sys.argv.index("--config") + 1]))
+request_fifo, reply_fifo = config["clock_fifos"]
+out, into = open(request_fifo, "wb", buffering=0), open(reply_fifo, "rb", buffering=0)
+port = os.open(config["ports"]["dxl"]["path"], os.O_RDWR | os.O_NOCTTY)
+tty.setraw(port)
+ping = bytes.fromhex("PING")
+
+def sync(kind, target_us, dxl_bytes):
+    out.write(kind + struct.pack("<QIII", target_us, dxl_bytes, 0, 0))
+    reply = b""
+    while len(reply) < 9:
+        reply += into.read(9 - len(reply))
+    return struct.unpack_from("<Q", reply, 1)[0]
+
+sync(b"T", 0, 0)
+threading.Timer(0.2, os.write, (port, ping)).start()  # declared now, through the pty 0.2 s later
+now_us = sync(b"W", 10000, len(ping))
+print(json.dumps({"now_us": now_us, "reply_readable": bool(select.select([port], [], [], 0)[0])}), flush=True)
+sync(b"T", 20000, len(ping))
+time.sleep(60)
+"""
+
+
+def test_lockstep_waits_for_a_request_the_pty_delivers_late(tmp_path):
+    """A pty passes bytes on through a kernel work queue, late on a busy machine: the simulator read its side
+    before the request got there, answered it a round later, and two runs of one case differed (campaign local
+    vs Dask). The clock request says how many bytes the firmware wrote: the simulator waits for them, and its
+    reply is readable by the firmware when the clock answers."""
+    root = tmp_path / "fake"
+    (root / "firmware_py").mkdir(parents=True)
+    (root / "firmware_py" / "__init__.py").write_text("")
+    (root / "firmware_py" / "__main__.py").write_text(_LATE_PTY_FIRMWARE.replace("PING", dxl.encode_ping(1).hex()))
+    with LockstepSil(tmp_path / "sil", runtime="cpython", firmware_root=root) as sil:
+        sil.run_until(0.02, timeout_s=20)
+        result = json.loads(sil.proc.stdout.readline())
+        assert sil.lockstep_late == 0
+    assert result["reply_readable"] and result["now_us"] < 10000, result  # stopped at the ping's status

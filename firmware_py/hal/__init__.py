@@ -42,5 +42,11 @@ def make_hal(config):
         clock = unix.SystemClock(offset)
     else:
         raise ValueError("hal: must be board, unix or lockstep")
-    return Hal(clock, lambda name: unix.PtyPort(ports[name]["path"], clock), FileStorage(config), KeyFile(config),
+    def open_port(name):
+        port = unix.PtyPort(ports[name]["path"], clock)
+        if kind == "lockstep":
+            clock.watch(name, port)  # its byte count goes with every clock request
+        return port
+
+    return Hal(clock, open_port, FileStorage(config), KeyFile(config),
                FileStorage(config, "crankfish_link.json", "link_state_file"))

@@ -78,7 +78,14 @@ class LockstepClock:
     request made before. Nothing here ever sleeps on wall time (DESIGN.md §1).
 
     The channel is a pair of FIFOs (requests to the simulator, replies from it; the simulator holds both
-    open, so these opens do not block): a pipe write costs a microsecond, a pty write fifteen."""
+    open, so these opens do not block): a pipe write costs a microsecond, a pty write fifteen.
+
+    A request also carries, for each port in PORT_SLOTS, how many bytes the firmware has written to it (u32,
+    30 bits, wrapping): a pty passes bytes on through a kernel work queue, so without the count the simulator
+    could read its side before a request written just before the clock request had got there (late under
+    load, and the run no longer the same run twice). Request: 'T'|'W' + u64 target + 3 x u32; reply 't' + u64."""
+
+    PORT_SLOTS = ("dxl", "imu", "link")
 
     def __init__(self, paths, offset_us=0):
         request_path, reply_path = paths
@@ -89,8 +96,9 @@ class LockstepClock:
         else:
             self._out = open(request_path, "wb", buffering=0)
             self._in = open(reply_path, "rb", buffering=0)
-        self._req = bytearray(9)
+        self._req = bytearray(21)
         self._req[0] = 0x54  # 'T'
+        self._ports = [None, None, None]  # the ports of PORT_SLOTS, as the HAL opens them
         self._rep = bytearray(9)
         self._mv = memoryview(self._rep)
         self._views = [self._mv[k:] for k in range(9)]
@@ -108,9 +116,16 @@ class LockstepClock:
     ticks_diff = staticmethod(ticks_diff)
     ticks_add = staticmethod(ticks_add)
 
+    def watch(self, name, port):
+        """Count this port's bytes in every request (ports named outside PORT_SLOTS are not counted)."""
+        if name in self.PORT_SLOTS:
+            self._ports[self.PORT_SLOTS.index(name)] = port
+
     def _sync(self, target_us, until_io=False):
         self._req[0] = 0x57 if until_io else 0x54  # 'W': stop early when a device reply arrives
-        struct.pack_into("<Q", self._req, 1, target_us)
+        p0, p1, p2 = self._ports
+        struct.pack_into("<QIII", self._req, 1, target_us, p0.sent if p0 else 0, p1.sent if p1 else 0,
+                         p2.sent if p2 else 0)
         self._out.write(self._req)
         got = 0
         while got < 9:
@@ -147,6 +162,7 @@ class PtyPort:
 
     def __init__(self, path, clock):
         self.clock = clock
+        self.sent = 0  # bytes written, 30 bits wrapping (the lockstep clock tells the simulator)
         self._f = open(path, "r+b", buffering=0) if not _MICROPYTHON else open(path, "r+b")
         make_raw(self._f.fileno())
         self._poll = select.poll()
@@ -163,6 +179,7 @@ class PtyPort:
         while sent < n:
             self._poll.poll(1)
             sent += self._f.write(data[sent:]) or 0
+        self.sent = (self.sent + n) & _MASK
 
     def recv_into(self, buf):
         """Read what is there into buf; returns a count, 0 when nothing waits (never None)."""
