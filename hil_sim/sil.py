@@ -290,6 +290,9 @@ class LockstepSil:
         self.runtime = runtime
         self.sim_us = 0
         self._limit_us = 0
+        # lockstep: the simulation thread waits at the limit (the firmware held at its next clock request, all it
+        # sent before taken in): only then may the test's side read the time, the frames, and send
+        self._parked = False
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._outbox: list[tuple[int, bytes]] = []
@@ -343,7 +346,9 @@ class LockstepSil:
         with self._cond:
             self._limit_us = max(self._limit_us, target)
             self._cond.notify_all()
-            while self.sim_us < target:
+            # lockstep: until the simulation waits at the limit, not merely has its clock there (it may be in the
+            # middle of that step, or the firmware's next frames not yet read: a race, not the same run twice)
+            while self.sim_us < target or not (self.realtime or self._parked):
                 if self.error is not None:
                     raise FirmwareDiedError(f"lockstep server failed: {self.error!r}")
                 if self.proc.poll() is not None:
@@ -596,8 +601,10 @@ class LockstepSil:
             if self.sim_us >= limit:
                 with self._cond:
                     while self.sim_us >= self._limit_us and not self._stop.is_set():
+                        self._parked = True
                         self._cond.notify_all()
                         self._cond.wait(0.1)
+                    self._parked = False
                     limit = self._limit_us
                 if self._stop.is_set():
                     return

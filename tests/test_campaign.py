@@ -49,7 +49,14 @@ def differences(a: dict, b: dict) -> dict:
     out = {}
     for key in sorted(set(a) | set(b)):
         ca, cb = a.get(key, {}), b.get(key, {})
-        diff = {f: (ca.get(f), cb.get(f)) for f in sorted(set(ca) | set(cb)) if ca.get(f) != cb.get(f)}
+        diff = {}
+        for f in sorted(set(ca) | set(cb)):
+            va, vb = ca.get(f), cb.get(f)
+            if isinstance(va, dict) and isinstance(vb, dict):  # e.g. `expect`: name the entry that differs
+                diff.update({f"{f}.{k}": (va.get(k), vb.get(k)) for k in sorted(set(va) | set(vb))
+                             if va.get(k) != vb.get(k)})
+            elif va != vb:
+                diff[f] = (va, vb)
         if diff:
             out[key] = diff
     return out

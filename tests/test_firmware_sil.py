@@ -370,7 +370,7 @@ def test_late_servo_replies_are_dropped_not_taken_for_the_next_answer(tmp_path):
 
 
 _LATE_PTY_FIRMWARE = """
-import json, os, select, struct, sys, threading, time, tty
+import json, os, select, struct, sys, threading, tty
 config = json.load(open(sys.argv[sys.argv.index("--config") + 1]))
 request_fifo, reply_fifo = config["clock_fifos"]
 out, into = open(request_fifo, "wb", buffering=0), open(reply_fifo, "rb", buffering=0)
@@ -390,7 +390,7 @@ threading.Timer(0.2, os.write, (port, ping)).start()  # declared now, through th
 now_us = sync(b"W", 10000, len(ping))
 print(json.dumps({"now_us": now_us, "reply_readable": bool(select.select([port], [], [], 0)[0])}), flush=True)
 sync(b"T", 20000, len(ping))
-time.sleep(60)
+sync(b"T", 30000, len(ping))  # held here (a firmware always asks for its next cycle) until the test ends
 """
 
 
