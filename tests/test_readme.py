@@ -8,6 +8,8 @@ import re
 import shutil
 import subprocess
 
+import pytest
+
 from .helpers import ROOT
 
 
@@ -26,6 +28,7 @@ def test_the_readme_has_two_commands_and_ci_runs_the_second():
     assert f"\n{commands[1]} " in ci or f"\n{commands[1]}\n" in ci, "the README's test command is not what CI runs"
 
 
+@pytest.mark.timeout(600)  # a fresh virtual environment's install: 100-120 s here, more on a busy machine
 def test_the_first_readme_command_works_in_a_fresh_clone(tmp_path):
     clone = tmp_path / "crankfish"
     if (ROOT / ".git").exists():
