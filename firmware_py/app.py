@@ -85,24 +85,19 @@ class Firmware:
 
     # -- boot ----------------------------------------------------------------------------------------------
     def boot(self):
-        clock = self.clock
         for line in self.params.load_errors:
             self.outbox.text(fl.SEVERITY_ERROR, line)
         for line in self.auth.boot_errors:
             self.outbox.text(fl.SEVERITY_CRITICAL if self.auth.state == fl.AUTH_LOCKED else fl.SEVERITY_ERROR, line)
-        error = self.master.startup()
-        tries = 1
-        while error is not None and tries < BOOT_TRIES:
-            clock.sleep_until(clock.ticks_add(clock.ticks_us(), BOOT_RETRY_US))
-            error = self.master.startup()
-            tries += 1
+        error = self._boot_step(self.master.startup)
         fs = self.failsafe
         if error is None:
             error = self.imu.init()
             if error is not None:
                 fs.latched |= fl.FAULT_IMU_LOSS
             else:
-                error = self.master.arm_watchdog()  # now the cyclic traffic starts (the IMU reset takes 0.7 s)
+                # now the cyclic traffic starts (the IMU reset takes 0.7 s)
+                error = self._boot_step(self.master.arm_watchdog)
                 if error is not None:
                     fs.latched |= fl.FAULT_SERVO_COMM
         else:
@@ -117,6 +112,18 @@ class Firmware:
         else:
             self.supervisor.enabled = True
             self.outbox.text(fl.SEVERITY_INFO, "crankfish firmware ready")
+
+    def _boot_step(self, step):
+        """step() until it gives None, BOOT_TRIES times BOOT_RETRY_US apart (a servo still booting, a status lost
+        on the line is not a dead servo): None, or the last reason."""
+        clock = self.clock
+        error = step()
+        tries = 1
+        while error is not None and tries < BOOT_TRIES:
+            clock.sleep_until(clock.ticks_add(clock.ticks_us(), BOOT_RETRY_US))
+            error = step()
+            tries += 1
+        return error
 
     # -- the cycle --------------------------------------------------------------------------------------------
     def run(self, max_cycles=-1):

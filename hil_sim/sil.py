@@ -37,6 +37,7 @@ import shutil
 import signal
 import struct
 import subprocess
+import sys
 import threading
 import time
 from collections import deque
@@ -47,6 +48,7 @@ from hil_sim.bno055 import EmulatedBno055
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import COUNT_MASK, FifoPair, PtyLink
+from hil_sim.server import realtime_thread
 from hil_sim.servo_bus import ServoBus
 from protocol import fishlink
 
@@ -103,6 +105,29 @@ def firmware_command(runtime: str, firmware_root: Path | None = None, heap_kib: 
     heap_kib: the unix port's heap (default firmware.HEAP, 512K); args: what to run (a board runs main.py)."""
     heap = f"{int(heap_kib)}K" if heap_kib else firmware.HEAP
     return firmware.command(runtime, list(args), firmware_root or ROOT, heapsize=heap)
+
+
+def _firmware_preexec(realtime: bool):
+    """The firmware process's preexec_fn. Linux: it gets SIGKILL when the thread that started it ends (a simulator
+    killed before the firmware opened its clock FIFOs otherwise leaves it blocked in open() for good). In real
+    time, best effort: nice -10 and the real-time round-robin policy, the board's CPU being the firmware's own
+    (beside a busy process its loop missed ten periods: the watchdog tripped in a terminal test)."""
+    if sys.platform != "linux":
+        return None
+    import ctypes
+
+    prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up here, not in the child between fork and exec
+
+    def preexec() -> None:
+        prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if realtime:
+            try:
+                os.nice(-10)
+            except OSError:
+                pass
+            realtime_thread()  # a MicroPython firmware is one thread: the process's policy
+
+    return preexec
 
 
 class _ExternalFirmware:
@@ -199,7 +224,7 @@ class BoardRun:
             tty.setraw(self._cdc)
             stdin = stdout = self._cdc
         return subprocess.Popen(self.cmd, env=self.env, cwd=str(self.workdir), stdin=stdin, stdout=stdout,
-                                stderr=subprocess.PIPE)
+                                stderr=subprocess.PIPE, preexec_fn=_firmware_preexec(realtime=True))
 
     def line_losses(self) -> dict[str, dict[str, int]]:
         """What the half-duplex model dropped, per UART id (the shim writes it as losses happen, at most every
@@ -330,7 +355,8 @@ class LockstepSil:
         else:
             cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib)
             self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
-                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                         preexec_fn=_firmware_preexec(realtime))
         self._stall_timer: threading.Timer | None = None
         if realtime:
             self.params.observe(self._stall_in_real_time)
@@ -470,6 +496,7 @@ class LockstepSil:
     def _serve_realtime(self) -> None:
         """Real time (DESIGN.md §1): the plant steps on wall time, the firmware runs on its own system clock;
         requests are answered when their reply falls due, input is taken as it comes."""
+        realtime_thread()  # the devices' side of the bus answers on time beside busy processes (where allowed)
         bus, imu = self.bus, self.imu
         fds = [link.master for link in self.links.values()] + ([self.bridge.master] if self.bridge else [])
         start = time.monotonic()

@@ -6,6 +6,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -14,6 +19,8 @@ from firmware_py import params as firmware_params
 from hil_sim.plant import metrics
 from hil_sim.sil import LockstepSil
 from protocol import dxl, fishlink
+
+from .helpers import ROOT
 
 ACCEPTED, REJECTED, UNSUPPORTED = 0, 1, 2
 REASON = fishlink.ENUMS["REASON"]
@@ -408,3 +415,35 @@ def test_lockstep_waits_for_a_request_the_pty_delivers_late(tmp_path):
         result = json.loads(sil.proc.stdout.readline())
         assert sil.lockstep_late == 0
     assert result["reply_readable"] and result["now_us"] < 10000, result  # stopped at the ping's status
+
+
+def _alive(pid: int) -> bool:
+    """Running or stopped (a zombie, killed and not yet reaped by whoever adopted it, is not alive)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_the_firmware_process_dies_with_the_simulator(tmp_path):
+    """Defect: a campaign killed as its worker started a case left that case's firmware blocked in open() on its
+    clock FIFO for good (six such processes found after one test run). The firmware now goes with the process
+    that started it, however it ends (here: the firmware stopped, the simulator gone with os._exit)."""
+    script = (f"import os, signal, sys; sys.path.insert(0, {str(ROOT)!r})\n"
+              "from hil_sim.sil import LockstepSil\n"
+              f"sil = LockstepSil({str(tmp_path / 'sil')!r})\n"
+              "os.kill(sil.proc.pid, signal.SIGSTOP)\n"
+              "print(sil.proc.pid, flush=True)\n"
+              "os._exit(0)\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    pid = int(out.stdout.split()[0])
+    try:
+        deadline = time.monotonic() + 10
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(pid)
+    finally:
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)

@@ -235,6 +235,34 @@ def test_an_imu_that_never_comes_back_from_its_reset_fails_the_boot_with_its_rea
     assert 1_600_000 <= clock.t <= 1_800_000  # 650 ms, then a second of polling
 
 
+class LossyWatchdogServos(fake.FakeServos):
+    """Servos whose first `lost` statuses to a Bus Watchdog write (address 98) never reach the board."""
+
+    def __init__(self, clock, lost):
+        super().__init__(clock)
+        self.lost = lost
+
+    def send(self, data):
+        if data[7] == dxl.INSTRUCTIONS["WRITE"] and data[8] == 98 and self.lost > 0:
+            self.lost -= 1
+            self.sent += 1
+            return
+        super().send(data)
+
+
+def test_a_status_lost_while_arming_the_bus_watchdog_is_not_a_boot_failure():
+    """Defect: arming the Bus Watchdog was tried once at boot (with its DXL_RETRIES): two statuses lost on a busy
+    line ("boot: servo 1: bus watchdog failed", a board run beside busy processes) left the fish in FAILSAFE."""
+    clock = SteppedClock(0)
+    hal = fake.FakeHal()
+    hal.clock = clock
+    hal.ports = {"dxl": LossyWatchdogServos(clock, lost=2), "imu": SilentAfterBootImu(), "link": HostLink()}
+    fish = Firmware(hal, {"servo_ids": [1, 2]})
+    fish.boot()
+    assert hal.ports["dxl"].lost == 0
+    assert fish.commands.boot_error is None and fish.scheduler.mode != MODE_FAILSAFE
+
+
 def test_a_fault_lasting_twenty_minutes_stays_latched_across_tick_wraps():
     """Defect: ticks compared without wrap handling: an IMU-loss failsafe cleared itself after 537 s and
     CLEAR_FAULT was accepted with the fault present; TELEMETRY.time_ms wrapped at 1073.7 s."""
