@@ -223,8 +223,10 @@ class BoardRun:
             self._cdc = os.open(self.usb_cdc, os.O_RDWR | os.O_NOCTTY)
             tty.setraw(self._cdc)
             stdin = stdout = self._cdc
+        # not at the real-time policy: the shim's half-duplex model judges the line's turn-around in the board's
+        # own time, and at SCHED_RR beside two busy processes 3 boots in 4 lost statuses (at normal priority 0 in 4)
         return subprocess.Popen(self.cmd, env=self.env, cwd=str(self.workdir), stdin=stdin, stdout=stdout,
-                                stderr=subprocess.PIPE, preexec_fn=_firmware_preexec(realtime=True))
+                                stderr=subprocess.PIPE, preexec_fn=_firmware_preexec(realtime=False))
 
     def line_losses(self) -> dict[str, dict[str, int]]:
         """What the half-duplex model dropped, per UART id (the shim writes it as losses happen, at most every
