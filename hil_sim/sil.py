@@ -288,6 +288,8 @@ class LockstepSil:
         self.realtime = realtime
         self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in ("dxl", "imu", "link")}
         self.clock_link = None if realtime else FifoPair(self.workdir, "clock")
+        # in the order of the byte counts in a clock request (firmware_py.hal.unix.LockstepClock.PORT_SLOTS)
+        self._counted_links = (self.links["dxl"], self.links["imu"], self.links["link"])
         if not realtime:
             for link in self.links.values():
                 link.settling = True  # every reply readable by the firmware before its clock answer goes
@@ -602,11 +604,9 @@ class LockstepSil:
     def _await_firmware_bytes(self, written: list[int]) -> None:
         """Read on until every byte the firmware says it wrote (its clock request's counts) has come through
         its pty: what it sent before the request is then handled at this instant of sim time, every run."""
-        links = self.links
         deadline = None
         while True:
-            missing = [link.master for link, count in zip((links["dxl"], links["imu"], links["link"]), written,
-                                                          strict=True)
+            missing = [link.master for link, count in zip(self._counted_links, written, strict=True)
                        if 0 < (count - link.read_total) & COUNT_MASK < 1 << 29]
             if not missing:
                 return
