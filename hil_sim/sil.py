@@ -122,7 +122,7 @@ def _firmware_preexec(realtime: bool):
         prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
         if realtime:
             try:
-                os.nice(-10)
+                os.setpriority(os.PRIO_PROCESS, 0, -10)  # absolute: a parent at nice -10 already gives no -20
             except OSError:
                 pass
             realtime_thread()  # a MicroPython firmware is one thread: the process's policy

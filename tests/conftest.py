@@ -9,6 +9,17 @@ from dynamixel_sdk import PacketHandler, PortHandler
 
 from hil_sim.server import DeviceProcess
 
+# xdist (pyproject: --dist loadgroup): a file's tests on one worker; these files, one after the other on one worker,
+# never side by side: the operator tests drive a fish in real time from a terminal, the others start many processes
+# (campaigns on process pools and a Dask cluster, plant fits): beside them the console's fish missed its servos.
+_ONE_AT_A_TIME = {"test_operator.py", "test_campaign.py", "test_fidelity.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("one-at-a-time" if name in _ONE_AT_A_TIME else name))
+
 
 @pytest.fixture
 def bus_server(tmp_path):

@@ -131,6 +131,7 @@ def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | 
     import contextlib
     import tempfile
 
+    from hil_sim.server import realtime_scheduling
     from hil_sim.sil import LockstepSil
     from host_sdk.client import load_key
 
@@ -143,6 +144,7 @@ def sim_serve(link: str, runtime: str, faults: tuple[str, ...], key_path: str | 
     folder = contextlib.nullcontext(firmware_dir) if firmware_dir else \
         tempfile.TemporaryDirectory(prefix="crankfish-serve-")
     with folder as tmp:
+        realtime_scheduling()  # this process serves only the fish, as `sim bus` its servos (nice -10, GC frozen)
         sil = LockstepSil(tmp, runtime=runtime, params=params, realtime=True, bridge=link, host_heartbeat=False,
                           history_s=SERVE_HISTORY_S, max_messages=SERVE_MAX_MESSAGES, fish_key=fish_key,
                           external_firmware=firmware_dir is not None, plant=plant_values(plant))
