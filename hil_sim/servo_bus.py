@@ -134,6 +134,12 @@ class EmulatedServo:
         self.min_voltage_dv = t.get("MIN_VOLTAGE_LIMIT")
         self.max_voltage_dv = t.get("MAX_VOLTAGE_LIMIT")
         self.watchdog = t.get("BUS_WATCHDOG")
+        # what every request asks of a servo: read once per settings change, not per packet
+        self.protocol_type = t.get("PROTOCOL_TYPE")
+        self.baud_index = t.get("BAUD_RATE")
+        self.status_return_level = t.get("STATUS_RETURN_LEVEL")
+        self.return_delay_time = t.get("RETURN_DELAY_TIME")
+        self.moving_threshold = t.get("MOVING_THRESHOLD")
         drive_mode = t.get("DRIVE_MODE")
         self.sign = -1 if drive_mode & DRIVE_REVERSE else 1  # registers in the reversed direction
         self.time_based = bool(drive_mode & DRIVE_TIME_BASED)
@@ -264,23 +270,26 @@ class EmulatedServo:
         t = self.table
         self.synced()
         sign = self.sign
-        if address < _MOTION.end and _MOTION.address < end:
+        motion = address < _MOTION.end and _MOTION.address < end
+        status = address < _STATUS.end and _STATUS.address < end
+        if motion or status:  # one position and one velocity for both runs
             position = self.present_position()
+            velocity = self.present_velocity()
+        if motion:
             load = sign * self.torque_nm / STALL_TORQUE_NM_12V * 1000
             _MOTION.store(t, (round(sign * self.duty * 885),  # PRESENT_PWM
                               max(-1000, min(1000, round(load))),  # PRESENT_LOAD
-                              self.present_velocity(), position))
-        if address < _STATUS.end and _STATUS.address < end:
-            position = self.present_position()
+                              velocity, position))
+        if status:
             in_position = self.mode in (MODE_POSITION, MODE_EXTENDED_POSITION) and \
                 abs(self.goal_position - position) <= 20
-            status = int(in_position) | (int(self.loops.profile_active) << 1)
+            moving_status = int(in_position) | (int(self.loops.profile_active) << 1)
             profile = 0
             if self.profile_velocity or self.profile_acceleration:
                 profile = 3 if self.profile_velocity and self.profile_acceleration else 1
             _STATUS.store(t, (int((now - self.boot_s) * 1000) % 32768,  # REALTIME_TICK
-                              int(abs(self.present_velocity()) > t.get("MOVING_THRESHOLD")),  # MOVING
-                              status | (profile << 4)))  # MOVING_STATUS
+                              int(abs(velocity) > self.moving_threshold),  # MOVING
+                              moving_status | (profile << 4)))  # MOVING_STATUS
         if address < _SLOW.end and _SLOW.address < end:
             traj = self.loops.traj_pos_pulse
             _SLOW.store(t, (round(sign * self.loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
@@ -442,10 +451,11 @@ class ServoBus:
     # -- input -------------------------------------------------------------------------------------------
     def _hears(self, servo: EmulatedServo, now: float, protocol: int = 2) -> bool:
         """The servo is up, on the client's bit rate, and speaks this protocol (its Protocol Type)."""
-        if not servo.online(now) or servo.table.get("PROTOCOL_TYPE") != protocol:
+        servo.synced()
+        if now < servo.offline_until or servo.protocol_type != protocol:
             return False
         baud = self._client_baud
-        return baud is None or BAUD_RATES[servo.table.get("BAUD_RATE")] == baud
+        return baud is None or BAUD_RATES[servo.baud_index] == baud
 
     def _read_client_baud(self) -> None:
         """The client's bit rate, read once per input (a termios call), not once per servo and packet."""
@@ -457,7 +467,11 @@ class ServoBus:
         for packet in self.decoder.feed(data):
             self.counters["packets"] += 1
             self._handle(packet, now)
-        if any(servo.table.get("PROTOCOL_TYPE") == 1 for servo in self.servos):
+        protocol1 = False
+        for servo in self.servos:
+            servo.synced()
+            protocol1 = protocol1 or servo.protocol_type == 1
+        if protocol1:
             self._feed_protocol1(data, now)
         else:
             self._p1.clear()
@@ -516,7 +530,7 @@ class ServoBus:
         body = bytes([servo.id, len(data) + 2, error | _p1_hw_bits(servo.hw_error)]) + data
         packet = b"\xff\xff" + body + bytes([(~sum(body)) & 0xFF])
         t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
-        t += servo.table.get("RETURN_DELAY_TIME") * 2e-6 + self._wire_s(len(packet), servo)
+        t += self._wire_s(len(packet), servo) + servo.return_delay_time * 2e-6
         self._push(t, packet)
         self._bus_free_at = t
 
@@ -534,9 +548,10 @@ class ServoBus:
 
     # -- replies -------------------------------------------------------------------------------------------
     def _wire_s(self, nbytes: int, servo: EmulatedServo) -> float:
+        servo.synced()  # (a write this packet made may have changed its rate or Return Delay Time)
         if not self.params["SIM_DXL_WIRE_TIME"]:
             return 0.0
-        return nbytes * 10.0 / BAUD_RATES[servo.table.get("BAUD_RATE")]
+        return nbytes * 10.0 / BAUD_RATES[servo.baud_index]
 
     def _push(self, due: float, packet: bytes) -> None:
         if self.rng.random() < self.params["SIM_DXL_DROP"]:
@@ -560,7 +575,7 @@ class ServoBus:
         t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
         for servo, error, data in replies:
             packet = self._status(servo, error, data)
-            t += servo.table.get("RETURN_DELAY_TIME") * 2e-6 + self._wire_s(len(packet), servo)
+            t += self._wire_s(len(packet), servo) + servo.return_delay_time * 2e-6
             self._push(t, packet)
         self._bus_free_at = t
 
@@ -568,7 +583,7 @@ class ServoBus:
         first = blocks[0][0]
         packet = dxl.encode_fast_status([(e | (dxl.ALERT_BIT if s.hw_error else 0), s.id, d) for s, e, d in blocks])
         t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
-        t += first.table.get("RETURN_DELAY_TIME") * 2e-6 + self._wire_s(len(packet), first)
+        t += self._wire_s(len(packet), first) + first.return_delay_time * 2e-6
         self._push(t, packet)
         self._bus_free_at = t
 
@@ -580,7 +595,7 @@ class ServoBus:
         targets = [s for s in self.servos if self._hears(s, now) and (p.id == dxl.BROADCAST_ID or s.id == p.id)]
         for servo in targets:
             servo.last_comm_s = now
-            servo.srl_at_rx = servo.table.get("STATUS_RETURN_LEVEL")  # a write to it answers at the old level
+            servo.srl_at_rx = servo.status_return_level  # a write to it answers at the old level
         if p.id != dxl.BROADCAST_ID and not targets:
             return
         handler = _HANDLERS.get(inst)
@@ -708,7 +723,7 @@ class ServoBus:
         replies = []
         for dxl_id, address, length in requests:
             servo = self.servo(dxl_id)
-            if servo is None or not self._hears(servo, now) or servo.table.get("STATUS_RETURN_LEVEL") < 1:
+            if servo is None or not self._hears(servo, now) or servo.status_return_level < 1:
                 if fast:
                     return
                 continue
