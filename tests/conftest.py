@@ -9,16 +9,21 @@ from dynamixel_sdk import PacketHandler, PortHandler
 
 from hil_sim.server import DeviceProcess
 
-# xdist (pyproject: --dist loadgroup): a file's tests on one worker; these files, one after the other on one worker,
-# never side by side: the operator tests drive a fish in real time from a terminal, the others start many processes
-# (campaigns on process pools and a Dask cluster, plant fits): beside them the console's fish missed its servos.
-_ONE_AT_A_TIME = {"test_operator.py", "test_campaign.py", "test_fidelity.py"}
+# xdist (pyproject: -n 2 --dist loadgroup). The tests marked wall_clock (real time, timeouts on the wall clock, or
+# many processes: process pools, a Dask cluster, plant fits) run one after another on one worker, never beside each
+# other: a fish in real time then has at most one CPU-bound neighbour (the other worker's lockstep test, which
+# no load can change), as every wall-clock test must stand. The rest go a file at a time to either worker.
+WALL_CLOCK_GROUP = "wall-clock"
+# fixtures that serve devices or a fish in real time: a test using one is wall_clock without saying so
+WALL_CLOCK_FIXTURES = {"bus_server", "sdk", "imu_server", "sim_bus", "served"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        name = item.path.name
-        item.add_marker(pytest.mark.xdist_group("one-at-a-time" if name in _ONE_AT_A_TIME else name))
+        if WALL_CLOCK_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.wall_clock)
+        group = WALL_CLOCK_GROUP if item.get_closest_marker("wall_clock") else item.path.name
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture

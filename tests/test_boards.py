@@ -23,6 +23,8 @@ from protocol import fishlink
 
 from .helpers import ROOT, micropython_exe
 
+pytestmark = pytest.mark.wall_clock  # wall-clock timing or many processes: one at a time (tests/conftest.py)
+
 BOARDS = ROOT / "firmware_py" / "boards"
 EXAMPLES = sorted(p for p in BOARDS.glob("*.json") if json.loads(p.read_text()).get("hal") == "board")
 
@@ -134,9 +136,12 @@ def test_a_direction_pin_wired_elsewhere_loses_every_request(tmp_path):
         texts = [m.text for m in sil.messages("STATUS_TEXT")]
         assert any(t.startswith("boot: ") for t in texts), texts
         assert sil.messages("TELEMETRY")[-1].mode == fishlink.ENUMS["MODE"]["FAILSAFE"]
-        time.sleep(0.3)
+        uart = str(config["ports"]["dxl"]["uart"])
+        deadline = time.monotonic() + 10  # the shim writes its log at most every 200 ms: a busy machine, later
+        while time.monotonic() < deadline and uart not in sil.board.line_losses():
+            time.sleep(0.1)
         losses = sil.board.line_losses()
-    assert losses[str(config["ports"]["dxl"]["uart"])]["lost_tx"] > 0
+    assert losses[uart]["lost_tx"] > 0, losses
 
 
 def test_a_reply_that_starts_before_the_master_lets_go_of_the_line_is_lost(tmp_path):

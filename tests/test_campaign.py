@@ -16,6 +16,8 @@ import pytest
 import host_sdk
 from hil_sim import campaign as cp
 
+pytestmark = pytest.mark.wall_clock  # wall-clock timing or many processes: one at a time (tests/conftest.py)
+
 ROOT = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "host_sdk.cli"]
 

@@ -34,6 +34,8 @@ from hil_sim.control_table import DATA_LENGTH_ERROR, ControlTable
 from hil_sim.params import SimParams
 from hil_sim.servo_bus import ServoBus
 
+pytestmark = pytest.mark.wall_clock  # wall-clock timing or many processes: one at a time (tests/conftest.py)
+
 ROOT = Path(__file__).resolve().parent.parent
 # the examples' X-series addresses and values (DynamixelSDK python/tests/protocol2_0/*.py)
 ADDR_TORQUE_ENABLE, ADDR_LED_RED, ADDR_GOAL_POSITION, ADDR_MOVING, ADDR_PRESENT_POSITION = 64, 65, 116, 122, 132

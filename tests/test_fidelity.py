@@ -71,6 +71,8 @@ def test_a_plant_file_changes_the_plant_everywhere(tmp_path):
         host_sdk.connect(f"sim://?plant={bad}")
 
 
+@pytest.mark.wall_clock
+@pytest.mark.timeout(600)  # a hang guard, as the fit's own: ~90 s alone, more beside the other worker
 def test_a_synthetic_real_fish_is_fitted_back_within_5_percent(tmp_path):
     """A log recorded with the plant perturbed by 30 % (unknown to the fit: it starts from params.json) is
     fitted back by `crankfish model fit`: every figure of the fitted replay within 5 % of the log's."""

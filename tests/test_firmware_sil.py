@@ -272,6 +272,7 @@ def _short_swim(path):
         return truth, [(t, {k: v for k, v in m.fields.items() if k != "cycle_us"}) for t, m in sil.timed("TELEMETRY")]
 
 
+@pytest.mark.wall_clock
 def test_lockstep_is_deterministic_even_with_the_machine_loaded(tmp_path):
     import subprocess
     import sys
@@ -327,6 +328,7 @@ def test_boot_waits_for_servos_that_come_up_late_and_fails_on_silent_ones(tmp_pa
         assert last.mode == MODE["FAILSAFE"] and last.fault_flags & FAULT["SERVO_COMM"]
 
 
+@pytest.mark.wall_clock
 def test_servos_stop_by_themselves_when_the_board_hangs(tmp_path):
     """The firmware arms each servo's Bus Watchdog (500 ms) once its cyclic traffic starts: if the board hangs
     mid-swim, the servos stop on their own. In real time (the plant on wall time), the firmware frozen."""
@@ -427,6 +429,7 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.wall_clock
 def test_the_firmware_process_dies_with_the_simulator(tmp_path):
     """Defect: a campaign killed as its worker started a case left that case's firmware blocked in open() on its
     clock FIFO for good (six such processes found after one test run). The firmware now goes with the process

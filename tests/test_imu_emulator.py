@@ -15,6 +15,8 @@ import serial
 from hil_sim import bno055 as b
 from hil_sim.params import SimParams
 
+pytestmark = pytest.mark.wall_clock  # wall-clock timing or many processes: one at a time (tests/conftest.py)
+
 
 def ideal(values: dict | None = None) -> SimParams:
     """SIM parameters of an ideal compass (no fusion dynamics): for the tests of the protocol and registers."""

@@ -89,6 +89,7 @@ def served(tmp_path):
     s.close()
 
 
+@pytest.mark.wall_clock
 def test_attached_swim_holds_the_link_then_stops_the_fish(served):
     """`swim --for 5` keeps the link alive (heartbeats, no link-loss failsafe although the link-loss delay is
     3 s), shows the status line, then sends STOP: the last line is the state after it."""
@@ -105,6 +106,7 @@ def test_attached_swim_holds_the_link_then_stops_the_fish(served):
     assert "link 100 %" in proc.stdout, proc.stdout
 
 
+@pytest.mark.wall_clock
 def test_ctrl_c_stops_an_attached_command_and_detach_leaves_it_swimming(served):
     # the CLI processes below each take a second or more to start on a busy machine: more than FS_LINK_MS (3 s)
     # may pass between the detached swim and the stop, and the fish would (rightly) stop itself first
@@ -172,6 +174,7 @@ class Terminal:
             os.close(self.master)
 
 
+@pytest.mark.wall_clock
 def test_console_on_a_terminal_drives_the_fish(served, tmp_path):
     env = {**os.environ, "TERM": "xterm", "PROMPT_TOOLKIT_NO_CPR": "1", "COLUMNS": "160", "LINES": "30"}
     term = Terminal([*CLI, "console", "--port", str(served.link), "--history-file", str(tmp_path / "hist")], env)
@@ -203,6 +206,7 @@ def test_console_on_a_terminal_drives_the_fish(served, tmp_path):
     assert "swim 1.0" in (tmp_path / "hist").read_text()  # history kept
 
 
+@pytest.mark.wall_clock
 def test_console_reads_commands_from_a_pipe():
     proc = subprocess.run([*CLI, "console", "--port", "sim://?runtime=cpython", "--history-file", os.devnull],
                           input="swim 0.5\nstatus\nwhat\nquit\n", capture_output=True, text=True, timeout=120,
@@ -320,6 +324,7 @@ class FoxgloveClient:
         self.ws.close()
 
 
+@pytest.mark.wall_clock
 def test_foxglove_live_view_of_a_fish_driven_from_python():
     with host_sdk.connect("sim://") as fish:
         live = FoxgloveLive.start("127.0.0.1:0")
@@ -347,6 +352,7 @@ def test_foxglove_live_view_of_a_fish_driven_from_python():
     assert {e.id for e in got["/fish"][0].entities} == {"head", "tail"}
 
 
+@pytest.mark.wall_clock
 def test_sim_serve_serves_foxglove(tmp_path):
     served = Served(tmp_path, "--foxglove", "127.0.0.1:0")
     client = None
@@ -441,6 +447,7 @@ def test_sim_url_booleans_are_strict():
         parse_url("sim://?realtime=maybe")
 
 
+@pytest.mark.wall_clock
 def test_link_never_deletes_a_regular_file(tmp_path):
     from hil_sim.pty import LinkPathError, PtyLink
 
@@ -491,6 +498,7 @@ def test_socket_url_without_a_host_or_port_is_one_line():
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
 
 
+@pytest.mark.wall_clock
 def test_the_unix_port_runs_the_example_config_against_sim_serve(tmp_path):
     """firmware_py/boards/unix_sim_serve.json, with its folder moved to this test's, is what `sim serve
     --firmware-dir` writes; the firmware on the real unix port runs with it and swims."""

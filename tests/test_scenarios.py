@@ -90,6 +90,7 @@ def test_logs_are_mcap_and_log_plot_redraws_them(demo, tmp_path):
     assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.wall_clock
 def test_forward_in_real_time_gives_the_paper_figures(tmp_path):
     """Real time (the firmware on its own clock, the plant on wall time) is the same physics: `forward` run
     with realtime=True meets the paper's figures within DESIGN.md's tolerances, and takes wall time."""

@@ -14,6 +14,8 @@ from hil_sim import scenario
 from host_sdk import client
 from protocol import fishlink
 
+pytestmark = pytest.mark.wall_clock  # wall-clock timing or many processes: one at a time (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def fish():

@@ -26,6 +26,8 @@ from protocol import dxl
 
 from .helpers import MemoryPort
 
+pytestmark = pytest.mark.wall_clock  # wall-clock timing or many processes: one at a time (tests/conftest.py)
+
 PH = PacketHandler(2.0)
 
 

@@ -25,6 +25,8 @@ from hil_sim.servo_bus import ServoBus
 from hil_sim.xc430 import NO_LOAD_SPEED_RADPS_12V, RADPS_PER_VEL_LSB, STALL_TORQUE_NM_12V
 from protocol import dxl
 
+pytestmark = pytest.mark.wall_clock  # wall-clock timing or many processes: one at a time (tests/conftest.py)
+
 ALERT = 0x80
 TORQUE, MODE, GOAL_VEL, GOAL_POS, GOAL_PWM = 64, 11, 104, 116, 100
 

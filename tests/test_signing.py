@@ -223,6 +223,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.wall_clock
 def test_a_keyed_sim_serve_driven_over_a_socket(tmp_path):
     """`crankfish sim serve --key` on a pty, bridged to TCP by socat (the usual way to put a serial fish on a
     network), driven by the CLI and the SDK over socket://: the key holder commands it, a client without the key

@@ -559,6 +559,7 @@ def test_a_long_run_keeps_bounded_truth_and_messages(tmp_path):
 
 
 # -- the matrix -----------------------------------------------------------------------------------------------------
+@pytest.mark.wall_clock
 def test_the_fault_matrix_passes(tmp_path):
     out = tmp_path / "matrix.json"
     code = "import sys; from host_sdk.cli import main; sys.exit(main())"
@@ -576,6 +577,7 @@ def test_the_fault_matrix_passes(tmp_path):
 
 
 # -- real time ---------------------------------------------------------------------------------------------------
+@pytest.mark.wall_clock
 def test_a_sigstop_of_1_5_s_while_swimming_ends_swimming_again_or_in_a_reported_failsafe(tmp_path):
     """In real time the firmware process is frozen 1.5 s mid-swim (a hung board): the servos stop by
     themselves; afterwards the fish either swims again with motor 1 really turning, or is in FAILSAFE with
@@ -610,6 +612,7 @@ def test_a_sigstop_of_1_5_s_while_swimming_ends_swimming_again_or_in_a_reported_
             assert any("re-arming" in m.text for m in sil.messages("STATUS_TEXT"))
 
 
+@pytest.mark.wall_clock
 def test_sim_serve_answers_commands_through_100_kb_per_s_of_garbage(tmp_path):
     """Defect: random bytes at 20 kB/s started to block valid commands, at 75 kB/s none got through."""
     import signal
