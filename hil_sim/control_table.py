@@ -9,6 +9,7 @@ configured limit (velocity, PWM, position limits) Data Limit Error (6).
 
 from __future__ import annotations
 
+import operator
 import struct
 from collections.abc import Callable
 from typing import Any
@@ -80,6 +81,14 @@ class ItemRun:
         self.struct.pack_into(table.mem, self.address, *clipped)
 
 
+def _gather(targets: list[int]) -> Callable[[bytearray], bytes]:
+    """The bytes at `targets` of a table's memory (-1: nothing there, reads 0), as one call."""
+    if len(targets) > 1 and min(targets) >= 0:
+        get = operator.itemgetter(*targets)
+        return lambda mem: bytes(get(mem))
+    return lambda mem: bytes([mem[a] if a >= 0 else 0 for a in targets])
+
+
 class ControlTable:
     """Bytes plus rules. `write()` returns an error number (0 = accepted) and applies nothing on error.
 
@@ -93,7 +102,7 @@ class ControlTable:
         self.goal_version = 0  # bumped by a change of a goal item (every control cycle: re-read only those)
         self.on_write: Callable[[dict[str, Any], int, int], None] | None = None
         self.watchdog_tripped = False
-        self._indirect_reads: dict[tuple[int, int], tuple[int, int, bytes, list[int]]] = {}
+        self._indirect_reads: dict[tuple[int, int], tuple[int, int, bytes, Callable[[bytearray], bytes]]] = {}
         self.reset(eeprom=True)
         self.set("MODEL_NUMBER", model_number)
         self.set("FIRMWARE_VERSION", firmware_version)
@@ -153,9 +162,9 @@ class ControlTable:
         if plan is None or mem[plan[0]:plan[1]] != plan[2]:  # the Indirect Address items it used have changed
             plan = self._plan_read(address, length)
             self._indirect_reads[(address, length)] = plan
-        return 0, bytes([mem[a] if a >= 0 else 0 for a in plan[3]])
+        return 0, plan[3](mem)
 
-    def _plan_read(self, address: int, length: int) -> tuple[int, int, bytes, list[int]]:
+    def _plan_read(self, address: int, length: int) -> tuple[int, int, bytes, Callable[[bytearray], bytes]]:
         """How a read through indirect data resolves, byte by byte (-1: nothing there, reads 0), and the Indirect
         Address bytes [lo, hi) it depends on with their values: the cyclic read of a master resolves once, not 18
         items per request."""
@@ -166,7 +175,7 @@ class ControlTable:
         for k in range(length):
             a = self._resolve(address + k)
             targets.append(a if 0 <= a < TABLE_SIZE else -1)
-        return lo, hi, bytes(self.mem[lo:hi]), targets
+        return lo, hi, bytes(self.mem[lo:hi]), _gather(targets)
 
     def write(self, address: int, data: bytes, torque_on: bool, mode: int) -> int:
         """Check then apply a write; return the error number (0 if applied, nothing applied otherwise)."""

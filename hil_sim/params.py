@@ -84,7 +84,10 @@ class SimParams:
         return self._values[name]
 
     def __getitem__(self, name: str) -> float:
-        return self.get(name)
+        try:  # the emulators ask a dozen times a millisecond: one lookup
+            return self._values[name]
+        except KeyError:
+            raise ValueError(f"{name}: unknown SIM parameter") from None
 
     def set(self, name: str, value: float | str) -> float:
         """Set one parameter; ValueError naming it if unknown, not a number, or out of bounds."""
