@@ -218,7 +218,7 @@ def _execute(todo: list[dict], client, workers: int | None, scheduler: str | Non
         return
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts)
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init)
     pending = set()
     try:
         queue = list(todo)
@@ -244,11 +244,21 @@ def _execute(todo: list[dict], client, workers: int | None, scheduler: str | Non
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _ignore_interrupts() -> None:
-    """Worker processes leave Ctrl-C to the parent, which stops the campaign cleanly."""
+def worker_init() -> None:
+    """Each local worker process (campaigns, the fault matrix, a fit's trial runs): Ctrl-C is left to the parent,
+    which stops cleanly; and, on Linux, the worker gets SIGKILL when the parent's thread that started it ends. A
+    campaign or fit killed outright left its workers blocked on their task queue for good, adopted by init.
+    (The pool must then be used from the thread that made it, as every caller here does.)"""
     import signal
+    import sys
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform == "linux":
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the parent ended before the line above
+            os._exit(1)
 
 
 def map_parallel(fn: Callable[[Any], Any], items: list, workers: int | None = None,
@@ -267,7 +277,7 @@ def map_parallel(fn: Callable[[Any], Any], items: list, workers: int | None = No
         return [fn(item) for item in items]
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=worker_init) as pool:
         return list(pool.map(fn, items))
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from hil_sim import scenario
+from hil_sim.campaign import worker_init
 
 
 def run_case(path: str | Path, client: Callable[..., Any], runtime: str = "micropython", seed: int = 0) -> dict:
@@ -48,7 +49,7 @@ def run_matrix(paths: Sequence[str | Path], client: Callable[..., Any], workers:
                 progress(rows[-1])
         return rows
     rows: dict[str, dict] = {}
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=worker_init) as pool:
         futures = {pool.submit(run_case, p, client, runtime, seed): p for p in paths}
         for future in as_completed(futures):
             row = future.result()

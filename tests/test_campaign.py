@@ -126,6 +126,39 @@ def test_ctrl_c_stops_a_campaign_cleanly(small_campaign, tmp_path):
     assert all(json.loads(p.read_text())["key"] == p.stem for p in (out / "cases").glob("*.json"))  # whole files
 
 
+def test_a_campaign_killed_outright_leaves_no_worker_behind(small_campaign, tmp_path):
+    """SIGKILL to the campaign (no chance to clean up): its worker processes go too, instead of waiting on their
+    task queue for good (adopted by init); so do the firmwares they started (PDEATHSIG on each)."""
+    import psutil
+
+    proc = subprocess.Popen([*CLI, "sim", "campaign", str(small_campaign), "--out", str(tmp_path / "out"),
+                             "--workers", "2"], cwd=str(ROOT), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[psutil.Process] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(workers) < 2:
+            try:
+                workers = [c for c in psutil.Process(proc.pid).children() if "sim" in " ".join(c.cmdline())]
+            except psutil.Error:
+                workers = []
+            time.sleep(0.1)
+        assert len(workers) >= 2, "the campaign did not start its two workers"
+        descendants = [d for w in workers for d in w.children(recursive=True)]
+        proc.kill()
+        proc.wait(timeout=10)
+        gone, alive = psutil.wait_procs(workers + descendants, timeout=10)
+        assert not alive, [p.pid for p in alive]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        for p in workers:
+            try:
+                p.kill()
+            except psutil.Error:
+                pass
+
+
 @pytest.mark.parametrize("content,text", [
     ({"scenarios": ["forward"], "colour": ["red"]}, "unknown key 'colour'"),
     ({"scenarios": ["backflip"]}, "backflip"),
