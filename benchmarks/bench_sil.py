@@ -1,6 +1,7 @@
 """Whole-stack figures: lockstep real-time factor of `forward` with the firmware under MicroPython (boot
-excluded and included), and command latency in real-time mode (SDK call -> the emulated servo's goal
-register changes), median and p99 over 20 commands.
+excluded and included) and where its wall time goes (firmware, servo requests, physics, IMU, pty I/O); command
+latency in real-time mode (SDK call -> the emulated servo's goal register changes), median and p99 over 20
+commands.
 
     python benchmarks/bench_sil.py
 """
@@ -20,10 +21,15 @@ import host_sdk  # noqa: E402
 from hil_sim.plant.swimmer import SwimmerParams, SwimmerTables  # noqa: E402
 from hil_sim.sil import LockstepSil  # noqa: E402
 
+# where the simulator's wall time goes while it swims (each part timed around its calls, after boot); the
+# firmware's part is the sim side waiting for its next request or handing the clock reply over (the woken
+# firmware may run on that write's time slice)
+PARTS = ("firmware", "servo requests", "servo + plant physics", "IMU", "pty and FIFO I/O")
 
-def lockstep_rtf() -> tuple[float, float, float]:
-    """(swimming RTF, RTF with the firmware's boot, the firmware's share of the wall time)."""
-    waited = [0.0]
+
+def lockstep_rtf() -> tuple[float, float, dict[str, float]]:
+    """(swimming RTF, RTF with the firmware's boot, {part: share of the swimming wall time})."""
+    spent = dict.fromkeys(PARTS, 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.monotonic()
         with LockstepSil(tmp) as sil:
@@ -32,23 +38,31 @@ def lockstep_rtf() -> tuple[float, float, float]:
             sil.command("SWIM", token=1, freq_mhz=1000)
             clock = sil.clock_link
 
-            def timed(call):
+            def timed(obj: object, name: str, part: str) -> None:
+                call = getattr(obj, name)
+
                 def run(*args):
                     start = time.perf_counter()
                     try:
                         return call(*args)
                     finally:
-                        waited[0] += time.perf_counter() - start
-                return run
+                        spent[part] += time.perf_counter() - start
+                setattr(obj, name, run)
 
-            # waiting for the firmware's request, and answering it (the firmware, woken, may run on that
-            # write's time slice): the firmware's share of the wall time
-            clock.wait_readable = timed(clock.wait_readable)  # type: ignore[method-assign, union-attr]
-            clock.write = timed(clock.write)  # type: ignore[method-assign, union-attr]
+            timed(clock, "wait_readable", "firmware")
+            timed(clock, "write", "firmware")
+            timed(clock, "read", "pty and FIFO I/O")
+            timed(sil.bus, "feed", "servo requests")
+            timed(sil.bus, "advance", "servo + plant physics")
+            timed(sil.imu, "feed", "IMU")
+            timed(sil.imu, "advance", "IMU")
+            for link in sil.links.values():
+                for name in ("read", "write", "write_some", "settle"):
+                    timed(link, name, "pty and FIFO I/O")
             t1 = time.monotonic()
             sil.run_until(12.5)
             swim = time.monotonic() - t1
-    return 11.0 / swim, 12.5 / (boot + swim), waited[0] / swim
+    return 11.0 / swim, 12.5 / (boot + swim), {part: v / swim for part, v in spent.items()}
 
 
 def command_latency() -> list[float]:
@@ -86,8 +100,12 @@ def main() -> int:
     swim = statistics.median(r[0] for r in runs)
     print(f"lockstep forward, firmware on MicroPython: {swim:.1f}x real time swimming (runs "
           f"{', '.join(f'{r[0]:.1f}' for r in runs)}), {statistics.median(r[1] for r in runs):.1f}x with boot "
-          f"(target 10x, aim 30x); the firmware's share of the wall time (the sim side waiting for or handing over "
-          f"to it) {100 * statistics.median(r[2] for r in runs):.0f} %")
+          f"(target 30x, aim 50x); {1e4 / swim:.0f} us of wall time per 10 ms control cycle")
+    shares = {part: statistics.median(r[2][part] for r in runs) for part in PARTS}
+    shares["the rest (lockstep bookkeeping)"] = max(0.0, 1.0 - sum(shares.values()))
+    print("  where it goes (median share of the swimming wall time, and us per cycle):")
+    for part, share in shares.items():
+        print(f"    {part:<32} {100 * share:5.1f} %  {share * 1e4 / swim:6.0f} us")
     lat = command_latency()
     lat.sort()
     print(f"real-time command latency (SDK call -> servo goal register): median "
