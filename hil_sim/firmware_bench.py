@@ -74,6 +74,42 @@ def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES)
     return out
 
 
+def measure_imports() -> dict:
+    """The heap the firmware's code takes on the unix port (firmware_py.selftest_imports): `imports` [(module,
+    bytes)] in preload order, imports_kib, qstr_count and qstr_kib (the names interned at run time), and
+    firmware_object_kib (one Firmware, its parts and buffers); total_kib = imports + object."""
+    try:
+        cmd, env = firmware.command("micropython", ["-m", "firmware_py.selftest_imports"])
+    except firmware.FirmwareToolMissingError as exc:
+        raise FileNotFoundError(str(exc)) from None
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, check=True).stdout
+    imports, values, qstr = [], {}, []
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0] == "import":
+            imports.append((parts[1], int(parts[2])))
+        elif len(parts) == 2 and parts[1].isdigit():
+            values[parts[0]] = int(parts[1])
+        elif line.startswith("qstr pool:"):
+            qstr.append({k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", line)})
+    if len(qstr) != 2 or "imports_bytes" not in values:
+        raise ValueError("selftest_imports: unexpected output: " + out[-300:])
+    return {"imports": imports, "imports_kib": values["imports_bytes"] / 1024,
+            "qstr_count": qstr[1]["n_qstr"] - qstr[0]["n_qstr"],
+            "qstr_kib": (qstr[1]["n_total_bytes"] - qstr[0]["n_total_bytes"]) / 1024,
+            "firmware_object_kib": values["firmware_object_bytes"] / 1024, "total_kib": values["total_bytes"] / 1024}
+
+
+def imports_table(figures: dict) -> list[str]:
+    lines = [f"heap of the firmware's code on the unix port (64-bit objects): imports {figures['imports_kib']:.1f} KiB "
+             f"(of which {figures['qstr_count']} interned names, {figures['qstr_kib']:.1f} KiB), one Firmware object "
+             f"{figures['firmware_object_kib']:.1f} KiB, total {figures['total_kib']:.1f} KiB",
+             f"{'module':<34} {'KiB':>6}   (with any growth of the name pool it set off: the pool doubles)"]
+    for name, size in sorted(figures["imports"], key=lambda row: -row[1]):
+        lines.append(f"{name:<34} {size / 1024:>6.1f}")
+    return lines
+
+
 def table(figures: dict, boards: list[str] | None = None) -> list[str]:
     lines = [f"control cycle on the unix port: median {figures['cycle_median_us']:.0f} us, p99 "
              f"{figures['cycle_p99_us']:.0f} us (runs: {', '.join(f'{v:.0f}' for v in figures['runs_median_us'])})",

@@ -132,7 +132,8 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
 
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "300",
-                           "--soak-cycles", "2000", "--board", "rp2040", "--board", "stm32h7", "--json", str(out)],
+                           "--soak-cycles", "2000", "--board", "rp2040", "--board", "stm32h7", "--imports",
+                           "--json", str(out)],
                           capture_output=True, text=True, timeout=300, cwd=str(ROOT))
     assert proc.returncode == 0, proc.stderr
     figures = json.loads(out.read_text())
@@ -147,3 +148,12 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
     # fragmentation after the soak: a free block, smaller than the heap, larger than nothing
     assert figures["soak_cycles"] == 2000 and 0 < figures["largest_free_block_kib"] < 512
     assert 10 < figures["soak_heap_in_use_kib"] < figures["heap_peak_kib"] + 64
+    # the code's heap, module by module (the 128 KiB heap target is decided here)
+    imports = figures["imports"]
+    from firmware_py import boot
+
+    assert [name for name, _ in imports["imports"]][1:-2] == list(boot.MODULES)
+    assert all(size >= 0 for _, size in imports["imports"]) and sum(s for _, s in imports["imports"]) > 50_000
+    assert imports["total_kib"] == pytest.approx(imports["imports_kib"] + imports["firmware_object_kib"], abs=0.01)
+    assert 500 < imports["qstr_count"] < 5000 and imports["qstr_kib"] > 5
+    assert "firmware_py.gen.fishlink_msgs" in proc.stdout and "interned names" in proc.stdout

@@ -22,7 +22,10 @@ def bench_group() -> None:
 @click.option("--runs", type=click.IntRange(1, 20), default=3, show_default=True)
 @click.option("--soak-cycles", type=click.IntRange(0, 10_000_000), default=360_000, show_default=True,
               help="cycles swum before the fragmentation figure (360000: an hour at 100 Hz; 0: none)")
-def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, runs: int, soak_cycles: int) -> None:
+@click.option("--imports", "with_imports", is_flag=True,
+              help="also the heap each firmware module's code takes, and one Firmware object (JSON: imports)")
+def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, runs: int, soak_cycles: int,
+                   with_imports: bool) -> None:
     """The control cycle under the MicroPython unix port (median, p99, bytes allocated, heap peak) and its
     projection on STM32H7, ESP32 and RP2040 by the pystone ratio measured in the same run (method and error
     bars: hil_sim/firmware_bench.py), and the heap's largest free block after an hour of swimming."""
@@ -32,11 +35,16 @@ def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, 
 
     try:
         figures = firmware_bench.measure(runs=runs, cycles=cycles, soak_cycles=soak_cycles)
-    except (FileNotFoundError, subprocess.CalledProcessError) as exc:
+        if with_imports:
+            figures["imports"] = firmware_bench.measure_imports()
+    except (FileNotFoundError, ValueError, subprocess.CalledProcessError) as exc:
         raise CliError(f"bench firmware: {exc}") from None
     if boards:
         figures["boards"] = {k: v for k, v in figures["boards"].items() if k in boards}
     for line in firmware_bench.table(figures):
         click.echo(line)
+    if with_imports:
+        for line in firmware_bench.imports_table(figures["imports"]):
+            click.echo(line)
     if json_path:
         write_file(json_path, json.dumps(figures, indent=1) + "\n")
