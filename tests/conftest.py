@@ -26,6 +26,29 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(group))
 
 
+@pytest.fixture(autouse=True)
+def _wall_clock_guard(request, monkeypatch):
+    """A test not marked wall_clock that starts a real-time SIL (realtime=True, a board run) or device emulators in
+    this process fails at once, naming the mark it needs: unmarked, it could run beside anything on the other
+    worker. (A `sim serve` started as a subprocess is not seen here: mark such a test yourself.)"""
+    if request.node.get_closest_marker("wall_clock"):
+        return
+    from hil_sim import server, sil
+
+    def refuse(cls, what, needs_mark=lambda kwargs: True):
+        original = cls.__init__
+
+        def guarded(self, *args, **kwargs):
+            if needs_mark(kwargs):
+                pytest.fail(f"{request.node.nodeid} starts {what}: mark it @pytest.mark.wall_clock (tests/conftest.py)")
+            original(self, *args, **kwargs)
+
+        monkeypatch.setattr(cls, "__init__", guarded)
+
+    refuse(sil.LockstepSil, "the SIL in real time", lambda kwargs: bool(kwargs.get("realtime") or kwargs.get("board")))
+    refuse(server.DeviceProcess, "device emulators answering in real time")
+
+
 @pytest.fixture
 def bus_server(tmp_path):
     """A 2-servo bus on a pty published as a symlink; the bus runs at 1 Mbit/s (Baud Rate 3)."""
