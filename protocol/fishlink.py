@@ -96,6 +96,7 @@ class _Unpacker:
         self.struct = struct.Struct(message["struct_format"])
         self.names = tuple(f["name"] for f in message["field_list"])
         self.chars = tuple(k for k, f in enumerate(message["field_list"]) if f["base"] == "char")
+        self._template = dict.fromkeys(self.names)  # copied and filled: no resizing while 30 fields go in
 
     def unpack(self, payload: bytes) -> dict[str, Any]:
         values = self.struct.unpack(payload)
@@ -103,14 +104,23 @@ class _Unpacker:
             values = list(values)
             for k in self.chars:
                 values[k] = values[k].split(b"\0", 1)[0].decode("ascii")
-        return dict(zip(self.names, values, strict=True))
+        fields = self._template.copy()
+        fields.update(zip(self.names, values, strict=True))
+        return fields
 
 
 _UNPACKERS = {name: _Unpacker(m) for name, m in MESSAGES.items()}
+# what the decoder's hot path needs of each message, by id: name, CRC_EXTRA as a byte, unpacker
+_DECODE_BY_ID = {m["id"]: (name, m["crc_extra_byte"], _UNPACKERS[name]) for name, m in MESSAGES.items()}
 
 FROM_FISH: int = ENUMS["FRAME_FLAG"]["FROM_FISH"]
 SIGNED: int = ENUMS["FRAME_FLAG"]["SIGNED"]
 KNOWN_FLAGS = FROM_FISH | SIGNED
+# every header a frame can have: (msg id, LEN, FLAGS) -> the frame's length; any other header is not a frame (an
+# unknown message, the wrong payload length, a reserved flag, or a side that never sends that message)
+_FRAME_LENGTHS = {(m["id"], m["payload_size"], sender | signed):
+                  OVERHEAD + m["payload_size"] + (SIG_LEN if signed else 0)
+                  for m in MESSAGES.values() for sender in m["senders"] for signed in (0, SIGNED)}
 SENDERS = ("HOST", "FISH")  # by the FROM_FISH bit
 
 FRAME = cs.Struct(
@@ -356,12 +366,11 @@ def decode_frame(frame: bytes | bytearray | memoryview, key: bytes | None = None
 def _checked_message(frame: bytes, key: bytes | None = None) -> Message:
     """A frame of a known message with the right length: check the CRC, unpack; a signed frame's signature is
     checked with `key` (auth VERIFIED or BAD_SIGNATURE; SIGNED without a key)."""
-    message = MESSAGES_BY_ID[frame[5]]
+    name, crc_extra_byte, unpacker = _DECODE_BY_ID[frame[5]]
     end = OVERHEAD + frame[2]
-    if crc16(message["crc_extra_byte"], crc16(frame[2 : end - 2])) != frame[end - 2] | (frame[end - 1] << 8):
+    if crc16(frame[2 : end - 2] + crc_extra_byte) != frame[end - 2] | (frame[end - 1] << 8):  # = crc_of()
         raise CrcMismatchError("frame: bad CRC")
-    msg = Message(message["name"], _UNPACKERS[message["name"]].unpack(frame[HEADER_LEN : end - 2]), frame[4],
-                  SENDERS[frame[3] & FROM_FISH])
+    msg = Message(name, unpacker.unpack(frame[HEADER_LEN : end - 2]), frame[4], SENDERS[frame[3] & FROM_FISH])
     if frame[3] & SIGNED:
         msg.link_id = frame[end]
         msg.timestamp = int.from_bytes(frame[end + 1 : end + 7], "little")
@@ -399,12 +408,7 @@ class FishlinkFramer:
         self.key = None if key is None else check_key(key)
 
     def frame_length(self, buf: bytearray, i: int) -> int:
-        message = MESSAGES_BY_ID.get(buf[i + 5])
-        flags = buf[i + 3]
-        if (message is None or message["payload_size"] != buf[i + 2] or flags & ~KNOWN_FLAGS
-                or (flags & FROM_FISH) not in message["senders"]):
-            return -1
-        return OVERHEAD + buf[i + 2] + (SIG_LEN if flags & SIGNED else 0)
+        return _FRAME_LENGTHS.get((buf[i + 5], buf[i + 2], buf[i + 3]), -1)
 
     def check_and_decode(self, frame: bytes) -> Message:
         return _checked_message(frame, self.key)

@@ -99,6 +99,7 @@ class StreamDecoder(Generic[T]):
         out: list[T] = []
         pos = 0
         end = len(buf)
+        frames = 0  # counted here, added once: a burst of frames is the hot path
         while pos < end:
             i = buf.find(sync, pos)
             if i < 0:
@@ -112,7 +113,8 @@ class StreamDecoder(Generic[T]):
                 counters.garbage_bytes += end - pos - keep
                 pos = end - keep
                 break
-            counters.garbage_bytes += i - pos
+            if i > pos:
+                counters.garbage_bytes += i - pos
             pos = i
             if end - i < header_len:
                 if idle:
@@ -150,7 +152,8 @@ class StreamDecoder(Generic[T]):
                 pos = i + n
                 continue
             pos = i + n
-            counters.frames += 1
+            frames += 1
             out.append(decoded)
+        counters.frames += frames
         del buf[:pos]
         return out
