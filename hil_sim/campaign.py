@@ -250,13 +250,13 @@ def worker_init() -> None:
     campaign or fit killed outright left its workers blocked on their task queue for good, adopted by init.
     (The pool must then be used from the thread that made it, as every caller here does.)"""
     import signal
-    import sys
+
+    from hil_sim.server import parent_death_signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform == "linux":
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    die_with_parent = parent_death_signal()
+    if die_with_parent is not None:
+        die_with_parent()
         if os.getppid() == 1:  # the parent ended before the line above
             os._exit(1)
 

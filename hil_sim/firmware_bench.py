@@ -24,13 +24,18 @@ BOARDS = {"stm32h7": ("STM32H743 @ 400 MHz", 6500.0), "esp32": ("ESP32 @ 240 MHz
 PERIOD_US = 10_000  # the 100 Hz control period
 
 
-def _run(args: list[str]) -> dict[str, float]:
-    """`micropython ARGS` with firmware_py importable (the SIL's launcher, its heap): the `key value` lines."""
+def _output(args: list[str], timeout_s: float = 600) -> str:
+    """What `micropython ARGS` printed, with firmware_py importable (the SIL's launcher, its heap)."""
     try:
         cmd, env = firmware.command("micropython", args)
     except firmware.FirmwareToolMissingError as exc:
         raise FileNotFoundError(str(exc)) from None
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=True).stdout
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout_s, check=True).stdout
+
+
+def _run(args: list[str]) -> dict[str, float]:
+    """`micropython ARGS` (as _output): the `key value` lines."""
+    out = _output(args)
     values = {}
     free = re.search(r"max free sz: (\d+)", out)
     if free:
@@ -78,11 +83,7 @@ def measure_imports() -> dict:
     """The heap the firmware's code takes on the unix port (firmware_py.selftest_imports): `imports` [(module,
     bytes)] in preload order, imports_kib, qstr_count and qstr_kib (the names interned at run time), and
     firmware_object_kib (one Firmware, its parts and buffers); total_kib = imports + object."""
-    try:
-        cmd, env = firmware.command("micropython", ["-m", "firmware_py.selftest_imports"])
-    except firmware.FirmwareToolMissingError as exc:
-        raise FileNotFoundError(str(exc)) from None
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, check=True).stdout
+    out = _output(["-m", "firmware_py.selftest_imports"], timeout_s=120)
     imports, values, qstr = [], {}, []
     for line in out.splitlines():
         parts = line.split()

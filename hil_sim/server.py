@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from typing import Any, Protocol
@@ -136,6 +137,19 @@ def realtime_scheduling() -> None:
         pass
     gc.freeze()
     gc.set_threshold(50_000, 50, 100)
+
+
+def parent_death_signal():
+    """A function that makes the calling process get SIGKILL when the thread that started it ends (Linux's
+    PR_SET_PDEATHSIG; None elsewhere). Looked up here, in the parent: it may then run in a preexec_fn, between
+    fork and exec, where a ctypes lookup is not safe."""
+    if sys.platform != "linux":
+        return None
+    import ctypes
+    import signal
+
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    return lambda: prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def realtime_thread() -> None:

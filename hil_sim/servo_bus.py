@@ -452,7 +452,7 @@ class ServoBus:
     def _hears(self, servo: EmulatedServo, now: float, protocol: int = 2) -> bool:
         """The servo is up, on the client's bit rate, and speaks this protocol (its Protocol Type)."""
         servo.synced()
-        if now < servo.offline_until or servo.protocol_type != protocol:
+        if not servo.online(now) or servo.protocol_type != protocol:
             return False
         baud = self._client_baud
         return baud is None or BAUD_RATES[servo.baud_index] == baud

@@ -37,7 +37,6 @@ import shutil
 import signal
 import struct
 import subprocess
-import sys
 import threading
 import time
 from collections import deque
@@ -48,7 +47,7 @@ from hil_sim.bno055 import EmulatedBno055
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import COUNT_MASK, FifoPair, PtyLink
-from hil_sim.server import realtime_thread
+from hil_sim.server import parent_death_signal, realtime_thread
 from hil_sim.servo_bus import ServoBus
 from protocol import fishlink
 
@@ -112,14 +111,12 @@ def _firmware_preexec(realtime: bool):
     killed before the firmware opened its clock FIFOs otherwise leaves it blocked in open() for good). In real
     time, best effort: nice -10 and the real-time round-robin policy, the board's CPU being the firmware's own
     (beside a busy process its loop missed ten periods: the watchdog tripped in a terminal test)."""
-    if sys.platform != "linux":
+    die_with_parent = parent_death_signal()
+    if die_with_parent is None:
         return None
-    import ctypes
-
-    prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up here, not in the child between fork and exec
 
     def preexec() -> None:
-        prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        die_with_parent()
         if realtime:
             try:
                 os.setpriority(os.PRIO_PROCESS, 0, -10)  # absolute: a parent at nice -10 already gives no -20

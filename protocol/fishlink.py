@@ -39,8 +39,6 @@ VERSION: tuple[int, int] = tuple(SPEC["version"])  # type: ignore[assignment]
 ENUMS: dict[str, dict[str, int]] = SPEC["enums"]
 MESSAGES: dict[str, dict[str, Any]] = SPEC["by_name"]
 MESSAGES_BY_ID: dict[int, dict[str, Any]] = SPEC["by_id"]
-for _m in SPEC["messages"]:
-    _m["crc_extra_byte"] = bytes((_m["crc_extra"],))
 
 SIGNATURE: dict[str, Any] = SPEC["framing"]["signature"]
 SIG_LEN: int = SIGNATURE["length"]
@@ -110,8 +108,8 @@ class _Unpacker:
 
 
 _UNPACKERS = {name: _Unpacker(m) for name, m in MESSAGES.items()}
-# what the decoder's hot path needs of each message, by id: name, CRC_EXTRA as a byte, unpacker
-_DECODE_BY_ID = {m["id"]: (name, m["crc_extra_byte"], _UNPACKERS[name]) for name, m in MESSAGES.items()}
+# what the decoder's hot path needs of each message, by id: name, CRC_EXTRA, unpacker
+_DECODE_BY_ID = {m["id"]: (name, m["crc_extra"], _UNPACKERS[name]) for name, m in MESSAGES.items()}
 
 FROM_FISH: int = ENUMS["FRAME_FLAG"]["FROM_FISH"]
 SIGNED: int = ENUMS["FRAME_FLAG"]["SIGNED"]
@@ -275,9 +273,12 @@ def _message(name: str | int) -> dict[str, Any]:
     return MESSAGES[name]
 
 
+_BYTES = tuple(bytes((k,)) for k in range(256))
+
+
 def crc_of(body: bytes, crc_extra: int) -> int:
-    """The frame CRC of LEN..PAYLOAD followed by CRC_EXTRA."""
-    return crc16(bytes((crc_extra,)), crc16(body))
+    """The frame CRC of LEN..PAYLOAD followed by CRC_EXTRA (one pass)."""
+    return crc16(body + _BYTES[crc_extra])
 
 
 def _check_fields(message: dict[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
@@ -366,9 +367,9 @@ def decode_frame(frame: bytes | bytearray | memoryview, key: bytes | None = None
 def _checked_message(frame: bytes, key: bytes | None = None) -> Message:
     """A frame of a known message with the right length: check the CRC, unpack; a signed frame's signature is
     checked with `key` (auth VERIFIED or BAD_SIGNATURE; SIGNED without a key)."""
-    name, crc_extra_byte, unpacker = _DECODE_BY_ID[frame[5]]
+    name, crc_extra, unpacker = _DECODE_BY_ID[frame[5]]
     end = OVERHEAD + frame[2]
-    if crc16(frame[2 : end - 2] + crc_extra_byte) != frame[end - 2] | (frame[end - 1] << 8):  # = crc_of()
+    if crc_of(frame[2 : end - 2], crc_extra) != frame[end - 2] | (frame[end - 1] << 8):
         raise CrcMismatchError("frame: bad CRC")
     msg = Message(name, unpacker.unpack(frame[HEADER_LEN : end - 2]), frame[4], SENDERS[frame[3] & FROM_FISH])
     if frame[3] & SIGNED:
