@@ -1,14 +1,18 @@
 """Whole-stack figures: lockstep real-time factor of `forward` with the firmware under MicroPython (boot
-excluded and included) and where its wall time goes (firmware, servo requests, physics, IMU, pty I/O); command
-latency in real-time mode (SDK call -> the emulated servo's goal register changes), median and p99 over 20
-commands.
+excluded and included) and where its wall time goes (firmware, servo requests, physics, IMU, pty I/O); the
+firmware's instructions per lockstep control cycle (callgrind: the same count on every run, whatever the
+machine is doing; needs valgrind); command latency in real-time mode (SDK call -> the emulated servo's goal
+register changes), median and p99 over 20 commands.
 
     python benchmarks/bench_sil.py
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -65,6 +69,43 @@ def lockstep_rtf() -> tuple[float, float, dict[str, float]]:
     return 11.0 / swim, 12.5 / (boot + swim), {part: v / swim for part, v in spent.items()}
 
 
+def firmware_instructions_per_cycle(cycles: int = 200) -> float | None:
+    """User-space instructions the firmware process executes per control cycle while swimming (callgrind,
+    instrumented only over `cycles` cycles after 3 s of sim time); None without valgrind."""
+    if shutil.which("valgrind") is None or shutil.which("callgrind_control") is None:
+        return None
+    import hil_sim.sil as sil_module
+
+    plain = sil_module.firmware_command
+
+    def under_callgrind(*args, **kwargs):
+        cmd, env = plain(*args, **kwargs)
+        return ["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out}/cg.%p",
+                *cmd], env
+
+    with tempfile.TemporaryDirectory() as tmp, tempfile.TemporaryDirectory() as out:
+        sil_module.firmware_command = under_callgrind
+        try:
+            with LockstepSil(tmp) as sil:
+                sil.run_until(1.5, timeout_s=600)
+                sil.command("SWIM", token=1, freq_mhz=1000)
+                sil.run_until(3.0, timeout_s=600)
+                pid = str(sil.proc.pid)
+                subprocess.run(["callgrind_control", "-i", "on", pid], capture_output=True, timeout=60)
+                sil.run_until(3.0 + cycles / 100, timeout_s=600)
+                subprocess.run(["callgrind_control", "-i", "off", pid], capture_output=True, timeout=60)
+                subprocess.run(["callgrind_control", "-d", pid], capture_output=True, timeout=60)
+        finally:
+            sil_module.firmware_command = plain
+        total = 0
+        for name in os.listdir(out):
+            with open(os.path.join(out, name)) as f:
+                for line in f:
+                    if line.startswith("totals:"):
+                        total += int(line.split()[1])
+    return total / cycles
+
+
 def command_latency() -> list[float]:
     lat = []
     with host_sdk.connect("sim://?realtime=1") as fish:
@@ -106,6 +147,12 @@ def main() -> int:
     print("  where it goes (median share of the swimming wall time, and us per cycle):")
     for part, share in shares.items():
         print(f"    {part:<32} {100 * share:5.1f} %  {share * 1e4 / swim:6.0f} us")
+    instructions = firmware_instructions_per_cycle()
+    if instructions is None:
+        print("firmware instructions per lockstep cycle: valgrind not installed")
+    else:
+        print(f"firmware instructions per lockstep control cycle while swimming (callgrind, user space): "
+              f"{instructions / 1e3:.1f}k")
     lat = command_latency()
     lat.sort()
     print(f"real-time command latency (SDK call -> servo goal register): median "

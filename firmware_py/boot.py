@@ -20,6 +20,12 @@ MODULES = (
     "firmware_py.link_server", "firmware_py.outbox", "firmware_py.param_server", "firmware_py.params",
     "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.app", "firmware_py.hal.storage",
 )
+# Heap kept free below the firmware's code for call frames. MicroPython puts the frame of a function with more
+# than 11 locals + stack slots on the heap (alloca only when that fails), found by a scan from the lowest free
+# block up: after loading, the low heap is small holes between code and objects, and each such call (~19 a
+# cycle) scanned past all of them. Held while the code loads and the fish boots, then released: the first run
+# of free blocks a frame finds (callgrind, lockstep `forward`: 834k -> 565k instructions per cycle).
+FRAME_ROOM = 2048
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
 
@@ -72,11 +78,25 @@ def run(config_path, max_cycles=-1):
     if problem is not None:
         print("crankfish firmware: config " + str(config_path) + ": " + problem)
         return 2
+    start(config).run(max_cycles)
+    return 0
+
+
+def start(config, hal=None):
+    """The fish of a checked config, its code loaded and its boot sequence run, with FRAME_ROOM free below the
+    code for the loop's call frames; `hal` by default the one the config names."""
+    import gc
+
+    room = bytearray(FRAME_ROOM)  # before the code loads: below it
     preload(config.get("hal", "unix"))
     from firmware_py.app import Firmware
-    from firmware_py.hal import make_hal
 
-    fish = Firmware(make_hal(config), config)
+    if hal is None:
+        from firmware_py.hal import make_hal
+
+        hal = make_hal(config)
+    fish = Firmware(hal, config)
     fish.boot()
-    fish.run(max_cycles)
-    return 0
+    del room
+    gc.collect()
+    return fish
