@@ -36,7 +36,10 @@ from firmware_py.units import from_milli
 WATCHDOG_PERIODS = 10  # a cycle this many periods long means the loop is stuck
 BOOT_TRIES = 5  # servos powered with the board may still be booting (~100 ms): try the start-up this often
 BOOT_RETRY_US = 200000  # apart; a servo that does not answer within about a second is a boot failure
-GC_EVERY = 10  # collect every 10th cycle: the pause in a known cycle
+# collect every 100th cycle (1 s at 100 Hz), at a fixed point of the cycle: a steady cycle leaves ~8 B of garbage,
+# so a second's worth is under a KiB, and each collection marks the live heap and sweeps all of it (every 10th
+# cycle, as before, that was 15 % of the firmware's instructions in lockstep: callgrind 569.7k -> 485.0k a cycle)
+GC_EVERY = 100
 
 
 class Firmware:
