@@ -245,8 +245,37 @@ def gen_fishlink() -> str:
     return "\n".join(_only_used(out, firmware_names() | _FISHLINK_KEEP)) + "\n"
 
 
+_INTERNED_LEN = 10  # MicroPython interns a string constant this long or shorter anyway (MICROPY_ALLOC_PARSE_...)
+
+
+def gen_package() -> str:
+    """firmware_py/gen/__init__.py: it names every longer fishlink field and message name, so that they are
+    interned before fishlink_msgs loads (a package's __init__ loads before any of its modules)."""
+    spec = fishlink_spec()
+    names: list[str] = []
+    for mid in sorted(spec["by_id"]):
+        msg = spec["by_id"][mid]
+        for name in [msg["name"], *_slots(msg)[0]]:
+            if len(name) > _INTERNED_LEN and name not in names:
+                names.append(name)
+    body = "".join(f"        m.{n},\n" for n in names)
+    return (
+        _BANNER.format(src="fishlink.json")
+        + '\n"""Tables generated from the specs by `python -m protocol.codegen` (do not edit; a test fails when '
+        "stale).\n\n"
+        "This package's own code names every fishlink field and message name longer than ten characters (shorter\n"
+        "ones are interned anyway). MicroPython interns the names in a module's code when it loads it, and a string\n"
+        "constant loaded later that equals an interned name is that name: fishlink_msgs' SLOTS and NAMEs then take\n"
+        "no heap of their own (64 bytes each on the unix port), and getattr() by them looks no name up.\n"
+        '"""\n\n\n'
+        "def _names(m):  # never called: the names in its code are what counts\n"
+        f"    return (\n{body}    )\n"
+    )
+
+
 def outputs() -> dict[Path, str]:
-    return {GEN_DIR / "dxl_consts.py": gen_dxl(), GEN_DIR / "fishlink_msgs.py": gen_fishlink()}
+    return {GEN_DIR / "__init__.py": gen_package(), GEN_DIR / "dxl_consts.py": gen_dxl(),
+            GEN_DIR / "fishlink_msgs.py": gen_fishlink()}
 
 
 def main(argv: list[str] | None = None) -> int:
