@@ -257,7 +257,10 @@ class EmulatedBno055:
             grv = self._remap((0.0, 0.0, GRAVITY * acc_scale))
         # ACC, MAG, GYR, EUL (heading, roll, pitch), QUA (w, x, y, z), LIA, GRV: 22 int16 from 0x08, at once
         values = (*acc, *mag, *gyr, euler, 0, 0, *quat, *lia, *grv)
-        _DATA.pack_into(p0, ACC_DATA, *(max(-32768, min(32767, int(round(v)))) for v in values))
+        # saturated to int16 (a comprehension with compares: max/min in a generator took 4x as long, 100 times a
+        # simulated second)
+        words = [-32768 if r < -32768 else 32767 if r > 32767 else r for r in map(round, values)]
+        _DATA.pack_into(p0, ACC_DATA, *words)
         p0[TEMP] = 25
         p0[CALIB_STAT] = self._calibration(now, acc_on, mag_on, gyro_on)
         p0[SYS_STATUS] = 5 if fusion else 4  # fusion algorithm running / sensor system running without it
