@@ -24,8 +24,10 @@ MODULES = (
 # than 11 locals + stack slots on the heap (alloca only when that fails), found by a scan from the lowest free
 # block up: after loading, the low heap is small holes between code and objects, and each such call (~19 a
 # cycle) scanned past all of them. Held while the code loads and the fish boots, then released: the first run
-# of free blocks a frame finds (callgrind, lockstep `forward`: 834k -> 565k instructions per cycle).
-FRAME_ROOM = 2048
+# of free blocks a frame finds (callgrind, lockstep `forward`: 834k -> 565k instructions per cycle). 1.5 KiB
+# holds the deepest nesting of such frames in a cycle (1 KiB: 4 % more instructions); the smallest heap the fish
+# boots in needs every byte of it on top.
+FRAME_ROOM = 1536
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
 
