@@ -245,7 +245,7 @@ def gen_fishlink() -> str:
     return "\n".join(_only_used(out, firmware_names() | _FISHLINK_KEEP)) + "\n"
 
 
-_INTERNED_LEN = 10  # MicroPython interns a string constant this long or shorter anyway (MICROPY_ALLOC_PARSE_...)
+_INTERNED_LEN = 10  # MicroPython interns a string constant this long or shorter anyway (ALLOC_PARSE_INTERN_STRING_LEN)
 
 
 def gen_package() -> str:

@@ -30,7 +30,12 @@ def test_codegen_check_mode_detects_a_stale_file(tmp_path, monkeypatch):
 def test_the_message_tables_long_names_are_interned_not_strings_on_the_heap():
     # gen/__init__ names every fishlink field and message name over ten characters, so that fishlink_msgs' SLOTS
     # and NAMEs load as interned names: an interned string is an immediate object (id() not 8-byte aligned), a
-    # string on the heap is an address; a string made at run time is the control
+    # string on the heap is an address; a string made at run time is the control. From source (a board compiling
+    # the .py files) and from the .mpy files the SIL and `crankfish flash --mpy` use.
+    import subprocess
+
+    from hil_sim import firmware
+
     from .helpers import run_micropython
 
     script = (
@@ -39,10 +44,12 @@ def test_the_message_tables_long_names_are_interned_not_strings_on_the_heap():
         "made = ''.join(['spec_version', '_major_x'])\n"
         "print(len(names), sum(1 for n in names if id(n) & 7 == 0), id(made) & 7 == 0)\n"
     )
-    proc = run_micropython("-c", script)
-    assert proc.returncode == 0, proc.stderr
-    long_names, on_heap, control_on_heap = proc.stdout.split()
-    assert int(long_names) >= 40 and on_heap == "0" and control_on_heap == "True"
+    cmd, env = firmware.command("micropython", ["-c", script])
+    for proc in (run_micropython("-c", script),
+                 subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)):
+        assert proc.returncode == 0, proc.stderr
+        long_names, on_heap, control_on_heap = proc.stdout.split()
+        assert int(long_names) >= 40 and on_heap == "0" and control_on_heap == "True"
 
 
 def test_crc_check_value_in_every_implementation():
