@@ -372,7 +372,8 @@ class Dxl2Framer:
             return -1
         return 7 + length
 
-    check_and_decode = staticmethod(_checked_packet)
+    def check_and_decode(self, buf: bytearray, i: int, n: int) -> Packet:
+        return _checked_packet(bytes(buf[i : i + n]))  # a Packet keeps its params: bytes of its own
 
 
 def stream_decoder(max_frame_len: int = 1024) -> StreamDecoder[Packet]:

@@ -95,15 +95,19 @@ class _Unpacker:
         self.names = tuple(f["name"] for f in message["field_list"])
         self.chars = tuple(k for k, f in enumerate(message["field_list"]) if f["base"] == "char")
         self._template = dict.fromkeys(self.names)  # copied and filled: no resizing while 30 fields go in
+        # one value per name, checked here once: the hot path's zip needs no strict check (0.7 us of a TELEMETRY)
+        if len(self.struct.unpack(bytes(self.struct.size))) != len(self.names):
+            raise ValueError(f"{message['name']}: struct format and field list disagree")
 
-    def unpack(self, payload: bytes) -> dict[str, Any]:
-        values = self.struct.unpack(payload)
+    def unpack_from(self, buf: bytes | bytearray, offset: int) -> dict[str, Any]:
+        """The fields of the payload at buf[offset:] (read in place, no copy of it)."""
+        values = self.struct.unpack_from(buf, offset)
         if self.chars:
             values = list(values)
             for k in self.chars:
                 values[k] = values[k].split(b"\0", 1)[0].decode("ascii")
         fields = self._template.copy()
-        fields.update(zip(self.names, values, strict=True))
+        fields.update(zip(self.names, values, strict=False))  # lengths checked in __init__
         return fields
 
 
@@ -361,24 +365,26 @@ def decode_frame(frame: bytes | bytearray | memoryview, key: bytes | None = None
     if frame[3] & ~KNOWN_FLAGS or (frame[3] & FROM_FISH) not in message["senders"]:
         raise ValueError(f"frame: FLAGS 0x{frame[3]:02X} is not a {message['name']} frame (reserved bit, or the "
                          f"wrong sender)")
-    return _checked_message(frame, key)
+    return _checked_message(frame, 0, len(frame), key)
 
 
-def _checked_message(frame: bytes, key: bytes | None = None) -> Message:
-    """A frame of a known message with the right length: check the CRC, unpack; a signed frame's signature is
-    checked with `key` (auth VERIFIED or BAD_SIGNATURE; SIGNED without a key)."""
-    name, crc_extra, unpacker = _DECODE_BY_ID[frame[5]]
-    end = OVERHEAD + frame[2]
-    if crc_of(frame[2 : end - 2], crc_extra) != frame[end - 2] | (frame[end - 1] << 8):
+def _checked_message(buf: bytes | bytearray, i: int, n: int, key: bytes | None = None) -> Message:
+    """The frame buf[i:i + n] of a known message with the right length, read in place: check the CRC, unpack;
+    a signed frame's signature is checked with `key` (auth VERIFIED or BAD_SIGNATURE; SIGNED without a key)."""
+    name, crc_extra, unpacker = _DECODE_BY_ID[buf[i + 5]]
+    end = i + OVERHEAD + buf[i + 2]
+    if crc_of(buf[i + 2 : end - 2], crc_extra) != buf[end - 2] | (buf[end - 1] << 8):
         raise CrcMismatchError("frame: bad CRC")
-    msg = Message(name, unpacker.unpack(frame[HEADER_LEN : end - 2]), frame[4], SENDERS[frame[3] & FROM_FISH])
-    if frame[3] & SIGNED:
-        msg.link_id = frame[end]
-        msg.timestamp = int.from_bytes(frame[end + 1 : end + 7], "little")
+    flags = buf[i + 3]
+    msg = Message(name, unpacker.unpack_from(buf, i + HEADER_LEN), buf[i + 4], SENDERS[flags & FROM_FISH])
+    if flags & SIGNED:
+        msg.link_id = buf[end]
+        msg.timestamp = int.from_bytes(buf[end + 1 : end + 7], "little")
         if key is None:
             msg.auth = "SIGNED"
         else:
-            good = hmac.compare_digest(frame_mac(key, frame[: -SIG_MAC_LEN]), frame[-SIG_MAC_LEN:])
+            stop = i + n - SIG_MAC_LEN
+            good = hmac.compare_digest(frame_mac(key, bytes(buf[i:stop])), bytes(buf[stop : i + n]))
             msg.auth = "VERIFIED" if good else "BAD_SIGNATURE"
     return msg
 
@@ -411,8 +417,8 @@ class FishlinkFramer:
     def frame_length(self, buf: bytearray, i: int) -> int:
         return _FRAME_LENGTHS.get((buf[i + 5], buf[i + 2], buf[i + 3]), -1)
 
-    def check_and_decode(self, frame: bytes) -> Message:
-        return _checked_message(frame, self.key)
+    def check_and_decode(self, buf: bytearray, i: int, n: int) -> Message:
+        return _checked_message(buf, i, n, self.key)
 
 
 @dataclass

@@ -31,9 +31,11 @@ class Framer(Protocol[T_co]):
         """Total length of the frame whose header starts at buf[i] (header_len bytes present), -1 if impossible."""
         ...
 
-    def check_and_decode(self, frame: bytes) -> T_co:
-        """The frame's meaning. Raise CrcMismatchError if its CRC is wrong (the decoder then rescans from the
-        next byte), ValueError if it is CRC-valid but makes no sense (counted as malformed, skipped)."""
+    def check_and_decode(self, buf: bytearray, i: int, n: int) -> T_co:
+        """The meaning of the frame buf[i:i + n] (read it during the call: the buffer changes after). Raise
+        CrcMismatchError if its CRC is wrong (the decoder then rescans from the next byte), ValueError if it is
+        CRC-valid but makes no sense (counted as malformed, skipped). The buffer and offsets, not a copy: the
+        framer reads the fields in place (a copy of each frame was 5 % of a fishlink decode)."""
         ...
 
 
@@ -81,7 +83,7 @@ class StreamDecoder(Generic[T]):
             n = framer.frame_length(buf, j)
             if 0 < n <= end - j:
                 try:
-                    framer.check_and_decode(bytes(buf[j : j + n]))
+                    framer.check_and_decode(buf, j, n)
                     return j
                 except ValueError:  # CrcMismatchError included
                     pass
@@ -139,7 +141,7 @@ class StreamDecoder(Generic[T]):
                 pos = j
                 continue
             try:
-                decoded = check_and_decode(bytes(buf[i : i + n]))
+                decoded = check_and_decode(buf, i, n)
             except CrcMismatchError:
                 counters.crc_errors += 1
                 counters.garbage_bytes += 1
