@@ -153,6 +153,14 @@ def main() -> int:
         results["speedup_vs_pymavlink_decode_per_frame"] = (
             results["fishlink_telemetry_decode_frames_per_s"] / results["pymavlink_highres_imu_decode_frames_per_s"]
         )
+        # the same ratio from pairs timed back to back (best of 5 bursts each, 7 pairs): a load that comes and goes
+        # on a shared machine then falls on both sides of each pair
+        pairs = []
+        for _ in range(REPEATS):
+            ours = min(timeit.repeat(lambda: fishlink.LinkStream().feed(burst), number=1, repeat=5))
+            peer = min(timeit.repeat(lambda: mavlink2.MAVLink(None).parse_buffer(mav_burst), number=1, repeat=5))
+            pairs.append(peer / ours)
+        results["speedup_vs_pymavlink_decode_per_frame_paired"] = statistics.median(pairs)
 
     # -- MicroPython unix port -----------------------------------------------------------------------
     exe = Path(sys.executable).parent / "micropython"
