@@ -3,7 +3,9 @@ heap growth over many cycles. The ports are in-memory fakes that answer like the
 only the firmware's own work is timed.
 
     micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES [plain|keyed [SOAK_CYCLES]]]
-Prints `key value` lines: cycles, us_median, us_p99, alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles
+Prints `key value` lines: cycles, us_median, us_p99, us_max, gc_cycles and us_gc_cycle_median (the cycles that
+end with the scheduled gc.collect(), one in gc_every_cycles), us_p99_without_gc (the other cycles),
+alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles
 without collection), alloc_cycles (how many of those cycles allocate at all: under heap_lock), heap_growth_bytes.
 """
 
@@ -21,7 +23,8 @@ ALLOC_CYCLES = 200  # two tail beats of the fakes (a heading sample each, ~100 c
 
 
 def percentile(values, q):
-    """q-quantile of non-negative integers by counting (no sorted copy: the heap is small)."""
+    """q-quantile of the non-negative integers in values (negative ones are left out) by counting (no sorted copy:
+    the heap is small)."""
     top = 0
     for v in values:
         if v > top:
@@ -31,10 +34,14 @@ def percentile(values, q):
     counts = array("H", bytearray(2 * (top + 1))) if top < 20000 else None
     if counts is None:
         return top
+    n = 0
     for v in values:
         if v >= 0:
             counts[v] += 1
-    need = int(q * len(values))
+            n += 1
+    need = int(q * n)
+    if need >= n:
+        need = n - 1
     seen = 0
     for v in range(top + 1):
         seen += counts[v]
@@ -64,7 +71,12 @@ def main(cycles, keyed=False, soak_cycles=0):
         fish.step(0.01)
     from array import array
 
+    from firmware_py.app import GC_EVERY
+
     times = array("i", bytearray(4 * cycles))  # made before measuring, so it does not count as heap growth
+    gc_times = array("i", bytearray(4 * (cycles // GC_EVERY + 1)))  # the cycles that ended with the collection
+    gc_at = array("i", bytearray(4 * (cycles // GC_EVERY + 1)))
+    n_gc = 0
     gc.collect()
     heap_start = mem_alloc()
     heap_peak = heap_start
@@ -74,6 +86,10 @@ def main(cycles, keyed=False, soak_cycles=0):
         t0 = clock.ticks_us()
         fish.step(0.01)  # ends with gc.collect(), as in the loop
         times[k] = clock.ticks_diff(clock.ticks_us(), t0)
+        if fish.cycle % GC_EVERY == 0 and n_gc < len(gc_times):
+            gc_times[n_gc] = times[k]
+            gc_at[n_gc] = k
+            n_gc += 1
         if a0 > heap_peak:  # in use just before the cycle: the most the heap held
             heap_peak = a0
         del a0
@@ -108,6 +124,14 @@ def main(cycles, keyed=False, soak_cycles=0):
     print("cycles", cycles)
     print("us_median", percentile(times, 0.5))
     print("us_p99", percentile(times, 0.99))
+    print("us_max", percentile(times, 1.0))
+    print("gc_every_cycles", GC_EVERY)
+    print("gc_cycles", n_gc)
+    if n_gc:
+        print("us_gc_cycle_median", percentile(gc_times[:n_gc], 0.5))
+        for j in range(n_gc):
+            times[gc_at[j]] = -1
+        print("us_p99_without_gc", percentile(times, 0.99))
     print("alloc_bytes_per_cycle", (alloc_total + ALLOC_CYCLES - 1) // ALLOC_CYCLES)
     print("alloc_cycles", alloc_cycles)
     print("alloc_window_cycles", ALLOC_CYCLES)

@@ -54,16 +54,22 @@ SOAK_CYCLES = 360_000  # an hour of swimming at 100 Hz
 
 
 def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES) -> dict:
-    """The figures of `crankfish bench firmware --json`: cycle_median_us, cycle_p99_us, alloc_bytes_per_cycle,
-    heap_peak_kib, host_pystones_per_s, boards {name: {label, pystones_per_s, cycle_median_ms, cycle_p99_ms,
-    period_share}} (period_share: p99 over the 100 Hz period, 1.0 = all of it), and after soak_cycles more
-    cycles (an hour) soak_heap_in_use_kib and largest_free_block_kib (fragmentation)."""
+    """The figures of `crankfish bench firmware --json`: cycle_median_us, cycle_p99_us, cycle_max_us,
+    alloc_bytes_per_cycle, heap_peak_kib, host_pystones_per_s, gc_every_cycles, gc_cycle_median_us (the cycles that
+    end with the scheduled collection), cycle_p99_without_gc_us (the other cycles' p99), boards {name: {label,
+    pystones_per_s, cycle_median_ms, cycle_p99_ms, period_share, cycle_p99_without_gc_ms, gc_cycle_ms}}
+    (period_share: p99 over the 100 Hz period, 1.0 = all of it), and after soak_cycles more cycles (an hour)
+    soak_heap_in_use_kib and largest_free_block_kib (fragmentation)."""
     results = [_run(["-m", "firmware_py.selftest_cycle", str(cycles)]) for _ in range(runs)]
     soak = _run(["-m", "firmware_py.selftest_cycle", "1000", "plain", str(soak_cycles)]) if soak_cycles else {}
     stones = _run([str(PYSTONE)])["pystones_per_s"]
     median = statistics.median(r["us_median"] for r in results)
     p99 = statistics.median(r["us_p99"] for r in results)
+    collection = statistics.median(r["us_gc_cycle_median"] for r in results)
     out = {"cycle_median_us": median, "cycle_p99_us": p99, "runs_median_us": [r["us_median"] for r in results],
+           "cycle_max_us": statistics.median(r["us_max"] for r in results),
+           "gc_every_cycles": results[0]["gc_every_cycles"], "gc_cycle_median_us": collection,
+           "cycle_p99_without_gc_us": statistics.median(r["us_p99_without_gc"] for r in results),
            "alloc_bytes_per_cycle": statistics.median(r["alloc_bytes_per_cycle"] for r in results),
            "alloc_cycles_share": statistics.median(r["alloc_cycles"] / r["alloc_window_cycles"] for r in results),
            "heap_peak_kib": max(r.get("heap_peak_bytes", r["heap_in_use_bytes"]) for r in results) / 1024,
@@ -75,7 +81,9 @@ def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES)
     for name, (label, rate) in BOARDS.items():
         ratio = stones / rate
         out["boards"][name] = {"label": label, "pystones_per_s": rate, "cycle_median_ms": median * ratio / 1000,
-                               "cycle_p99_ms": p99 * ratio / 1000, "period_share": p99 * ratio / PERIOD_US}
+                               "cycle_p99_ms": p99 * ratio / 1000, "period_share": p99 * ratio / PERIOD_US,
+                               "cycle_p99_without_gc_ms": out["cycle_p99_without_gc_us"] * ratio / 1000,
+                               "gc_cycle_ms": collection * ratio / 1000}
     return out
 
 
@@ -114,6 +122,9 @@ def imports_table(figures: dict) -> list[str]:
 def table(figures: dict, boards: list[str] | None = None) -> list[str]:
     lines = [f"control cycle on the unix port: median {figures['cycle_median_us']:.0f} us, p99 "
              f"{figures['cycle_p99_us']:.0f} us (runs: {', '.join(f'{v:.0f}' for v in figures['runs_median_us'])})",
+             f"the cycles that end with the scheduled gc.collect() (1 in {figures['gc_every_cycles']:.0f}): median "
+             f"{figures['gc_cycle_median_us']:.0f} us; the others' p99 {figures['cycle_p99_without_gc_us']:.0f} us; "
+             f"the slowest cycle {figures['cycle_max_us']:.0f} us",
              f"allocated per cycle: {figures['alloc_bytes_per_cycle']:.0f} B; heap peak in use "
              f"{figures['heap_peak_kib']:.0f} KiB; pystones on this machine, same run: "
              f"{figures['host_pystones_per_s']:.0f}/s",
@@ -121,10 +132,12 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
                 f"{figures['soak_heap_in_use_kib']:.0f} KiB, largest free block "
                 f"{figures['largest_free_block_kib']:.0f} KiB (of a 512 KiB heap)"]
                if "soak_cycles" in figures else []),
-             f"{'board':<22} {'pystone/s':>9} {'median ms':>10} {'p99 ms':>8} {'of 10 ms':>9}"]
+             f"{'board':<22} {'pystone/s':>9} {'median ms':>10} {'p99 ms':>8} {'of 10 ms':>9} {'p99 w/o gc ms':>14} "
+             f"{'gc cycle ms':>12}"]
     for name, b in figures["boards"].items():
         if boards and name not in boards:
             continue
         lines.append(f"{b['label']:<22} {b['pystones_per_s']:>9.0f} {b['cycle_median_ms']:>10.2f} "
-                     f"{b['cycle_p99_ms']:>8.2f} {100 * b['period_share']:>8.0f}%")
+                     f"{b['cycle_p99_ms']:>8.2f} {100 * b['period_share']:>8.0f}% "
+                     f"{b['cycle_p99_without_gc_ms']:>14.2f} {b['gc_cycle_ms']:>12.2f}")
     return lines

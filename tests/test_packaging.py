@@ -144,7 +144,15 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
         ratio = figures["host_pystones_per_s"] / board["pystones_per_s"]
         assert board["cycle_p99_ms"] == pytest.approx(figures["cycle_p99_us"] * ratio / 1000)
         assert board["period_share"] == pytest.approx(board["cycle_p99_ms"] / 10.0)
-    assert "RP2040" in proc.stdout and "of 10 ms" in proc.stdout
+        assert board["gc_cycle_ms"] == pytest.approx(figures["gc_cycle_median_us"] * ratio / 1000)
+        assert board["cycle_p99_without_gc_ms"] == pytest.approx(figures["cycle_p99_without_gc_us"] * ratio / 1000)
+    # the cycles that end with the scheduled collection, apart from the others (300 cycles: three of them)
+    from firmware_py.app import GC_EVERY
+
+    assert figures["gc_every_cycles"] == GC_EVERY
+    assert 0 < figures["gc_cycle_median_us"] <= figures["cycle_max_us"]
+    assert 0 < figures["cycle_p99_without_gc_us"] <= figures["cycle_max_us"]
+    assert "RP2040" in proc.stdout and "of 10 ms" in proc.stdout and "gc cycle ms" in proc.stdout
     # fragmentation after the soak: a free block, smaller than the heap, larger than nothing
     assert figures["soak_cycles"] == 2000 and 0 < figures["largest_free_block_kib"] < 512
     assert 10 < figures["soak_heap_in_use_kib"] < figures["heap_peak_kib"] + 64
