@@ -675,8 +675,9 @@ class LockstepSil:
             if until_io and wrote:
                 until_io = False  # deliver what else falls due in this millisecond, then stop there
                 target_us = min(target_us, (self.sim_us // 1000 + 1) * 1000)
-        with self._cond:
-            self._cond.notify_all()
+        if self.sim_us >= self._limit_us:  # run_until may be done (lockstep: it also waits for the park)
+            with self._cond:
+                self._cond.notify_all()
 
     def _quiet_until(self, end_us: int) -> int:
         """The last whole millisecond, up to end_us, that the per-millisecond loop can jump to in one go: no
