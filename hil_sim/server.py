@@ -14,6 +14,7 @@ import os
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any, Protocol
 
 from hil_sim.pty import PtyLink
@@ -158,6 +159,52 @@ def realtime_thread() -> None:
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
     except (OSError, AttributeError):
         pass
+
+
+class CpuClaim:
+    """One CPU of this process's affinity set, held by a lock file until close() (or the process's end) so that
+    the lockstep pairs running side by side on one machine (pytest workers, a campaign's runs) each take a
+    different one; `cpu` is None when every CPU is taken already, or where there is no sched_setaffinity.
+
+    Why pin at all: in lockstep the simulator and the firmware never run at once, each blocked on the other, so
+    one CPU loses nothing; and a process woken on the CPU that woke it skips the idle CPU's wake-up (an
+    inter-processor interrupt, and in a VM the hypervisor's) at each of the two hand-overs of every control
+    cycle. Measured: real-time factor ~25x pinned against ~19.5x free (benchmarks/bench_sil.py, same machine)."""
+
+    def __init__(self, folder: Path | None = None) -> None:
+        self.cpu: int | None = None
+        self._fd: int | None = None
+        if not hasattr(os, "sched_setaffinity"):
+            return
+        import fcntl
+        import tempfile
+
+        folder = folder or Path(tempfile.gettempdir()) / f"crankfish-cpu-{os.getuid()}"  # the machine's runs
+        folder.mkdir(exist_ok=True)
+        for cpu in sorted(os.sched_getaffinity(0)):
+            fd = os.open(folder / f"cpu{cpu}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                continue
+            self.cpu, self._fd = cpu, fd
+            return
+
+    def pin(self, pid: int = 0) -> None:
+        """Put a process (or, with 0, the calling thread) on the claimed CPU; nothing without one."""
+        if self.cpu is not None:
+            try:
+                os.sched_setaffinity(pid, {self.cpu})
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # the lock goes with the descriptor
+            self._fd = None
+
+    __del__ = close  # a simulator whose start failed half way lets its CPU go too
 
 
 def make_device(kind: str, ids: tuple[int, ...] = (1, 2), faults: tuple[str, ...] = (), heading_deg: float = 0.0,

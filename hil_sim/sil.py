@@ -47,7 +47,7 @@ from hil_sim.bno055 import EmulatedBno055
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import COUNT_MASK, FifoPair, PtyLink
-from hil_sim.server import parent_death_signal, realtime_thread
+from hil_sim.server import CpuClaim, parent_death_signal, realtime_thread
 from hil_sim.servo_bus import ServoBus
 from protocol import fishlink
 
@@ -106,17 +106,20 @@ def firmware_command(runtime: str, firmware_root: Path | None = None, heap_kib: 
     return firmware.command(runtime, list(args), firmware_root or ROOT, heapsize=heap)
 
 
-def _firmware_preexec(realtime: bool):
+def _firmware_preexec(realtime: bool, cpu: CpuClaim | None = None):
     """The firmware process's preexec_fn. Linux: it gets SIGKILL when the thread that started it ends (a simulator
     killed before the firmware opened its clock FIFOs otherwise leaves it blocked in open() for good). In real
     time, best effort: nice -10 and the real-time round-robin policy, the board's CPU being the firmware's own
-    (beside a busy process its loop missed ten periods: the watchdog tripped in a terminal test)."""
+    (beside a busy process its loop missed ten periods: the watchdog tripped in a terminal test). In lockstep: on
+    the CPU of the simulator's thread (`cpu`, CpuClaim)."""
     die_with_parent = parent_death_signal()
     if die_with_parent is None:
         return None
 
     def preexec() -> None:
         die_with_parent()
+        if cpu is not None:
+            cpu.pin()
         if realtime:
             try:
                 os.setpriority(os.PRIO_PROCESS, 0, -10)  # absolute: a parent at nice -10 already gives no -20
@@ -349,6 +352,8 @@ class LockstepSil:
                                   board_dir_pin_wired)
         if realtime:
             gc.freeze()  # what exists now is never collected again: no long gen-2 pause while serving replies
+        # lockstep: the firmware and the simulation thread take turns on one CPU (CpuClaim says why)
+        self._cpu = CpuClaim() if not realtime and not external_firmware else None
         if external_firmware:  # the user starts it: micropython -m firmware_py --config WORKDIR/board.json
             self.proc = _ExternalFirmware()
         elif self.board is not None:
@@ -357,7 +362,7 @@ class LockstepSil:
             cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib)
             self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                         preexec_fn=_firmware_preexec(realtime))
+                                         preexec_fn=_firmware_preexec(realtime, self._cpu))
         self._stall_timer: threading.Timer | None = None
         if realtime:
             self.params.observe(self._stall_in_real_time)
@@ -434,6 +439,8 @@ class LockstepSil:
                 self.proc.kill()
                 self.proc.wait(timeout=timeout_s)
         self._thread.join(timeout=timeout_s)
+        if self._cpu is not None:
+            self._cpu.close()
         for link in self.links.values():
             link.close()
         if self.clock_link is not None:
@@ -460,6 +467,8 @@ class LockstepSil:
 
     # -- the lockstep server ----------------------------------------------------------------------------------
     def _serve(self) -> None:
+        if self._cpu is not None:
+            self._cpu.pin()  # this thread only
         clock = self.clock_link
         pending = bytearray()
         try:

@@ -289,6 +289,33 @@ def test_lockstep_is_deterministic_even_with_the_machine_loaded(tmp_path):
     assert first[1] == second[1]  # the same telemetry, frame for frame, at the same sim times
 
 
+def test_lockstep_pairs_take_a_cpu_each_and_give_it_back(tmp_path):
+    """The simulator's thread and its firmware share one CPU (they take turns); simulators side by side get
+    different ones while there are CPUs to go round, then none (free to run anywhere); closing gives it back."""
+    from hil_sim.server import CpuClaim
+
+    cpus = sorted(os.sched_getaffinity(0))
+    locks = tmp_path / "locks"  # a machine of its own: what other runs hold does not matter
+    held = [CpuClaim(locks) for _ in cpus]
+    assert sorted(c.cpu for c in held) == cpus
+    extra = CpuClaim(locks)
+    assert extra.cpu is None  # every CPU taken
+    extra.pin()  # nothing to pin to: no error
+    held[0].close()
+    again = CpuClaim(locks)
+    assert again.cpu == held[0].cpu  # given back
+    for claim in (*held, again):
+        claim.close()
+    with LockstepSil(tmp_path / "run") as sil:
+        sil.run_until(1.5)
+        cpu = sil._cpu.cpu
+        if cpu is not None:  # None when other runs on this machine hold every CPU: then nothing is pinned
+            assert os.sched_getaffinity(sil.proc.pid) == {cpu}
+            assert os.sched_getaffinity(sil._thread.native_id) == {cpu}
+        assert sil.messages("HEARTBEAT")
+    assert sil._cpu._fd is None  # its lock released with the simulator
+
+
 def test_runs_of_quiet_milliseconds_give_what_1_ms_steps_give(tmp_path):
     """The lockstep server jumps over milliseconds where no reply, host frame, heartbeat or IMU update falls
     due (one compiled run of plant steps); recording the goals forces 1 ms steps. Same firmware, same
