@@ -77,8 +77,13 @@ class ItemRun:
         self.bounds = [(item["lo"], item["hi"]) for item in items]
 
     def store(self, table: ControlTable, values: tuple[int, ...]) -> None:
-        clipped = [lo if v < lo else hi if v > hi else v for v, (lo, hi) in zip(values, self.bounds, strict=True)]
-        self.struct.pack_into(table.mem, self.address, *clipped)
+        if len(values) != len(self.bounds):
+            raise ValueError(f"ItemRun: {len(values)} values for {len(self.bounds)} items")
+        try:  # values in range, as they nearly always are: packed as they are
+            self.struct.pack_into(table.mem, self.address, *values)
+        except struct.error:  # one out of its item's range: all saturated, as ControlTable.set saturates
+            clipped = [lo if v < lo else hi if v > hi else v for v, (lo, hi) in zip(values, self.bounds, strict=True)]
+            self.struct.pack_into(table.mem, self.address, *clipped)
 
 
 def _gather(targets: list[int]) -> Callable[[bytearray], bytes]:

@@ -65,6 +65,11 @@ _MOTION = ct.ItemRun(("PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY", "PRESEN
 _SLOW = ct.ItemRun(("VELOCITY_TRAJECTORY", "POSITION_TRAJECTORY", "PRESENT_INPUT_VOLTAGE", "PRESENT_TEMPERATURE",
                     "BACKUP_READY"))
 _STATE = ct.ItemRun(("REGISTERED_INSTRUCTION", "HARDWARE_ERROR_STATUS"))
+_INDIRECT_DATA = ct.INDIRECT_DATA
+_MOTION_ADDRESS, _MOTION_END = _MOTION.address, _MOTION.end
+_STATUS_ADDRESS, _STATUS_END = _STATUS.address, _STATUS.end
+_SLOW_ADDRESS, _SLOW_END = _SLOW.address, _SLOW.end
+_STATE_ADDRESS, _STATE_END = _STATE.address, _STATE.end
 
 
 class EmulatedServo:
@@ -199,7 +204,10 @@ class EmulatedServo:
     def hw_error(self) -> int:
         """Hardware Error Status: latched errors, forced ones, and input voltage outside the limits (live)."""
         self.synced()
-        voltage = self.battery.voltage_v * 10
+        return self._hw_error_at(self.battery.voltage_v)
+
+    def _hw_error_at(self, voltage_v: float) -> int:
+        voltage = voltage_v * 10
         live = 0 if self.min_voltage_dv <= voltage <= self.max_voltage_dv else HW_INPUT_VOLTAGE
         return self.hw_latched | self.forced_hw | live
 
@@ -263,21 +271,26 @@ class EmulatedServo:
 
     def refresh(self, now: float, address: int = 0, length: int = ct.TABLE_SIZE) -> None:
         """Bring the read-only items a read of [address, address + length) covers up to date (all by default):
-        the cyclic sync read covers only load, velocity and position."""
+        the cyclic sync read covers only load, velocity and position. Runs before every read (the master's
+        cyclic read, twice a control cycle for the two servos): the shaft's and the heat's values are taken
+        from their arrays once each, not through a property apiece (the same arithmetic as those properties)."""
         end = address + length
-        if any(lo < end and address < hi for lo, hi in ct.INDIRECT_DATA):
-            address, end = 0, ct.TABLE_SIZE  # indirect data can stand for any item
+        for lo, hi in _INDIRECT_DATA:
+            if lo < end and address < hi:
+                address, end = 0, ct.TABLE_SIZE  # indirect data can stand for any item
+                break
         t = self.table
         self.synced()
         sign = self.sign
-        motion = address < _MOTION.end and _MOTION.address < end
-        status = address < _STATUS.end and _STATUS.address < end
-        if motion or status:  # one position and one velocity for both runs
-            position = self.present_position()
-            velocity = self.present_velocity()
+        motion = address < _MOTION_END and _MOTION_ADDRESS < end
+        status = address < _STATUS_END and _STATUS_ADDRESS < end
+        shaft = self.shaft.tolist()
+        if motion or status:  # one position and one velocity for both runs (present_position/velocity)
+            position = int(round(sign * (shaft[xc430.SH_POS] / RAD_PER_PULSE))) - self.base_pulses + self.homing_offset
+            velocity = int(round(sign * shaft[xc430.SH_VEL] / RADPS_PER_VEL_LSB))
         if motion:
-            load = sign * self.torque_nm / STALL_TORQUE_NM_12V * 1000
-            _MOTION.store(t, (round(sign * self.duty * 885),  # PRESENT_PWM
+            load = sign * shaft[xc430.SH_TORQUE] / STALL_TORQUE_NM_12V * 1000
+            _MOTION.store(t, (round(sign * shaft[xc430.SH_DUTY] * 885),  # PRESENT_PWM
                               max(-1000, min(1000, round(load))),  # PRESENT_LOAD
                               velocity, position))
         if status:
@@ -290,15 +303,20 @@ class EmulatedServo:
             _STATUS.store(t, (int((now - self.boot_s) * 1000) % 32768,  # REALTIME_TICK
                               int(abs(velocity) > self.moving_threshold),  # MOVING
                               moving_status | (profile << 4)))  # MOVING_STATUS
-        if address < _SLOW.end and _SLOW.address < end:
-            traj = self.loops.traj_pos_pulse
-            _SLOW.store(t, (round(sign * self.loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
+        slow = address < _SLOW_END and _SLOW_ADDRESS < end
+        state = address < _STATE_END and _STATE_ADDRESS < end
+        if slow or state:
+            voltage_v = self.battery.voltage_v
+        if slow:
+            loops = self.loops
+            traj = loops.traj_pos_pulse
+            _SLOW.store(t, (round(sign * loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
                             round(sign * traj - self.base_pulses + self.homing_offset) if traj is not None else 0,
-                            round(self.battery.voltage_v * 10),  # PRESENT_INPUT_VOLTAGE
-                            round(self.temperature_c),  # PRESENT_TEMPERATURE
+                            round(voltage_v * 10),  # PRESENT_INPUT_VOLTAGE
+                            round(float(self.heat[H_TEMPERATURE_C])),  # PRESENT_TEMPERATURE
                             int(self.backup is not None)))  # BACKUP_READY
-        if address < _STATE.end and _STATE.address < end:
-            _STATE.store(t, (int(self.registered is not None), self.hw_error))
+        if state:
+            _STATE.store(t, (int(self.registered is not None), self._hw_error_at(voltage_v)))
 
     # -- life cycle ---------------------------------------------------------------------------------
     def reboot(self, now: float, eeprom_reset: str | None = None) -> None:

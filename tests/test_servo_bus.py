@@ -491,3 +491,26 @@ def test_the_standalone_bus_runs_the_one_compiled_servo_model(tmp_path):
     compiled, plain = runs["compiled"], runs["plain"]
     assert abs(compiled[0][1]) > 5.0 and abs(compiled[1][0] - 3000 * 2 * np.pi / 4096) < 0.05  # it moved
     np.testing.assert_allclose(compiled, plain, rtol=0, atol=1e-9)
+
+
+def test_present_value_runs_store_as_they_are_and_saturate_out_of_range_values():
+    """The servo's present values go into its table as packed runs (ItemRun): values in range exactly, a value
+    outside its item's range saturated as ControlTable.set saturates it, and the wrong count refused."""
+    from hil_sim import control_table as ct
+
+    run = ct.ItemRun(("PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY", "PRESENT_POSITION"))
+    table = ct.ControlTable()
+    version = table.version
+    run.store(table, (-885, 1000, -262, 123456))
+    assert [table.get(n) for n in ("PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY", "PRESENT_POSITION")] == \
+        [-885, 1000, -262, 123456]
+    run.store(table, (40000, -40000, 1 << 40, -(1 << 40)))  # each beyond its item's bounds
+    reference = ct.ControlTable()
+    for name, value in zip(("PRESENT_PWM", "PRESENT_LOAD", "PRESENT_VELOCITY", "PRESENT_POSITION"),
+                           (40000, -40000, 1 << 40, -(1 << 40)), strict=True):
+        reference.set(name, value)
+        assert table.get(name) == reference.get(name)
+    assert table.get("PRESENT_PWM") == 32767 and table.get("PRESENT_POSITION") == -(1 << 31)
+    assert table.version == version  # read-only items: no settings change
+    with pytest.raises(ValueError, match="3 values for 4 items"):
+        run.store(table, (1, 2, 3))
