@@ -24,11 +24,32 @@ MODULES = (
 # than 11 locals + stack slots on the heap (alloca only when that fails), found by a scan from the lowest free
 # block up: after loading, the low heap is small holes between code and objects, and each such call (~19 a
 # cycle) scanned past all of them. Held while the code loads and the fish boots, then released: the first run
-# of free blocks a frame finds (callgrind, lockstep `forward`: 834k -> 565k instructions per cycle). 1.5 KiB
-# holds the deepest nesting of such frames in a cycle (1 KiB: 4 % more instructions); the smallest heap the fish
-# boots in needs every byte of it on top.
-FRAME_ROOM = 1536
+# of free blocks a frame finds (callgrind, lockstep `forward`: 834k -> 565k instructions per cycle). 1.75 KiB
+# holds the deepest nesting of such frames in a cycle, with the garbage of the cycles between two collections
+# (472.1k instructions a cycle, as 2 KiB gives; 1.5 KiB since the texts are interned: 481.7k); the smallest heap
+# the fish boots in needs every byte of it on top.
+FRAME_ROOM = 1792
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
+
+
+def intern_texts():
+    """Intern the firmware's longer string constants (gen/texts.py) before its code loads, then drop that module:
+    a constant that equals an interned name loads as that name, not as a str object on the heap (imports
+    116.3 -> 111.3 KiB on the unix port; the heading scenario then passes in 144 KiB, was 148)."""
+    import gc
+    import sys
+
+    from firmware_py.gen import texts
+
+    for text in texts.TEXTS:
+        hasattr(None, text)  # a str used as a name is interned
+    del texts
+    sys.modules.pop("firmware_py.gen.texts", None)
+    import firmware_py.gen
+
+    if hasattr(firmware_py.gen, "texts"):
+        delattr(firmware_py.gen, "texts")
+    gc.collect()
 
 
 def preload(hal="unix"):
@@ -84,12 +105,19 @@ def run(config_path, max_cycles=-1):
     return 0
 
 
+def frame_room():
+    """The FRAME_ROOM bytes start() holds while the code loads (made here, so that selftest_frames can see where
+    they landed)."""
+    return bytearray(FRAME_ROOM)
+
+
 def start(config, hal=None):
     """The fish of a checked config, its code loaded and its boot sequence run, with FRAME_ROOM free below the
     code for the loop's call frames; `hal` by default the one the config names."""
     import gc
 
-    room = bytearray(FRAME_ROOM)  # before the code loads: below it
+    room = frame_room()  # before the code loads: below it
+    intern_texts()
     preload(config.get("hal", "unix"))
     from firmware_py.app import Firmware
 

@@ -34,6 +34,7 @@ def main():
     from firmware_py import boot
 
     names = boot.MODULES + (boot.HAL_MODULES["unix"], "firmware_py.hal")
+    boot.intern_texts()
     gc.collect()
     before = mem_alloc()
     print("import firmware_py.boot", before - start)

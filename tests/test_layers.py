@@ -26,7 +26,7 @@ ALLOWED = {
 }
 # what MicroPython has (the firmware imports nothing else)
 MICROPYTHON = {"gc", "math", "sys", "struct", "json", "os", "select", "termios", "time", "micropython", "machine",
-               "array", "tty", "hashlib", "binascii", "errno", "io", "random"}
+               "array", "tty", "hashlib", "binascii", "errno", "io", "random", "uctypes"}
 
 
 def layer_of(path: Path, root: Path) -> str:

@@ -52,6 +52,35 @@ def test_the_message_tables_long_names_are_interned_not_strings_on_the_heap():
         assert int(long_names) >= 40 and on_heap == "0" and control_on_heap == "True"
 
 
+def test_the_firmwares_longer_texts_load_interned_after_boot_interns_them():
+    # boot.start() interns gen/texts (every string constant over ten characters of the modules it loads) before
+    # the code loads, then drops that module: a module's text constants are then interned names, not str objects
+    # on the heap. Without intern_texts() (the control) the same constants are on the heap. From the .mpy files.
+    import subprocess
+
+    from hil_sim import firmware
+
+    script = (
+        "import sys\n"
+        "from firmware_py import boot\n"
+        "if sys.argv[-1] == 'interned':\n"
+        "    boot.intern_texts()\n"
+        "boot.preload()\n"
+        "from firmware_py.gen import dxl_consts as d\n"
+        "texts = [t for t in d.ERROR_NAMES + d.HW_ERROR_NAMES if len(t) > 10]\n"
+        "print(len(texts), sum(1 for t in texts if id(t) & 7 == 0), 'firmware_py.gen.texts' in sys.modules)\n"
+    )
+    seen = {}
+    for mode in ("interned", "plain"):
+        cmd, env = firmware.command("micropython", ["-c", script, mode])
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        seen[mode] = proc.stdout.split()
+    count, on_heap, kept = seen["interned"]
+    assert int(count) >= 6 and on_heap == "0" and kept == "False"  # all interned; gen/texts let go
+    assert seen["plain"][:2] == [count, count]  # the control: every one of them a str on the heap
+
+
 def test_crc_check_value_in_every_implementation():
     check = protocol.dynamixel2_spec()["crc"]["check_123456789"]
     data = b"123456789"
