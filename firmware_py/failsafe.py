@@ -34,6 +34,10 @@ class FailsafeMonitor:
         self.master = master
         self.imu_monitor = imu_monitor
         self.supervisor = supervisor
+        self._values = params.values  # read by index every cycle (a get() by name costs a call and a lookup)
+        ix = params.index
+        self._servo_miss_i, self._batt_mv_i = ix["FS_SERVO_MISS"], ix["FS_BATT_MV"]
+        self._batt_ms_i, self._link_ms_i = ix["FS_BATT_MS"], ix["FS_LINK_MS"]
         self.latched = 0
         self.active = 0
         self.batt_low_ms = 0
@@ -45,24 +49,24 @@ class FailsafeMonitor:
 
     def check(self, step_ms, mode, host_silent_ms, servo_stopped):
         """This cycle's present faults; returns the bits that newly trip FAILSAFE (0: nothing new)."""
-        p = self.params
+        v = self._values
         m = self.master
         active = servo_stopped
-        if m.consecutive_failures >= p.get("FS_SERVO_MISS"):
+        if m.consecutive_failures >= v[self._servo_miss_i]:
             active |= fl.FAULT_SERVO_COMM
         if (m.hw_error[0] | m.hw_error[1]) & 0xFF:
             active |= fl.FAULT_SERVO_HW
         active |= self.imu_monitor.faults()
         volts = m.voltage_dv[0] * 100
         self.voltage_mv = volts
-        if 0 < volts < p.get("FS_BATT_MV"):
+        if 0 < volts < v[self._batt_mv_i]:
             self.batt_low_ms = age_add(self.batt_low_ms, step_ms)
-            if self.batt_low_ms >= p.get("FS_BATT_MS"):
+            if self.batt_low_ms >= v[self._batt_ms_i]:
                 active |= fl.FAULT_LOW_BATTERY
         else:
             self.batt_low_ms = 0
         swimming = mode in SWIMMING
-        if swimming and host_silent_ms > p.get("FS_LINK_MS"):
+        if swimming and host_silent_ms > v[self._link_ms_i]:
             active |= fl.FAULT_LINK_LOSS
         active |= self.active & fl.FAULT_WATCHDOG  # the loop sets it; it stays until cleared
         self.active = active

@@ -27,6 +27,9 @@ RECENTRE_URAD = 1 << 27
 class ImuMonitor:
     def __init__(self, params):
         self.params = params
+        self._values = params.values  # read by index every cycle (a get() by name costs a call and a lookup)
+        ix = params.index
+        self._freeze_ms_i, self._dist_mrad_i, self._imu_ms_i = ix["IMU_FREEZE_MS"], ix["IMU_DIST_MRAD"], ix["FS_IMU_MS"]
         self.health = fl.IMU_HEALTH_NOT_READY
         self.silent_ms = 0
         self.seen = False
@@ -65,7 +68,7 @@ class ImuMonitor:
             self.same_ms = 0
         self._prev_heading = imu.heading_lsb
         self._prev_gyro = imu.gyro_lsb
-        limit = self.params.get("IMU_FREEZE_MS")
+        limit = self._values[self._freeze_ms_i]
         self.frozen = self.same_ms >= limit and self.beat_ms >= limit
         # disturbed: the magnetic heading against the gyro
         yaw = imu.yaw_mrad
@@ -85,7 +88,7 @@ class ImuMonitor:
         self._prev_yaw_mrad = yaw
         dev = self._fast - self._slow
         self.deviation_urad = dev
-        bound = self.params.get("IMU_DIST_MRAD") * 1000
+        bound = self._values[self._dist_mrad_i] * 1000
         if dev > bound or dev < -bound:
             self._dist_ms = age_add(self._dist_ms, step_ms)
         else:
@@ -96,7 +99,7 @@ class ImuMonitor:
     def _set_health(self):
         if not self.seen:
             self.health = fl.IMU_HEALTH_NOT_READY
-        elif self.silent_ms > self.params.get("FS_IMU_MS"):
+        elif self.silent_ms > self._values[self._imu_ms_i]:
             self.health = fl.IMU_HEALTH_NO_DATA
         elif self.frozen:
             self.health = fl.IMU_HEALTH_FROZEN
@@ -108,7 +111,7 @@ class ImuMonitor:
     def faults(self):
         """FAULT bits of what is wrong right now (IMU_LOSS, IMU_FROZEN, MAG_DISTURBED)."""
         bits = 0
-        if self.silent_ms > self.params.get("FS_IMU_MS"):
+        if self.silent_ms > self._values[self._imu_ms_i]:
             bits |= fl.FAULT_IMU_LOSS
         if self.frozen:
             bits |= fl.FAULT_IMU_FROZEN

@@ -22,6 +22,8 @@ class ServoSupervisor:
         self.master = master
         self.outbox = outbox
         self.params = params
+        self._values = params.values  # FS_STALL_MS by index (read twice a cycle)
+        self._stall_ms_i = params.index["FS_STALL_MS"]
         n = master.n
         self.stall_ms = [0] * n
         self.since_rearm_ms = [AGE_MAX_MS] * n
@@ -38,7 +40,7 @@ class ServoSupervisor:
             return "torque off (rebooted or browned out)"
         if m.watchdog[k] == WATCHDOG_TRIPPED:
             return "bus watchdog ran out"
-        if self.stall_ms[k] >= self.params.get("FS_STALL_MS"):
+        if self.stall_ms[k] >= self._values[self._stall_ms_i]:
             return "not following its goal " + str(goal) + " (jammed?)"
         return None
 

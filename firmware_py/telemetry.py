@@ -22,6 +22,8 @@ from firmware_py.units import rad_to_mrad as mrad
 class TelemetryPublisher:
     def __init__(self, fish):
         self.fish = fish
+        self._values = fish.params.values  # TELEM_HZ by index (read every cycle)
+        self._telem_hz_i = fish.params.index["TELEM_HZ"]
         self.m_tel = fl.Telemetry()
         self.m_hb = fl.Heartbeat()
         self.m_sample = fl.HeadingSample()
@@ -35,7 +37,7 @@ class TelemetryPublisher:
 
     def tick(self, step_ms):
         f = self.fish
-        telem_hz = f.params.get("TELEM_HZ")
+        telem_hz = self._values[self._telem_hz_i]
         self._telem_ms = age_add(self._telem_ms, step_ms)
         self._beat_ms = age_add(self._beat_ms, step_ms)
         if telem_hz and self._telem_ms >= 1000 // telem_hz:
