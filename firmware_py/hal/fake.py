@@ -9,24 +9,37 @@ from firmware_py.gen.dxl_consts import INST_PING, INST_SYNC_READ, MODEL_NUMBER
 
 
 class FakeClock:
-    """Wall time; sleeping returns at once (the cycles run back to back)."""
+    """Wall time; sleeping returns at once (the cycles run back to back). Under MicroPython the ticks are
+    time.ticks_* called as BoardClock calls them on a board (so a cycle pays for its clock reads what it pays
+    there), under CPython a 30-bit circle."""
 
-    def __init__(self):
-        self._t0 = time.ticks_us() if hasattr(time, "ticks_us") else 0
+    if hasattr(time, "ticks_us"):
 
-    def ticks_us(self):
-        if hasattr(time, "ticks_us"):
-            return time.ticks_diff(time.ticks_us(), self._t0) & ((1 << 30) - 1)
-        return (time.monotonic_ns() // 1000) & ((1 << 30) - 1)
+        def ticks_us(self):
+            return time.ticks_us()
 
-    def ticks_diff(self, a, b):
-        return ((a - b + (1 << 29)) & ((1 << 30) - 1)) - (1 << 29)
+        def ticks_diff(self, a, b):
+            return time.ticks_diff(a, b)
 
-    def ticks_add(self, a, b):
-        return (a + b) & ((1 << 30) - 1)
+        def ticks_add(self, a, b):
+            return time.ticks_add(a, b)
 
-    def cpu_us(self):
-        return self.ticks_us()
+        def cpu_us(self):
+            return time.ticks_us()
+
+    else:
+
+        def ticks_us(self):
+            return (time.monotonic_ns() // 1000) & ((1 << 30) - 1)
+
+        def ticks_diff(self, a, b):
+            return ((a - b + (1 << 29)) & ((1 << 30) - 1)) - (1 << 29)
+
+        def ticks_add(self, a, b):
+            return (a + b) & ((1 << 30) - 1)
+
+        def cpu_us(self):
+            return self.ticks_us()
 
     def sleep_until(self, t):
         pass
