@@ -3,6 +3,10 @@ heap growth over many cycles. The ports are in-memory fakes that answer like the
 only the firmware's own work is timed.
 
     micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES [plain|keyed [SOAK_CYCLES]]]
+    micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES run [COLLECTIONS]
+`run` only runs CYCLES cycles after the warm-up, as the loop does, then COLLECTIONS more gc.collect() calls: what
+an instruction counter (callgrind) is wrapped around; two counts apart give the instructions of one cycle, or of
+one collection.
 Prints `key value` lines: cycles, us_median, us_p99, us_max, gc_cycles and us_gc_cycle_median (the cycles that
 end with the scheduled gc.collect(), one in gc_every_cycles), us_p99_without_gc (the other cycles),
 alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles
@@ -50,9 +54,34 @@ def percentile(values, q):
     return top
 
 
-def main(cycles, keyed=False, soak_cycles=0):
+def swimming_fish(keyed=False):
+    """A fish on the fakes, swimming, warmed up: (fish, hal)."""
     from firmware_py.app import Firmware
     from firmware_py.modes import MODE_SYMMETRIC
+
+    hal = FakeHal(bytes(range(32)) if keyed else None)  # keyed: the fish signs every frame it sends
+    fish = Firmware(hal, {"servo_ids": [1, 2]})
+    fish.boot()
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    for _ in range(200):  # warm up: first calls fill caches
+        fish.link.host_silent_ms = 0  # a host that is there (the fake link is silent)
+        fish.step(0.01)
+    return fish, hal
+
+
+def run_only(cycles, collections=0):
+    fish, _ = swimming_fish()
+    link = fish.link
+    for _ in range(cycles):
+        link.host_silent_ms = 0
+        fish.step(0.01)
+    for _ in range(collections):
+        gc.collect()
+    print("ran", cycles, "collected", collections, "mode", fish.scheduler.mode, "faults", fish.failsafe.flags())
+    return 0
+
+
+def main(cycles, keyed=False, soak_cycles=0):
 
     mem_alloc = getattr(gc, "mem_alloc", None)
     if mem_alloc is None:  # CPython: timing only
@@ -60,15 +89,9 @@ def main(cycles, keyed=False, soak_cycles=0):
         def mem_alloc():
             return 0
 
-    hal = FakeHal(bytes(range(32)) if keyed else None)  # keyed: the fish signs every frame it sends
-    fish = Firmware(hal, {"servo_ids": [1, 2]})
-    fish.boot()
-    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    fish, hal = swimming_fish(keyed)
     clock = hal.clock
     link = fish.link
-    for _ in range(200):  # warm up: first calls fill caches
-        link.host_silent_ms = 0  # a host that is there (the fake link is silent)
-        fish.step(0.01)
     from array import array
 
     from firmware_py.app import GC_EVERY
@@ -156,5 +179,7 @@ def main(cycles, keyed=False, soak_cycles=0):
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[2] == "run":
+        sys.exit(run_only(int(sys.argv[1]), int(sys.argv[3]) if len(sys.argv) > 3 else 0))
     sys.exit(main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000, len(sys.argv) > 2 and sys.argv[2] == "keyed",
                   int(sys.argv[3]) if len(sys.argv) > 3 else 0))

@@ -7,6 +7,11 @@ The boards' rates are published MicroPython pystone figures (reference/micropyth
 400 MHz about 6,500/s, ESP32 at 240 MHz about 1,600/s, RP2040 at 125 MHz about 1,200/s); the host's is measured
 with the same pystone beside the cycle. Pystone is integer- and call-heavy like the cycle, but the cycle also
 does float math and memory traffic, which scale differently on a Cortex-M: treat a projection as +-30 %.
+
+The same ratio without the host's timing noise (with valgrind): the instructions the unix port executes for one
+cycle and for one pystone, counted by callgrind (the same count on every run, whatever else the machine is
+doing), give a board's cycle as (cycle instructions / pystone instructions) / the board's pystones per second.
+That is the median-like steady cycle, and the cycle that ends with the scheduled collection; a p99 needs times.
 """
 
 from __future__ import annotations
@@ -87,6 +92,57 @@ def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES)
     return out
 
 
+def _instructions(args: list[str]) -> int:
+    """User-space instructions of `micropython ARGS` (as _output), counted by callgrind."""
+    import tempfile
+
+    cmd, env = firmware.command("micropython", args)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "cg.out"
+        subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", *cmd], env=env,
+                       capture_output=True, timeout=900, check=True)
+        for line in out.read_text().splitlines():
+            if line.startswith(("summary:", "totals:")):
+                return int(line.split()[1])
+    raise ValueError("callgrind: no instruction count in its output")
+
+
+def measure_instructions(cycles: tuple[int, int] = (300, 1300), collections: int = 10,
+                         loops: tuple[int, int] = (500, 1500)) -> dict | None:
+    """Instruction counts (callgrind) on the unix port: cycle_instructions (a steady cycle on the fakes, the
+    scheduled collection's share taken out), gc_collect_instructions (one gc.collect() of the swimming fish's
+    heap) and pystone_instructions (one pystone loop): each the difference of two runs of different lengths, so
+    that start-up cancels. None without valgrind."""
+    import shutil
+
+    from firmware_py.app import GC_EVERY
+
+    if shutil.which("valgrind") is None:
+        return None
+    short, long = cycles
+    if long % GC_EVERY or short % GC_EVERY or long <= short:
+        raise ValueError(f"cycles: two run lengths, multiples of {GC_EVERY} cycles (one scheduled collection each)")
+    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run"]) for n in cycles]
+    collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections)])
+    stones = [_instructions([str(PYSTONE), str(n)]) for n in loops]
+    collect = (collected - runs[1]) / collections
+    return {"cycle_instructions": (runs[1] - runs[0]) / (long - short) - collect / GC_EVERY,
+            "gc_collect_instructions": collect,
+            "pystone_instructions": (stones[1] - stones[0]) / (3 * (loops[1] - loops[0]))}  # 3 runs of LOOPS
+
+
+def project_instructions(counts: dict, figures: dict) -> None:
+    """Each board's steady cycle and collection cycle in ms from the instruction counts (in `figures`)."""
+    figures["instructions"] = counts
+    per_stone = counts["pystone_instructions"]
+    for name, (_, rate) in BOARDS.items():
+        if name in figures["boards"]:
+            board = figures["boards"][name]
+            board["cycle_ms_by_instructions"] = counts["cycle_instructions"] / per_stone / rate * 1000
+            board["gc_cycle_ms_by_instructions"] = (counts["cycle_instructions"] + counts["gc_collect_instructions"]) \
+                / per_stone / rate * 1000
+
+
 def measure_imports() -> dict:
     """The heap the firmware's code takes on the unix port (firmware_py.selftest_imports): `imports` [(module,
     bytes)] in preload order, imports_kib, qstr_count and qstr_kib (the names interned at run time), and
@@ -140,4 +196,16 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
         lines.append(f"{b['label']:<22} {b['pystones_per_s']:>9.0f} {b['cycle_median_ms']:>10.2f} "
                      f"{b['cycle_p99_ms']:>8.2f} {100 * b['period_share']:>8.0f}% "
                      f"{b['cycle_p99_without_gc_ms']:>14.2f} {b['gc_cycle_ms']:>12.2f}")
+    counts = figures.get("instructions")
+    if counts:
+        lines.append(f"by instruction count (callgrind, no timing noise): a cycle "
+                     f"{counts['cycle_instructions'] / 1000:.1f}k instructions, the scheduled gc.collect() "
+                     f"+{counts['gc_collect_instructions'] / 1000:.1f}k, a pystone "
+                     f"{counts['pystone_instructions'] / 1000:.2f}k")
+        lines.append(f"{'board':<22} {'cycle ms':>9} {'of 10 ms':>9} {'gc cycle ms':>12}")
+        for name, b in figures["boards"].items():
+            if (boards and name not in boards) or "cycle_ms_by_instructions" not in b:
+                continue
+            lines.append(f"{b['label']:<22} {b['cycle_ms_by_instructions']:>9.2f} "
+                         f"{10 * b['cycle_ms_by_instructions']:>8.0f}% {b['gc_cycle_ms_by_instructions']:>12.2f}")
     return lines

@@ -1,6 +1,10 @@
 """A pystone-style benchmark (Dhrystone's record/procedure mix in Python), written for this project so that
-the unix port and a board can be compared in the same run. Prints `pystones_per_s N`."""
+the unix port and a board can be compared in the same run. Prints `pystones_per_s N`.
 
+    micropython mp_pystone.py [LOOPS]      # three runs of LOOPS (default 20000), the best rate
+"""
+
+import sys
 import time
 
 LOOPS = 20000
@@ -177,12 +181,13 @@ def now_us():
 
 
 def main():
+    loops = int(sys.argv[1]) if len(sys.argv) > 1 else LOOPS
     best = 0
     for _ in range(3):
         t0 = now_us()
-        proc0(LOOPS)
+        proc0(loops)
         dt = now_us() - t0
-        rate = LOOPS * 1000000 // max(1, dt)
+        rate = loops * 1000000 // max(1, dt)
         best = max(best, rate)
     print("pystones_per_s", best)
 

@@ -123,6 +123,51 @@ def test_the_micropython_codec_benchmark_still_runs():
                     "us_fishlink_telemetry_encode", "us_fishlink_command_decode"]
 
 
+@pytest.mark.wall_clock  # it runs a CPU-bound process beside itself
+def test_bench_firmware_projects_the_boards_from_instruction_counts_too(tmp_path):
+    """`crankfish bench firmware --instructions`: callgrind's counts of a cycle, of a collection and of a pystone
+    on the unix port, and each board's cycle from their ratio (no timing in it: the same figures on a busy
+    machine). Without valgrind the flag is refused with one line."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    from hil_sim import firmware_bench
+
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "300",
+                           "--soak-cycles", "0", "--board", "rp2040", "--instructions", "--json", str(out)],
+                          capture_output=True, text=True, timeout=600, cwd=str(ROOT))
+    if shutil.which("valgrind") is None:
+        assert proc.returncode != 0 and "valgrind is not installed" in proc.stderr
+        assert firmware_bench.measure_instructions() is None
+        return
+    assert proc.returncode == 0, proc.stderr
+    figures = json.loads(out.read_text())
+    counts = figures["instructions"]
+    # a cycle is some hundred thousand instructions of the unix port, a pystone some ten thousand
+    assert 50_000 < counts["cycle_instructions"] < 5_000_000 and 5_000 < counts["pystone_instructions"] < 500_000
+    assert counts["gc_collect_instructions"] > 10_000
+    board = figures["boards"]["rp2040"]
+    expected = counts["cycle_instructions"] / counts["pystone_instructions"] / 1200.0 * 1000
+    assert board["cycle_ms_by_instructions"] == pytest.approx(expected)
+    assert board["gc_cycle_ms_by_instructions"] == pytest.approx(
+        (counts["cycle_instructions"] + counts["gc_collect_instructions"]) / counts["pystone_instructions"] / 1.2)
+    assert "by instruction count" in proc.stdout and "RP2040" in proc.stdout.split("by instruction count")[1]
+    # the machine's load does not move a count: the same run beside a CPU-bound process counts within 0.5 % of
+    # it alone (what varies from run to run is the program's own: addresses differ, ~0.1 %), where timings move
+    # by tens of per cent
+    quiet = firmware_bench._instructions([str(firmware_bench.PYSTONE), "200"])
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        loaded = firmware_bench._instructions([str(firmware_bench.PYSTONE), "200"])
+    finally:
+        busy.kill()
+        busy.wait(timeout=10)
+    assert abs(loaded - quiet) <= 0.005 * quiet
+
+
 def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
     """`crankfish bench firmware --json`: the cycle, allocation and heap figures, and each board's projected
     p99 and its share of the 100 Hz period (the pystone ratio of the same run)."""

@@ -24,8 +24,11 @@ def bench_group() -> None:
               help="cycles swum before the fragmentation figure (360000: an hour at 100 Hz; 0: none)")
 @click.option("--imports", "with_imports", is_flag=True,
               help="also the heap each firmware module's code takes, and one Firmware object (JSON: imports)")
+@click.option("--instructions", "with_instructions", is_flag=True,
+              help="also the boards' cycle from callgrind's instruction counts of a cycle and of a pystone, which "
+                   "the machine's load does not move (needs valgrind; JSON: instructions, boards' *_by_instructions)")
 def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, runs: int, soak_cycles: int,
-                   with_imports: bool) -> None:
+                   with_imports: bool, with_instructions: bool) -> None:
     """The control cycle under the MicroPython unix port (median, p99, bytes allocated, heap peak) and its
     projection on STM32H7, ESP32 and RP2040 by the pystone ratio measured in the same run (method and error
     bars: hil_sim/firmware_bench.py), and the heap's largest free block after an hour of swimming."""
@@ -37,6 +40,11 @@ def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, 
         figures = firmware_bench.measure(runs=runs, cycles=cycles, soak_cycles=soak_cycles)
         if with_imports:
             figures["imports"] = firmware_bench.measure_imports()
+        if with_instructions:
+            counts = firmware_bench.measure_instructions()
+            if counts is None:
+                raise CliError("bench firmware --instructions: valgrind is not installed")
+            firmware_bench.project_instructions(counts, figures)
     except (FileNotFoundError, ValueError, subprocess.CalledProcessError) as exc:
         raise CliError(f"bench firmware: {exc}") from None
     if boards:
