@@ -24,6 +24,7 @@ except ImportError:  # CPython
 from firmware_py.hal.fake import FakeHal
 
 ALLOC_CYCLES = 200  # two tail beats of the fakes (a heading sample each, ~100 cycles apart)
+PERIOD_US = 10000  # the control period the fake clock moves on by between two cycles
 
 
 def percentile(values, q):
@@ -64,15 +65,22 @@ def swimming_fish(keyed=False):
     fish.boot()
     fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
     for _ in range(200):  # warm up: first calls fill caches
+        next_period(hal.clock)
         fish.link.host_silent_ms = 0  # a host that is there (the fake link is silent)
         fish.step(0.01)
     return fish, hal
 
 
+def next_period(clock):
+    """Sleep to the next 100 Hz period on the fake clock, as the loop does: each cycle sees 10 ms go by."""
+    clock.sleep_until(clock.ticks_add(clock.ticks_us(), PERIOD_US))
+
+
 def run_only(cycles, collections=0):
-    fish, _ = swimming_fish()
+    fish, hal = swimming_fish()
     link = fish.link
     for _ in range(cycles):
+        next_period(hal.clock)
         link.host_silent_ms = 0
         fish.step(0.01)
     for _ in range(collections):
@@ -104,11 +112,12 @@ def main(cycles, keyed=False, soak_cycles=0):
     heap_start = mem_alloc()
     heap_peak = heap_start
     for k in range(cycles):
+        next_period(clock)
         link.host_silent_ms = 0
         a0 = mem_alloc()
-        t0 = clock.ticks_us()
+        t0 = clock.cpu_us()  # the wall clock (the fake's ticks are board time, which only sleeping moves)
         fish.step(0.01)  # ends with gc.collect(), as in the loop
-        times[k] = clock.ticks_diff(clock.ticks_us(), t0)
+        times[k] = clock.ticks_diff(clock.cpu_us(), t0)
         if fish.cycle % GC_EVERY == 0 and n_gc < len(gc_times):
             gc_times[n_gc] = times[k]
             gc_at[n_gc] = k
@@ -124,6 +133,7 @@ def main(cycles, keyed=False, soak_cycles=0):
     gc.disable()
     a1 = mem_alloc()
     for _ in range(ALLOC_CYCLES):
+        next_period(clock)
         link.host_silent_ms = 0
         fish.step(0.01)
     alloc_total = mem_alloc() - a1
@@ -135,6 +145,7 @@ def main(cycles, keyed=False, soak_cycles=0):
     if lock is not None:
         alloc_cycles = 0
         for _ in range(ALLOC_CYCLES):
+            next_period(clock)
             link.host_silent_ms = 0
             gc.collect()
             lock()
@@ -166,6 +177,7 @@ def main(cycles, keyed=False, soak_cycles=0):
         # fragmentation: soak_cycles more cycles (360,000: an hour of swimming at 100 Hz), then the heap's largest
         # free block, from mem_info's "max free sz" (in GC blocks of 4 words)
         for _ in range(soak_cycles):
+            next_period(clock)
             link.host_silent_ms = 0
             fish.step(0.01)
         gc.collect()

@@ -115,38 +115,7 @@ def test_a_bad_board_config_is_refused_with_its_reason(tmp_path, config, why):
 
 
 # -- wrap-safe time ------------------------------------------------------------------------------------------
-class SteppedClock:
-    """A 30-bit microsecond tick the test moves (as a board's time.ticks_us), started near its wrap."""
-
-    MASK = (1 << 30) - 1
-
-    def __init__(self, start_us):
-        self.t = start_us
-
-    def ticks_us(self):
-        return self.t & self.MASK
-
-    @staticmethod
-    def ticks_diff(a, b):
-        return ((a - b + (1 << 29)) & SteppedClock.MASK) - (1 << 29)
-
-    @staticmethod
-    def ticks_add(a, b):
-        return (a + b) & SteppedClock.MASK
-
-    def cpu_us(self):
-        return self.ticks_us()
-
-    def sleep_until(self, t):
-        ahead = self.ticks_diff(t, self.ticks_us())
-        if ahead > 0:
-            self.t += ahead
-
-    def wait_readable(self, port, timeout_us):
-        if port.pending():
-            return True
-        self.t += timeout_us
-        return port.pending()
+SteppedClock = fake.FakeClock  # a 30-bit microsecond tick the test moves (`t`), as a board's time.ticks_us
 
 
 class SilentAfterBootImu(fake.FakeImu):

@@ -9,42 +9,44 @@ from firmware_py.gen.dxl_consts import INST_PING, INST_SYNC_READ, MODEL_NUMBER
 
 
 class FakeClock:
-    """Wall time; sleeping returns at once (the cycles run back to back). Under MicroPython the ticks are
-    time.ticks_* called as BoardClock calls them on a board (so a cycle pays for its clock reads what it pays
-    there), under CPython a 30-bit circle."""
+    """Board time that the cycles move: ticks_us() is a 30-bit microsecond tick (as time.ticks_us on a board,
+    started at start_us: a test starts it near its wrap) that only sleep_until() and waits advance, or a test
+    through `t`. A bench cycle sleeps to its next period, so each sees its 10 ms go by whatever the host's
+    speed: telemetry, heartbeats and the servos' ticks fall due as at 100 Hz on a board. cpu_us() is the wall
+    clock that times the work."""
+
+    def __init__(self, start_us=0):
+        self.t = start_us
+
+    def ticks_us(self):
+        return self.t & 0x3FFFFFFF
+
+    def ticks_diff(self, a, b):
+        return ((a - b + 0x20000000) & 0x3FFFFFFF) - 0x20000000
+
+    def ticks_add(self, a, b):
+        return (a + b) & 0x3FFFFFFF
 
     if hasattr(time, "ticks_us"):
 
-        def ticks_us(self):
-            return time.ticks_us()
-
-        def ticks_diff(self, a, b):
-            return time.ticks_diff(a, b)
-
-        def ticks_add(self, a, b):
-            return time.ticks_add(a, b)
-
         def cpu_us(self):
-            return time.ticks_us()
+            return time.ticks_us() & 0x3FFFFFFF
 
     else:
 
-        def ticks_us(self):
-            return (time.monotonic_ns() // 1000) & ((1 << 30) - 1)
-
-        def ticks_diff(self, a, b):
-            return ((a - b + (1 << 29)) & ((1 << 30) - 1)) - (1 << 29)
-
-        def ticks_add(self, a, b):
-            return (a + b) & ((1 << 30) - 1)
-
         def cpu_us(self):
-            return self.ticks_us()
+            return (time.monotonic_ns() // 1000) & 0x3FFFFFFF
 
-    def sleep_until(self, t):
-        pass
+    def sleep_until(self, t_us):
+        ahead = self.ticks_diff(t_us, self.ticks_us())
+        if ahead > 0:
+            self.t = (self.t + ahead) & 0x3FFFFFFF  # kept below 2**30: no boxed integer on a board
 
     def wait_readable(self, port, timeout_us):
+        """The fakes answer inside send(): a reply is there at once, or the whole wait goes by."""
+        if port.pending():
+            return True
+        self.t = (self.t + timeout_us) & 0x3FFFFFFF
         return port.pending()
 
 
