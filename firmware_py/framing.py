@@ -124,7 +124,8 @@ class FrameReceiver:
     def fill(self, port):
         """One read (at most `chunk` bytes) from `port` (an object with recv_into) into the buffer; the count
         read."""
-        self._make_room(self.chunk)  # after it w + chunk <= capacity: the store below never resizes buf
+        if self.capacity - self.w < self.chunk:  # (checked here first: most reads need no room made)
+            self._make_room(self.chunk)  # after it w + chunk <= capacity: the store below never resizes buf
         n = port.recv_into(self._read)
         if n:
             w = self.w
