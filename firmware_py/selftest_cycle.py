@@ -9,8 +9,8 @@ an instruction counter (callgrind) is wrapped around; two counts apart give the 
 one collection.
 Prints `key value` lines: cycles, us_median, us_p99, us_max, gc_cycles and us_gc_cycle_median (the cycles that
 end with the scheduled gc.collect(), one in gc_every_cycles), us_p99_without_gc (the other cycles),
-alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles
-without collection), alloc_cycles (how many of those cycles allocate at all: under heap_lock), heap_growth_bytes.
+alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles without collection), alloc_cycles (how many of those
+cycles allocate at all: under heap_lock), heap_growth_bytes.
 """
 
 import gc
@@ -90,7 +90,6 @@ def run_only(cycles, collections=0):
 
 
 def main(cycles, keyed=False, soak_cycles=0):
-
     mem_alloc = getattr(gc, "mem_alloc", None)
     if mem_alloc is None:  # CPython: timing only
 

@@ -224,11 +224,17 @@ class EmulatedServo:
     def present_position(self) -> int:
         """Present Position: the shaft's pulses in the register's direction (Drive Mode bit 0 reverses it)."""
         self.synced()
-        return int(round(self.sign * self.raw_pulses())) - self.base_pulses + self.homing_offset
+        return self._position_of(self.pos_rad)
 
     def present_velocity(self) -> int:
         self.synced()
-        return int(round(self.sign * self.vel_radps / RADPS_PER_VEL_LSB))
+        return self._velocity_of(self.vel_radps)
+
+    def _position_of(self, pos_rad: float) -> int:
+        return int(round(self.sign * (pos_rad / RAD_PER_PULSE))) - self.base_pulses + self.homing_offset
+
+    def _velocity_of(self, vel_radps: float) -> int:
+        return int(round(self.sign * vel_radps / RADPS_PER_VEL_LSB))
 
     # -- control table side effects ----------------------------------------------------------------
     def _on_write(self, item: dict[str, Any], old: int, new: int) -> None:
@@ -286,8 +292,8 @@ class EmulatedServo:
         status = address < _STATUS_END and _STATUS_ADDRESS < end
         shaft = self.shaft.tolist()
         if motion or status:  # one position and one velocity for both runs (present_position/velocity)
-            position = int(round(sign * (shaft[xc430.SH_POS] / RAD_PER_PULSE))) - self.base_pulses + self.homing_offset
-            velocity = int(round(sign * shaft[xc430.SH_VEL] / RADPS_PER_VEL_LSB))
+            position = self._position_of(shaft[xc430.SH_POS])
+            velocity = self._velocity_of(shaft[xc430.SH_VEL])
         if motion:
             load = sign * shaft[xc430.SH_TORQUE] / STALL_TORQUE_NM_12V * 1000
             _MOTION.store(t, (round(sign * shaft[xc430.SH_DUTY] * 885),  # PRESENT_PWM
