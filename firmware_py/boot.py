@@ -34,8 +34,8 @@ HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix",
 
 def intern_texts():
     """Intern the firmware's longer string constants (gen/texts.py) before its code loads, then drop that module:
-    a constant that equals an interned name loads as that name, not as a str object on the heap (imports
-    116.3 -> 111.3 KiB on the unix port; the heading scenario then passes in 144 KiB, was 148)."""
+    a constant that equals an interned name loads as that name, not as a str object on the heap (the .mpy
+    build's imports 120.2 -> 115.0 KiB on the unix port; the heading scenario then passes in 144 KiB, was 148)."""
     import gc
     import sys
 

@@ -1,6 +1,6 @@
 """Where the loop's call frames land: boot.start() on the fake HAL, then one object of a heap-allocated frame's
 size (six GC blocks on the unix port) made; it must come from the frame room boot.start() held while the code
-loaded (the lowest free run since), not from the end of the heap past every hole.
+loaded (or a hole below it), not from the end of the heap past every hole.
 
     micropython -m firmware_py.selftest_frames
 Prints `frame_in_room 1` (0 without the room) and the addresses.
@@ -27,7 +27,8 @@ def main():
     fish = boot.start({"servo_ids": [1, 2]}, FakeHal(None))
     probe = tuple(range(20))  # 16 + 20 words: a block run like a frame of ~20 slots
     print("probe", id(probe), "room", at[0], "room_bytes", boot.FRAME_ROOM)
-    print("frame_in_room", 1 if at[0] <= id(probe) < at[0] + boot.FRAME_ROOM else 0)
+    # in the room, or in a hole below it: either way the scan from the lowest free block ends before the code
+    print("frame_in_room", 1 if id(probe) < at[0] + boot.FRAME_ROOM else 0)
     print("mode", fish.scheduler.mode)
     return 0
 

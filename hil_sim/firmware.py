@@ -100,10 +100,21 @@ def command(runtime: str, args: list[str], root: Path | None = None,
     raise ValueError(f"runtime: {runtime!r} is not micropython or cpython")
 
 
+def run(runtime: str, args: list[str], timeout_s: float = 120, check: bool = False, prefix: tuple[str, ...] = (),
+        heapsize: str | None = HEAP) -> subprocess.CompletedProcess:
+    """Run `python|micropython ARGS` (as command() makes it, after `prefix`: a tool wrapped around it) to its
+    end, output captured. It runs in the folder it imports firmware_py from: a `-m` or `-c` run puts its working
+    directory first on the path, so from a checkout's root the unix port would compile the sources at import
+    instead of loading the .mpy build the SIL runs."""
+    cmd, env = command(runtime, args, heapsize=heapsize)
+    cwd = env["MICROPYPATH"] if runtime == "micropython" else None
+    return subprocess.run([*prefix, *cmd], capture_output=True, text=True, env=env, timeout=timeout_s, check=check,
+                          cwd=cwd)
+
+
 def run_module(runtime: str, module: str, *args: str, timeout_s: float = 120) -> tuple[int, str]:
     """Run `-m module args` of the firmware to its end: (exit status, everything it printed)."""
-    cmd, env = command(runtime, ["-m", module, *args])
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout_s)
+    proc = run(runtime, ["-m", module, *args], timeout_s)
     return proc.returncode, proc.stdout + proc.stderr
 
 

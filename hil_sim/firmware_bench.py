@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import re
 import statistics
-import subprocess
 from pathlib import Path
 
 from hil_sim import firmware
@@ -32,10 +31,9 @@ PERIOD_US = 10_000  # the 100 Hz control period
 def _output(args: list[str], timeout_s: float = 600) -> str:
     """What `micropython ARGS` printed, with firmware_py importable (the SIL's launcher, its heap)."""
     try:
-        cmd, env = firmware.command("micropython", args)
+        return firmware.run("micropython", args, timeout_s, check=True).stdout
     except firmware.FirmwareToolMissingError as exc:
         raise FileNotFoundError(str(exc)) from None
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout_s, check=True).stdout
 
 
 def _run(args: list[str]) -> dict[str, float]:
@@ -96,11 +94,10 @@ def _instructions(args: list[str]) -> int:
     """User-space instructions of `micropython ARGS` (as _output), counted by callgrind."""
     import tempfile
 
-    cmd, env = firmware.command("micropython", args)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "cg.out"
-        subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", *cmd], env=env,
-                       capture_output=True, timeout=900, check=True)
+        firmware.run("micropython", args, 900, check=True,
+                     prefix=("valgrind", "--tool=callgrind", f"--callgrind-out-file={out}"))
         for line in out.read_text().splitlines():
             if line.startswith(("summary:", "totals:")):
                 return int(line.split()[1])

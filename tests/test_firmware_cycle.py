@@ -78,7 +78,8 @@ def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_p
 def test_the_loops_call_frames_land_in_the_frame_room_below_the_code():
     # a function with more than 11 locals + stack slots gets its frame from the heap, found by a scan from the
     # lowest free block: boot.start() keeps FRAME_ROOM free below the code so that scan ends at once (a probe of a
-    # frame's size lands in it, not past every hole at the end of the heap); as the SIL runs it (.mpy, 512K)
+    # frame's size lands in it, or in a hole below it, not past every hole at the end of the heap); as the SIL
+    # runs it (.mpy, 512K). The figure it stands for: bench_sil's instructions per lockstep cycle
     from hil_sim.firmware import run_module
 
     status, out = run_module("micropython", "firmware_py.selftest_frames")

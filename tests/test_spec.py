@@ -32,7 +32,6 @@ def test_the_message_tables_long_names_are_interned_not_strings_on_the_heap():
     # and NAMEs load as interned names: an interned string is an immediate object (id() not 8-byte aligned), a
     # string on the heap is an address; a string made at run time is the control. From source (a board compiling
     # the .py files) and from the .mpy files the SIL and `crankfish flash --mpy` use.
-    import subprocess
 
     from hil_sim import firmware
 
@@ -44,9 +43,7 @@ def test_the_message_tables_long_names_are_interned_not_strings_on_the_heap():
         "made = ''.join(['spec_version', '_major_x'])\n"
         "print(len(names), sum(1 for n in names if id(n) & 7 == 0), id(made) & 7 == 0)\n"
     )
-    cmd, env = firmware.command("micropython", ["-c", script])
-    for proc in (run_micropython("-c", script),
-                 subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)):
+    for proc in (run_micropython("-c", script), firmware.run("micropython", ["-c", script])):
         assert proc.returncode == 0, proc.stderr
         long_names, on_heap, control_on_heap = proc.stdout.split()
         assert int(long_names) >= 40 and on_heap == "0" and control_on_heap == "True"
@@ -56,7 +53,6 @@ def test_the_firmwares_longer_texts_load_interned_after_boot_interns_them():
     # boot.start() interns gen/texts (every string constant over ten characters of the modules it loads) before
     # the code loads, then drops that module: a module's text constants are then interned names, not str objects
     # on the heap. Without intern_texts() (the control) the same constants are on the heap. From the .mpy files.
-    import subprocess
 
     from hil_sim import firmware
 
@@ -72,8 +68,7 @@ def test_the_firmwares_longer_texts_load_interned_after_boot_interns_them():
     )
     seen = {}
     for mode in ("interned", "plain"):
-        cmd, env = firmware.command("micropython", ["-c", script, mode])
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+        proc = firmware.run("micropython", ["-c", script, mode])
         assert proc.returncode == 0, proc.stderr
         seen[mode] = proc.stdout.split()
     count, on_heap, kept = seen["interned"]
