@@ -144,6 +144,7 @@ def test_a_direction_pin_wired_elsewhere_loses_every_request(tmp_path):
     assert losses[uart]["lost_tx"] > 0, losses
 
 
+@pytest.mark.wall_clock  # a reply 0.5 ms after the request against a 5 ms hold: real time
 def test_a_reply_that_starts_before_the_master_lets_go_of_the_line_is_lost(tmp_path):
     """The shim's half-duplex model on the real unix port: a servo stand-in answers each request after 0.5 ms
     (Return Delay Time 250); a master that releases the direction pin at once hears it, one that holds the line
