@@ -9,7 +9,6 @@ register changes), median and p99 over 20 commands.
 
 from __future__ import annotations
 
-import os
 import shutil
 import statistics
 import subprocess
@@ -22,6 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import host_sdk  # noqa: E402
+from hil_sim import firmware_bench  # noqa: E402
 from hil_sim.plant.swimmer import SwimmerParams, SwimmerTables  # noqa: E402
 from hil_sim.sil import LockstepSil  # noqa: E402
 
@@ -97,12 +97,7 @@ def firmware_instructions_per_cycle(cycles: int = 200) -> float | None:
                 subprocess.run(["callgrind_control", "-d", pid], capture_output=True, timeout=60)
         finally:
             sil_module.firmware_command = plain
-        total = 0
-        for name in os.listdir(out):
-            with open(os.path.join(out, name)) as f:
-                for line in f:
-                    if line.startswith("totals:"):
-                        total += int(line.split()[1])
+        total = sum(firmware_bench.callgrind_total(path) for path in Path(out).iterdir())
     return total / cycles
 
 

@@ -104,8 +104,7 @@ def main(cycles, keyed=False, soak_cycles=0):
     from firmware_py.app import GC_EVERY
 
     times = array("i", bytearray(4 * cycles))  # made before measuring, so it does not count as heap growth
-    gc_times = array("i", bytearray(4 * (cycles // GC_EVERY + 1)))  # the cycles that ended with the collection
-    gc_at = array("i", bytearray(4 * (cycles // GC_EVERY + 1)))
+    gc_at = array("i", bytearray(4 * (cycles // GC_EVERY + 1)))  # the cycles that ended with the collection
     n_gc = 0
     gc.collect()
     heap_start = mem_alloc()
@@ -117,8 +116,7 @@ def main(cycles, keyed=False, soak_cycles=0):
         t0 = clock.cpu_us()  # the wall clock (the fake's ticks are board time, which only sleeping moves)
         fish.step(0.01)  # ends with gc.collect(), as in the loop
         times[k] = clock.ticks_diff(clock.cpu_us(), t0)
-        if fish.cycle % GC_EVERY == 0 and n_gc < len(gc_times):
-            gc_times[n_gc] = times[k]
+        if fish.cycle % GC_EVERY == 0 and n_gc < len(gc_at):
             gc_at[n_gc] = k
             n_gc += 1
         if a0 > heap_peak:  # in use just before the cycle: the most the heap held
@@ -161,7 +159,7 @@ def main(cycles, keyed=False, soak_cycles=0):
     print("gc_every_cycles", GC_EVERY)
     print("gc_cycles", n_gc)
     if n_gc:
-        print("us_gc_cycle_median", percentile(gc_times[:n_gc], 0.5))
+        print("us_gc_cycle_median", percentile([times[gc_at[j]] for j in range(n_gc)], 0.5))
         for j in range(n_gc):
             times[gc_at[j]] = -1
         print("us_p99_without_gc", percentile(times, 0.99))

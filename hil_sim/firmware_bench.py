@@ -90,6 +90,15 @@ def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES)
     return out
 
 
+def callgrind_total(path: Path) -> int:
+    """The instruction count a callgrind output file records: its `totals:` line (in a part dumped with
+    callgrind_control -d, `summary:` reads 0)."""
+    for line in reversed(path.read_text().splitlines()):
+        if line.startswith("totals:"):
+            return int(line.split()[1])
+    raise ValueError(f"callgrind: no instruction count in {path}")
+
+
 def _instructions(args: list[str]) -> int:
     """User-space instructions of `micropython ARGS` (as _output), counted by callgrind."""
     import tempfile
@@ -98,10 +107,7 @@ def _instructions(args: list[str]) -> int:
         out = Path(tmp) / "cg.out"
         firmware.run("micropython", args, 900, check=True,
                      prefix=("valgrind", "--tool=callgrind", f"--callgrind-out-file={out}"))
-        for line in out.read_text().splitlines():
-            if line.startswith(("summary:", "totals:")):
-                return int(line.split()[1])
-    raise ValueError("callgrind: no instruction count in its output")
+        return callgrind_total(out)
 
 
 def measure_instructions(cycles: tuple[int, int] = (300, 1300), collections: int = 10,

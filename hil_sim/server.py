@@ -169,7 +169,8 @@ class CpuClaim:
     Why pin at all: in lockstep the simulator and the firmware never run at once, each blocked on the other, so
     one CPU loses nothing; and a process woken on the CPU that woke it skips the idle CPU's wake-up (an
     inter-processor interrupt, and in a VM the hypervisor's) at each of the two hand-overs of every control
-    cycle. Measured: real-time factor ~25x pinned against ~19.5x free (benchmarks/bench_sil.py, same machine)."""
+    cycle. Measured on a 2-CPU VM, 30 s of lockstep swimming, interleaved runs: real-time factor ~25x with both on
+    one CPU against ~19.5x free."""
 
     def __init__(self, folder: Path | None = None) -> None:
         self.cpu: int | None = None

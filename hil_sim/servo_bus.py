@@ -319,7 +319,7 @@ class EmulatedServo:
             _SLOW.store(t, (round(sign * loops.traj_vel_lsb),  # VELOCITY_TRAJECTORY
                             round(sign * traj - self.base_pulses + self.homing_offset) if traj is not None else 0,
                             round(voltage_v * 10),  # PRESENT_INPUT_VOLTAGE
-                            round(float(self.heat[H_TEMPERATURE_C])),  # PRESENT_TEMPERATURE
+                            round(self.temperature_c),  # PRESENT_TEMPERATURE
                             int(self.backup is not None)))  # BACKUP_READY
         if state:
             _STATE.store(t, (int(self.registered is not None), self._hw_error_at(voltage_v)))

@@ -53,7 +53,6 @@ def test_the_firmwares_longer_texts_load_interned_after_boot_interns_them():
     # boot.start() interns gen/texts (every string constant over ten characters of the modules it loads) before
     # the code loads, then drops that module: a module's text constants are then interned names, not str objects
     # on the heap. Without intern_texts() (the control) the same constants are on the heap. From the .mpy files.
-
     from hil_sim import firmware
 
     script = (
