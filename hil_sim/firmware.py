@@ -13,6 +13,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from protocol import constfold, toolchain
 from protocol.toolchain import HOST_MARCH, find_tool, stage_firmware
 
 RUNTIMES = ("micropython", "cpython")
@@ -44,9 +45,10 @@ def _cache_base() -> Path:
 
 def compiled_root(root: Path | None = None) -> Path:
     """A folder holding firmware_py from `root` compiled to .mpy by mpy-cross for this machine's native code (as
-    `crankfish flash --mpy` compiles it for a board), self-tests included; made once per version of the sources
-    and of mpy-cross, in a cache (XDG_CACHE_HOME/crankfish/mpy). The unix port then imports bytecode: no
-    compiler run, and none of its heap, at boot. Without mpy-cross, or for a tree with .mpy files in it already:
+    `crankfish flash --mpy` compiles it for a board), self-tests included; made once per version of the sources,
+    of mpy-cross and of the build's code (protocol.toolchain, protocol.constfold), in a cache
+    (XDG_CACHE_HOME/crankfish/mpy). The unix port then imports bytecode: no compiler run, and none of its heap,
+    at boot. Without mpy-cross, or for a tree with .mpy files in it already:
     `root` itself."""
     root = root or firmware_root()
     src = root / "firmware_py"
@@ -60,6 +62,8 @@ def compiled_root(root: Path | None = None) -> Path:
         return known  # this process compiled or found it already: no hashing, no mpy-cross run per SIL start
     digest = hashlib.sha256()
     digest.update(f"{_mpy_cross_version(mpy_cross)}{HOST_MARCH}".encode())
+    for step in (toolchain, constfold):  # the build's own code: a change to it is a new build
+        digest.update(Path(step.__file__).read_bytes())
     for path in files:
         digest.update(str(path.relative_to(src)).encode() + b"\0" + path.read_bytes() + b"\0")
     out = _cache_base() / digest.hexdigest()[:16]

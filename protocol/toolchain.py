@@ -8,8 +8,11 @@ import platform
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Iterable
 from pathlib import Path
+
+from protocol.constfold import FoldError, fold_constants
 
 FLASH_SKIP = ("selftest_", "__pycache__")  # not copied to a board
 HOST_MARCH = {"x86_64": "x64", "amd64": "x64", "i686": "x86", "i386": "x86"}.get(platform.machine().lower())
@@ -25,33 +28,51 @@ def find_tool(name: str) -> str | None:
     return str(here) if here.exists() else shutil.which(name)
 
 
+def _module_name(package: str, rel: Path) -> str:
+    parts = (package, *rel.with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
 def stage_firmware(src: Path, target: Path, compile_mpy: bool = False, march: str | None = None,
                    skip: Iterable[str] = FLASH_SKIP) -> Path:
     """A clean copy of the firmware package `src` in target/<its name> (sources, or .mpy files compiled for
-    `march`), without the files whose path has a part starting with one of `skip`. A module with viper code is
-    copied as source when no `march` is given: a board compiles viper itself at import, an .mpy needs the arch."""
+    `march`), without the files whose path has a part starting with one of `skip`. The sources are first folded
+    (protocol.constfold: other modules' const() names become their numbers, line numbers kept). A module with
+    viper code is copied as source when no `march` is given: a board compiles viper itself at import, an .mpy
+    needs the arch."""
     skip = tuple(skip)
     out = target / src.name
+    files = [path for path in sorted(src.rglob("*")) if not path.is_dir()
+             and not any(part.startswith(skip) for part in path.relative_to(src).parts)]
+    sources = {_module_name(src.name, p.relative_to(src)): p.read_text() for p in files if p.suffix == ".py"}
+    try:
+        folded = fold_constants(sources)
+    except FoldError as exc:
+        raise StageError(f"cannot fold the constants of {exc}") from None
     mpy_cross = None
-    for path in sorted(src.rglob("*")):
-        rel = path.relative_to(src)
-        if any(part.startswith(skip) for part in rel.parts) or path.is_dir():
-            continue
-        dest = out / rel
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix == ".py" and compile_mpy:  # __init__ too: a package's source would be compiled at boot
-            if march is None and "@micropython.viper" in path.read_text():
+    with tempfile.TemporaryDirectory(prefix="crankfish-stage-") as scratch:
+        for path in files:
+            rel = path.relative_to(src)
+            dest = out / rel
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            if path.suffix == ".json":
                 shutil.copy2(path, dest)
+            if path.suffix != ".py":
                 continue
+            text = folded[_module_name(src.name, rel)]
+            if not compile_mpy or (march is None and "@micropython.viper" in text):
+                dest.write_text(text)
+                continue
+            # __init__ too: a package's source would be compiled at boot
             mpy_cross = mpy_cross or find_tool("mpy-cross")
             if mpy_cross is None:
                 raise StageError("mpy-cross is not installed (pip install mpy-cross)")
+            folded_py = Path(scratch) / "module.py"
+            folded_py.write_text(text)
             # -s: tracebacks name firmware_py/x.py, not the build machine's path (a qstr per module, too)
             cmd = [mpy_cross, *([f"-march={march}"] if march else []), "-s", f"{src.name}/{rel.as_posix()}",
-                   "-o", str(dest.with_suffix(".mpy")), str(path)]
+                   "-o", str(dest.with_suffix(".mpy")), str(folded_py)]
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
             if proc.returncode:
                 raise StageError(f"mpy-cross {rel}: {(proc.stderr.strip() or 'failed').splitlines()[-1]}")
-        elif path.suffix in (".py", ".json"):
-            shutil.copy2(path, dest)
     return out
