@@ -90,11 +90,13 @@ def load_plant(source: str | os.PathLike[str] | dict | None) -> dict:
 
 
 def _shared_tables() -> SwimmerTables:
-    """Swimmer tables are the same for every run with default parameters: build them once per process."""
+    """Swimmer tables are the same for every run with default parameters: made once per process, their rows from
+    the cache folder (XDG_CACHE_HOME/crankfish/tables) where an earlier process saved them."""
     if 0 not in _TABLES:
         from hil_sim.plant.swimmer import SwimmerParams
 
-        _TABLES[0] = SwimmerTables(SwimmerParams())
+        cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "crankfish" / "tables"
+        _TABLES[0] = SwimmerTables.cached(SwimmerParams(), cache)
     return _TABLES[0]
 
 

@@ -208,3 +208,22 @@ def test_truth_can_be_read_while_another_thread_runs_the_plant():
         runner.join(timeout=10)
         sys.setswitchinterval(interval)
     assert not errors, errors
+
+
+def test_cached_tables_are_the_made_ones_and_a_bad_file_is_made_again(tmp_path):
+    """The simulator's start loads the swimmer's grid rows an earlier process saved: the same bytes as made, a
+    partial file made again, and a folder it cannot write only means making them each time."""
+    made = SwimmerTables(SwimmerParams())
+    first = SwimmerTables.cached(SwimmerParams(), tmp_path)  # makes and saves
+    (saved,) = tmp_path.glob("swimmer-*.npy")
+    again = SwimmerTables.cached(SwimmerParams(), tmp_path)  # loads
+    for tables in (first, again):
+        assert np.array_equal(tables.table, made.table) and np.array_equal(tables.delta, made.delta)
+    other = SwimmerTables.cached(SwimmerParams({"head_mass_kg": made.p["head_mass_kg"] * 1.5}), tmp_path)
+    assert len(list(tmp_path.glob("swimmer-*.npy"))) == 2 and not np.array_equal(other.table, made.table)
+    saved.write_bytes(saved.read_bytes()[:4096])
+    assert np.array_equal(SwimmerTables.cached(SwimmerParams(), tmp_path).table, made.table)
+    assert saved.stat().st_size > 4096  # made again, saved whole
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert np.array_equal(SwimmerTables.cached(SwimmerParams(), blocked / "tables").table, made.table)

@@ -20,9 +20,14 @@ interpolates one row of that table and does a few small matrix products.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
+import tempfile
 from array import array
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -99,7 +104,8 @@ def _strips(p: SwimmerParams) -> dict:
 class SwimmerTables:
     """Shape-dependent quantities on a q grid, interpolated linearly at run time."""
 
-    def __init__(self, p: SwimmerParams):
+    def __init__(self, p: SwimmerParams, table: np.ndarray | None = None):
+        """`table`: the grid's rows as made before for the same p (SwimmerTables.cached), or None to make them."""
         self.p = p
         st = _strips(p)
         self.n = len(st["ds"])
@@ -113,16 +119,43 @@ class SwimmerTables:
         self.c_rows = np.concatenate([-0.5 * rho * st["cdn"] * st["depth"] * st["ds"],
                                       -0.5 * rho * p["C_f"] * st["perim"] * st["ds"]])
         self.grid = np.arange(-Q_MAX, Q_MAX + Q_STEP / 2, Q_STEP)
-        rows = [self._row(q) for q in self.grid]
-        table = np.array(rows)
-        # q-derivatives of M (6), B (3), I_q (1) by central differences along the grid
-        inertial = table[:, :10]
-        deriv = np.gradient(inertial, Q_STEP, axis=0)
-        self.table = np.concatenate([table, deriv], axis=1)
+        if table is None:
+            rows = np.array([self._row(q) for q in self.grid])
+            # q-derivatives of M (6), B (3), I_q (1) by central differences along the grid
+            table = np.concatenate([rows, np.gradient(rows[:, :10], Q_STEP, axis=0)], axis=1)
+        self.table = table
         self.delta = np.diff(self.table, axis=0)
         self.w_end = 26 + 8 * self.n  # strip rows are table[26:w_end]
         self.te_pos = 24  # TE position at te_pos, te_pos + 1
         self.d0 = self.w_end  # derivatives of M, B, I_q from here
+
+    @classmethod
+    def cached(cls, p: SwimmerParams, folder: Path) -> SwimmerTables:
+        """The tables for p, their grid rows loaded from `folder` where an earlier process saved them (the same
+        bytes; making the 1901 rows takes 0.2 s of every simulator's start), else made and saved there. The file's
+        name is a digest of p, of the plant's code and of numpy's version: a change to any is a new file."""
+        digest = hashlib.sha256(json.dumps(p.values, sort_keys=True).encode() + np.__version__.encode())
+        for source in sorted(Path(__file__).parent.glob("*.py")):
+            digest.update(source.read_bytes())
+        path = folder / f"swimmer-{digest.hexdigest()[:16]}.npy"
+        try:
+            table = np.load(path, allow_pickle=False)
+        except (OSError, ValueError):
+            table = None
+        n = len(_strips(p)["ds"])
+        grid_len = len(np.arange(-Q_MAX, Q_MAX + Q_STEP / 2, Q_STEP))
+        if table is not None and (table.shape != (grid_len, 26 + 8 * n + 10) or table.dtype != np.float64):
+            table = None  # not what this code makes (a partial file): make it again
+        tables = cls(p, table)
+        if table is None:
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                with tempfile.NamedTemporaryFile(dir=folder, suffix=".npy", delete=False) as tmp:
+                    np.save(tmp, tables.table, allow_pickle=False)
+                os.replace(tmp.name, path)  # atomic: a process beside this one finds a whole file or none
+            except OSError:
+                pass  # a read-only cache: the tables are made each time, as before
+        return tables
 
     def geometry(self, q: float) -> dict:
         """Head-frame strip positions, normals, tangents and J = dr/dq; the trailing edge too."""
