@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -36,7 +37,30 @@ _COMPILED: dict[tuple, Path] = {}
 
 @functools.cache
 def _mpy_cross_version(mpy_cross: str) -> str:
-    return subprocess.run([mpy_cross, "--version"], capture_output=True, text=True, timeout=30).stdout
+    """`mpy-cross --version` (a process start, ~60 ms: the pip wrapper is a Python script), kept in the cache
+    folder under the tool's path, size and mtime, so a simulator's start does not run it again; reinstalling
+    mpy-cross rewrites its wrapper, and it is asked again."""
+    stat = os.stat(mpy_cross)
+    key = f"{mpy_cross}|{stat.st_size}|{stat.st_mtime_ns}"
+    known_path = _cache_base() / "mpy-cross-versions.json"
+    try:
+        known = json.loads(known_path.read_text())
+        if not isinstance(known, dict):
+            known = {}
+    except (OSError, ValueError):
+        known = {}
+    if isinstance(known.get(key), str):
+        return known[key]
+    version = subprocess.run([mpy_cross, "--version"], capture_output=True, text=True, timeout=30).stdout
+    known[key] = version
+    try:
+        known_path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile("w", dir=known_path.parent, suffix=".json", delete=False) as tmp:
+            json.dump(known, tmp)
+        os.replace(tmp.name, known_path)  # atomic: a process beside this one reads a whole file
+    except OSError:
+        pass  # a read-only cache: asked each time, as before
+    return version
 
 
 def _cache_base() -> Path:

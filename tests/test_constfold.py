@@ -1,4 +1,4 @@
-"""The build's cross-module constant folding (protocol.constfold), on small packages and on the firmware."""
+"""The firmware's build: cross-module constant folding (protocol.constfold), and what its cache is keyed on."""
 
 from __future__ import annotations
 
@@ -132,3 +132,26 @@ def test_the_staged_firmware_is_folded_line_for_line():
     assert changed >= 10
     assert "fl.FAULT_" in (src / "failsafe.py").read_text() and "fl.FAULT_" not in failsafe
     assert "\n_SYNC0 = const(165)" in msgs  # framing used it; it is a number there now
+
+
+def test_the_mpy_cross_version_is_asked_once_per_installed_tool(tmp_path, monkeypatch):
+    """Each simulator start keys its .mpy build on mpy-cross's version: remembered in the cache folder under the
+    tool's size and mtime (asking costs a process start), asked again when the tool is reinstalled."""
+    import os
+
+    from hil_sim import firmware
+
+    calls = tmp_path / "calls"
+    tool = tmp_path / "mpy-cross"
+    tool.write_text(f"#!/bin/sh\necho x >> {calls}\necho 'mpy-cross v9'\n")
+    tool.chmod(0o755)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    for _ in range(2):
+        firmware._mpy_cross_version.cache_clear()
+        assert firmware._mpy_cross_version(str(tool)) == "mpy-cross v9\n"
+    assert calls.read_text().count("x") == 1
+    stat = tool.stat()
+    os.utime(tool, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000_000))  # reinstalled
+    firmware._mpy_cross_version.cache_clear()
+    assert firmware._mpy_cross_version(str(tool)) == "mpy-cross v9\n" and calls.read_text().count("x") == 2
+    firmware._mpy_cross_version.cache_clear()
