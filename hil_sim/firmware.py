@@ -14,6 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from hil_sim.cache import cache_folder, replaced
 from protocol import constfold, toolchain
 from protocol.toolchain import HOST_MARCH, find_tool, stage_firmware
 
@@ -54,17 +55,15 @@ def _mpy_cross_version(mpy_cross: str) -> str:
     version = subprocess.run([mpy_cross, "--version"], capture_output=True, text=True, timeout=30).stdout
     known[key] = version
     try:
-        known_path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile("w", dir=known_path.parent, suffix=".json", delete=False) as tmp:
-            json.dump(known, tmp)
-        os.replace(tmp.name, known_path)  # atomic: a process beside this one reads a whole file
+        with replaced(known_path) as f:
+            json.dump(known, f)
     except OSError:
         pass  # a read-only cache: asked each time, as before
     return version
 
 
 def _cache_base() -> Path:
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "crankfish" / "mpy"
+    return cache_folder("mpy")
 
 
 def compiled_root(root: Path | None = None) -> Path:

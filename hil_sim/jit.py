@@ -10,6 +10,8 @@ import hashlib
 import os
 from pathlib import Path
 
+from hil_sim.cache import cache_folder
+
 # numba's on-disk cache is keyed by the file a compiled function is in, not by the files it calls: an edit to
 # battery.py left plant/core.py's cached kernel with the old battery inlined. The cache goes to a folder named
 # by a hash of every module with compiled code (unless NUMBA_CACHE_DIR is set), so a change to any recompiles.
@@ -24,8 +26,7 @@ def _cache_dir() -> str:
             digest.update((root / name).read_bytes())
         except OSError:
             pass
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "crankfish" / "numba"
-    return str(base / digest.hexdigest()[:16])
+    return str(cache_folder("numba") / digest.hexdigest()[:16])
 
 
 os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())

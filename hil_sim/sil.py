@@ -44,6 +44,7 @@ from pathlib import Path
 
 from hil_sim import firmware
 from hil_sim.bno055 import EmulatedBno055
+from hil_sim.cache import cache_folder
 from hil_sim.params import SimParams
 from hil_sim.plant.swimmer import FishPlant, SwimmerTables
 from hil_sim.pty import COUNT_MASK, FifoPair, PtyLink
@@ -95,8 +96,7 @@ def _shared_tables() -> SwimmerTables:
     if 0 not in _TABLES:
         from hil_sim.plant.swimmer import SwimmerParams
 
-        cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "crankfish" / "tables"
-        _TABLES[0] = SwimmerTables.cached(SwimmerParams(), cache)
+        _TABLES[0] = SwimmerTables.cached(SwimmerParams(), cache_folder("tables"))
     return _TABLES[0]
 
 

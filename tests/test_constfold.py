@@ -155,3 +155,16 @@ def test_the_mpy_cross_version_is_asked_once_per_installed_tool(tmp_path, monkey
     firmware._mpy_cross_version.cache_clear()
     assert firmware._mpy_cross_version(str(tool)) == "mpy-cross v9\n" and calls.read_text().count("x") == 2
     firmware._mpy_cross_version.cache_clear()
+
+
+def test_a_cache_file_is_replaced_whole_or_not_at_all(tmp_path):
+    from hil_sim.cache import replaced
+
+    path = tmp_path / "sub" / "known.json"
+    with replaced(path) as f:
+        f.write("old")
+    with pytest.raises(RuntimeError):
+        with replaced(path) as f:
+            f.write("half of the new")
+            raise RuntimeError("interrupted")
+    assert path.read_text() == "old" and sorted(p.name for p in path.parent.iterdir()) == ["known.json"]

@@ -23,14 +23,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from hil_sim.cache import replaced
 from hil_sim.jit import slot
 from hil_sim.plant import core
 from hil_sim.plant.kinematics import Mechanism
@@ -149,10 +148,8 @@ class SwimmerTables:
         tables = cls(p, table)
         if table is None:
             try:
-                folder.mkdir(parents=True, exist_ok=True)
-                with tempfile.NamedTemporaryFile(dir=folder, suffix=".npy", delete=False) as tmp:
-                    np.save(tmp, tables.table, allow_pickle=False)
-                os.replace(tmp.name, path)  # atomic: a process beside this one finds a whole file or none
+                with replaced(path, "wb") as f:
+                    np.save(f, tables.table, allow_pickle=False)
             except OSError:
                 pass  # a read-only cache: the tables are made each time, as before
         return tables
