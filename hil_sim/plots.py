@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 
 from hil_sim import scenario
-from hil_sim.plant.tail import estimate_torque
 
 
 def scenario_plots(results: dict, out: Path) -> list[Path]:
@@ -76,6 +75,8 @@ def torque_plot(freq_hz: float, theta2_rad: float, variant: str, path: str | Pat
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from hil_sim.plant.tail import estimate_torque  # the plant (and numba) for this plot only, not with the CLI
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for mode, style in (("symmetric", "-"), ("asymmetric", "--")):

@@ -18,14 +18,16 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hil_sim import paper
 from hil_sim.params import SimParams
 from hil_sim.plant import metrics
-from hil_sim.transport import SimLink
+
+if TYPE_CHECKING:  # the simulator (numba, the plant) loads when a scenario runs, not with the CLI
+    from hil_sim.transport import SimLink
 
 TICK_CIRCLE_US = 1 << 30  # the firmware's tick counter wraps here (30 bits of microseconds)
 KINDS = ("forward", "turn", "heading", "fault")
@@ -357,6 +359,8 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
     simulated fish's link: `host_sdk.Fish` (the scenario's steps are the SDK calls a user makes; hil_sim does
     not import the SDK, its caller hands it in). `board`: a board config, run as a board runs it (main.py, the
     board HAL, the machine shim) in real time."""
+    from hil_sim.transport import SimLink  # here, not at import: the CLI starts without the simulator (before wall0)
+
     spec = ref if isinstance(ref, dict) else load(ref)
     if isinstance(ref, dict):
         validate(spec)

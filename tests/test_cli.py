@@ -68,3 +68,15 @@ def test_console_script_is_declared():
 
     project = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
     assert project["project"]["scripts"]["crankfish"] == "host_sdk.cli:main"
+
+
+def test_the_cli_starts_without_the_simulator():
+    """A command for a real fish (and --help) loads no simulator: numba, the plant and the servo emulators come
+    with the first scenario run (importing them took `crankfish --help` from about 0.2 s to 0.6 s)."""
+    import subprocess
+    import sys
+
+    probe = "import sys, host_sdk.cli; print(sorted(m for m in ('numba', 'hil_sim.sil', 'hil_sim.plant.swimmer', " \
+            "'hil_sim.servo_bus') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]"
