@@ -44,7 +44,8 @@ def stage_firmware(src: Path, target: Path, compile_mpy: bool = False, march: st
     out = target / src.name
     files = [path for path in sorted(src.rglob("*")) if not path.is_dir()
              and not any(part.startswith(skip) for part in path.relative_to(src).parts)]
-    sources = {_module_name(src.name, p.relative_to(src)): p.read_text() for p in files if p.suffix == ".py"}
+    sources = {_module_name(src.name, p.relative_to(src)): p.read_text(encoding="utf-8")
+               for p in files if p.suffix == ".py"}
     try:
         folded = fold_constants(sources)
     except FoldError as exc:
@@ -61,14 +62,14 @@ def stage_firmware(src: Path, target: Path, compile_mpy: bool = False, march: st
                 continue
             text = folded[_module_name(src.name, rel)]
             if not compile_mpy or (march is None and "@micropython.viper" in text):
-                dest.write_text(text)
+                dest.write_text(text, encoding="utf-8")
                 continue
             # __init__ too: a package's source would be compiled at boot
             mpy_cross = mpy_cross or find_tool("mpy-cross")
             if mpy_cross is None:
                 raise StageError("mpy-cross is not installed (pip install mpy-cross)")
             folded_py = Path(scratch) / "module.py"
-            folded_py.write_text(text)
+            folded_py.write_text(text, encoding="utf-8")
             # -s: tracebacks name firmware_py/x.py, not the build machine's path (a qstr per module, too)
             cmd = [mpy_cross, *([f"-march={march}"] if march else []), "-s", f"{src.name}/{rel.as_posix()}",
                    "-o", str(dest.with_suffix(".mpy")), str(folded_py)]
