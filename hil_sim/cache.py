@@ -30,4 +30,8 @@ def replaced(path: Path, mode: str = "w") -> Iterator[IO]:
             tmp.close()
             os.unlink(tmp.name)
             raise
-    os.replace(tmp.name, path)
+    try:
+        os.replace(tmp.name, path)
+    except OSError:
+        os.unlink(tmp.name)
+        raise
