@@ -31,15 +31,16 @@ from firmware_py.params import ParamTable
 from firmware_py.supervisor import ServoSupervisor
 from firmware_py.telemetry import TelemetryPublisher
 from firmware_py.timebase import Uptime
-from firmware_py.units import from_milli
 
 WATCHDOG_PERIODS = 10  # a cycle this many periods long means the loop is stuck
 BOOT_TRIES = 5  # servos powered with the board may still be booting (~100 ms): try the start-up this often
 BOOT_RETRY_US = 200000  # apart; a servo that does not answer within about a second is a boot failure
-# collect every 100th cycle (1 s at 100 Hz), at a fixed point of the cycle: a steady cycle leaves ~8 B of garbage,
-# so a second's worth is under a KiB, and each collection marks the live heap and sweeps all of it (every 10th
-# cycle, as before, that was 15 % of the firmware's instructions in lockstep: callgrind 569.7k -> 485.0k a cycle)
-GC_EVERY = 100
+# collect every 1000th cycle (10 s at 100 Hz), at a fixed point of the cycle. A steady cycle leaves no garbage,
+# its heading sample included (selftest_cycle runs cycles under heap_lock), so nothing fills the heap or
+# FRAME_ROOM in between; each collection marks the live heap and sweeps all of it: every 100th cycle that was
+# 6 % of the firmware's instructions in lockstep (callgrind 452.7k -> 425.7k a cycle), every 10th 15 %. What
+# garbage does come (a PI law's floats, a status text) is collected with the rest.
+GC_EVERY = 1000
 
 
 class Firmware:
@@ -75,7 +76,7 @@ class Firmware:
         self.cycle = 0  # cycles modulo 2**30, for scheduling slow work
         self.overruns = 0
         self.cycle_us = 0
-        self.sample_psi_rad = 0.0
+        self.sample_psi_mrad = 0  # the last heading sample the controller got (unwrapped)
         self.gc_each_cycle = True
 
     def apply_params(self):
@@ -196,6 +197,6 @@ class Firmware:
     def on_sample(self, now):
         s = self.scheduler.sampler
         use_avg = self.params.get("HDG_SOURCE") == 1
-        self.sample_psi_rad = from_milli(s.average_mrad if use_avg else s.heading_mrad)
-        self.scheduler.on_sample(self.sample_psi_rad)
+        self.sample_psi_mrad = s.average_mrad if use_avg else s.heading_mrad
+        self.scheduler.on_sample(self.sample_psi_mrad)
         self.telemetry.heading_sample(now)

@@ -8,18 +8,11 @@ Controller: at each sample theta2 = sat(kp wrap(psi_t - psi) + ki I), I with ant
 command moves towards that value at a slew limit.
 """
 
-import math
-
 from firmware_py.gen.dxl_consts import PULSES_PER_REV
-from firmware_py.units import rad_to_q8
+from firmware_py.units import div_round, mrad_to_q8, q8_to_rad, rad_to_q8, to_milli, wrap_mrad
 
 TURN = PULSES_PER_REV  # pulses per motor turn
 AGE_MAX_US = 1 << 29  # a crossing's age saturates here (small ints; 537 s is "long ago")
-
-
-def wrap_rad(x):
-    """x into [-pi, pi)."""
-    return (x + math.pi) % (2 * math.pi) - math.pi
 
 
 class HeadingSampler:
@@ -86,48 +79,62 @@ class HeadingSampler:
 
 
 class HeadingController:
-    """theta2 target and command in Q8 (1/256 pulse) integers: the per-cycle slew allocates nothing; the control
-    law itself (once per heading sample) works in floats."""
+    """theta2 target and command in Q8 (1/256 pulse) integers. The control law runs once per heading sample: the
+    paper's P law in integers (mrad, a milli-unit gain: a sample allocates nothing); with HDG_KI > 0 the integral
+    term works in floats (a few per sample)."""
 
     def __init__(self, params):
         self.params = params
         self.integral = 0.0  # rad s
         self.target_q8 = 0  # theta2 the controller asks for
         self.command_q8 = 0  # slew-limited theta2 sent to motor 2
-        self.error_rad = 0.0
-        self._last_sample_us = None
+        self.error_mrad = 0
+        self._last_sample_us = -1  # none yet (ticks are never negative)
+        self._version = -1  # the parameters' version the gains below were taken at
+        self._kp_milli = 0
+        self._lim_q8 = 0
 
     def reset(self, theta2_now_q8=0):
         self.integral = 0.0
         self.target_q8 = theta2_now_q8
         self.command_q8 = theta2_now_q8
-        self._last_sample_us = None
+        self._last_sample_us = -1
 
-    def on_sample(self, psi_target_rad, psi_rad, t_us, clock):
-        """A new heading sample: recompute the theta2 target (P, or PI with anti-windup); returns it (rad)."""
+    def on_sample(self, target_mrad, psi_mrad, t_us, clock):
+        """A new heading sample (target and heading in mrad, the heading unwrapped): recompute the theta2 target
+        (P, or PI with anti-windup); returns it (Q8)."""
         p = self.params
-        kp, ki, i_max, lim = p.get("HDG_KP"), p.get("HDG_KI"), p.get("HDG_I_MAX"), p.get("THETA2_MAX")
-        error = wrap_rad(psi_target_rad - psi_rad)
-        self.error_rad = error
-        dt = 0.0 if self._last_sample_us is None else clock.ticks_diff(t_us, self._last_sample_us) / 1e6
+        if p.version != self._version:  # floats only when a parameter changed
+            self._version = p.version
+            self._kp_milli = to_milli(p.get("HDG_KP"))
+            self._lim_q8 = rad_to_q8(p.get("THETA2_MAX"))
+        error = wrap_mrad(target_mrad - psi_mrad)
+        self.error_mrad = error
+        dt_us = -1 if self._last_sample_us < 0 else clock.ticks_diff(t_us, self._last_sample_us)
         self._last_sample_us = t_us
-        unsat = kp * error + ki * self.integral
-        if ki > 0 and dt > 0:
-            saturated_same_way = (unsat > lim and error > 0) or (unsat < -lim and error < 0)
-            if not saturated_same_way:  # conditional integration: no wind-up while saturated
-                self.integral += error * dt
-            bound = i_max / ki
-            if self.integral > bound:
-                self.integral = bound
-            elif self.integral < -bound:
-                self.integral = -bound
-        value = kp * error + ki * self.integral
-        if value > lim:
-            value = lim
-        elif value < -lim:
-            value = -lim
-        self.target_q8 = rad_to_q8(value)
-        return value
+        q8 = mrad_to_q8(div_round(self._kp_milli * error, 1000))
+        ki = p.get("HDG_KI")
+        if ki > 0:
+            lim = p.get("THETA2_MAX")
+            e = error / 1000
+            unsat = q8_to_rad(q8) + ki * self.integral
+            if dt_us > 0:
+                saturated_same_way = (unsat > lim and e > 0) or (unsat < -lim and e < 0)
+                if not saturated_same_way:  # conditional integration: no wind-up while saturated
+                    self.integral += e * dt_us / 1e6
+                bound = p.get("HDG_I_MAX") / ki
+                if self.integral > bound:
+                    self.integral = bound
+                elif self.integral < -bound:
+                    self.integral = -bound
+            q8 += rad_to_q8(ki * self.integral)
+        lim_q8 = self._lim_q8
+        if q8 > lim_q8:
+            q8 = lim_q8
+        elif q8 < -lim_q8:
+            q8 = -lim_q8
+        self.target_q8 = q8
+        return q8
 
     def step(self, slew_q8):
         """Move the command towards the target by at most slew_q8 (this cycle's slew limit); returns it (Q8)."""

@@ -2,7 +2,7 @@
 mode sends the servos (the paper's feedforward drive: motor 1 sets the beat frequency, motor 2 turns with it or
 holds theta2; in HEADING mode theta2 comes from the heading controller)."""
 
-from firmware_py.control import HeadingController, HeadingSampler, wrap_rad
+from firmware_py.control import HeadingController, HeadingSampler
 from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.gen.dxl_consts import DEFAULT_VELOCITY_LIMIT, MODE_POSITION, MODE_VELOCITY
@@ -15,6 +15,7 @@ from firmware_py.units import (
     hz_to_velocity_lsb,
     rad_to_q8,
     to_milli,
+    wrap_mrad,
     wrap_pulses,
 )
 
@@ -48,7 +49,7 @@ class ModeScheduler:
         self.freq_hz = 0.0
         self.freq_mhz = 0  # the same, as TELEMETRY carries it
         self.theta2_target_rad = 0.0  # TURN's theta2
-        self.heading_target_rad = 0.0  # HOLD_HEADING's target
+        self.heading_target_mrad = 0  # HOLD_HEADING's target, wrapped into [-pi, pi)
         # the cycle works in integers (no float is made per cycle): theta2 in Q8 (1/256 pulse), the phase error
         # in pulses, the goals in register units
         self.theta2_target_q8 = 0
@@ -97,7 +98,7 @@ class ModeScheduler:
         self._set_freq(freq_hz if mode in SWIMMING else 0.0)
         self.theta2_target_rad = theta2_rad
         self.theta2_target_q8 = rad_to_q8(theta2_rad)
-        self.heading_target_rad = wrap_rad(heading_rad)
+        self.heading_target_mrad = wrap_mrad(to_milli(heading_rad))
         self.enter(mode)
 
     def failsafe(self):
@@ -151,8 +152,8 @@ class ModeScheduler:
         self.goal1 = goal1
         self.goal2 = goal2
 
-    def on_sample(self, psi_rad):
-        """A heading sample (the controller's input in HEADING mode)."""
+    def on_sample(self, psi_mrad):
+        """A heading sample, mrad, unwrapped (the controller's input in HEADING mode)."""
         if self.mode == MODE_HEADING:
             s = self.sampler
-            self.controller.on_sample(self.heading_target_rad, psi_rad, s.time_us, self.master.clock)
+            self.controller.on_sample(self.heading_target_mrad, psi_mrad, s.time_us, self.master.clock)

@@ -1,4 +1,5 @@
-"""Run the firmware's encode/decode paths under micropython.heap_lock(): any allocation raises.
+"""Run the firmware's encode/decode paths and the heading controller under micropython.heap_lock(): any
+allocation raises.
 
     micropython -m firmware_py.selftest_heap
 Prints 'heap_lock: N operations, 0 allocations' on success; a MemoryError fails it (exit 1).
@@ -8,11 +9,14 @@ import sys
 
 import micropython
 
+from firmware_py.control import HeadingController
 from firmware_py.dxl2 import i32
 from firmware_py.dxl2_full import FullEncoder, FullReceiver
 from firmware_py.fishlink import LinkEncoder, LinkReceiver, set_text
 from firmware_py.gen.dxl_consts import ADDR_GOAL_VELOCITY, ADDR_PRESENT_LOAD, ADDR_PRESENT_VELOCITY
 from firmware_py.gen.fishlink_msgs import Command, HeadingSample, StatusText, Telemetry
+from firmware_py.params import ParamTable
+from firmware_py.units import wrap_mrad
 
 
 class _Port:
@@ -34,6 +38,13 @@ class _Port:
             buf[i] = self.data[i]
         self.n = 0
         return n
+
+
+class _Clock:
+    """ticks_diff as a board's clock has it (30-bit ticks)."""
+
+    def ticks_diff(self, a, b):
+        return ((a - b + (1 << 29)) & ((1 << 30) - 1)) - (1 << 29)
 
 
 class Rig:
@@ -68,6 +79,8 @@ class Rig:
         self.cmd.token = 7
         self.cmd.command = 2
         self.cmd.freq_mhz = 1000
+        self.controller = HeadingController(ParamTable(None))  # the paper's P law (HDG_KI = 0)
+        self.clock = _Clock()
         self.ops = 0
 
 
@@ -119,6 +132,11 @@ def run(rig, rounds):
         if rig.link_rx.poll_message() != 1:
             raise SystemExit("command decode failed")
         rig.link_rx.decode_into(rig.cmd_in)
+        # a heading sample through the controller: a heading of many turns, the target 500 mrad ahead
+        psi = k * 6283 - 2000000
+        q8 = rig.controller.on_sample(wrap_mrad(psi + 500), psi, k * 1000000, rig.clock)
+        if q8 <= 0 or rig.controller.error_mrad != 500:
+            raise SystemExit("heading controller wrong")
         total += len(view) + len(frame) + rig.cmd_in.freq_mhz
     return total
 
@@ -134,7 +152,7 @@ def main():
         print("heap_lock: allocation in the framing path")
         raise
     micropython.heap_unlock()
-    print("heap_lock: 200 rounds of 20 codec operations, 0 allocations")
+    print("heap_lock: 200 rounds of 20 codec operations and a heading sample, 0 allocations")
     return 0
 
 

@@ -3,20 +3,18 @@ crossing. Everything reported is measured (the servos' present values and their 
 Watchdog as read back, the IMU's health and calibration), except the fields named as commands; times are the
 uptime (u32 ms since boot, wraps at 2**32), built from its 16-bit halves."""
 
-from firmware_py.control import wrap_rad
 from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET, WATCHDOG_TRIPPED
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.timebase import age_add
 from firmware_py.units import (
-    from_milli,
     pulses_to_mrad,
     q8_to_mrad,
     to_i16,
     velocity_lsb_to_mhz,
     velocity_lsb_to_mradps,
+    wrap_mrad,
     wrap_pulses,
 )
-from firmware_py.units import rad_to_mrad as mrad
 
 
 class TelemetryPublisher:
@@ -64,12 +62,12 @@ class TelemetryPublisher:
         e.time_ms_lo = f.uptime.stamp_lo
         e.sample_count_hi = (s.count >> 16) & 0xFFFF
         e.sample_count_lo = s.count & 0xFFFF
-        e.heading_mrad = self.sample_heading_mrad = mrad(wrap_rad(from_milli(s.heading_mrad)))
-        e.heading_avg_mrad = mrad(wrap_rad(from_milli(s.average_mrad)))
+        e.heading_mrad = self.sample_heading_mrad = wrap_mrad(s.heading_mrad)
+        e.heading_avg_mrad = wrap_mrad(s.average_mrad)
         sch = f.scheduler
-        e.target_mrad = mrad(sch.heading_target_rad)
+        e.target_mrad = sch.heading_target_mrad
         e.theta2_target_mrad = to_i16(q8_to_mrad(sch.controller.target_q8))
-        e.error_mrad = mrad(wrap_rad(sch.heading_target_rad - f.sample_psi_rad))
+        e.error_mrad = wrap_mrad(sch.heading_target_mrad - f.sample_psi_mrad)
         f.outbox.send(e)
 
     def send_telemetry(self):

@@ -77,6 +77,29 @@ def pulses_to_mrad(p):
     return div_round(p * _MRAD_PER_TURN, PULSES_PER_REV)
 
 
+# 2 pi in microradians: a heading in mrad is wrapped at this precision (2 pi = 6283 mrad would drift 0.185 mrad
+# for every turn the unwrapped yaw has made)
+_URAD_PER_TURN = 6283185
+_URAD_HALF_TURN = 3141593
+_URAD_SHORT = _URAD_PER_TURN - 1000 * _MRAD_PER_TURN  # what 6283 whole mrad miss of a turn, in urad (185)
+# Q8 (1/256 pulse) per mrad, 1048576 / 6283.185 = 166.886053, as 183074 / 1097 (within 1e-8; products below
+# 2**30 for |mrad| <= 4000)
+_Q8_PER_MRAD_NUM, _Q8_PER_MRAD_DEN = 183074, 1097
+
+
+def wrap_mrad(x):
+    """An angle in mrad (an unwrapped heading: any number of turns) into [-pi, pi) as mrad, in integers (the
+    heading sample's path makes no float)."""
+    turns = x // _MRAD_PER_TURN
+    r = (x - turns * _MRAD_PER_TURN) * 1000 - turns * _URAD_SHORT  # x less (about) its whole turns, in urad
+    return div_round((r + _URAD_HALF_TURN) % _URAD_PER_TURN - _URAD_HALF_TURN, 1000)
+
+
+def mrad_to_q8(m):
+    """mrad (|m| <= 4000) to Q8 (1/256 pulse), rounded, in integers."""
+    return div_round(m * _Q8_PER_MRAD_NUM, _Q8_PER_MRAD_DEN)
+
+
 def q8_to_mrad(q):
     """A Q8 angle (1/256 pulse) to milliradians, in integers (16 bits of precision kept, below 2**30)."""
     return div_round((q >> 4) * _MRAD_PER_TURN, PULSES_PER_REV * 16)

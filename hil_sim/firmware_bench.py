@@ -110,7 +110,7 @@ def _instructions(args: list[str]) -> int:
         return callgrind_total(out)
 
 
-def measure_instructions(cycles: tuple[int, int] = (300, 1300), collections: int = 10,
+def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: int = 10,
                          loops: tuple[int, int] = (500, 1500)) -> dict | None:
     """Instruction counts (callgrind) on the unix port: cycle_instructions (a steady cycle on the fakes, the
     scheduled collection's share taken out), gc_collect_instructions (one gc.collect() of the swimming fish's

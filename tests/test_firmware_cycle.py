@@ -16,10 +16,10 @@ def test_no_heap_growth_over_10000_cycles_and_bounded_allocation():
     values = dict(line.split(maxsplit=1) for line in proc.stdout.splitlines() if " " in line)
     assert int(values["cycles"]) == 10000
     assert int(values["heap_growth_bytes"]) <= 1024  # nothing accumulates
-    assert int(values["alloc_bytes_per_cycle"]) <= 64  # the budget; the cycle itself is integer arithmetic
-    # under heap_lock only the cycles with a heading sample allocate (floats of the control law, once per tail
-    # beat: the fakes beat every ~100 cycles); before the fixed-point cycle, every cycle did
-    assert 0 < int(values["alloc_cycles"]) <= int(values["alloc_window_cycles"]) // 50
+    # the budget is 64 B; the cycle is integer arithmetic, the heading sample's path too (before, each
+    # sample, once per tail beat, made ~800 B of floats; before the fixed-point cycle, every cycle allocated)
+    assert int(values["alloc_bytes_per_cycle"]) == 0
+    assert int(values["alloc_cycles"]) == 0  # not one of alloc_window_cycles cycles allocates under heap_lock
     assert values["mode"].startswith("1 faults 0")  # still swimming symmetric, no fault
 
 

@@ -136,7 +136,7 @@ def test_bench_firmware_projects_the_boards_from_instruction_counts_too(tmp_path
     from hil_sim import firmware_bench
 
     out = tmp_path / "bench.json"
-    proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "300",
+    proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "3000",
                            "--soak-cycles", "0", "--board", "rp2040", "--instructions", "--json", str(out)],
                           capture_output=True, text=True, timeout=600, cwd=str(ROOT))
     if shutil.which("valgrind") is None:
@@ -176,7 +176,7 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
     import sys
 
     out = tmp_path / "bench.json"
-    proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "300",
+    proc = subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", "--runs", "1", "--cycles", "3000",
                            "--soak-cycles", "2000", "--board", "rp2040", "--board", "stm32h7", "--imports",
                            "--json", str(out)],
                           capture_output=True, text=True, timeout=300, cwd=str(ROOT))
@@ -191,7 +191,7 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
         assert board["period_share"] == pytest.approx(board["cycle_p99_ms"] / 10.0)
         assert board["gc_cycle_ms"] == pytest.approx(figures["gc_cycle_median_us"] * ratio / 1000)
         assert board["cycle_p99_without_gc_ms"] == pytest.approx(figures["cycle_p99_without_gc_us"] * ratio / 1000)
-    # the cycles that end with the scheduled collection, apart from the others (300 cycles: three of them)
+    # the cycles that end with the scheduled collection, apart from the others (3000 cycles: three of them)
     from firmware_py.app import GC_EVERY
 
     assert figures["gc_every_cycles"] == GC_EVERY

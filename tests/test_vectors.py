@@ -307,10 +307,10 @@ def test_selftest_script_also_runs_on_cpython():
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-def test_framing_allocates_nothing_under_heap_lock():
+def test_framing_and_the_heading_controller_allocate_nothing_under_heap_lock():
     proc = run_micropython("-m", "firmware_py.selftest_heap", heapsize="256K")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "0 allocations" in proc.stdout
+    assert "and a heading sample, 0 allocations" in proc.stdout
 
 
 def test_heap_lock_check_detects_an_allocation(tmp_path):

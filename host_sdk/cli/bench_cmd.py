@@ -6,6 +6,7 @@ import json
 
 import click
 
+from firmware_py.app import GC_EVERY
 from host_sdk.cli.base import CliError, cli, write_file
 
 
@@ -18,7 +19,8 @@ def bench_group() -> None:
 @click.option("--board", "boards", multiple=True, type=click.Choice(["stm32h7", "esp32", "rp2040"]),
               help="only this board (repeatable; default: all)")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the figures to this file")
-@click.option("--cycles", type=click.IntRange(100, 1_000_000), default=10_000, show_default=True)
+@click.option("--cycles", type=click.IntRange(GC_EVERY, 1_000_000), default=10_000, show_default=True,
+              help=f"cycles timed per run (at least {GC_EVERY}: one scheduled collection)")
 @click.option("--runs", type=click.IntRange(1, 20), default=3, show_default=True)
 @click.option("--soak-cycles", type=click.IntRange(0, 10_000_000), default=360_000, show_default=True,
               help="cycles swum before the fragmentation figure (360000: an hour at 100 Hz; 0: none)")
