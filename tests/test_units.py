@@ -116,6 +116,24 @@ def test_the_firmwares_integer_conversions_equal_the_float_ones():
     assert fw_units.rad_to_q8(fw_units.q8_to_rad(12345)) == 12345
 
 
+def test_the_heading_samples_integer_wrap_and_theta2_conversion_follow_the_float_ones():
+    """The heading sample's path is integer (it allocates nothing): an unwrapped heading in mrad wraps as the float
+    wrap of it does, over three turns either way exactly and over hundreds within the last mrad's rounding (a
+    2 pi of 6283 whole mrad would be 0.185 mrad short per turn); mrad to Q8 is the float conversion within one Q8."""
+    import math
+
+    def float_wrap(mrad):
+        return fw_units.to_milli((mrad / 1000 + math.pi) % (2 * math.pi) - math.pi)
+
+    for m in range(-20000, 20001):
+        assert fw_units.wrap_mrad(m) == float_wrap(m)
+    for m in range(-2_000_000, 2_000_001, 997):  # ~320 turns either way
+        w = fw_units.wrap_mrad(m)
+        assert -3142 <= w <= 3142 and abs(w - float_wrap(m)) <= 1
+    off = [abs(fw_units.mrad_to_q8(m) - fw_units.rad_to_q8(m / 1000)) for m in range(-4000, 4001)]
+    assert max(off) <= 1 and sum(off) < 20
+
+
 def test_the_phase_lock_in_integers_follows_the_float_law():
     """Symmetric mode's motor-2 goal: goal1 + round(PHASE_KP * phase error), in integers, exactly what the float
     law gives (an exact ratio: a rounding differing in a few cases moved a fit of the closed loop elsewhere)."""
