@@ -9,7 +9,7 @@ command moves towards that value at a slew limit.
 """
 
 from firmware_py.gen.dxl_consts import PULSES_PER_REV
-from firmware_py.units import div_round, mrad_to_q8, q8_to_rad, rad_to_q8, to_milli, wrap_mrad
+from firmware_py.units import q8_to_rad, rad_to_q8, to_milli, urad_to_q8, wrap_mrad
 
 TURN = PULSES_PER_REV  # pulses per motor turn
 AGE_MAX_US = 1 << 29  # a crossing's age saturates here (small ints; 537 s is "long ago")
@@ -93,6 +93,7 @@ class HeadingController:
         self._version = -1  # the parameters' version the gains below were taken at
         self._kp_milli = 0
         self._lim_q8 = 0
+        self._lim_urad = 0
 
     def reset(self, theta2_now_q8=0):
         self.integral = 0.0
@@ -108,13 +109,21 @@ class HeadingController:
             self._version = p.version
             self._kp_milli = to_milli(p.get("HDG_KP"))
             self._lim_q8 = rad_to_q8(p.get("THETA2_MAX"))
+            self._lim_urad = to_milli(p.get("THETA2_MAX")) * 1000 + 1000  # beyond the exact limit (Q8) below
         error = wrap_mrad(target_mrad - psi_mrad)
         self.error_mrad = error
         dt_us = -1 if self._last_sample_us < 0 else clock.ticks_diff(t_us, self._last_sample_us)
         self._last_sample_us = t_us
-        q8 = mrad_to_q8(div_round(self._kp_milli * error, 1000))
+        value = self._kp_milli * error  # the P term, exact in urad (KP 20 and pi: 62.8 million)
         ki = p.get("HDG_KI")
-        if ki > 0:
+        if ki <= 0:  # P: limited first, so that the Q8 conversion stays below 2**30 (no long int on a board)
+            if value > self._lim_urad:
+                value = self._lim_urad
+            elif value < -self._lim_urad:
+                value = -self._lim_urad
+            q8 = urad_to_q8(value)
+        else:  # PI, in floats, on the unlimited P term
+            q8 = urad_to_q8(value)
             lim = p.get("THETA2_MAX")
             e = error / 1000
             unsat = q8_to_rad(q8) + ki * self.integral

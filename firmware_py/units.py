@@ -82,8 +82,7 @@ def pulses_to_mrad(p):
 _URAD_PER_TURN = 6283185
 _URAD_HALF_TURN = 3141593
 _URAD_SHORT = _URAD_PER_TURN - 1000 * _MRAD_PER_TURN  # what 6283 whole mrad miss of a turn, in urad (185)
-# Q8 (1/256 pulse) per mrad, 1048576 / 6283.185 = 166.886053, as 183074 / 1097 (within 1e-8; products below
-# 2**30 for |mrad| <= 4000)
+# Q8 (1/256 pulse) per mrad, 1048576 / 6283.185 = 166.886053, as 183074 / 1097 (within 1e-8)
 _Q8_PER_MRAD_NUM, _Q8_PER_MRAD_DEN = 183074, 1097
 
 
@@ -95,9 +94,11 @@ def wrap_mrad(x):
     return div_round((r + _URAD_HALF_TURN) % _URAD_PER_TURN - _URAD_HALF_TURN, 1000)
 
 
-def mrad_to_q8(m):
-    """mrad (|m| <= 4000) to Q8 (1/256 pulse), rounded, in integers."""
-    return div_round(m * _Q8_PER_MRAD_NUM, _Q8_PER_MRAD_DEN)
+def urad_to_q8(u):
+    """Microradians (|u| <= 4,000,000) to Q8 (1/256 pulse), rounded, in integers below 2**30: whole mrad and
+    the rest apart."""
+    m = u // 1000
+    return div_round(m * _Q8_PER_MRAD_NUM + div_round((u - m * 1000) * _Q8_PER_MRAD_NUM, 1000), _Q8_PER_MRAD_DEN)
 
 
 def q8_to_mrad(q):

@@ -119,7 +119,7 @@ def test_the_firmwares_integer_conversions_equal_the_float_ones():
 def test_the_heading_samples_integer_wrap_and_theta2_conversion_follow_the_float_ones():
     """The heading sample's path is integer (it allocates nothing): an unwrapped heading in mrad wraps as the float
     wrap of it does, over three turns either way exactly and over hundreds within the last mrad's rounding (a
-    2 pi of 6283 whole mrad would be 0.185 mrad short per turn); mrad to Q8 is the float conversion within one Q8."""
+    2 pi of 6283 whole mrad would be 0.185 mrad short per turn); urad to Q8 is the float conversion within one Q8."""
     import math
 
     def float_wrap(mrad):
@@ -130,7 +130,7 @@ def test_the_heading_samples_integer_wrap_and_theta2_conversion_follow_the_float
     for m in range(-2_000_000, 2_000_001, 997):  # ~320 turns either way
         w = fw_units.wrap_mrad(m)
         assert -3142 <= w <= 3142 and abs(w - float_wrap(m)) <= 1
-    off = [abs(fw_units.mrad_to_q8(m) - fw_units.rad_to_q8(m / 1000)) for m in range(-4000, 4001)]
+    off = [abs(fw_units.urad_to_q8(u) - fw_units.rad_to_q8(u / 1e6)) for u in range(-4_000_000, 4_000_001, 997)]
     assert max(off) <= 1 and sum(off) < 20
 
 
@@ -157,3 +157,30 @@ def test_the_phase_lock_in_integers_follows_the_float_law():
             law = max(-460, min(460, law))
             assert sch.goal2 == law, (kp, err)
             assert sch.phase_error_pulses == err
+
+
+def test_the_p_laws_integers_stay_below_2_30_whatever_the_gain_and_error(monkeypatch):
+    """On a 32-bit board an integer of 2**30 or more is a long int on the heap: the P law limits theta2 in mrad
+    before its Q8 product (KP up to 20, errors up to pi), and its result is the float law's within one Q8."""
+    from firmware_py import control
+    from firmware_py.params import ParamTable
+
+    seen = []
+    real = control.urad_to_q8
+    monkeypatch.setattr(control, "urad_to_q8", lambda u: seen.append(u) or real(u))
+
+    class Clock:
+        def ticks_diff(self, a, b):
+            return a - b
+
+    for kp in (0.5, 2.0, 20.0):
+        params = ParamTable(None)
+        params.set("HDG_KP", kp)
+        c = control.HeadingController(params)
+        for error_mrad in range(-3141, 3142, 13):
+            q8 = c.on_sample(error_mrad, 0, 0, Clock())
+            lim = params.get("THETA2_MAX")
+            want = fw_units.rad_to_q8(max(-lim, min(lim, kp * error_mrad / 1000)))
+            assert abs(q8 - want) <= 1
+    top = max(abs(u) for u in seen)
+    assert top == 1571 * 1000 + 1000 and (top // 1000) * 183074 + 1000 * 183074 < 2**30  # its largest products
