@@ -133,8 +133,3 @@ def from_milli(m):
 def to_i16(v):
     """Saturate an integer to the i16 a fishlink field carries."""
     return -32768 if v < -32768 else 32767 if v > 32767 else v
-
-
-def rad_to_mrad(x_rad):
-    """Radians to an i16 of milliradians, saturated."""
-    return to_i16(to_milli(x_rad))
