@@ -149,7 +149,7 @@ def main():
         run(rig, 200)
     except MemoryError:
         micropython.heap_unlock()
-        print("heap_lock: allocation in the framing path")
+        print("heap_lock: allocation in the framing or the heading controller path")
         raise
     micropython.heap_unlock()
     print("heap_lock: 200 rounds of 20 codec operations and a heading sample, 0 allocations")
