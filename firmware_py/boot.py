@@ -25,9 +25,8 @@ MODULES = (
 # block up: after loading, the low heap is small holes between code and objects, and each such call (~19 a
 # cycle) scanned past all of them. Held while the code loads and the fish boots, then released: the first run
 # of free blocks a frame finds (callgrind, lockstep `forward`: 834k -> 565k instructions per cycle). 1.75 KiB
-# holds the deepest nesting of such frames in a cycle, with the garbage of the cycles between two collections
-# (472.1k instructions a cycle, as 2 KiB gives; 1.5 KiB since the texts are interned: 481.7k); the smallest heap
-# the fish boots in needs every byte of it on top.
+# holds the deepest nesting of such frames in a cycle (425.6k instructions a cycle; 1 KiB: 549.9k); the
+# smallest heap the fish boots in needs every byte of it on top.
 FRAME_ROOM = 1792
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 

@@ -9,7 +9,7 @@ command moves towards that value at a slew limit.
 """
 
 from firmware_py.gen.dxl_consts import PULSES_PER_REV
-from firmware_py.units import q8_to_rad, rad_to_q8, to_milli, urad_to_q8, wrap_mrad
+from firmware_py.units import rad_to_q8, to_milli, urad_to_q8, wrap_mrad
 
 TURN = PULSES_PER_REV  # pulses per motor turn
 AGE_MAX_US = 1 << 29  # a crossing's age saturates here (small ints; 537 s is "long ago")
@@ -116,17 +116,10 @@ class HeadingController:
         self._last_sample_us = t_us
         value = self._kp_milli * error  # the P term, exact in urad (KP 20 and pi: 62.8 million)
         ki = p.get("HDG_KI")
-        if ki <= 0:  # P: limited first, so that the Q8 conversion stays below 2**30 (no long int on a board)
-            if value > self._lim_urad:
-                value = self._lim_urad
-            elif value < -self._lim_urad:
-                value = -self._lim_urad
-            q8 = urad_to_q8(value)
-        else:  # PI, in floats, on the unlimited P term
-            q8 = urad_to_q8(value)
+        if ki > 0:  # PI: the law in floats, as written (a few floats a sample)
             lim = p.get("THETA2_MAX")
             e = error / 1000
-            unsat = q8_to_rad(q8) + ki * self.integral
+            unsat = value / 1e6 + ki * self.integral
             if dt_us > 0:
                 saturated_same_way = (unsat > lim and e > 0) or (unsat < -lim and e < 0)
                 if not saturated_same_way:  # conditional integration: no wind-up while saturated
@@ -136,7 +129,13 @@ class HeadingController:
                     self.integral = bound
                 elif self.integral < -bound:
                     self.integral = -bound
-            q8 += rad_to_q8(ki * self.integral)
+            q8 = rad_to_q8(value / 1e6 + ki * self.integral)
+        else:  # P: limited first, so that the Q8 conversion stays below 2**30 (no long int on a board)
+            if value > self._lim_urad:
+                value = self._lim_urad
+            elif value < -self._lim_urad:
+                value = -self._lim_urad
+            q8 = urad_to_q8(value)
         lim_q8 = self._lim_q8
         if q8 > lim_q8:
             q8 = lim_q8
