@@ -87,3 +87,35 @@ def test_the_loops_call_frames_land_in_the_frame_room_below_the_code():
     values = dict(line.split(maxsplit=1) for line in out.splitlines() if " " in line)
     assert values["frame_in_room"] == "1", out
     assert values["mode"] == "0"  # booted on the fakes: IDLE, not failsafe
+
+
+def test_mpy_frames_reads_a_function_frame(tmp_path):
+    """The prelude reader on a module mpy-cross compiles here: the sizes grow with the locals, a try block
+    counts its handler, and each raw code is found by its lines."""
+    import subprocess
+
+    from hil_sim import mpy_frames
+    from protocol.toolchain import HOST_MARCH, find_tool
+
+    source = tmp_path / "m.py"
+    source.write_text(
+        "def small(a):\n"
+        "    return a + 1\n\n\n"
+        "class K:\n"
+        "    def wide(self, a, b, c, d, e, f, g, h, i, j):\n"
+        "        return a + b + c + d + e + f + g + h + i + j\n\n"
+        "    def guarded(self, a):\n"
+        "        try:\n"
+        "            return a()\n"
+        "        except OSError:\n"
+        "            return None\n"
+    )
+    mpy_cross = find_tool("mpy-cross")
+    assert mpy_cross is not None  # a test dependency (pyproject)
+    subprocess.run([mpy_cross, f"-march={HOST_MARCH}", "-o", str(tmp_path / "m.mpy"), str(source)], check=True,
+                   timeout=60)
+    found = mpy_frames.frames(tmp_path / "m.mpy", source)
+    assert set(found) == {"small", "K.wide", "K.guarded"}
+    assert not found["small"].on_heap and found["small"].n_state <= 4
+    assert found["K.wide"].on_heap and found["K.wide"].n_state >= 12
+    assert found["K.guarded"].n_exc_stack == 1
