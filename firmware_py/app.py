@@ -173,7 +173,7 @@ class Firmware:
         self.imu.collect()
         if self.cycle % 100 == 50:
             self.imu.read_calibration()
-        if m.fresh[0] and sch.sampler.update(m.pos[0], self.imu.yaw_mrad, now, clock):
+        if m.fresh[0] and sch.sampler.update(m.pos[0], self.imu.yaw_mrad, now):
             self.on_sample(now)
         self.imu_monitor.update(step_ms, self.imu, m.vel[0])
         stopped = self.supervisor.check(step_ms, sch.goal1, sch.goal2)

@@ -21,12 +21,12 @@ MODULES = (
     "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.app", "firmware_py.hal.storage",
 )
 # Heap kept free below the firmware's code for call frames. MicroPython puts the frame of a function with more
-# than 11 locals + stack slots on the heap (alloca only when that fails), found by a scan from the lowest free
-# block up: after loading, the low heap is small holes between code and objects, and each such call (~19 a
-# cycle) scanned past all of them. Held while the code loads and the fish boots, then released: the first run
-# of free blocks a frame finds (callgrind, lockstep `forward`: 834k -> 565k instructions per cycle). 1.75 KiB
-# holds the deepest nesting of such frames in a cycle (425.6k instructions a cycle; 1 KiB: 549.9k); the
-# smallest heap the fish boots in needs every byte of it on top.
+# than 11 words of locals, stack and exception handlers on the heap (alloca only when that fails), found by a scan
+# from the lowest free block up: after loading, the low heap is small holes between code and objects, and each such
+# call scanned past all of them. Held while the code loads and the fish boots, then released: the first run of free
+# blocks a frame finds. The steady cycle now calls eight such functions (~9 frames a cycle, nested at most three
+# deep; tests/test_firmware_cycle.py names them): with 1.75 KiB a lockstep cycle is 407.9k instructions, with
+# 1.5 KiB 436.8k. The smallest heap the fish boots in needs every byte of it on top.
 FRAME_ROOM = 1792
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 

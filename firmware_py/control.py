@@ -16,7 +16,8 @@ AGE_MAX_US = 1 << 29  # a crossing's age saturates here (small ints; 537 s is "l
 
 
 class HeadingSampler:
-    def __init__(self):
+    def __init__(self, clock):
+        self.clock = clock  # its ticks_diff (the clock itself is kept: a bound method would be an allocation)
         self.count = 0
         self.time_us = 0  # interpolated crossing instant (clock ticks)
         self.heading_mrad = 0  # yaw at the crossing (unwrapped, CCW)
@@ -45,37 +46,45 @@ class HeadingSampler:
             return -1
         return 1000000000 // p
 
-    def update(self, pos1, yaw_mrad, t_us, clock):
-        """Feed one control cycle: motor-1 Present Position (multi-turn pulses), unwrapped yaw, time (ticks of
-        `clock`, whose ticks_diff is used: the clock itself is passed, a bound method would be an allocation)."""
+    def update(self, pos1, yaw_mrad, t_us):
+        """Feed one control cycle: motor-1 Present Position (multi-turn pulses), unwrapped yaw, time (ticks of the
+        clock given at construction); True when motor 1 crossed theta1 = 0 since the last cycle."""
         if not self._have:
             self._have = True
             self._prev_pos, self._prev_yaw, self._prev_t = pos1, yaw_mrad, t_us
             return False
         self._sum += yaw_mrad
         self._n += 1
-        dt = clock.ticks_diff(t_us, self._prev_t)
-        self.age_us = min(self.age_us + dt, AGE_MAX_US) if dt > 0 else self.age_us
-        p0, p1 = self._prev_pos, pos1
-        turn0, turn1 = p0 // TURN, p1 // TURN
-        crossed = turn0 != turn1
-        if crossed:
-            boundary = turn1 * TURN if turn1 > turn0 else turn0 * TURN  # the multiple of a turn crossed
-            span = p1 - p0
-            frac_num = boundary - p0  # fraction = frac_num / span
-            crossing_us = (self._prev_t + dt * frac_num // span) & ((1 << 30) - 1)
-            if self.count and self.age_us < AGE_MAX_US:
-                self.period_us = clock.ticks_diff(crossing_us, self.time_us)
-            self.age_us = clock.ticks_diff(t_us, crossing_us)
-            self.time_us = crossing_us
-            self.heading_mrad = self._prev_yaw + (yaw_mrad - self._prev_yaw) * frac_num // span
-            if self._n:
-                self.average_mrad = self._sum // self._n
-            self._sum = 0
-            self._n = 0
-            self.count += 1
+        dt = self.clock.ticks_diff(t_us, self._prev_t)
+        if dt > 0:
+            self.age_us = min(self.age_us + dt, AGE_MAX_US)
+        if self._prev_pos // TURN == pos1 // TURN:
+            self._prev_pos, self._prev_yaw, self._prev_t = pos1, yaw_mrad, t_us
+            return False
+        self._crossing(pos1, yaw_mrad, t_us)  # once a turn: its own frame, the cycle's stays small
         self._prev_pos, self._prev_yaw, self._prev_t = pos1, yaw_mrad, t_us
-        return crossed
+        return True
+
+    def _crossing(self, pos1, yaw_mrad, t_us):
+        """Motor 1 crossed a multiple of a turn between the last cycle and this one: the sample, interpolated."""
+        clock = self.clock
+        dt = clock.ticks_diff(t_us, self._prev_t)
+        p0 = self._prev_pos
+        turn0, turn1 = p0 // TURN, pos1 // TURN
+        boundary = turn1 * TURN if turn1 > turn0 else turn0 * TURN  # the multiple of a turn crossed
+        span = pos1 - p0
+        frac_num = boundary - p0  # fraction = frac_num / span
+        crossing_us = (self._prev_t + dt * frac_num // span) & ((1 << 30) - 1)
+        if self.count and self.age_us < AGE_MAX_US:
+            self.period_us = clock.ticks_diff(crossing_us, self.time_us)
+        self.age_us = clock.ticks_diff(t_us, crossing_us)
+        self.time_us = crossing_us
+        self.heading_mrad = self._prev_yaw + (yaw_mrad - self._prev_yaw) * frac_num // span
+        if self._n:
+            self.average_mrad = self._sum // self._n
+        self._sum = 0
+        self._n = 0
+        self.count += 1
 
 
 class HeadingController:

@@ -284,17 +284,9 @@ class Dxl2Receiver(FrameReceiver):
             n = self.poll(idle)
             if n == 0:
                 return 0
-            i = self.frame_start
-            src = self.buf
+            m = self._copy_out(self.frame_start, n)
             dst = self.packet
-            copy_bytes(src, i, i + 7, dst, 0)
-            instruction = src[i + 7]
-            dxl_id = src[i + 4]
-            if instruction == INST_STATUS and dxl_id == BROADCAST_ID:
-                # fast read reply: not stuffed
-                m = 7 + copy_bytes(src, i + 7, i + n - 2, dst, 7)
-            else:
-                m = 7 + unstuff_copy(src, i + 7, i + n - 2, dst, 7)
+            instruction = dst[7]
             if instruction == INST_STATUS:
                 if m < 9:
                     self.malformed += 1
@@ -304,10 +296,19 @@ class Dxl2Receiver(FrameReceiver):
             else:
                 self.error = -1
                 self.params_start = 8
-            self.id = dxl_id
+            self.id = dst[4]
             self.instruction = instruction
             self.params_len = m - self.params_start
             return m
+
+    def _copy_out(self, i, n):
+        """The frame at buf[i:i + n] into `packet`, unstuffed (a fast read reply, status from the broadcast ID, is
+        not stuffed); its length without the CRC."""
+        src = self.buf
+        copy_bytes(src, i, i + 7, self.packet, 0)
+        if src[i + 7] == INST_STATUS and src[i + 4] == BROADCAST_ID:
+            return copy_bytes(src, i + 7, i + n - 2, self.packet, 7) + 7
+        return unstuff_copy(src, i + 7, i + n - 2, self.packet, 7) + 7
 
     # -- parameters of the last packet ----------------------------------------------------------
     def param_u8(self, k):

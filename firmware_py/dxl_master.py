@@ -370,7 +370,7 @@ class ServoMaster:
         return ok
 
     # -- cyclic ------------------------------------------------------------------------------------------------
-    def _fresh(self, k, tick, torque):
+    def _fresh(self, k, tick):
         """Is a state reply with this Realtime Tick the answer to the last request (not an earlier one)?
 
         d = (request ms - tick) is the clocks' offset less the request's transit delay: a request that reached
@@ -379,8 +379,6 @@ class ServoMaster:
         slow drift (FOLLOW_REPLIES replies in a row to one side move it 1 ms), and REBASE_LATE replies in a
         row judged late say the baseline itself is wrong (a stale reply cannot repeat: input is flushed
         before every request), so it is taken again from the reply."""
-        if not torque:
-            return True  # a servo that rebooted reads all zeros (tick included): the supervisor must see it
         d = (self._req_ms - tick) & TICK_MASK
         off = self.tick_offset[k]
         if off < 0:
@@ -392,16 +390,7 @@ class ServoMaster:
         if diff >= 16384:
             diff -= 32768
         if diff > LATE_MS:
-            self.late += 1
-            run = self._late_run[k] + 1
-            if run < REBASE_LATE:
-                self._late_run[k] = run
-                return False
-            self.rebased += 1
-            self.tick_offset[k] = d
-            self._drift[k] = 0
-            self._late_run[k] = 0
-            return True
+            return self._late(k, d)
         self._late_run[k] = 0
         drift = self._drift[k]
         if diff > 0:
@@ -416,10 +405,25 @@ class ServoMaster:
         self._drift[k] = drift
         return True
 
+    def _late(self, k, d):
+        """A reply judged late (an earlier request's): False, unless REBASE_LATE in a row say the baseline is
+        wrong: then it is taken again from this reply (True)."""
+        self.late += 1
+        run = self._late_run[k] + 1
+        if run < REBASE_LATE:
+            self._late_run[k] = run
+            return False
+        self.rebased += 1
+        self.tick_offset[k] = d
+        self._drift[k] = 0
+        self._late_run[k] = 0
+        return True
+
     def _on_state(self, k):
         p = self.rx.packet
         o = self.rx.params_start
-        if not self._fresh(k, u16(p, o + _TICK), p[o + _TORQUE]):
+        # a servo that rebooted reads all zeros (tick and torque included): taken, the supervisor must see it
+        if p[o + _TORQUE] and not self._fresh(k, u16(p, o + _TICK)):
             return False
         self.load[k] = i16(p, o + _LOAD)
         self.vel[k] = i32(p, o + _VEL)
@@ -485,12 +489,16 @@ class ServoMaster:
         b[24] = (goal2 >> 16) & 0xFF
         b[25] = (goal2 >> 24) & 0xFF
         if b.find(b"\xff\xff\xfd", 7, 26) >= 0:
-            self._bw_values[0] = goal1_velocity
-            self._bw_values[1] = goal2
-            self._bw_addrs[1] = address2
-            self._send(self.enc.bulk_write(self._bw_ids, self._bw_addrs, self._bw_sizes, self._bw_values, self.n))
+            self._write_goals_stuffed(goal1_velocity, goal2, address2)
             return
         crc = crc16(b, 0, 26)
         b[26] = crc & 0xFF
         b[27] = crc >> 8
         self.port.send(b)
+
+    def _write_goals_stuffed(self, goal1_velocity, goal2, address2):
+        """write_goals' packet when its bytes need stuffing: made by the encoder."""
+        self._bw_values[0] = goal1_velocity
+        self._bw_values[1] = goal2
+        self._bw_addrs[1] = address2
+        self._send(self.enc.bulk_write(self._bw_ids, self._bw_addrs, self._bw_sizes, self._bw_values, self.n))

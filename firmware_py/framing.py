@@ -82,11 +82,15 @@ class FrameReceiver:
 
     def find_sync(self, start, end):
         """Index of the first full sync in buf[start:end], else of a partial sync at its end, else -1."""
-        buf = self.buf
-        sync = self.SYNC
-        i = buf.find(sync, start, end)
+        i = self.buf.find(self.SYNC, start, end)
         if i >= 0:
             return i
+        return self._partial_sync(start, end)
+
+    def _partial_sync(self, start, end):
+        """Index of the longest start of a sync that ends buf[start:end], else -1."""
+        buf = self.buf
+        sync = self.SYNC
         k = len(sync) - 1
         if k > end - start:
             k = end - start

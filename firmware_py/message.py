@@ -27,6 +27,7 @@ BYTES = const(128)  # + the field's length in bytes
 
 _MIN = (0, -128, 0, -32768, -32768, 0)  # I32: its top 16 bits (no literal beyond 30 bits on a board)
 _MAX = (255, 127, 65535, 32767, 32767, 65535)
+_RAW_FIELD = [0]  # the field pack_into hands _pack_raw (a third argument would put pack_into's frame on the heap)
 _RANGE = ("[0, 255]", "[-128, 127]", "[0, 65535]", "[-32768, 32767]", "[-2147483648, 2147483647]", "[0, 65535]")
 
 
@@ -49,34 +50,43 @@ class Message:
             setattr(self, slots[k], bytearray(raw_len(c)) if c >= CHAR else 0)
 
     def pack_into(self, b, o):
-        """Write the payload at b[o:o + PAYLOAD_LEN]; ValueError names a bad field."""
-        slots = self.SLOTS
+        """Write the payload at b[o:o + PAYLOAD_LEN]; ValueError names a bad field. (A while loop, and no call of
+        more than two arguments: this frame stays within the 11 words MicroPython keeps off the heap.)"""
         layout = self.LAYOUT
-        for k in range(len(slots)):
+        k = 0
+        while k < len(layout):
             c = layout[k]
-            v = getattr(self, slots[k])
+            v = getattr(self, self.SLOTS[k])
             if c >= CHAR:
-                n = raw_len(c)
-                if len(v) != n:
-                    raise ValueError(self.NAME + "." + slots[k] + ": must be " + str(n) + " bytes")
-                for i in range(n):
-                    b[o + i] = v[i]
-                o += n
-                continue
-            if not isinstance(v, int) or (v >> 16 if c == I32 else v) < _MIN[c] or \
-                    (v >> 16 if c == I32 else v) > _MAX[c]:
-                raise ValueError(self.NAME + "." + slots[k] + ": not an integer in " + _RANGE[c])
-            b[o] = v & 255
-            if c < U16:
+                _RAW_FIELD[0] = k
+                o = self._pack_raw(b, o)
+            elif not isinstance(v, int) or not _MIN[c] <= (v >> 16 if c == I32 else v) <= _MAX[c]:
+                raise ValueError(self.NAME + "." + self.SLOTS[k] + ": not an integer in " + _RANGE[c])
+            elif c < U16:
+                b[o] = v & 255
                 o += 1
-                continue
-            b[o + 1] = (v >> 8) & 255
-            if c == I32:
+            elif c == I32:
+                b[o] = v & 255
+                b[o + 1] = (v >> 8) & 255
                 b[o + 2] = (v >> 16) & 255
                 b[o + 3] = (v >> 24) & 255
                 o += 4
             else:
+                b[o] = v & 255
+                b[o + 1] = (v >> 8) & 255
                 o += 2
+            k += 1
+
+    def _pack_raw(self, b, o):
+        """Field _RAW_FIELD[0], a char[n] or bytes[n] one, at b[o:o + n]; returns o + n."""
+        k = _RAW_FIELD[0]
+        v = getattr(self, self.SLOTS[k])
+        n = raw_len(self.LAYOUT[k])
+        if len(v) != n:
+            raise ValueError(self.NAME + "." + self.SLOTS[k] + ": must be " + str(n) + " bytes")
+        for i in range(n):
+            b[o + i] = v[i]
+        return o + n
 
     def unpack_from(self, b, o):
         """Read the payload from b[o:o + PAYLOAD_LEN] into this object."""

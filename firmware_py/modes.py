@@ -43,7 +43,7 @@ class ModeScheduler:
     def __init__(self, master, params):
         self.master = master
         self.params = params
-        self.sampler = HeadingSampler()
+        self.sampler = HeadingSampler(master.clock)
         self.controller = HeadingController(params)
         self.mode = MODE_IDLE
         self.freq_hz = 0.0

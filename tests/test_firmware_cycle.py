@@ -89,6 +89,80 @@ def test_the_loops_call_frames_land_in_the_frame_room_below_the_code():
     assert values["mode"] == "0"  # booted on the fakes: IDLE, not failsafe
 
 
+def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[str, str], float]:
+    """{(module path, qualified name): calls per cycle} of the firmware's functions a swimming cycle on the fakes
+    calls at least `min_rate` times a cycle (telemetry's 10 Hz included, a tail beat's 1 Hz not), on CPython."""
+    import sys
+    from collections import Counter
+    from pathlib import Path
+
+    from firmware_py.selftest_cycle import next_period, swimming_fish
+
+    fish, hal = swimming_fish()
+    package = Path(framing.__file__).resolve().parent
+    calls: Counter[tuple[str, str]] = Counter()
+
+    def profile(frame, event, arg):
+        if event == "call":
+            path = Path(frame.f_code.co_filename)
+            if path.is_relative_to(package):
+                calls[(path.relative_to(package).with_suffix("").as_posix(), frame.f_code.co_qualname)] += 1
+
+    sys.setprofile(profile)
+    try:
+        for _ in range(cycles):
+            next_period(hal.clock)
+            fish.link.host_silent_ms = 0
+            fish.step(0.01)
+    finally:
+        sys.setprofile(None)
+    assert fish.scheduler.mode == 1 and not fish.failsafe.flags()
+    return {key: n / cycles for key, n in calls.items() if n / cycles >= min_rate}
+
+
+# Functions of the steady cycle whose frames stay on the heap, each a measured trade: split into functions of 11
+# words or less, each needed one more call a cycle (~1k instructions, what the heap frame costs with FRAME_ROOM)
+# and ~100 B more heap for the new function (callgrind, lockstep: all split and FRAME_ROOM dropped, 424.3k
+# instructions a cycle, the heading scenario dying in 138 KiB, passing in 140; these eight left, 407.9k and 139).
+HEAP_FRAMES_ACCEPTED = {
+    ("app", "Firmware.step"), ("dxl_master", "ServoMaster._collect"), ("failsafe", "FailsafeMonitor.check"),
+    ("supervisor", "ServoSupervisor.check"), ("imu_health", "ImuMonitor.update"), ("modes", "ModeScheduler.drive"),
+    ("telemetry", "TelemetryPublisher.send_telemetry"), ("fishlink", "LinkEncoder.encode"),
+}
+
+
+def test_the_steady_cycle_calls_no_function_whose_frame_is_on_the_heap():
+    """MicroPython allocates a call's frame on the GC heap when its locals, value stack and exception handlers
+    exceed 11 words (hil_sim.mpy_frames): about 1k instructions a call (and a scan of the heap's holes without
+    FRAME_ROOM). Every function a swimming cycle calls, as compiled for the SIL (mpy-cross, the firmware's build),
+    fits in 11, but for HEAP_FRAMES_ACCEPTED (which must still be called, and still need the heap)."""
+    from pathlib import Path
+
+    from hil_sim import mpy_frames
+    from hil_sim.firmware import compiled_root
+
+    package = Path(framing.__file__).resolve().parent
+    steady = _steady_functions()
+    # the fakes are not firmware; the *_bytecode loops are the fallbacks of the viper ones MicroPython runs
+    # (test_viper_* above); the lockstep clock's round trip is the SIL's, a few times a cycle
+    steady = {key: rate for key, rate in steady.items()
+              if not key[0].startswith(("hal/fake", "selftest")) and not key[1].endswith("_bytecode")}
+    steady[("hal/unix", "LockstepClock._sync")] = 3.0
+    assert len(steady) > 40, steady  # the profile saw the cycle
+    assert HEAP_FRAMES_ACCEPTED <= set(steady), HEAP_FRAMES_ACCEPTED - set(steady)  # the list does not rot
+    heap, fits = [], []
+    for (module, name), rate in sorted(steady.items()):
+        found = mpy_frames.frames(compiled_root() / "firmware_py" / f"{module}.mpy", package / f"{module}.py")
+        assert name in found, (module, name, sorted(found))
+        code = found[name]
+        if code.on_heap and (module, name) not in HEAP_FRAMES_ACCEPTED:
+            heap.append(f"{module}.{name}: {code.n_state} + 3 x {code.n_exc_stack} words, {rate:.2f} a cycle")
+        if not code.on_heap and (module, name) in HEAP_FRAMES_ACCEPTED:
+            fits.append(f"{module}.{name} fits in {code.frame_words} words now: take it off HEAP_FRAMES_ACCEPTED")
+    assert not heap, "\n".join(heap)
+    assert not fits, "\n".join(fits)
+
+
 def test_mpy_frames_reads_a_function_frame(tmp_path):
     """The prelude reader on a module mpy-cross compiles here: the sizes grow with the locals, a try block
     counts its handler, and each raw code is found by its lines."""

@@ -143,6 +143,7 @@ def test_the_phase_lock_in_integers_follows_the_float_law():
     class Master:
         pos = [0, 2048]
         mode = [1, 1]
+        clock = None  # the heading sampler's (not used here)
 
     p = ParamTable()
     sch = ModeScheduler(Master(), p)

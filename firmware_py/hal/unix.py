@@ -98,7 +98,6 @@ class LockstepClock:
             self._in = open(reply_path, "rb", buffering=0)
         self._req = bytearray(21)
         self._req[0] = 0x54  # 'T'
-        self._ports = [None, None, None]  # the ports of PORT_SLOTS, as the HAL opens them
         self._rep = bytearray(9)
         self._mv = memoryview(self._rep)
         self._views = [self._mv[k:] for k in range(9)]
@@ -117,15 +116,15 @@ class LockstepClock:
     ticks_add = staticmethod(ticks_add)
 
     def watch(self, name, port):
-        """Count this port's bytes in every request (ports named outside PORT_SLOTS are not counted)."""
-        if name in self.PORT_SLOTS:
-            self._ports[self.PORT_SLOTS.index(name)] = port
+        """Count this port's bytes in every request (ports named outside PORT_SLOTS are not counted): the port
+        keeps its count in the request buffer as it sends."""
+        if name in self.PORT_SLOTS:  # (the port is new: its count, 0, is in the request already)
+            port.count_buf = self._req
+            port.count_at = 9 + 4 * self.PORT_SLOTS.index(name)
 
     def _sync(self, target_us, until_io=False):
         self._req[0] = 0x57 if until_io else 0x54  # 'W': stop early when a device reply arrives
-        p0, p1, p2 = self._ports
-        struct.pack_into("<QIII", self._req, 1, target_us, p0.sent if p0 else 0, p1.sent if p1 else 0,
-                         p2.sent if p2 else 0)
+        struct.pack_into("<Q", self._req, 1, target_us)  # the ports' counts follow, kept there by the ports
         self._out.write(self._req)
         got = 0
         while got < 9:
@@ -135,9 +134,7 @@ class LockstepClock:
             got += n
         if self._rep[0] != 0x74:  # 't'
             raise OSError("lockstep clock: bad reply")
-        r = self._rep  # u64 little-endian, by hand: unpack_from would make a tuple per round trip
-        self.now_us = (r[1] | (r[2] << 8) | (r[3] << 16) | (r[4] << 24) | (r[5] << 32) | (r[6] << 40)
-                       | (r[7] << 48) | (r[8] << 56))
+        self.now_us = int.from_bytes(self._views[1], "little")  # u64 (a small int on the unix port); no tuple
 
     def sleep_until(self, t_us):
         """t_us is a 30-bit tick; advance to it (it is at most half a circle ahead)."""
@@ -163,6 +160,8 @@ class PtyPort:
     def __init__(self, path, clock):
         self.clock = clock
         self.sent = 0  # bytes written, 30 bits wrapping (the lockstep clock tells the simulator)
+        self.count_buf = None  # where a lockstep clock's request carries the count (LockstepClock.watch)
+        self.count_at = 0
         self._f = open(path, "r+b", buffering=0) if not _MICROPYTHON else open(path, "r+b")
         make_raw(self._f.fileno())
         self._poll = select.poll()
@@ -180,6 +179,8 @@ class PtyPort:
             self._poll.poll(1)
             sent += self._f.write(data[sent:]) or 0
         self.sent = (self.sent + n) & _MASK
+        if self.count_buf is not None:  # a lockstep clock's request carries the count
+            struct.pack_into("<I", self.count_buf, self.count_at, self.sent)
 
     def recv_into(self, buf):
         """Read what is there into buf; returns a count, 0 when nothing waits (never None)."""
