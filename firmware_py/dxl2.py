@@ -170,7 +170,7 @@ class InstructionEncoder:
         length = end - 5  # bytes after the length field, CRC included
         b[5] = length & 0xFF
         b[6] = length >> 8
-        crc = crc16(b, 0, end)
+        crc = crc16(b, 0, end, 0)
         b[end] = crc & 0xFF
         b[end + 1] = crc >> 8
         return end + 2
@@ -275,7 +275,7 @@ class Dxl2Receiver(FrameReceiver):
 
     def frame_ok(self, i, n):
         b = self.buf
-        crc = crc16(b, i, i + n - 2)
+        crc = crc16(b, i, i + n - 2, 0)
         return (crc & 0xFF) == b[i + n - 2] and (crc >> 8) == b[i + n - 1]
 
     def poll_packet(self, idle=False):

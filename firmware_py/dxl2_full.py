@@ -137,7 +137,7 @@ class FullReceiver(Dxl2Receiver):
             return False
         p = self.packet
         off = 8
-        crc = crc16(p, 0, off)
+        crc = crc16(p, 0, off, 0)
         for k in range(n_blocks - 1):
             end = off + 2 + data_lens[k]
             crc = crc16(p, off, end, crc)

@@ -491,7 +491,7 @@ class ServoMaster:
         if b.find(b"\xff\xff\xfd", 7, 26) >= 0:
             self._write_goals_stuffed(goal1_velocity, goal2, address2)
             return
-        crc = crc16(b, 0, 26)
+        crc = crc16(b, 0, 26, 0)
         b[26] = crc & 0xFF
         b[27] = crc >> 8
         self.port.send(b)

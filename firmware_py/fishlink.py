@@ -86,7 +86,7 @@ class LinkEncoder:
         b[3] = self.flags | FRAME_FLAG_SIGNED if signer is not None else self.flags
         b[4] = self.seq
         b[5] = msg.MSG_ID
-        crc = crc16_byte(crc16(b, 2, HEADER_LEN + n), msg.CRC_EXTRA)
+        crc = crc16_byte(crc16(b, 2, HEADER_LEN + n, 0), msg.CRC_EXTRA)
         b[HEADER_LEN + n] = crc & 0xFF
         b[HEADER_LEN + n + 1] = crc >> 8
         self.seq = (self.seq + 1) & 0xFF
@@ -148,7 +148,7 @@ class LinkReceiver(FrameReceiver):
     def frame_ok(self, i, n):
         b = self.buf
         end = i + OVERHEAD + b[i + 2]  # the CRC is the last two bytes before any signature block
-        crc = crc16_byte(crc16(b, i + 2, end - 2), CRC_EXTRA[b[i + 5]])
+        crc = crc16_byte(crc16(b, i + 2, end - 2, 0), CRC_EXTRA[b[i + 5]])
         return (crc & 0xFF) == b[end - 2] and (crc >> 8) == b[end - 1]
 
     def poll_message(self, idle=False):

@@ -11,9 +11,9 @@ Every byte that is not part of a delivered frame is counted in `garbage_bytes`.
 from firmware_py.gen.dxl_consts import CRC16_TABLE
 
 
-def crc16_bytecode(buf, start, end, crc=0):
-    """CRC-16/BUYPASS (poly 0x8005, init 0) of buf[start:end], continuing from `crc` (CRC16_TABLE: big-endian
-    pairs)."""
+def crc16_bytecode(buf, start, end, crc):
+    """CRC-16/BUYPASS (poly 0x8005, init 0) of buf[start:end], continuing from `crc` (0 to start one; no default, as
+    the viper version can have none) (CRC16_TABLE: big-endian pairs)."""
     table = CRC16_TABLE
     for i in range(start, end):
         k = (((crc >> 8) ^ buf[i]) & 0xFF) << 1

@@ -44,7 +44,7 @@ def dxl_vectors(vectors):
         name = v["name"]
         if v["kind"] == "crc_check":
             data = unhex(v["hex"])
-            check(name, crc16(data, 0, len(data)) == v["crc"], "CRC check value")
+            check(name, crc16(data, 0, len(data), 0) == v["crc"], "CRC check value")
             continue
         wire = unhex(v["wire"])
         e = v["expect"]

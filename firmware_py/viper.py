@@ -9,17 +9,16 @@ from firmware_py.gen.dxl_consts import CRC16_TABLE  # 256 big-endian pairs
 
 
 @micropython.viper
-def _crc16(buf: ptr8, start: int, end: int, crc: int, table: ptr8) -> int:  # noqa: F821 - viper types
+def crc16(buf: ptr8, start: int, end: int, crc: int) -> int:  # noqa: F821 - viper types
+    """CRC-16/BUYPASS of buf[start:end] continuing from `crc` (0 to start one): no default (viper takes none), and
+    no Python wrapper to call on the way (a bytecode call per CRC)."""
+    table = ptr8(CRC16_TABLE)  # noqa: F821
     i = start
     while i < end:
         k = ((crc >> 8) ^ buf[i]) & 0xFF
         crc = (((crc << 8) & 0xFFFF) ^ ((table[2 * k] << 8) | table[2 * k + 1])) & 0xFFFF
         i += 1
     return crc
-
-
-def crc16(buf, start, end, crc=0):
-    return _crc16(buf, start, end, crc, CRC16_TABLE)
 
 
 @micropython.viper

@@ -33,15 +33,17 @@ def test_viper_crc_equals_the_bytecode_crc_under_micropython(tmp_path):
         "assert framing.crc16 is not framing.crc16_bytecode, 'viper CRC not in use'\n"
         "for c in cases:\n"
         "    b = bytearray(c)\n"
-        "    print(framing.crc16(b, 0, len(b)), framing.crc16_bytecode(b, 0, len(b)))\n"
+        "    h = len(b) // 2\n"  # continued from the first half's CRC: the same as in one go
+        "    print(framing.crc16(b, 0, len(b), 0), framing.crc16_bytecode(b, 0, len(b), 0),\n"
+        "          framing.crc16(b, h, len(b), framing.crc16(b, 0, h, 0)))\n"
     )
     proc = run_micropython(str(script))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.split("\n")[:-1]
     assert len(lines) == 50
     for c, line in zip(cases, lines, strict=True):
-        a, b = map(int, line.split())
-        assert a == b == framing.crc16_bytecode(c, 0, len(c))
+        a, b, continued = map(int, line.split())
+        assert a == b == continued == framing.crc16_bytecode(c, 0, len(c), 0)
 
 
 def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_path):

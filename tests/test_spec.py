@@ -81,7 +81,7 @@ def test_crc_check_value_in_every_implementation():
     assert check == 0xFEE8
     assert protocol.crc16_buypass(data) == check
     assert crcmod.predefined.mkPredefinedCrcFun("crc-16-buypass")(data) == check
-    assert framing.crc16(bytearray(data), 0, len(data)) == check
+    assert framing.crc16(bytearray(data), 0, len(data), 0) == check
 
 
 def test_firmware_crc_table_matches_crcmod_on_random_data():
@@ -89,7 +89,7 @@ def test_firmware_crc_table_matches_crcmod_on_random_data():
     rng = random.Random(1)
     for _ in range(200):
         data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 64)))
-        assert framing.crc16(data, 0, len(data)) == crc(data) == protocol.crc16_buypass(data)
+        assert framing.crc16(data, 0, len(data), 0) == crc(data) == protocol.crc16_buypass(data)
 
 
 def test_control_table_items_are_consistent():

@@ -146,7 +146,7 @@ class FakeServos(FakePort):
         b[start + 18] = (p >> 24) & 0xFF
         b[start + 25] = tick & 0xFF
         b[start + 26] = tick >> 8
-        crc = crc16(b, start, start + 27)
+        crc = crc16(b, start, start + 27, 0)
         b[start + 27] = crc & 0xFF
         b[start + 28] = crc >> 8
 
