@@ -128,12 +128,13 @@ def command(runtime: str, args: list[str], root: Path | None = None,
 
 
 def run(runtime: str, args: list[str], timeout_s: float = 120, check: bool = False, prefix: tuple[str, ...] = (),
-        heapsize: str | None = HEAP) -> subprocess.CompletedProcess:
-    """Run `python|micropython ARGS` (as command() makes it, after `prefix`: a tool wrapped around it) to its
-    end, output captured. It runs in the folder it imports firmware_py from: a `-m` or `-c` run puts its working
-    directory first on the path, so from a checkout's root the unix port would compile the sources at import
-    instead of loading the .mpy build the SIL runs."""
+        heapsize: str | None = HEAP, extra_env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """Run `python|micropython ARGS` (as command() makes it, after `prefix`: a tool wrapped around it, with
+    `extra_env` set) to its end, output captured. It runs in the folder it imports firmware_py from: a `-m` or
+    `-c` run puts its working directory first on the path, so from a checkout's root the unix port would compile
+    the sources at import instead of loading the .mpy build the SIL runs."""
     cmd, env = command(runtime, args, heapsize=heapsize)
+    env.update(extra_env or {})
     cwd = env["MICROPYPATH"] if runtime == "micropython" else None
     return subprocess.run([*prefix, *cmd], capture_output=True, text=True, env=env, timeout=timeout_s, check=check,
                           cwd=cwd)

@@ -105,7 +105,10 @@ def _instructions(args: list[str]) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "cg.out"
-        firmware.run("micropython", args, 900, check=True,
+        # the `micropython` command is a CPython launcher of the unix port, counted too: its hash seed fixed, its
+        # start-up is the same count every run (random seeds moved totals by millions, a collection's figure by
+        # +-400k instructions)
+        firmware.run("micropython", args, 900, check=True, extra_env={"PYTHONHASHSEED": "0"},
                      prefix=("valgrind", "--tool=callgrind", f"--callgrind-out-file={out}"))
         return callgrind_total(out)
 
@@ -125,7 +128,11 @@ def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: in
     short, long = cycles
     if long % GC_EVERY or short % GC_EVERY or long <= short:
         raise ValueError(f"cycles: two run lengths, multiples of {GC_EVERY} cycles (one scheduled collection each)")
-    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run"]) for n in cycles]
+    # every run with the same arguments but for their digits: one more argument is another object on the heap,
+    # which moves the rest (the cycle's heap frames then scan other holes: "2000 run" and "2000 run 0" were
+    # 2.8M instructions apart)
+    width = len(str(collections))
+    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width]) for n in cycles]
     collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections)])
     stones = [_instructions([str(PYSTONE), str(n)]) for n in loops]
     collect = (collected - runs[1]) / collections
