@@ -24,9 +24,10 @@ MODULES = (
 # than 11 words of locals, stack and exception handlers on the heap (alloca only when that fails), found by a scan
 # from the lowest free block up: after loading, the low heap is small holes between code and objects, and each such
 # call scanned past all of them. Held while the code loads and the fish boots, then released: the first run of free
-# blocks a frame finds. The steady cycle now calls eight such functions (~9 frames a cycle, nested at most three
-# deep; tests/test_firmware_cycle.py names them): with 1.75 KiB a lockstep cycle is 407.9k instructions, with
-# 1.5 KiB 436.8k. The smallest heap the fish boots in needs every byte of it on top.
+# blocks a frame finds. The steady cycle now calls five such functions (six frames a cycle, nested two deep at
+# most; tests/test_firmware_cycle.py names them), yet it still takes 1.75 KiB: a lockstep cycle is 406.3k
+# instructions with it, 434.4k with 1 KiB (far more than six frames need; what else uses the room is not found
+# yet). The smallest heap the fish boots in needs every byte of it on top.
 FRAME_ROOM = 1792
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 

@@ -76,30 +76,28 @@ class LinkEncoder:
 
     def encode(self, msg):
         """Frame `msg`; return a memoryview of the frame (valid until the next encode)."""
-        b = self.buf
+        b = self.buf  # (few locals, no nested call: this frame stays off the heap)
         n = msg.PAYLOAD_LEN
         msg.pack_into(b, HEADER_LEN)
         b[0] = SYNC0
         b[1] = SYNC1
         b[2] = n
-        signer = self.signer
-        b[3] = self.flags | FRAME_FLAG_SIGNED if signer is not None else self.flags
+        b[3] = self.flags | FRAME_FLAG_SIGNED if self.signer is not None else self.flags
         b[4] = self.seq
         b[5] = msg.MSG_ID
-        crc = crc16_byte(crc16(b, 2, HEADER_LEN + n, 0), msg.CRC_EXTRA)
+        crc = crc16(b, 2, HEADER_LEN + n, 0)
+        crc = crc16_byte(crc, msg.CRC_EXTRA)
         b[HEADER_LEN + n] = crc & 0xFF
         b[HEADER_LEN + n + 1] = crc >> 8
         self.seq = (self.seq + 1) & 0xFF
         k = msg.MSG_ID
-        if signer is not None:
-            signer.sign_into(b, OVERHEAD + n)
+        if self.signer is not None:
+            self.signer.sign_into(b, OVERHEAD + n)
             k += MAX_MSG_ID + 1
             n += SIG_LEN
-        v = self._views[k]
-        if v is None:
-            v = self._mv[:OVERHEAD + n]
-            self._views[k] = v
-        return v
+        if self._views[k] is None:
+            self._views[k] = self._mv[:OVERHEAD + n]
+        return self._views[k]
 
 
 def _longest(from_fish):

@@ -123,10 +123,10 @@ class ModeScheduler:
         mode = self.mode
         if mode == MODE_SYMMETRIC:
             pos = self.master.pos
-            err = wrap_pulses(pos[0] - (pos[1] - MOTOR2_HOMING_OFFSET))
-            self.phase_error_pulses = err
-            # motor 2 locked in phase: goal1 + round(PHASE_KP * error), as an exact ratio of integers
-            goal2 = goal1 + div_round_even(err * self._phase_kp_milli * PHASE_NUM, PHASE_DEN)
+            self.phase_error_pulses = wrap_pulses(pos[0] - (pos[1] - MOTOR2_HOMING_OFFSET))
+            # motor 2 locked in phase: goal1 + round(PHASE_KP * error), as an exact ratio of integers (the error
+            # read back, not kept in a local: one more and this frame would be on the heap)
+            goal2 = goal1 + div_round_even(self.phase_error_pulses * self._phase_kp_milli * PHASE_NUM, PHASE_DEN)
             if goal2 > VELOCITY_LIMIT_LSB:
                 goal2 = VELOCITY_LIMIT_LSB
             elif goal2 < -VELOCITY_LIMIT_LSB:

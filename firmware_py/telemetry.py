@@ -75,7 +75,6 @@ class TelemetryPublisher:
         t = self.m_tel
         m = f.master
         sch = f.scheduler
-        imu = f.imu
         t.time_ms_hi = f.uptime.hi
         t.time_ms_lo = f.uptime.lo
         t.cycle_hi = f.cycles_hi
@@ -90,8 +89,8 @@ class TelemetryPublisher:
         t.load1_permille = m.load[0]
         t.load2_permille = m.load[1]
         t.voltage_mv = f.failsafe.voltage_mv
-        t.heading_mrad = imu.heading_mrad
-        t.yaw_rate_mradps = max(-32768, min(32767, imu.yaw_rate_mradps))
+        t.heading_mrad = f.imu.heading_mrad
+        t.yaw_rate_mradps = max(-32768, min(32767, f.imu.yaw_rate_mradps))
         t.sample_heading_mrad = self.sample_heading_mrad  # wrapped when the sample came (heading_sample)
         t.theta2_cmd_mrad = to_i16(q8_to_mrad(sch.theta2_cmd_q8))
         t.freq_mhz = sch.freq_mhz
@@ -102,7 +101,7 @@ class TelemetryPublisher:
             t.freq_meas_mhz = to_i16(velocity_lsb_to_mhz(m.vel[0]))
         t.phase_error_mrad = pulses_to_mrad(sch.phase_error_pulses)
         t.dxl_errors = (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF
-        t.imu_errors = imu.errors & 0xFFFF
+        t.imu_errors = f.imu.errors & 0xFFFF
         t.link_errors = f.link.rx.crc_errors & 0xFFFF
         t.link_discarded = f.link.discarded() & 0xFFFF
         t.loop_overruns = f.overruns & 0xFFFF
@@ -112,6 +111,6 @@ class TelemetryPublisher:
         t.servo_state = ((m.torque[0] == 1) | ((m.torque[1] == 1) << 1)
                          | ((m.watchdog[0] == WATCHDOG_TRIPPED) << 2) | ((m.watchdog[1] == WATCHDOG_TRIPPED) << 3))
         t.imu_health = f.imu_monitor.health
-        t.imu_calib = imu.calib
+        t.imu_calib = f.imu.calib
         t.auth_rejected = f.auth.rejected
         f.outbox.send(t)

@@ -123,13 +123,12 @@ def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[st
 
 
 # Functions of the steady cycle whose frames stay on the heap, each a measured trade: split into functions of 11
-# words or less, each needed one more call a cycle (~1k instructions, what the heap frame costs with FRAME_ROOM)
-# and ~100 B more heap for the new function (callgrind, lockstep: all split and FRAME_ROOM dropped, 424.3k
-# instructions a cycle, the heading scenario dying in 138 KiB, passing in 140; these eight left, 407.9k and 139).
+# words or less, each needed one more call a cycle (about what the heap frame costs with FRAME_ROOM) and ~100 B
+# more heap for the new function (callgrind, lockstep: all split and FRAME_ROOM dropped, 424.3k instructions a
+# cycle, the heading scenario dying in 138 KiB, passing in 140; these five left, 406.3k and 139 KiB).
 HEAP_FRAMES_ACCEPTED = {
     ("app", "Firmware.step"), ("dxl_master", "ServoMaster._collect"), ("failsafe", "FailsafeMonitor.check"),
-    ("supervisor", "ServoSupervisor.check"), ("imu_health", "ImuMonitor.update"), ("modes", "ModeScheduler.drive"),
-    ("telemetry", "TelemetryPublisher.send_telemetry"), ("fishlink", "LinkEncoder.encode"),
+    ("supervisor", "ServoSupervisor.check"), ("imu_health", "ImuMonitor.update"),
 }
 
 
