@@ -36,8 +36,8 @@ WATCHDOG_PERIODS = 10  # a cycle this many periods long means the loop is stuck
 BOOT_TRIES = 5  # servos powered with the board may still be booting (~100 ms): try the start-up this often
 BOOT_RETRY_US = 200000  # apart; a servo that does not answer within about a second is a boot failure
 # collect every 1000th cycle (10 s at 100 Hz), at a fixed point of the cycle. A steady cycle leaves no garbage,
-# its heading sample included (selftest_cycle runs cycles under heap_lock), so nothing fills the heap or
-# FRAME_ROOM in between; each collection marks the live heap and sweeps all of it: every 100th cycle that was
+# its heading sample included (selftest_cycle runs cycles under heap_lock), so nothing fills the heap in
+# between; each collection marks the live heap and sweeps all of it: every 100th cycle that was
 # 6 % of the firmware's instructions in lockstep (callgrind 452.7k -> 425.7k a cycle), every 10th 15 %. What
 # garbage does come (a PI law's floats, a status text) is collected with the rest.
 GC_EVERY = 1000
@@ -158,33 +158,24 @@ class Firmware:
                 deadline = clock.ticks_add(deadline, period)
 
     def step(self, dt_s):
-        clock = self.clock
-        cpu0 = clock.cpu_us()
+        """One control cycle: time, the host link, the servos' and the IMU's state, the heading sample, then _act.
+        (No function of the cycle keeps more than 11 words of locals and stack, which MicroPython would take from
+        the heap at every call: tests/test_firmware_cycle.py reads the frames from the build.)"""
+        cpu0 = self.clock.cpu_us()
         now = self.uptime.update()
         step_ms = self.uptime.step_ms
         self.outbox.tick(step_ms)
         self.auth.tick(step_ms)
         self.link.poll(step_ms)
-        m = self.master
-        sch = self.scheduler
-        m.request_state()  # servos and IMU are on separate UARTs: both requests out, then both answers
+        self.master.request_state()  # servos and IMU are on separate UARTs: both requests out, then both answers
         self.imu.request()
-        m.collect_state()
+        self.master.collect_state()
         self.imu.collect()
         if self.cycle % 100 == 50:
             self.imu.read_calibration()
-        if m.fresh[0] and sch.sampler.update(m.pos[0], self.imu.yaw_mrad, now):
+        if self.master.fresh[0] and self.scheduler.sampler.update(self.master.pos[0], self.imu.yaw_mrad, now):
             self.on_sample(now)
-        self.imu_monitor.update(step_ms, self.imu, m.vel[0])
-        stopped = self.supervisor.check(step_ms, sch.goal1, sch.goal2)
-        new = self.failsafe.check(step_ms, sch.mode, self.link.host_silent_ms, stopped)
-        if new:
-            sch.failsafe()
-            self.outbox.text(fl.SEVERITY_CRITICAL, "failsafe: " + self.failsafe.cause)
-        sch.drive(dt_s)
-        m.write_goals(sch.goal1, sch.goal2)
-        self.telemetry.tick(step_ms)
-        self.param_server.tick()
+        self._act(step_ms, dt_s)
         self.cycle = (self.cycle + 1) & 0x3FFFFFFF
         self.cycles_lo += 1
         if self.cycles_lo > 0xFFFF:
@@ -192,7 +183,20 @@ class Firmware:
             self.cycles_hi = (self.cycles_hi + 1) & 0xFFFF
         if self.gc_each_cycle and self.cycle % GC_EVERY == 0:
             gc.collect()  # at a fixed point of the cycle, so the pause is scheduled, never in the I/O
-        self.cycle_us = clock.ticks_diff(clock.cpu_us(), cpu0)
+        self.cycle_us = self.clock.ticks_diff(self.clock.cpu_us(), cpu0)
+
+    def _act(self, step_ms, dt_s):
+        """The monitors and the failsafe, then the mode's goals to the servos, telemetry and parameter replies."""
+        sch = self.scheduler
+        self.imu_monitor.update(step_ms, self.imu, self.master.vel[0])
+        stopped = self.supervisor.check(step_ms, sch.goal1, sch.goal2)
+        if self.failsafe.check(step_ms, sch.mode, self.link.host_silent_ms, stopped):
+            sch.failsafe()
+            self.outbox.text(fl.SEVERITY_CRITICAL, "failsafe: " + self.failsafe.cause)
+        sch.drive(dt_s)
+        self.master.write_goals(sch.goal1, sch.goal2)
+        self.telemetry.tick(step_ms)
+        self.param_server.tick()
 
     def on_sample(self, now):
         s = self.scheduler.sampler

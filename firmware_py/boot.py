@@ -20,15 +20,6 @@ MODULES = (
     "firmware_py.link_server", "firmware_py.outbox", "firmware_py.param_server", "firmware_py.params",
     "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.app", "firmware_py.hal.storage",
 )
-# Heap kept free below the firmware's code for call frames. MicroPython puts the frame of a function with more
-# than 11 words of locals, stack and exception handlers on the heap (alloca only when that fails), found by a scan
-# from the lowest free block up: after loading, the low heap is small holes between code and objects, and each such
-# call scanned past all of them. Held while the code loads and the fish boots, then released: the first run of free
-# blocks a frame finds. The steady cycle now calls five such functions (six frames a cycle, nested two deep at
-# most; tests/test_firmware_cycle.py names them), yet it still takes 1.75 KiB: a lockstep cycle is 406.3k
-# instructions with it, 434.4k with 1 KiB (far more than six frames need; what else uses the room is not found
-# yet). The smallest heap the fish boots in needs every byte of it on top.
-FRAME_ROOM = 1792
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
 
@@ -105,18 +96,11 @@ def run(config_path, max_cycles=-1):
     return 0
 
 
-def frame_room():
-    """The FRAME_ROOM bytes start() holds while the code loads (made here, so that selftest_frames can see where
-    they landed)."""
-    return bytearray(FRAME_ROOM)
-
-
 def start(config, hal=None):
-    """The fish of a checked config, its code loaded and its boot sequence run, with FRAME_ROOM free below the
-    code for the loop's call frames; `hal` by default the one the config names."""
+    """The fish of a checked config, its code loaded and its boot sequence run; `hal` by default the one the
+    config names."""
     import gc
 
-    room = frame_room()  # before the code loads: below it
     intern_texts()
     preload(config.get("hal", "unix"))
     from firmware_py.app import Firmware
@@ -127,6 +111,5 @@ def start(config, hal=None):
         hal = make_hal(config)
     fish = Firmware(hal, config)
     fish.boot()
-    del room
     gc.collect()
     return fish

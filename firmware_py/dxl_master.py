@@ -175,46 +175,55 @@ class ServoMaster:
 
     def _collect(self, count, nparams):
         """Receive `count` statuses (one per servo) with `nparams` parameters, calling _on_state(k) for each;
-        False on timeout. A status of another length answers something else: skipped and counted stale."""
-        seen = self._seen
-        for k in range(self.n):
-            seen[k] = False
+        False on timeout. A status of another length answers something else: skipped and counted stale.
+        (In three functions: one would keep 17 words of locals and stack, a frame MicroPython takes from the heap.)"""
+        n = -1
+        while n < self.n - 1:
+            n += 1
+            self._seen[n] = False
         got = 0
-        rx = self.rx
-        port = self.port
-        clock = self.clock
-        start = clock.ticks_us()
-        while got < count:
-            n = rx.fill(port)
-            while rx.poll_packet() > 0:
-                if rx.instruction != INST_STATUS:
-                    continue
-                k = self._index(rx.id)
-                if k < 0 or seen[k]:
-                    continue
-                if rx.params_len != nparams and not rx.error & 0x7F:
-                    self.stale += 1
-                    continue
-                if rx.error & 0x7F:
-                    self.errors += 1
-                elif not self._on_state(k):  # a method call, not a bound method passed in: no allocation
-                    continue  # not an answer to this request: keep waiting for the real one
-                if rx.error & ALERT_BIT:
-                    self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the state read gives the bits
-                seen[k] = True
-                got += 1
+        start = self.clock.ticks_us()
+        while True:
+            n = self.rx.fill(self.port)
+            got += self._take_statuses(nparams)
             if got >= count:
-                break
-            if n:
+                return True
+            if n or self._wait_reply(start):
                 continue
-            left = self.timeout_us - clock.ticks_diff(clock.ticks_us(), start)
-            if left <= 0 or not port.wait(left):
-                rx.fill(port)
-                if rx.poll_packet(True) > 0:
-                    continue
-                self.timeouts += 1
-                return False
-        return True
+            self.rx.fill(self.port)
+            if self.rx.poll_packet(True) > 0:
+                continue
+            self.timeouts += 1
+            return False
+
+    def _take_statuses(self, nparams):
+        """The statuses the receiver holds: each first answer of one of the servos is taken (_on_state) and marked
+        in _seen; returns how many were."""
+        rx = self.rx
+        got = 0
+        while rx.poll_packet() > 0:
+            if rx.instruction != INST_STATUS:
+                continue
+            k = self._index(rx.id)
+            if k < 0 or self._seen[k]:
+                continue
+            if rx.params_len != nparams and not rx.error & 0x7F:
+                self.stale += 1
+                continue
+            if rx.error & 0x7F:
+                self.errors += 1
+            elif not self._on_state(k):  # a method call, not a bound method passed in: no allocation
+                continue  # not an answer to this request: keep waiting for the real one
+            if rx.error & ALERT_BIT:
+                self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the state read gives the bits
+            self._seen[k] = True
+            got += 1
+        return got
+
+    def _wait_reply(self, start):
+        """Wait for more of a reply, until timeout_us after `start`; False at the timeout."""
+        left = self.timeout_us - self.clock.ticks_diff(self.clock.ticks_us(), start)
+        return left > 0 and self.port.wait(left)
 
     def _status_ok(self, dxl_id, min_params=0):
         """Wait for one status from dxl_id with at least min_params parameters; True if it came without an

@@ -49,29 +49,31 @@ class FailsafeMonitor:
 
     def check(self, step_ms, mode, host_silent_ms, servo_stopped):
         """This cycle's present faults; returns the bits that newly trip FAILSAFE (0: nothing new)."""
-        v = self._values
-        m = self.master
         active = servo_stopped
-        if m.consecutive_failures >= v[self._servo_miss_i]:
+        if self.master.consecutive_failures >= self._values[self._servo_miss_i]:
             active |= fl.FAULT_SERVO_COMM
-        if (m.hw_error[0] | m.hw_error[1]) & 0xFF:
+        if (self.master.hw_error[0] | self.master.hw_error[1]) & 0xFF:
             active |= fl.FAULT_SERVO_HW
         active |= self.imu_monitor.faults()
-        volts = m.voltage_dv[0] * 100
+        volts = self.master.voltage_dv[0] * 100
         self.voltage_mv = volts
-        if 0 < volts < v[self._batt_mv_i]:
+        if 0 < volts < self._values[self._batt_mv_i]:
             self.batt_low_ms = age_add(self.batt_low_ms, step_ms)
-            if self.batt_low_ms >= v[self._batt_ms_i]:
+            if self.batt_low_ms >= self._values[self._batt_ms_i]:
                 active |= fl.FAULT_LOW_BATTERY
         else:
             self.batt_low_ms = 0
-        swimming = mode in SWIMMING
-        if swimming and host_silent_ms > v[self._link_ms_i]:
+        if mode in SWIMMING and host_silent_ms > self._values[self._link_ms_i]:
             active |= fl.FAULT_LINK_LOSS
         active |= self.active & fl.FAULT_WATCHDOG  # the loop sets it; it stays until cleared
         self.active = active
+        return self._trip(active, mode)
+
+    def _trip(self, active, mode):
+        """The faults of `active` that trip FAILSAFE in this mode and were not latched: latched now, the first
+        one's text in `cause`; returns them."""
         trips = active & ANY_MODE
-        if swimming:
+        if mode in SWIMMING:
             trips |= active & SWIMMING_ONLY
         if mode == MODE_HEADING:
             trips |= active & HEADING_ONLY

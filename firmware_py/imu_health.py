@@ -70,31 +70,35 @@ class ImuMonitor:
         self._prev_gyro = imu.gyro_lsb
         limit = self._values[self._freeze_ms_i]
         self.frozen = self.same_ms >= limit and self.beat_ms >= limit
-        # disturbed: the magnetic heading against the gyro
-        yaw = imu.yaw_mrad
+        self._against_gyro(step_ms, imu, gap)
+        self._set_health()
+
+    def _against_gyro(self, step_ms, imu, gap):
+        """Disturbed: the magnetic heading against the gyro (update's second half, in its own frame)."""
         dt = step_ms if step_ms < GAP_MS else GAP_MS
         if not self._have or gap > GAP_MS:
             self._have = True
             self._r = self._fast = self._slow = 0
         else:
-            self._r += (yaw - self._prev_yaw_mrad) * 1000 - imu.yaw_rate_mradps * dt
+            self._r += (imu.yaw_mrad - self._prev_yaw_mrad) * 1000 - imu.yaw_rate_mradps * dt
             self._fast += (self._r - self._fast) * dt // TAU_FAST_MS
             self._slow += (self._r - self._slow) * dt // TAU_SLOW_MS
             if self._r > RECENTRE_URAD or self._r < -RECENTRE_URAD:  # keep every value a small int
-                c = self._r
-                self._r -= c
-                self._fast -= c
-                self._slow -= c
-        self._prev_yaw_mrad = yaw
-        dev = self._fast - self._slow
-        self.deviation_urad = dev
+                self._recentre()
+        self._prev_yaw_mrad = imu.yaw_mrad
+        self.deviation_urad = self._fast - self._slow
         bound = self._values[self._dist_mrad_i] * 1000
-        if dev > bound or dev < -bound:
+        if self.deviation_urad > bound or self.deviation_urad < -bound:
             self._dist_ms = age_add(self._dist_ms, step_ms)
         else:
             self._dist_ms = 0
         self.disturbed = self._dist_ms >= DISTURBED_MS
-        self._set_health()
+
+    def _recentre(self):
+        c = self._r
+        self._r -= c
+        self._fast -= c
+        self._slow -= c
 
     def _set_health(self):
         if not self.seen:

@@ -62,10 +62,11 @@ class ServoSupervisor:
         self.recovered = False
         if not self.enabled:
             return self.stopped and fl.FAULT_SERVO_STOPPED
-        m = self.master
-        for k in range(m.n):
+        k = -1
+        while k < self.master.n - 1:  # (a `for` loop's iterator takes 4 words: the frame would be on the heap)
+            k += 1
             self.since_rearm_ms[k] = age_add(self.since_rearm_ms[k], step_ms)
-            if self.stopped & (1 << k) or not m.fresh[k] or m.hw_error[k] & 0xFF:
+            if self.stopped & (1 << k) or not self.master.fresh[k] or self.master.hw_error[k] & 0xFF:
                 continue
             goal = goal1 if k == 0 else goal2
             if self._following(k, goal):

@@ -2,10 +2,11 @@
 
 MicroPython's VM keeps a call's locals and value stack (n_state words) and its exception handlers (3 words each)
 on the C stack when they fit in 11 words (py/objfun.c, VM_MAX_STATE_ON_STACK), else it allocates them on the
-GC heap for the call and frees them after: about 1.6k instructions a call in the firmware's heap, and the
-reason the boot held FRAME_ROOM. This reads the prelude of every bytecode function in a .mpy (format 6, as
-tools/mpy-tool.py in MicroPython's repository does) and finds its function in the source by the lines its
-line table covers, so that a test can hold every function of the steady cycle to 11 words.
+GC heap for the call and frees them after, found by a first-fit scan from the lowest free block, so its cost
+grows with what the heap holds (the boot once kept a reserve low in the heap for such frames). This reads the
+prelude of every bytecode function in a .mpy (format 6, as tools/mpy-tool.py in MicroPython's repository does)
+and finds its function in the source by the lines its line table covers, so that a test can hold every function
+of the steady cycle to 11 words.
 """
 
 from __future__ import annotations

@@ -77,20 +77,6 @@ def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_p
     assert any(int(line.split()[1]) < len(c) - 1 for line, c in zip(lines, cases, strict=True))  # some were stuffed
 
 
-def test_the_loops_call_frames_land_in_the_frame_room_below_the_code():
-    # a function with more than 11 locals + stack slots gets its frame from the heap, found by a scan from the
-    # lowest free block: boot.start() keeps FRAME_ROOM free below the code so that scan ends at once (a probe of a
-    # frame's size lands in it, or in a hole below it, not past every hole at the end of the heap); as the SIL
-    # runs it (.mpy, 512K). The figure it stands for: bench_sil's instructions per lockstep cycle
-    from hil_sim.firmware import run_module
-
-    status, out = run_module("micropython", "firmware_py.selftest_frames")
-    assert status == 0, out
-    values = dict(line.split(maxsplit=1) for line in out.splitlines() if " " in line)
-    assert values["frame_in_room"] == "1", out
-    assert values["mode"] == "0"  # booted on the fakes: IDLE, not failsafe
-
-
 def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[str, str], float]:
     """{(module path, qualified name): calls per cycle} of the firmware's functions a swimming cycle on the fakes
     calls at least `min_rate` times a cycle (telemetry's 10 Hz included, a tail beat's 1 Hz not), on CPython."""
@@ -122,21 +108,19 @@ def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[st
     return {key: n / cycles for key, n in calls.items() if n / cycles >= min_rate}
 
 
-# Functions of the steady cycle whose frames stay on the heap, each a measured trade: split into functions of 11
-# words or less, each needed one more call a cycle (about what the heap frame costs with FRAME_ROOM) and ~100 B
-# more heap for the new function (callgrind, lockstep: all split and FRAME_ROOM dropped, 424.3k instructions a
-# cycle, the heading scenario dying in 138 KiB, passing in 140; these five left, 406.3k and 139 KiB).
-HEAP_FRAMES_ACCEPTED = {
-    ("app", "Firmware.step"), ("dxl_master", "ServoMaster._collect"), ("failsafe", "FailsafeMonitor.check"),
-    ("supervisor", "ServoSupervisor.check"), ("imu_health", "ImuMonitor.update"),
-}
+# Functions of the steady cycle allowed a heap frame: none now (each split of a wide function into ones of 11
+# words or less, or each local dropped, was measured: lockstep instructions a cycle and the heading scenario's
+# least heap, `crankfish sim run heading --heap-kib N`). Add one only with its figures.
+HEAP_FRAMES_ACCEPTED: set[tuple[str, str]] = set()
 
 
 def test_the_steady_cycle_calls_no_function_whose_frame_is_on_the_heap():
     """MicroPython allocates a call's frame on the GC heap when its locals, value stack and exception handlers
-    exceed 11 words (hil_sim.mpy_frames): about 1k instructions a call (and a scan of the heap's holes without
-    FRAME_ROOM). Every function a swimming cycle calls, as compiled for the SIL (mpy-cross, the firmware's build),
-    fits in 11, but for HEAP_FRAMES_ACCEPTED (which must still be called, and still need the heap)."""
+    exceed 11 words (hil_sim.mpy_frames): a first-fit scan from the lowest free block, so its cost grows with what
+    the heap holds (with a low-heap reserve for such frames and a host sending commands, a lockstep cycle went from
+    406.3k to 441.5k instructions; without any, 418.0k either way). Every function a swimming cycle calls, as
+    compiled for the SIL (mpy-cross, the firmware's build), fits in 11, but for HEAP_FRAMES_ACCEPTED (which must
+    still be called, and still need the heap)."""
     from pathlib import Path
 
     from hil_sim import mpy_frames
