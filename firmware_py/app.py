@@ -50,6 +50,10 @@ class Firmware:
         self.config = config
         self.params = ParamTable(hal.storage)
         p = self.params
+        # first, while the heap has room: TELEMETRY's 32 fields grow its object's table by steps (a step needs the
+        # old table and the new one at once, ~1 KiB), the largest transient of the start (built last, the heading
+        # scenario needed 138 KiB)
+        self.telemetry = TelemetryPublisher(self)
         ids = config.get("servo_ids", [1, 2])
         if master is None:
             master = ServoMaster(hal.open_port("dxl"), self.clock, ids, p.get("DXL_TIMEOUT_US"), p.get("DXL_RETRIES"))
@@ -66,7 +70,6 @@ class Firmware:
         self.auth = LinkAuth(getattr(hal, "key_file", None), getattr(hal, "link_state", None), self.outbox)
         self.auth.load()
         self.link = LinkServer(self.outbox.port, self.outbox, self.commands, self.param_server, self.auth)
-        self.telemetry = TelemetryPublisher(self)
         self.uptime = Uptime(self.clock, config.get("uptime_start_ms", 0))
         p.on_change = self.apply_params
         self.period_us = 1000000 // p.get("LOOP_HZ")
