@@ -160,6 +160,8 @@ class ServoMaster:
         port = self.port
         while True:
             n = rx.fill(port)
+            if not n and rx.w == rx.r:
+                break  # (as it nearly always is: nothing came, nothing held)
             while rx.poll_packet(True) > 0:
                 self.stale += 1
             if not n:
@@ -185,9 +187,10 @@ class ServoMaster:
         start = self.clock.ticks_us()
         while True:
             n = self.rx.fill(self.port)
-            got += self._take_statuses(nparams)
-            if got >= count:
-                return True
+            if n or self.rx.w > self.rx.r:  # (nothing came, nothing held: no status to look for)
+                got += self._take_statuses(nparams)
+                if got >= count:
+                    return True
             if n or self._wait_reply(start):
                 continue
             self.rx.fill(self.port)

@@ -43,6 +43,8 @@ class LinkServer:
         left = RX_BUDGET
         while left > 0:
             n = rx.fill(port)
+            if not n and rx.w == rx.r:
+                break  # nothing came, nothing held (most cycles)
             mid = rx.poll_message()
             while mid >= 0:
                 self._dispatch(mid)
