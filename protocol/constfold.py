@@ -9,6 +9,10 @@ before mpy-cross:
 - then in the defining module, a const() that no other module names any more is renamed `_NAME`, which
   MicroPython keeps out of the module's globals.
 
+Before both, a module-level integer that nothing ever rebinds (`NAME = 20`, `NAME = 1 << 29`, a tuple of them)
+is promoted to `NAME = const(...)` (`promote_plain_constants`): MicroPython looks a plain global up at every use,
+and keeps it, and its interned name, on the heap.
+
 Every line stays on its line, so a board's tracebacks give the source's line numbers. A name a module binds
 itself (an assignment, an argument, a `for` target...) is left alone, as are names inside f-strings, and a
 module used other than as `alias.NAME` (passed, stored, star-imported) keeps all its names. The sources stay
@@ -47,6 +51,91 @@ def const_table(tree: ast.Module) -> dict[str, int]:
                 continue
             if isinstance(value, int) and not isinstance(value, bool):
                 out[node.targets[0].id] = value
+    return out
+
+
+_SMALL = 1 << 30  # const() values stay small integers on a 32-bit board
+_OPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b, ast.Mult: lambda a, b: a * b,
+        ast.FloorDiv: lambda a, b: a // b, ast.LShift: lambda a, b: a << b, ast.RShift: lambda a, b: a >> b,
+        ast.BitOr: lambda a, b: a | b, ast.BitAnd: lambda a, b: a & b, ast.BitXor: lambda a, b: a ^ b}
+
+
+def _int_value(node: ast.AST, known: dict[str, int]) -> int | None:
+    """The value of an integer expression of literals and `known` names (+ - * // << >> | & ^, unary -),
+    None for anything else or a value that would not be a small integer on a board."""
+    if isinstance(node, ast.Constant) and isinstance(node.value, int) and not isinstance(node.value, bool):
+        value = node.value
+    elif isinstance(node, ast.Name) and node.id in known:
+        value = known[node.id]
+    elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        inner = _int_value(node.operand, known)
+        value = None if inner is None else -inner
+    elif isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+        a, b = _int_value(node.left, known), _int_value(node.right, known)
+        if a is None or b is None or (isinstance(node.op, (ast.LShift, ast.RShift)) and not 0 <= b < 64) or (
+                isinstance(node.op, ast.FloorDiv) and b == 0):
+            return None
+        value = _OPS[type(node.op)](a, b)
+    else:
+        return None
+    return value if -_SMALL <= value < _SMALL else None
+
+
+def promote_plain_constants(sources: dict[str, str]) -> dict[str, str]:
+    """{module: source} with each module-level integer that nothing rebinds written as a const(): `NAME = 20`
+    becomes `NAME = const(20)`, `A, B = 1, 2` becomes `A = const(1); B = const(2)` on the same line, a value
+    computed from earlier ones (`MASK = (1 << BITS) - 1`) its number. Left alone: a name stored anywhere else in
+    its module (another assignment, `global`, an argument, a loop target), a name another module of the package
+    stores to (`m.NAME = ...`), and anything but small integers."""
+    trees = {name: _parse(name, text) for name, text in sources.items()}
+    stored_elsewhere: set[str] = set()
+    for tree in trees.values():
+        for n in ast.walk(tree):
+            if isinstance(n, ast.Attribute) and not isinstance(n.ctx, ast.Load):
+                stored_elsewhere.add(n.attr)
+    out = {}
+    for name, text in sources.items():
+        tree = trees[name]
+        stores: dict[str, int] = {}
+        for n in ast.walk(tree):
+            if isinstance(n, ast.Name) and not isinstance(n.ctx, ast.Load):
+                stores[n.id] = stores.get(n.id, 0) + 1
+            elif isinstance(n, ast.arg):
+                stores[n.arg] = stores.get(n.arg, 0) + 2
+            elif isinstance(n, (ast.Global, ast.Nonlocal)):
+                for g in n.names:
+                    stores[g] = stores.get(g, 0) + 2
+            elif isinstance(n, (ast.FunctionDef, ast.ClassDef, ast.AsyncFunctionDef)):
+                stores[n.name] = stores.get(n.name, 0) + 2
+            elif isinstance(n, (ast.Import, ast.ImportFrom)):
+                for a in n.names:
+                    key = (a.asname or a.name).split(".")[0]
+                    stores[key] = stores.get(key, 0) + 2
+        known = const_table(tree)
+        offsets = _Offsets(text)
+        edits = []
+        for node in tree.body:
+            if not isinstance(node, ast.Assign) or len(node.targets) != 1 or node.lineno != node.end_lineno:
+                continue
+            target, value = node.targets[0], node.value
+            if isinstance(target, ast.Name):
+                pairs = [(target, value)]
+            elif (isinstance(target, ast.Tuple) and isinstance(value, ast.Tuple)
+                  and len(target.elts) == len(value.elts) and all(isinstance(t, ast.Name) for t in target.elts)):
+                pairs = list(zip(target.elts, value.elts, strict=True))
+            else:
+                continue
+            if isinstance(value, ast.Call):
+                continue  # const() already, or a call
+            values = [_int_value(v, known) for _, v in pairs]
+            if any(v is None for v in values) or any(stores.get(t.id, 0) != 1 or t.id in stored_elsewhere
+                                                     for t, _ in pairs):
+                continue
+            for (t, _), v in zip(pairs, values, strict=True):
+                known[t.id] = v
+            mod_text = "; ".join(f"{t.id} = const({v})" for (t, _), v in zip(pairs, values, strict=True))
+            edits.append((*offsets.span(node), mod_text))
+        out[name] = _apply(text, edits)
     return out
 
 
@@ -189,6 +278,7 @@ def _parse(name: str, text: str) -> ast.Module:
 def fold_constants(sources: dict[str, str]) -> dict[str, str]:
     """{module name: source} of one package -> the same modules folded (see the module's docstring). Raises
     FoldError naming a module whose source does not parse."""
+    sources = promote_plain_constants(sources)
     mods = {name: _Module(name, text, _parse(name, text)) for name, text in sources.items()}
     for mod in mods.values():
         mod.consts = const_table(mod.tree)

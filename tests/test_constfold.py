@@ -168,3 +168,39 @@ def test_a_cache_file_is_replaced_whole_or_not_at_all(tmp_path):
             f.write("half of the new")
             raise RuntimeError("interrupted")
     assert path.read_text() == "old" and sorted(p.name for p in path.parent.iterdir()) == ["known.json"]
+
+
+def test_plain_module_integers_nothing_rebinds_become_consts_on_their_lines():
+    from protocol.constfold import promote_plain_constants
+
+    src = """\
+BITS = 24
+MASK = (1 << BITS) - 1  # derived
+A, B = 0xAA, -1
+SET_LATER = 5
+STORED_BY_OTHERS = 6
+NOT_INT = 1.5
+BIG = 1 << 40
+ARG = 3
+LOOPED = 0
+TAKEN = 7
+
+
+def f(ARG):
+    global SET_LATER
+    SET_LATER = 1
+    for LOOPED in range(2):
+        pass
+    return MASK + A + B + TAKEN
+"""
+    other = "import pkg.m as m\n\n\ndef g():\n    m.STORED_BY_OTHERS = 1\n"
+    out = promote_plain_constants({"pkg.m": src, "pkg.other": other})["pkg.m"].splitlines()
+    assert out[0] == "BITS = const(24)"
+    assert out[1] == "MASK = const(16777215)  # derived"
+    assert out[2] == "A = const(170); B = const(-1)"
+    assert out[3:9] == src.splitlines()[3:9]  # rebound, stored by another module, a float, a long int, an argument
+    assert out[8] == "LOOPED = 0" and out[9] == "TAKEN = const(7)"
+    assert len(out) == len(src.splitlines())
+    # and the build folds them: within the module mpy-cross does it, other modules' uses become numbers
+    folded = fold_constants({"pkg.m": src, "pkg.user": "from pkg.m import TAKEN\n\n\ndef h():\n    return TAKEN\n"})
+    assert folded["pkg.user"].splitlines() == ["pass", "", "", "def h():", "    return 7"]
