@@ -69,9 +69,11 @@ def lockstep_rtf() -> tuple[float, float, dict[str, float]]:
     return 11.0 / swim, 12.5 / (boot + swim), {part: v / swim for part, v in spent.items()}
 
 
-def firmware_instructions_per_cycle(cycles: int = 200) -> float | None:
+def firmware_instructions_per_cycle(cycles: int = 200, commands: int = 0) -> float | None:
     """User-space instructions the firmware process executes per control cycle while swimming (callgrind,
-    instrumented only over `cycles` cycles after 3 s of sim time); None without valgrind."""
+    instrumented only over `cycles` cycles after 3 s of sim time); with `commands`, a host first changes the beat
+    that often, 0.1 s apart, as an operator does (what a command leaves in the heap stays there until the next
+    scheduled collection: the cycle's cost must not depend on it); None without valgrind."""
     if shutil.which("valgrind") is None or shutil.which("callgrind_control") is None:
         return None
     import hil_sim.sil as sil_module
@@ -88,11 +90,14 @@ def firmware_instructions_per_cycle(cycles: int = 200) -> float | None:
         try:
             with LockstepSil(tmp) as sil:
                 sil.run_until(1.5, timeout_s=600)
+                for k in range(commands):
+                    sil.command("SWIM", token=100 + k, freq_mhz=900 + 10 * (k % 5))
+                    sil.run_until(1.5 + 0.1 * (k + 1), timeout_s=600)
                 sil.command("SWIM", token=1, freq_mhz=1000)
-                sil.run_until(3.0, timeout_s=600)
+                sil.run_until(max(3.0, 1.6 + 0.1 * commands), timeout_s=600)
                 pid = str(sil.proc.pid)
                 subprocess.run(["callgrind_control", "-i", "on", pid], capture_output=True, timeout=60)
-                sil.run_until(3.0 + cycles / 100, timeout_s=600)
+                sil.run_until(max(3.0, 1.6 + 0.1 * commands) + cycles / 100, timeout_s=600)
                 subprocess.run(["callgrind_control", "-i", "off", pid], capture_output=True, timeout=60)
                 subprocess.run(["callgrind_control", "-d", pid], capture_output=True, timeout=60)
         finally:
@@ -146,8 +151,9 @@ def main() -> int:
     if instructions is None:
         print("firmware instructions per lockstep cycle: valgrind not installed")
     else:
+        after = firmware_instructions_per_cycle(commands=21)
         print(f"firmware instructions per lockstep control cycle while swimming (callgrind, user space): "
-              f"{instructions / 1e3:.1f}k")
+              f"{instructions / 1e3:.1f}k; after a host's 21 commands: {after / 1e3:.1f}k")
     lat = command_latency()
     lat.sort()
     print(f"real-time command latency (SDK call -> servo goal register): median "
