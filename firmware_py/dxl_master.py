@@ -193,18 +193,20 @@ class ServoMaster:
                     return True
             if n or self._wait_reply(start):
                 continue
+            # the timeout: what came by now is all there is (a status that came just now is taken, not dropped)
             self.rx.fill(self.port)
-            if self.rx.poll_packet(True) > 0:
-                continue
+            got += self._take_statuses(nparams, True)
+            if got >= count:
+                return True
             self.timeouts += 1
             return False
 
-    def _take_statuses(self, nparams):
+    def _take_statuses(self, nparams, idle=False):
         """The statuses the receiver holds: each first answer of one of the servos is taken (_on_state) and marked
-        in _seen; returns how many were."""
+        in _seen; returns how many were. idle: the line is quiet, an incomplete frame will not complete."""
         rx = self.rx
         got = 0
-        while rx.poll_packet() > 0:
+        while rx.poll_packet(idle) > 0:
             if rx.instruction != INST_STATUS:
                 continue
             k = self._index(rx.id)

@@ -514,6 +514,35 @@ def test_dxl_receiver_keeps_a_real_frame_hidden_behind_a_false_header():
     assert found == [bytes(range(40))] and rx.overflows == 0
 
 
+def test_a_state_reply_that_comes_by_the_timeout_is_taken():
+    """Defect: a status that arrived as the wait for it timed out was read by the idle re-poll and dropped, and
+    the read counted as a timeout (a retry, or a servo-comm fault, for a reply that came)."""
+    from firmware_py.dxl_master import ServoMaster
+    from firmware_py.gen.dxl_consts import INST_SYNC_READ
+
+    class LateServos(fake.FakeServos):
+        """The state read's replies come only when the master's wait has timed out."""
+
+        held = None
+
+        def send(self, data):
+            fake.FakeServos.send(self, data)
+            if data[7] == INST_SYNC_READ:
+                self.held, self.n = self.n, 0
+
+        def wait(self, timeout_us):
+            if self.held is not None:
+                self.n, self.held = self.held, None  # in the buffer now...
+            return False  # ...but the wait itself ran out
+
+    clock = fake.FakeClock()
+    master = ServoMaster(LateServos(clock), clock, (1, 2), 3000, 0)
+    master.request_state()
+    assert master.collect_state() is True
+    assert master.timeouts == 0 and master.fresh == [True, True] and master.consecutive_failures == 0
+    assert master.vel == [262, 262]
+
+
 # -- bounded memory --------------------------------------------------------------------------------------------
 def test_a_long_run_keeps_bounded_truth_and_messages(tmp_path):
     """Defect: `sim serve` grew by ~150 KB/s (ground truth kept in memory)."""
