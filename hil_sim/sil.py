@@ -583,15 +583,17 @@ class LockstepSil:
             self.link_counters["garbage"] += n
             self._to_fish(self.link_rng.randbytes(n))
 
-    def _pump_inputs(self) -> None:
+    def _pump_inputs(self, pending: tuple[bool, bool, bool] = (True, True, True)) -> None:
+        """Read what the firmware wrote to its dxl, imu and link ports (those `pending` says may hold bytes) and
+        hand it on: to the servos, the IMU, the host side (and a bridged host)."""
         now = self.sim_us / 1e6
-        data = self.links["dxl"].read()
+        data = self.links["dxl"].read() if pending[0] else b""
         if data:
             self.bus.feed(data, now)
-        data = self.links["imu"].read()
+        data = self.links["imu"].read() if pending[1] else b""
         if data:
             self.imu.feed(data, now)
-        data = self.links["link"].read()
+        data = self.links["link"].read() if pending[2] else b""
         if self.bridge is not None:
             incoming = self.bridge.read()
             if incoming or self._host_tx:
@@ -611,9 +613,14 @@ class LockstepSil:
 
     def _await_firmware_bytes(self, written: list[int]) -> None:
         """Read on until every byte the firmware says it wrote (its clock request's counts) has come through
-        its pty: what it sent before the request is then handled at this instant of sim time, every run."""
+        its pty: what it sent before the request is then handled at this instant of sim time, every run. A port
+        with nothing new is not read (no empty read a round trip); a bridged host is read every time."""
         deadline = None
         while True:
+            pending = tuple(0 < (count - link.read_total) & COUNT_MASK < 1 << 29
+                            for link, count in zip(self._counted_links, written, strict=True))
+            if any(pending) or self.bridge is not None:
+                self._pump_inputs(pending if self.bridge is None else (True, True, True))
             missing = [link.master for link, count in zip(self._counted_links, written, strict=True)
                        if 0 < (count - link.read_total) & COUNT_MASK < 1 << 29]
             if not missing:
@@ -625,11 +632,11 @@ class LockstepSil:
                 self.lockstep_late += 1
                 return
             select.select(missing, [], [], left)
-            self._pump_inputs()
 
     def _advance(self, target_us: int, until_io: bool = False, written: list[int] | None = None) -> None:
-        self._pump_inputs()
-        if written is not None:
+        if written is None:
+            self._pump_inputs()
+        else:
             self._await_firmware_bytes(written)
         bus, imu, links = self.bus, self.imu, self.links
         dxl_link, imu_link = links["dxl"], links["imu"]
