@@ -50,6 +50,8 @@ class Firmware:
         self.hal = self.clock = self.config = self.params = self.telemetry = self.master = self.imu = None
         self.outbox = self.scheduler = self.imu_monitor = self.supervisor = self.failsafe = self.commands = None
         self.param_server = self.auth = self.link = self.uptime = self.period_us = self._dt_period_us = None
+        # cycles_hi, cycles_lo: the cycle counter as u32 halves (TELEMETRY.cycle); cycle: cycles modulo 2**30, for
+        # scheduling slow work; sample_psi_mrad: the last heading sample the controller got (unwrapped)
         self.cycles_hi = self.cycles_lo = self.cycle = self.overruns = self.cycle_us = self.sample_psi_mrad = 0
         self.gc_each_cycle = True
         self.hal = hal
@@ -81,9 +83,6 @@ class Firmware:
         p.on_change = self.apply_params
         self.period_us = 1000000 // p.get("LOOP_HZ")
         self._dt_period_us = self.period_us
-        # (made 0 above) cycles_hi, cycles_lo: the cycle counter as u32 halves (TELEMETRY.cycle); cycle: cycles
-        # modulo 2**30, for scheduling slow work; overruns; cycle_us; sample_psi_mrad: the last heading sample the
-        # controller got (unwrapped)
 
     def apply_params(self):
         """Every parameter acts at once: the ones the parts copied at start-up are copied again."""

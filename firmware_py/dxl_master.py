@@ -233,8 +233,7 @@ class ServoMaster:
     def _status_ok(self, dxl_id, min_params=0):
         """Wait for one status from dxl_id with at least min_params parameters; True if it came without an
         error number (the error byte is kept in last_status_error either way)."""
-        clock = self.clock
-        start = clock.ticks_us()
+        start = self.clock.ticks_us()
         rx = self.rx
         port = self.port
         while True:
@@ -248,8 +247,7 @@ class ServoMaster:
                     return True
             if n:
                 continue
-            left = self.timeout_us - clock.ticks_diff(clock.ticks_us(), start)
-            if left <= 0 or not port.wait(left):
+            if not self._wait_reply(start):
                 self.timeouts += 1
                 self.last_error = "timeout"
                 self.last_status_error = -1

@@ -616,14 +616,12 @@ class LockstepSil:
         its pty: what it sent before the request is then handled at this instant of sim time, every run. A port
         with nothing new is not read (no empty read a round trip); a bridged host is read every time."""
         deadline = None
+        pending = self._unread(written)
         while True:
-            pending = tuple(0 < (count - link.read_total) & COUNT_MASK < 1 << 29
-                            for link, count in zip(self._counted_links, written, strict=True))
             if any(pending) or self.bridge is not None:
                 self._pump_inputs(pending if self.bridge is None else (True, True, True))
-            missing = [link.master for link, count in zip(self._counted_links, written, strict=True)
-                       if 0 < (count - link.read_total) & COUNT_MASK < 1 << 29]
-            if not missing:
+            pending = self._unread(written)
+            if not any(pending):
                 return
             if deadline is None:
                 deadline = time.monotonic() + 1.0
@@ -631,7 +629,13 @@ class LockstepSil:
             if left <= 0:
                 self.lockstep_late += 1
                 return
-            select.select(missing, [], [], left)
+            select.select([link.master for link, p in zip(self._counted_links, pending, strict=True) if p], [], [],
+                          left)
+
+    def _unread(self, written: list[int]) -> tuple[bool, ...]:
+        """For each counted port: has the firmware written bytes (by its request's count) not read here yet?"""
+        return tuple(0 < (count - link.read_total) & COUNT_MASK < 1 << 29
+                     for link, count in zip(self._counted_links, written, strict=True))
 
     def _advance(self, target_us: int, until_io: bool = False, written: list[int] | None = None) -> None:
         if written is None:

@@ -96,21 +96,7 @@ def promote_plain_constants(sources: dict[str, str]) -> dict[str, str]:
     out = {}
     for name, text in sources.items():
         tree = trees[name]
-        stores: dict[str, int] = {}
-        for n in ast.walk(tree):
-            if isinstance(n, ast.Name) and not isinstance(n.ctx, ast.Load):
-                stores[n.id] = stores.get(n.id, 0) + 1
-            elif isinstance(n, ast.arg):
-                stores[n.arg] = stores.get(n.arg, 0) + 2
-            elif isinstance(n, (ast.Global, ast.Nonlocal)):
-                for g in n.names:
-                    stores[g] = stores.get(g, 0) + 2
-            elif isinstance(n, (ast.FunctionDef, ast.ClassDef, ast.AsyncFunctionDef)):
-                stores[n.name] = stores.get(n.name, 0) + 2
-            elif isinstance(n, (ast.Import, ast.ImportFrom)):
-                for a in n.names:
-                    key = (a.asname or a.name).split(".")[0]
-                    stores[key] = stores.get(key, 0) + 2
+        once = _assigned_once(tree)
         known = const_table(tree)
         offsets = _Offsets(text)
         edits = []
@@ -128,8 +114,7 @@ def promote_plain_constants(sources: dict[str, str]) -> dict[str, str]:
             if isinstance(value, ast.Call):
                 continue  # const() already, or a call
             values = [_int_value(v, known) for _, v in pairs]
-            if any(v is None for v in values) or any(stores.get(t.id, 0) != 1 or t.id in stored_elsewhere
-                                                     for t, _ in pairs):
+            if any(v is None for v in values) or any(t.id not in once or t.id in stored_elsewhere for t, _ in pairs):
                 continue
             for (t, _), v in zip(pairs, values, strict=True):
                 known[t.id] = v
@@ -139,12 +124,24 @@ def promote_plain_constants(sources: dict[str, str]) -> dict[str, str]:
     return out
 
 
-def _bound_names(tree: ast.Module, skip: set[int]) -> set[str]:
-    """Every name the module binds anywhere, but in the import statements `skip` (ids of nodes)."""
+def _assigned_once(tree: ast.Module) -> set[str]:
+    """The names a module binds exactly once, by a plain assignment: not also an argument, a def or class, an
+    import, a `global`/`nonlocal`, an exception name, or assigned again."""
+    stores: dict[str, int] = {}
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Name) and not isinstance(n.ctx, ast.Load):
+            stores[n.id] = stores.get(n.id, 0) + 1
+    return {name for name, count in stores.items() if count == 1} - _bound_names(tree, set(), names_stored=False)
+
+
+def _bound_names(tree: ast.Module, skip: set[int], names_stored: bool = True) -> set[str]:
+    """Every name the module binds anywhere, but in the import statements `skip` (ids of nodes) (and, without
+    `names_stored`, but by assignments and other stores to a plain name)."""
     bound: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Name) and not isinstance(node.ctx, ast.Load):
-            bound.add(node.id)
+            if names_stored:
+                bound.add(node.id)
         elif isinstance(node, ast.arg):
             bound.add(node.arg)
         elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
@@ -298,10 +295,10 @@ def fold_constants(sources: dict[str, str]) -> dict[str, str]:
         still = set().union(*(r for other, r in read_by.items() if other != name))
         if not mod.consts or (name, "*") in still:
             continue
-        stores = [n.id for n in ast.walk(mod.tree) if isinstance(n, ast.Name) and not isinstance(n.ctx, ast.Load)]
-        args = {n.arg for n in ast.walk(mod.tree) if isinstance(n, ast.arg)}
-        private = {n for n in mod.consts if (name, n) not in still and stores.count(n) == 1 and n not in args
-                   and not n.startswith("_") and "_" + n not in stores}
+        once = _assigned_once(mod.tree)
+        taken = _bound_names(mod.tree, set())
+        private = {n for n in mod.consts if (name, n) not in still and n in once and not n.startswith("_")
+                   and "_" + n not in taken}
         offsets = _Offsets(mod.text)
         mod.edits = [(*offsets.span(n), "_" + n.id) for n in ast.walk(mod.tree)
                      if isinstance(n, ast.Name) and n.id in private]
