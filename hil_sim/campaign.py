@@ -11,7 +11,9 @@ Campaign file (JSON; every key a list, the cases are their product; paths relati
     summary = run_campaign("c.json", "out/", client=host_sdk.Fish, workers=2)      # or scheduler="tcp://h:8786"
 
 Output in OUT: cases/<key>.json (one per case), results.csv (a row per case), summary.json ({cases, passed,
-failed, ran, results}), and plots (pass rate per fault and strength, metric distributions).
+failed, ran, results}), and plots (pass rate per fault and strength, metric distributions). Local workers run
+each case in a scratch directory under OUT/.scratch/ (its ptys and logs): a campaign killed outright leaves its
+scratch there, not in the system's temp directory, and the next run of it clears it.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import itertools
 import json
 import math
 import os
+import shutil
 import tempfile
 import time
 from collections.abc import Callable, Iterable
@@ -34,6 +37,7 @@ from hil_sim.sil import load_plant
 
 KEYS = ("scenarios", "seeds", "faults", "firmware_params", "plant")
 WALL_CLOCK = ("wall_time_s", "realtime_factor")  # what differs between two runs of the same case
+SCRATCH = ".scratch"  # under OUT: the local workers' per-case directories
 
 
 class CampaignError(ValueError):
@@ -119,16 +123,17 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def run_case(case: dict, client: Callable[..., Any], runtime: str = "micropython") -> dict:
+def run_case(case: dict, client: Callable[..., Any], runtime: str = "micropython", scratch: str | None = None) -> dict:
     """One case through the whole stack in lockstep: its inputs, pass mark, the scenario's JSON (metrics
-    without the timeline) and wall time. Runs on whichever worker picked it (a local process, a Dask worker)."""
+    without the timeline) and wall time. Runs on whichever worker picked it (a local process, a Dask worker),
+    in a temporary directory under `scratch` (None: the system's temp directory)."""
     spec = json.loads(json.dumps(case["spec"]))
     params = case["inputs"]["firmware_params"]
     if params:
         spec["firmware_params"] = {**spec.get("firmware_params", {}), **params}
     wall0 = time.monotonic()
     try:
-        with tempfile.TemporaryDirectory(prefix="crankfish-campaign-") as tmp:
+        with tempfile.TemporaryDirectory(prefix="crankfish-campaign-", dir=scratch) as tmp:
             result = scenario.run(spec, Path(tmp) / spec["name"], runtime=runtime,
                                   faults=tuple(case["inputs"]["faults"]), seed=case["inputs"]["seed"], client=client,
                                   plant=case["plant_values"] or None)
@@ -174,13 +179,19 @@ def run_campaign(campaign_path: str | Path, out: str | Path, client: Callable[..
     cases = expand(campaign)
     done = finished(out)
     todo = [c for c in cases if c["key"] not in done]
+    scratch = out / SCRATCH
+    shutil.rmtree(scratch, ignore_errors=True)  # what a killed run of this campaign left
+    scratch.mkdir()
     ran = 0
-    for row in _execute(todo, client, workers, scheduler, runtime, stop or (lambda: False)):
-        _store(out, row)
-        done[row["key"]] = row
-        ran += 1
-        if progress:
-            progress(row)
+    try:
+        for row in _execute(todo, client, workers, scheduler, runtime, stop or (lambda: False), str(scratch)):
+            _store(out, row)
+            done[row["key"]] = row
+            ran += 1
+            if progress:
+                progress(row)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     results = [done[c["key"]] for c in cases if c["key"] in done]
     summary = {"name": campaign["name"], "cases": len(cases), "passed": sum(r["passed"] for r in results),
                "failed": sum(not r["passed"] for r in results), "ran": ran, "complete": len(results) == len(cases),
@@ -193,7 +204,9 @@ def run_campaign(campaign_path: str | Path, out: str | Path, client: Callable[..
 
 
 def _execute(todo: list[dict], client, workers: int | None, scheduler: str | None, runtime: str,
-             stop: Callable[[], bool]) -> Iterable[dict]:
+             stop: Callable[[], bool], scratch: str) -> Iterable[dict]:
+    """The cases' results as they finish. Dask workers may be other machines: they use their own temp
+    directory, not `scratch`."""
     if not todo:
         return
     if scheduler is not None:
@@ -212,7 +225,7 @@ def _execute(todo: list[dict], client, workers: int | None, scheduler: str | Non
     workers = workers or os.cpu_count() or 1
     if workers == 1:
         for case in todo:
-            yield run_case(case, client, runtime)
+            yield run_case(case, client, runtime, scratch)
             if stop():
                 return
         return
@@ -224,7 +237,7 @@ def _execute(todo: list[dict], client, workers: int | None, scheduler: str | Non
         queue = list(todo)
         while queue or pending:
             while queue and len(pending) < workers and not stop():
-                pending.add(pool.submit(run_case, queue.pop(0), client, runtime))
+                pending.add(pool.submit(run_case, queue.pop(0), client, runtime, scratch))
             if not pending:
                 return
             finished_now, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)

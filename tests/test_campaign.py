@@ -5,6 +5,7 @@ campaign resumes."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -85,8 +86,11 @@ def test_a_campaign_on_a_dask_cluster_gives_what_it_gives_locally(small_campaign
 
 def test_a_rerun_skips_finished_cases_and_a_killed_campaign_resumes(small_campaign, tmp_path):
     out = tmp_path / "out"
+    system_tmp = tmp_path / "system-tmp"  # the killed run's temp directory: it must leave nothing there
+    system_tmp.mkdir()
     proc = subprocess.Popen([*CLI, "sim", "campaign", str(small_campaign), "--out", str(out), "--workers", "1"],
-                            cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(system_tmp)})
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(list((out / "cases").glob("*.json"))) < 3:
@@ -96,8 +100,11 @@ def test_a_rerun_skips_finished_cases_and_a_killed_campaign_resumes(small_campai
         proc.communicate(timeout=30)
     before = len(cp.finished(out))
     assert 3 <= before < 12
+    # the case it was killed in left its scratch under OUT (the machine's CPU locks are meant to stay)
+    assert not [p.name for p in system_tmp.iterdir() if not p.name.startswith("crankfish-cpu-")]
     summary = cp.run_campaign(small_campaign, out, host_sdk.Fish, workers=2)
     assert summary["ran"] == 12 - before and len(summary["results"]) == 12 and summary["complete"]
+    assert not (out / cp.SCRATCH).exists()  # and the rerun cleared it
     again = cp.run_campaign(small_campaign, out, host_sdk.Fish, workers=2)
     diff = differences(comparable(again), comparable(summary))
     assert again["ran"] == 0 and not diff, diff
