@@ -100,12 +100,30 @@ def _shared_tables() -> SwimmerTables:
     return _TABLES[0]
 
 
+BUILD_LINK = "fw"  # in a run's folder: the firmware's .mpy build, imported by this short relative path
+
+
 def firmware_command(runtime: str, firmware_root: Path | None = None, heap_kib: int | None = None,
-                     args: tuple[str, ...] = ("-m", "firmware_py")) -> tuple[list[str], dict[str, str]]:
+                     args: tuple[str, ...] = ("-m", "firmware_py"),
+                     workdir: Path | None = None) -> tuple[list[str], dict[str, str]]:
     """How to start the firmware; firmware_root is the folder holding firmware_py (default: this package's);
-    heap_kib: the unix port's heap (default firmware.HEAP, 512K); args: what to run (a board runs main.py)."""
+    heap_kib: the unix port's heap (default firmware.HEAP, 512K); args: what to run (a board runs main.py).
+    With `workdir` (the process's working folder) MicroPython imports the build through a link there,
+    BUILD_LINK: every module's __file__ is an interned name on its heap, and the build cache's absolute path
+    (~70 characters a module, more under a long home) took 1.5 KiB and made the heap a run needs depend on
+    where the cache is. A board's paths are as short (firmware_py/app.mpy)."""
     heap = f"{int(heap_kib)}K" if heap_kib else firmware.HEAP
-    return firmware.command(runtime, list(args), firmware_root or ROOT, heapsize=heap)
+    cmd, env = firmware.command(runtime, list(args), firmware_root or ROOT, heapsize=heap)
+    if runtime == "micropython" and workdir is not None:
+        link = Path(workdir) / BUILD_LINK
+        try:
+            if link.is_symlink() or link.exists():
+                link.unlink()
+            link.symlink_to(env["MICROPYPATH"], target_is_directory=True)
+        except OSError:  # no symlinks here: the absolute path still works
+            return cmd, env
+        env["MICROPYPATH"] = BUILD_LINK
+    return cmd, env
 
 
 def _firmware_preexec(realtime: bool, cpu: CpuClaim | None = None):
@@ -210,7 +228,7 @@ class BoardRun:
         half = {"uart": ports["dxl"].get("uart"), "dir_pin": wired} if wired is not None else {}
         (workdir / "machine.json").write_text(json.dumps({"uarts": uarts, "half_duplex": half,
                                                            "log": str(self.shim_log)}))
-        cmd, env = firmware_command("micropython", firmware_root, heap_kib, ("main.py",))
+        cmd, env = firmware_command("micropython", firmware_root, heap_kib, ("main.py",), workdir)
         env["MICROPYPATH"] = env["MICROPYPATH"] + os.pathsep + str(SHIM_DIR)
         env["CRANKFISH_MACHINE"] = str(workdir / "machine.json")
         self.cmd, self.env = cmd, env
@@ -361,7 +379,8 @@ class LockstepSil:
         elif self.board is not None:
             self.proc = self.board.start()
         else:
-            cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib)
+            cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib,
+                                        workdir=self.workdir)
             self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                          preexec_fn=_firmware_preexec(realtime, self._cpu))
