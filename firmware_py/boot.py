@@ -23,26 +23,6 @@ MODULES = (
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
 
-def intern_texts():
-    """Intern the firmware's longer string constants (gen/texts.py) before its code loads, then drop that module:
-    a constant that equals an interned name loads as that name, not as a str object on the heap (the .mpy
-    build's imports 120.2 -> 115.0 KiB on the unix port; the heading scenario then passes in 144 KiB, was 148)."""
-    import gc
-    import sys
-
-    from firmware_py.gen import texts
-
-    for text in texts.TEXTS:
-        hasattr(None, text)  # a str used as a name is interned
-    del texts
-    sys.modules.pop("firmware_py.gen.texts", None)
-    import firmware_py.gen
-
-    if hasattr(firmware_py.gen, "texts"):
-        delattr(firmware_py.gen, "texts")
-    gc.collect()
-
-
 def preload(hal="unix"):
     """Import the firmware leaf first, collecting after each module (the smallest heap peak at start)."""
     import gc
@@ -101,7 +81,6 @@ def start(config, hal=None):
     config names."""
     import gc
 
-    intern_texts()
     preload(config.get("hal", "unix"))
     from firmware_py.app import Firmware
 

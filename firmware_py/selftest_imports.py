@@ -6,7 +6,8 @@ from (`crankfish bench firmware --imports`).
 
     micropython -X heapsize=512K -m firmware_py.selftest_imports
 Prints `import <module> <bytes>` lines, qstr_info's line before and after the imports, imports_bytes,
-firmware_object_bytes and total_bytes.
+firmware_object_bytes and total_bytes. The package itself (which interns the firmware's string constants as it
+loads) is loaded before this module runs: hil_sim.firmware_bench measures it from before.
 """
 
 import gc
@@ -34,7 +35,6 @@ def main():
     from firmware_py import boot
 
     names = boot.MODULES + (boot.HAL_MODULES["unix"], "firmware_py.hal")
-    boot.intern_texts()
     gc.collect()
     before = mem_alloc()
     print("import firmware_py.boot", before - start)

@@ -156,8 +156,9 @@ def project_instructions(counts: dict, figures: dict) -> None:
 def measure_imports() -> dict:
     """The heap the firmware's code takes on the unix port (firmware_py.selftest_imports): `imports` [(module,
     bytes)] in preload order, imports_kib, qstr_count and qstr_kib (the names interned at run time), and
-    firmware_object_kib (one Firmware, its parts and buffers); total_kib = imports + object."""
-    out = _output(["-m", "firmware_py.selftest_imports"], timeout_s=120)
+    firmware_object_kib (one Firmware, its parts and buffers); total_kib = imports + object. The package's own
+    import comes first (it interns the firmware's string constants), measured from before it loads."""
+    out = _output(["-c", _IMPORTS_SCRIPT], timeout_s=120)
     imports, values, qstr = [], {}, []
     for line in out.splitlines():
         parts = line.split()
@@ -167,12 +168,27 @@ def measure_imports() -> dict:
             values[parts[0]] = int(parts[1])
         elif line.startswith("qstr pool:"):
             qstr.append({k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", line)})
-    if len(qstr) != 2 or "imports_bytes" not in values:
+    if len(qstr) != 3 or "imports_bytes" not in values or not imports or imports[0][0] != "firmware_py":
         raise ValueError("selftest_imports: unexpected output: " + out[-300:])
-    return {"imports": imports, "imports_kib": values["imports_bytes"] / 1024,
-            "qstr_count": qstr[1]["n_qstr"] - qstr[0]["n_qstr"],
-            "qstr_kib": (qstr[1]["n_total_bytes"] - qstr[0]["n_total_bytes"]) / 1024,
-            "firmware_object_kib": values["firmware_object_bytes"] / 1024, "total_kib": values["total_bytes"] / 1024}
+    package = imports[0][1]
+    return {"imports": imports, "imports_kib": (package + values["imports_bytes"]) / 1024,
+            "qstr_count": qstr[-1]["n_qstr"] - qstr[0]["n_qstr"],
+            "qstr_kib": (qstr[-1]["n_total_bytes"] - qstr[0]["n_total_bytes"]) / 1024,
+            "firmware_object_kib": values["firmware_object_bytes"] / 1024,
+            "total_kib": (package + values["total_bytes"]) / 1024}
+
+
+# the package's import measured from before it (selftest_imports is a module of it), then selftest_imports
+_IMPORTS_SCRIPT = """import gc, micropython
+gc.collect()
+micropython.qstr_info()
+a = gc.mem_alloc()
+import firmware_py
+gc.collect()
+print("import firmware_py", gc.mem_alloc() - a)
+from firmware_py import selftest_imports
+selftest_imports.main()
+"""
 
 
 def imports_table(figures: dict) -> list[str]:

@@ -205,7 +205,9 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
     imports = figures["imports"]
     from firmware_py import boot
 
-    assert [name for name, _ in imports["imports"]][1:-2] == list(boot.MODULES)
+    # the package (its texts interned), boot, the modules in preload order, the HAL
+    assert [name for name, _ in imports["imports"]][:2] == ["firmware_py", "firmware_py.boot"]
+    assert [name for name, _ in imports["imports"]][2:-2] == list(boot.MODULES)
     assert all(size >= 0 for _, size in imports["imports"]) and sum(s for _, s in imports["imports"]) > 50_000
     assert imports["total_kib"] == pytest.approx(imports["imports_kib"] + imports["firmware_object_kib"], abs=0.01)
     assert 500 < imports["qstr_count"] < 5000 and imports["qstr_kib"] > 5

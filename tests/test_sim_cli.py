@@ -112,11 +112,10 @@ def test_the_firmware_heap_is_settable_and_too_small_a_heap_is_one_line():
     with pytest.raises(ValueError, match="heap_kib"):
         parse_url("sim://?heap_kib=lots")
     base = [sys.executable, "-m", "host_sdk.cli", "sim", "run", "forward"]
-    # the whole heading scenario (its figures checked) in 138 KiB of unix-port heap, one 4 KiB step above the
-    # least it passes in (134 since plain integer constants are folded in the build and the start's largest
-    # transients come first; it dies at 133): it needed 192 to 256 KiB before the firmware's heap work (issue 14:
-    # 128 KiB is the target, not reached)
-    ok = subprocess.run([sys.executable, "-m", "host_sdk.cli", "sim", "run", "heading", "--heap-kib", "138"],
+    # the whole heading scenario (its figures checked) in 128 KiB of unix-port heap, issue 14's target: it passes
+    # in 126 and dies at 125 (it needed 192 to 256 KiB before the firmware's heap work, 134 before the firmware's
+    # tuple strings were interned)
+    ok = subprocess.run([sys.executable, "-m", "host_sdk.cli", "sim", "run", "heading", "--heap-kib", "128"],
                         capture_output=True, text=True, timeout=300)
     assert ok.returncode == 0, ok.stderr
     small = subprocess.run([*base, "--heap-kib", "48"], capture_output=True, text=True, timeout=300)

@@ -49,30 +49,71 @@ def test_the_message_tables_long_names_are_interned_not_strings_on_the_heap():
         assert int(long_names) >= 40 and on_heap == "0" and control_on_heap == "True"
 
 
-def test_the_firmwares_longer_texts_load_interned_after_boot_interns_them():
-    # boot.start() interns gen/texts (every string constant over ten characters of the modules it loads) before
-    # the code loads, then drops that module: a module's text constants are then interned names, not str objects
-    # on the heap. Without intern_texts() (the control) the same constants are on the heap. From the .mpy files.
+def test_no_string_constant_of_the_firmware_is_a_str_object_on_the_heap(tmp_path):
+    # Importing firmware_py interns gen/texts (every string constant over ten characters, and every string in a
+    # constant tuple, of boot and the modules it loads), then drops that module: each such constant then loads as
+    # an interned name (an immediate object: id() not 8-byte aligned), not a str object on the heap (an
+    # address). After boot's preload, no string in a module's names, a class's attributes or a tuple or dict they
+    # hold is on the heap, but a package's __path__ (made by the importer). From the .mpy files the SIL runs.
     from hil_sim import firmware
 
     script = (
         "import sys\n"
         "from firmware_py import boot\n"
-        "if sys.argv[-1] == 'interned':\n"
-        "    boot.intern_texts()\n"
         "boot.preload()\n"
-        "from firmware_py.gen import dxl_consts as d\n"
-        "texts = [t for t in d.ERROR_NAMES + d.HW_ERROR_NAMES if len(t) > 10]\n"
-        "print(len(texts), sum(1 for t in texts if id(t) & 7 == 0), 'firmware_py.gen.texts' in sys.modules)\n"
+        "seen = {}\n"
+        "bad = []\n"
+        "def walk(o, path, depth):\n"
+        "    if depth > 5 or id(o) in seen:\n"
+        "        return\n"
+        "    seen[id(o)] = 1\n"
+        "    t = type(o)\n"
+        "    if t is str:\n"
+        "        if id(o) & 7 == 0:\n"
+        "            bad.append(path + '=' + repr(o))\n"
+        "    elif t is tuple or t is list:\n"
+        "        for k in range(len(o)):\n"
+        "            walk(o[k], path + '[' + str(k) + ']', depth + 1)\n"
+        "    elif t is dict:\n"
+        "        for k in o:\n"
+        "            walk(k, path + '{}', depth + 1)\n"
+        "            walk(o[k], path + '.' + str(k), depth + 1)\n"
+        "    elif t is type:\n"
+        "        walk(o.__dict__, path, depth + 1)\n"
+        "for name in sorted(sys.modules):\n"
+        "    if name.startswith('firmware_py'):\n"
+        "        d = dict(sys.modules[name].__dict__)\n"
+        "        d.pop('__path__', None)\n"
+        "        walk(d, name, 0)\n"
+        "print(len(seen), 'firmware_py.gen.texts' in sys.modules)\n"
+        "print('\\n'.join(bad))\n"
     )
-    seen = {}
-    for mode in ("interned", "plain"):
-        proc = firmware.run("micropython", ["-c", script, mode])
-        assert proc.returncode == 0, proc.stderr
-        seen[mode] = proc.stdout.split()
-    count, on_heap, kept = seen["interned"]
-    assert int(count) >= 6 and on_heap == "0" and kept == "False"  # all interned; gen/texts let go
-    assert seen["plain"][:2] == [count, count]  # the control: every one of them a str on the heap
+    proc = firmware.run("micropython", ["-c", script])
+    assert proc.returncode == 0, proc.stderr
+    first, *bad = proc.stdout.strip().splitlines()
+    walked, kept = first.split()
+    assert int(walked) > 1000 and kept == "False"  # the walk went through the modules; gen/texts let go
+    assert not bad, bad  # each of these took 64 bytes or more of heap: python -m protocol.codegen
+
+    # the control: MicroPython's own behaviour that this relies on. A constant tuple's strings (a short one too)
+    # are str objects on the heap, unless equal names were interned before the module loaded.
+    import subprocess
+
+    from protocol.toolchain import find_tool
+
+    for name in ("probe_a", "probe_b"):
+        (tmp_path / f"{name}.py").write_text("T = ('zq_idle', 'zq_symmetric_swim')\n")
+        subprocess.run([find_tool("mpy-cross"), f"{name}.py"], cwd=tmp_path, check=True, timeout=60)
+        (tmp_path / f"{name}.py").unlink()
+    control = ("import probe_a\n"  # (the names made at run time: a name in this script is interned as it compiles)
+               "hasattr(None, 'zq_' + 'idle')\n"
+               "hasattr(None, 'zq_' + 'symmetric_swim')\n"
+               "import probe_b\n"
+               "print([id(s) & 7 == 0 for s in probe_a.T + probe_b.T])\n")
+    proc = subprocess.run([find_tool("micropython"), "-c", control], capture_output=True, text=True, timeout=60,
+                          cwd=tmp_path, env={**__import__("os").environ, "MICROPYPATH": str(tmp_path)})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[True, True, False, False]"
 
 
 def test_crc_check_value_in_every_implementation():
