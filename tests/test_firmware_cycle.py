@@ -128,10 +128,12 @@ def test_the_steady_cycle_calls_no_function_whose_frame_is_on_the_heap():
 
     package = Path(framing.__file__).resolve().parent
     steady = _steady_functions()
-    # the fakes are not firmware; the *_bytecode loops are the fallbacks of the viper ones MicroPython runs
-    # (test_viper_* above); the lockstep clock's round trip is the SIL's, a few times a cycle
+    # the fakes too: they are the benchmark's instrument (a heap frame in FakeServos.send cost ~12k instructions a
+    # call, charged to the firmware's cycle); the *_bytecode loops are the fallbacks of the viper ones MicroPython
+    # runs (test_viper_* above); gen/fast_pack is native code (its frame is on the C stack); the lockstep clock's
+    # round trip is the SIL's, a few times a cycle
     steady = {key: rate for key, rate in steady.items()
-              if not key[0].startswith(("hal/fake", "selftest")) and not key[1].endswith("_bytecode")}
+              if not key[0].startswith(("selftest", "gen/fast_pack")) and not key[1].endswith("_bytecode")}
     steady[("hal/unix", "LockstepClock._sync")] = 3.0
     assert len(steady) > 40, steady  # the profile saw the cycle
     assert HEAP_FRAMES_ACCEPTED <= set(steady), HEAP_FRAMES_ACCEPTED - set(steady)  # the list does not rot

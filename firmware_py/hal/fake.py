@@ -113,22 +113,12 @@ class FakeServos(FakePort):
         self._last = clock.ticks_us()
 
     def send(self, data):
+        """(Its frame, and _state's, within the 11 words MicroPython keeps off the heap: the fakes are the
+        benchmark's instrument, and a heap frame here is time it would charge the firmware.)"""
         self.sent += 1
         inst = data[7]
         if inst == INST_SYNC_READ:
-            # motor 1 turns at about 1 Hz: 41 pulses per 10 ms cycle (motor 2 with it, in phase: its register
-            # counts from its homing offset, 2048)
-            self.pos1 += 41
-            r = self.state_reply
-            self._load(r, len(r))
-            b = r
-            now = self.clock.ticks_us()
-            # the servo's own ms clock (Realtime Tick), kept below 2**30 (no boxed integer)
-            self._us = (self._us + self.clock.ticks_diff(now, self._last)) % 32768000
-            self._last = now
-            tick = (self._us // 1000) & 0x7FFF
-            self._patch(b, 0, self.pos1, tick)  # no tuples: the fake allocates nothing, so what is measured is
-            self._patch(b, 29, self.pos1 + 2048, tick)  # the firmware's own allocation
+            self._state()
         elif inst == INST_PING:
             r = self.ping[data[4]]
             self._load(r, len(r))
@@ -136,6 +126,19 @@ class FakeServos(FakePort):
             r = self.empty[data[4]]
             self._load(r, len(r))
 
+    def _state(self):
+        """The state reply, patched: motor 1 turns at about 1 Hz, 41 pulses per 10 ms cycle (motor 2 with it, in
+        phase: its register counts from its homing offset, 2048)."""
+        self.pos1 += 41
+        b = self.state_reply
+        self._load(b, len(b))
+        now = self.clock.ticks_us()
+        # the servo's own ms clock (Realtime Tick), kept below 2**30 (no boxed integer)
+        self._us = (self._us + self.clock.ticks_diff(now, self._last)) % 32768000
+        self._last = now
+        tick = (self._us // 1000) & 0x7FFF
+        self._patch(b, 0, self.pos1, tick)  # no tuples: the fake allocates nothing, so what is measured is
+        self._patch(b, 29, self.pos1 + 2048, tick)  # the firmware's own allocation
 
     @staticmethod
     def _patch(b, start, p, tick):
