@@ -149,6 +149,13 @@ _LAYOUT_BYTES = 128
 
 _FISHLINK_KEEP = {"SPEC_HASH", "VERSION_MAJOR", "VERSION_MINOR", "MESSAGE_CLASSES", "PAYLOAD_LEN", "CRC_EXTRA"}
 
+# the messages the fish sends every few cycles, packed by one struct.pack_into call from a native function
+# (gen/fast_pack.py) where the runtime has the native emitter: Message.pack_into reads and checks each field in
+# bytecode, ~180k instructions for TELEMETRY's 32 on the unix port, which made every 10th cycle (the p99) 70 %
+# longer; a bytecode function could not make that call without its frame on the heap (35 values on its stack)
+_NATIVE_PACK = ("TELEMETRY",)
+_STRUCT_CODE = {0: "B", 1: "b", 2: "H", 3: "h", 4: "i", _LAYOUT_U32_LO: "H"}  # by layout code (little-endian)
+
 
 def _slots(msg: dict) -> tuple[list[str], bytes]:
     """The attribute names in wire order and one layout byte each (firmware_py.message)."""
@@ -241,6 +248,14 @@ def gen_fishlink() -> str:
     classes = ", ".join(_class_name(spec["by_id"][mid]["name"]) for mid in sorted(spec["by_id"]))
     out.append("\n")
     out.append(f"MESSAGE_CLASSES = ({classes},)")
+    out.append("\ntry:  # the native packs where the runtime has the emitter (MicroPython), else Message.pack_into")
+    out.append("    from firmware_py.gen import fast_pack")
+    out.append("")
+    for name in _NATIVE_PACK:
+        out.append(f"    {_class_name(name)}.pack_into = fast_pack.{name.lower()}_pack_into")
+    out.append("    del fast_pack")
+    out.append("except (ImportError, SyntaxError, NameError):")
+    out.append("    pass")
     # module-level names the firmware never mentions cost heap on the board: only the used ones, and the ones a
     # peer checks the build against
     return "\n".join(_only_used(out, firmware_names() | _FISHLINK_KEEP)) + "\n"
@@ -321,7 +336,7 @@ def gen_texts(generated: dict[Path, str]) -> str:
         if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
             if node.targets[0].id in ("MODULES", "HAL_MODULES"):
                 boot[node.targets[0].id] = ast.literal_eval(node.value)
-    modules = ("firmware_py.__main__", "firmware_py.boot", *boot["MODULES"],
+    modules = ("firmware_py.__main__", "firmware_py.boot", "firmware_py.gen.fast_pack", *boot["MODULES"],
                *sorted(set(boot["HAL_MODULES"].values())), "firmware_py.hal")
     named = set(_long_names())  # interned by gen/__init__ already
     texts: list[str] = []
@@ -345,9 +360,46 @@ def gen_texts(generated: dict[Path, str]) -> str:
     )
 
 
+def gen_fast_pack() -> str:
+    """firmware_py/gen/fast_pack.py: a native pack_into for each of _NATIVE_PACK, one struct.pack_into call."""
+    spec = fishlink_spec()
+    by_name = {msg["name"]: msg for msg in spec["by_id"].values()}
+    out = [
+        _BANNER.format(src="fishlink.json"),
+        '"""Native packs of the messages the fish sends every few cycles (MicroPython only): one struct.pack_into\n'
+        "call from a native function, whose frame is on the C stack (a bytecode function with the 35 values on its\n"
+        "stack would take its frame from the heap at every call). Message.pack_into read and checked each field in\n"
+        "bytecode: TELEMETRY 180k -> 17k instructions on the unix port. No range check (struct keeps the low bytes):\n"
+        "telemetry.send_telemetry saturates or masks every field it sets, and CPython, which checks, packs these\n"
+        'with Message.pack_into. gen/fishlink_msgs.py installs them where this module imports."""\n',
+        "import micropython",
+        "from struct import pack_into",
+    ]
+    for name in _NATIVE_PACK:
+        msg = by_name[name]
+        names, layout = _slots(msg)
+        fmt = "<" + "".join(_STRUCT_CODE[c] for c in layout)  # (a char or bytes field has no code: KeyError)
+        assert len(names) == len(layout)
+        out.append("\n")
+        out.append("@micropython.native")
+        out.append(f"def {name.lower()}_pack_into(self, b, o):")
+        out.append(f'    """{name}\'s payload at b[o:o + {msg["payload_size"]}]."""')
+        args = [f"self.{n}" for n in names]
+        lines, line = [], f"    pack_into({fmt!r}, b, o"
+        for a in args:
+            if len(line) + len(a) + 3 > 116:
+                lines.append(line + ",")
+                line = "              " + a
+            else:
+                line += ", " + a
+        lines.append(line + ")")
+        out += lines
+    return "\n".join(out) + "\n"
+
+
 def outputs() -> dict[Path, str]:
     out = {GEN_DIR / "__init__.py": gen_package(), GEN_DIR / "dxl_consts.py": gen_dxl(),
-           GEN_DIR / "fishlink_msgs.py": gen_fishlink()}
+           GEN_DIR / "fishlink_msgs.py": gen_fishlink(), GEN_DIR / "fast_pack.py": gen_fast_pack()}
     out[GEN_DIR / "texts.py"] = gen_texts(out)
     return out
 

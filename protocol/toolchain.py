@@ -38,7 +38,7 @@ def stage_firmware(src: Path, target: Path, compile_mpy: bool = False, march: st
     """A clean copy of the firmware package `src` in target/<its name> (sources, or .mpy files compiled for
     `march`), without the files whose path has a part starting with one of `skip`. The sources are first folded
     (protocol.constfold: other modules' const() names become their numbers, line numbers kept). A module with
-    viper code is copied as source when no `march` is given: a board compiles viper itself at import, an .mpy
+    viper and native code is copied as source when no `march` is given: a board compiles it itself at import, an .mpy
     needs the arch."""
     skip = tuple(skip)
     out = target / src.name
@@ -61,7 +61,7 @@ def stage_firmware(src: Path, target: Path, compile_mpy: bool = False, march: st
             if path.suffix != ".py":
                 continue
             text = folded[_module_name(src.name, rel)]
-            if not compile_mpy or (march is None and "@micropython.viper" in text):
+            if not compile_mpy or (march is None and ("@micropython.viper" in text or "@micropython.native" in text)):
                 dest.write_text(text, encoding="utf-8")
                 continue
             # __init__ too: a package's source would be compiled at boot

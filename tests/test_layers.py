@@ -97,7 +97,8 @@ def _firmware_imports(module: str) -> list[str]:
                     out.append(f"{node.module}.{alias.name}")
         elif isinstance(node, ast.Import):
             out += [a.name for a in node.names if a.name.startswith("firmware_py")]
-    packages = {"firmware_py", "firmware_py.gen", "firmware_py.viper"}  # viper: framing's optional import
+    # viper, gen.fast_pack: optional imports (MicroPython's emitters), loaded by the module that tries them
+    packages = {"firmware_py", "firmware_py.gen", "firmware_py.viper", "firmware_py.gen.fast_pack"}
     return [m for m in out if m not in packages]
 
 

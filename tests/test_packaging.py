@@ -74,8 +74,10 @@ def _mpy_cross() -> str:
 
 @pytest.mark.parametrize("path", FIRMWARE_FILES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_firmware_compiles_with_mpy_cross(path, tmp_path):
-    # viper code is native: it needs a target architecture (x64 here; armv7m for STM32, armv6m for RP2040)
-    arch = ["-march=x64"] if "@micropython.viper" in path.read_text() else []
+    # viper and native code is machine code: it needs a target architecture (x64 here; armv7m for STM32, armv6m
+    # for RP2040)
+    text = path.read_text()
+    arch = ["-march=x64"] if "@micropython.viper" in text or "@micropython.native" in text else []
     proc = subprocess.run(
         [_mpy_cross(), *arch, "-o", str(tmp_path / "out.mpy"), str(path)], capture_output=True, text=True, timeout=60
     )

@@ -334,3 +334,44 @@ def test_heap_lock_check_detects_an_allocation(tmp_path):
     )
     proc = run_micropython(str(script))
     assert "MemoryError" in proc.stdout, proc.stdout + proc.stderr
+
+
+_NATIVE_PACK_SCRIPT = """
+import random
+from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.message import Message, _MAX, _MIN
+
+native = fl.Telemetry.pack_into is not Message.pack_into
+random.seed(7)
+t = fl.Telemetry()
+a = bytearray(80)
+b = bytearray(80)
+same = 0
+for trial in range(300):
+    for k in range(len(t.SLOTS)):
+        c = t.LAYOUT[k]
+        lo, hi = _MIN[c], _MAX[c]
+        if c == 4:  # I32: _MIN/_MAX hold its top 16 bits
+            lo, hi = -(1 << 30), (1 << 30) - 1
+        pick = random.getrandbits(3)
+        v = lo if pick == 0 else hi if pick == 1 else lo + random.getrandbits(16) % (hi - lo + 1)
+        setattr(t, t.SLOTS[k], v)
+    t.pack_into(a, 6)
+    Message.pack_into(t, b, 6)
+    same += a == b
+print(native, same)
+"""
+
+
+def test_telemetrys_native_pack_gives_the_generic_packs_bytes():
+    # TELEMETRY is packed by one struct.pack_into call from a native function (gen/fast_pack.py) where the runtime
+    # has the emitter: byte for byte what Message.pack_into gives, on 300 random payloads with the fields' extremes,
+    # in the SIL's .mpy build (native code for x64) and on CPython
+    from hil_sim import firmware
+
+    proc = firmware.run("micropython", ["-c", _NATIVE_PACK_SCRIPT])
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["True", "300"]
+    proc = run_cpython("-c", _NATIVE_PACK_SCRIPT)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split()[1] == "300"

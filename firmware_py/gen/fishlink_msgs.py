@@ -237,3 +237,11 @@ class KeySet(Message):
 
 
 MESSAGE_CLASSES = (Heartbeat, Command, CommandAck, ParamGet, ParamSet, ParamList, ParamStore, ParamValue, Telemetry, HeadingSample, StatusText, KeySet,)
+
+try:  # the native packs where the runtime has the emitter (MicroPython), else Message.pack_into
+    from firmware_py.gen import fast_pack
+
+    Telemetry.pack_into = fast_pack.telemetry_pack_into
+    del fast_pack
+except (ImportError, SyntaxError, NameError):
+    pass
