@@ -116,9 +116,10 @@ def _instructions(args: list[str]) -> int:
 def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: int = 10,
                          loops: tuple[int, int] = (500, 1500)) -> dict | None:
     """Instruction counts (callgrind) on the unix port: cycle_instructions (a steady cycle on the fakes, the
-    scheduled collection's share taken out), gc_collect_instructions (one gc.collect() of the swimming fish's
-    heap) and pystone_instructions (one pystone loop): each the difference of two runs of different lengths, so
-    that start-up cancels. None without valgrind."""
+    scheduled collection's share taken out), telemetry_cycle_instructions (a cycle that sends TELEMETRY, one in
+    LOOP_HZ / TELEM_HZ: the p99 cycle, as the heading sample and the heartbeat come once a second),
+    gc_collect_instructions (one gc.collect() of the swimming fish's heap) and pystone_instructions (one pystone
+    loop): each the difference of two runs of different lengths, so that start-up cancels. None without valgrind."""
     import shutil
 
     from firmware_py.app import GC_EVERY
@@ -132,11 +133,18 @@ def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: in
     # which moves the rest (the cycle's heap frames then scan other holes: "2000 run" and "2000 run 0" were
     # 2.8M instructions apart)
     width = len(str(collections))
-    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width]) for n in cycles]
-    collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections)])
+    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width, "t"]) for n in cycles]
+    quiet = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width, "-"]) for n in cycles]
+    collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections), "t"])
     stones = [_instructions([str(PYSTONE), str(n)]) for n in loops]
     collect = (collected - runs[1]) / collections
-    return {"cycle_instructions": (runs[1] - runs[0]) / (long - short) - collect / GC_EVERY,
+    cycle = (runs[1] - runs[0]) / (long - short) - collect / GC_EVERY
+    without = (quiet[1] - quiet[0]) / (long - short) - collect / GC_EVERY
+    from firmware_py.params import TABLE
+
+    defaults = {row[0]: row[2] for row in TABLE}
+    every = defaults["LOOP_HZ"] // defaults["TELEM_HZ"]  # cycles per TELEMETRY
+    return {"cycle_instructions": cycle, "telemetry_cycle_instructions": without + (cycle - without) * every,
             "gc_collect_instructions": collect,
             "pystone_instructions": (stones[1] - stones[0]) / (3 * (loops[1] - loops[0]))}  # 3 runs of LOOPS
 
@@ -149,6 +157,8 @@ def project_instructions(counts: dict, figures: dict) -> None:
         if name in figures["boards"]:
             board = figures["boards"][name]
             board["cycle_ms_by_instructions"] = counts["cycle_instructions"] / per_stone / rate * 1000
+            board["telemetry_cycle_ms_by_instructions"] = (counts["telemetry_cycle_instructions"] / per_stone / rate
+                                                           * 1000)
             board["gc_cycle_ms_by_instructions"] = (counts["cycle_instructions"] + counts["gc_collect_instructions"]) \
                 / per_stone / rate * 1000
 
@@ -225,13 +235,18 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
     counts = figures.get("instructions")
     if counts:
         lines.append(f"by instruction count (callgrind, no timing noise): a cycle "
-                     f"{counts['cycle_instructions'] / 1000:.1f}k instructions, the scheduled gc.collect() "
+                     f"{counts['cycle_instructions'] / 1000:.1f}k instructions, one that sends TELEMETRY (the p99) "
+                     f"{counts['telemetry_cycle_instructions'] / 1000:.1f}k, the scheduled gc.collect() "
                      f"+{counts['gc_collect_instructions'] / 1000:.1f}k, a pystone "
                      f"{counts['pystone_instructions'] / 1000:.2f}k")
-        lines.append(f"{'board':<22} {'cycle ms':>9} {'of 10 ms':>9} {'gc cycle ms':>12}")
+        lines.append(f"{'board':<22} {'cycle ms':>9} {'of 10 ms':>9} {'telemetry cycle ms':>19} {'of 10 ms':>9} "
+                     f"{'gc cycle ms':>12}")
         for name, b in figures["boards"].items():
             if (boards and name not in boards) or "cycle_ms_by_instructions" not in b:
                 continue
             lines.append(f"{b['label']:<22} {b['cycle_ms_by_instructions']:>9.2f} "
-                         f"{10 * b['cycle_ms_by_instructions']:>8.0f}% {b['gc_cycle_ms_by_instructions']:>12.2f}")
+                         f"{10 * b['cycle_ms_by_instructions']:>8.0f}% "
+                         f"{b['telemetry_cycle_ms_by_instructions']:>19.2f} "
+                         f"{10 * b['telemetry_cycle_ms_by_instructions']:>8.0f}% "
+                         f"{b['gc_cycle_ms_by_instructions']:>12.2f}")
     return lines

@@ -151,7 +151,11 @@ def test_bench_firmware_projects_the_boards_from_instruction_counts_too(tmp_path
     # a cycle is some hundred thousand instructions of the unix port, a pystone some ten thousand
     assert 50_000 < counts["cycle_instructions"] < 5_000_000 and 5_000 < counts["pystone_instructions"] < 500_000
     assert counts["gc_collect_instructions"] > 10_000
+    # a cycle that sends TELEMETRY costs more than the mean cycle, and less than the mean plus ten of them
+    assert counts["cycle_instructions"] < counts["telemetry_cycle_instructions"] < 10 * counts["cycle_instructions"]
     board = figures["boards"]["rp2040"]
+    assert board["telemetry_cycle_ms_by_instructions"] == pytest.approx(
+        counts["telemetry_cycle_instructions"] / counts["pystone_instructions"] / 1.2)
     expected = counts["cycle_instructions"] / counts["pystone_instructions"] / 1200.0 * 1000
     assert board["cycle_ms_by_instructions"] == pytest.approx(expected)
     assert board["gc_cycle_ms_by_instructions"] == pytest.approx(
