@@ -10,29 +10,12 @@ Every byte that is not part of a delivered frame is counted in `garbage_bytes`.
 
 from firmware_py.gen.dxl_consts import CRC16_TABLE
 
-
-def crc16_bytecode(buf, start, end, crc):
-    """CRC-16/BUYPASS (poly 0x8005, init 0) of buf[start:end], continuing from `crc` (0 to start one; no default, as
-    the viper version can have none) (CRC16_TABLE: big-endian pairs)."""
-    table = CRC16_TABLE
-    for i in range(start, end):
-        k = (((crc >> 8) ^ buf[i]) & 0xFF) << 1
-        crc = ((crc << 8) & 0xFFFF) ^ ((table[k] << 8) | table[k + 1])
-    return crc
-
-
-def copy_bytes_bytecode(src, start, end, dst, dst_start):
-    """dst[dst_start:] = src[start:end] without a slice object (the buffers may be one, dst_start <= start)."""
-    for i in range(end - start):
-        dst[dst_start + i] = src[start + i]
-    return end - start
-
-
-try:  # the viper versions where the runtime has the emitter (MicroPython), else the bytecode loops
-    from firmware_py.viper import copy_bytes, crc16
+# the viper versions where the runtime has the emitter (MicroPython), else the bytecode loops (firmware_py.loops);
+# the codecs import crc16 from here
+try:
+    from firmware_py.viper import copy_bytes, crc16  # noqa: F401
 except (ImportError, SyntaxError, NameError):
-    crc16 = crc16_bytecode
-    copy_bytes = copy_bytes_bytecode
+    from firmware_py.loops import copy_bytes, crc16  # noqa: F401
 
 
 def crc16_byte(crc, byte):

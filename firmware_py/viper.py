@@ -1,11 +1,12 @@
 """The framing's byte loops with the viper emitter (MicroPython only; the CRC about 10x the bytecode loop):
-CRC-16/BUYPASS, a plain copy, the DYNAMIXEL unstuffing copy and the receiver's compaction. framing.py and
-dxl2.py import them when the runtime has the emitter, else their bytecode versions (the same results: a test
-compares them). Compile with mpy-cross -march=<arch> for a board."""
+CRC-16/BUYPASS, a plain copy, the DYNAMIXEL unstuffing copy, the receiver's compaction and its check of a whole
+packet at the read position. framing.py and dxl2.py import them when the runtime has the emitter, else their
+bytecode versions, firmware_py.loops (the same results: tests compare them). Compile with mpy-cross
+-march=<arch> for a board."""
 
 import micropython
 
-from firmware_py.gen.dxl_consts import CRC16_TABLE  # 256 big-endian pairs
+from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, MAX_ID  # the table: 256 big-endian pairs
 
 
 @micropython.viper
@@ -47,3 +48,28 @@ def unstuff_copy(src: ptr8, start: int, end: int, dst: ptr8, dst_start: int) -> 
                 i += 1
         i += 1
     return d - dst_start
+
+
+@micropython.viper
+def dxl_frame_at(buf: ptr8, r: int, w: int, max_length: int) -> int:  # noqa: F821
+    """The length of the DYNAMIXEL 2.0 packet at buf[r:w] if one starts exactly at r, is complete and its CRC
+    holds (what FrameReceiver.poll would take there: sync, ID, LENGTH 3..max_length, CRC), else 0."""
+    if w - r < 10 or buf[r] != 0xFF or buf[r + 1] != 0xFF or buf[r + 2] != 0xFD or buf[r + 3] != 0:
+        return 0
+    dxl_id = buf[r + 4]
+    if dxl_id > int(MAX_ID) and dxl_id != int(BROADCAST_ID):  # (int(): a module's name is an object to viper)
+        return 0
+    length = buf[r + 5] | (buf[r + 6] << 8)
+    if length < 3 or length > max_length or w - r < 7 + length:
+        return 0
+    table = ptr8(CRC16_TABLE)  # noqa: F821
+    end = r + 5 + length  # the CRC's first byte
+    crc = 0
+    i = r
+    while i < end:
+        k = ((crc >> 8) ^ buf[i]) & 0xFF
+        crc = (((crc << 8) & 0xFFFF) ^ ((table[2 * k] << 8) | table[2 * k + 1])) & 0xFFFF
+        i += 1
+    if (crc & 0xFF) != buf[end] or (crc >> 8) != buf[end + 1]:
+        return 0
+    return 7 + length

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import random
 
-from firmware_py import framing
+from firmware_py import framing, loops
 
 from .helpers import run_micropython
 
@@ -28,13 +28,13 @@ def test_viper_crc_equals_the_bytecode_crc_under_micropython(tmp_path):
     cases = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 60))) for _ in range(50)]
     script = tmp_path / "crc.py"
     script.write_text(
-        "from firmware_py import framing\n"
+        "from firmware_py import framing, loops\n"
         f"cases = {cases!r}\n"
-        "assert framing.crc16 is not framing.crc16_bytecode, 'viper CRC not in use'\n"
+        "assert framing.crc16 is not loops.crc16, 'viper CRC not in use'\n"
         "for c in cases:\n"
         "    b = bytearray(c)\n"
         "    h = len(b) // 2\n"  # continued from the first half's CRC: the same as in one go
-        "    print(framing.crc16(b, 0, len(b), 0), framing.crc16_bytecode(b, 0, len(b), 0),\n"
+        "    print(framing.crc16(b, 0, len(b), 0), loops.crc16(b, 0, len(b), 0),\n"
         "          framing.crc16(b, h, len(b), framing.crc16(b, 0, h, 0)))\n"
     )
     proc = run_micropython(str(script))
@@ -43,7 +43,7 @@ def test_viper_crc_equals_the_bytecode_crc_under_micropython(tmp_path):
     assert len(lines) == 50
     for c, line in zip(cases, lines, strict=True):
         a, b, continued = map(int, line.split())
-        assert a == b == continued == framing.crc16_bytecode(c, 0, len(c), 0)
+        assert a == b == continued == loops.crc16(c, 0, len(c), 0)
 
 
 def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_path):
@@ -54,20 +54,20 @@ def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_p
              for _ in range(60)]
     script = tmp_path / "loops.py"
     script.write_text(
-        "from firmware_py import dxl2, framing\n"
+        "from firmware_py import dxl2, framing, loops\n"
         f"cases = {cases!r}\n"
-        "assert dxl2.unstuff_copy is not dxl2.unstuff_copy_bytecode, 'viper unstuff not in use'\n"
-        "assert framing.copy_bytes is not framing.copy_bytes_bytecode, 'viper copy not in use'\n"
+        "assert dxl2.unstuff_copy is not loops.unstuff_copy, 'viper unstuff not in use'\n"
+        "assert framing.copy_bytes is not loops.copy_bytes, 'viper copy not in use'\n"
         "for c in cases:\n"
         "    src = bytearray(c)\n"
         "    a = bytearray(100)\n"
         "    b = bytearray(100)\n"
         "    na = dxl2.unstuff_copy(src, 1, len(src), a, 3)\n"
-        "    nb = dxl2.unstuff_copy_bytecode(src, 1, len(src), b, 3)\n"
+        "    nb = loops.unstuff_copy(src, 1, len(src), b, 3)\n"
         "    ca = bytearray(src)\n"
         "    cb = bytearray(src)\n"
         "    framing.copy_bytes(ca, 2, len(ca), ca, 0)\n"
-        "    framing.copy_bytes_bytecode(cb, 2, len(cb), cb, 0)\n"
+        "    loops.copy_bytes(cb, 2, len(cb), cb, 0)\n"
         "    print(na == nb and a == b and ca == cb, na)\n"
     )
     proc = run_micropython(str(script))
@@ -129,11 +129,11 @@ def test_the_steady_cycle_calls_no_function_whose_frame_is_on_the_heap():
     package = Path(framing.__file__).resolve().parent
     steady = _steady_functions()
     # the fakes too: they are the benchmark's instrument (a heap frame in FakeServos.send cost ~12k instructions a
-    # call, charged to the firmware's cycle); the *_bytecode loops are the fallbacks of the viper ones MicroPython
-    # runs (test_viper_* above); gen/fast_pack is native code (its frame is on the C stack); the lockstep clock's
-    # round trip is the SIL's, a few times a cycle
+    # call, charged to the firmware's cycle); `loops` holds the fallbacks of the viper loops MicroPython runs
+    # (test_viper_* above); gen/fast_pack is native code (its frame is on the C stack); the lockstep clock's round
+    # trip is the SIL's, a few times a cycle
     steady = {key: rate for key, rate in steady.items()
-              if not key[0].startswith(("selftest", "gen/fast_pack")) and not key[1].endswith("_bytecode")}
+              if not key[0].startswith(("selftest", "gen/fast_pack", "loops"))}
     steady[("hal/unix", "LockstepClock._sync")] = 3.0
     assert len(steady) > 40, steady  # the profile saw the cycle
     assert HEAP_FRAMES_ACCEPTED <= set(steady), HEAP_FRAMES_ACCEPTED - set(steady)  # the list does not rot
@@ -180,3 +180,76 @@ def test_mpy_frames_reads_a_function_frame(tmp_path):
     assert not found["small"].on_heap and found["small"].n_state <= 4
     assert found["K.wide"].on_heap and found["K.wide"].n_state >= 12
     assert found["K.guarded"].n_exc_stack == 1
+
+
+_FAST_POLL_SCRIPT = """
+import random
+from firmware_py import dxl2, framing, loops
+from firmware_py.dxl2_full import FullEncoder
+
+print(dxl2.dxl_frame_at is not loops.dxl_frame_at)
+
+
+class General(dxl2.Dxl2Receiver):
+    poll = framing.FrameReceiver.poll  # the general way only
+
+
+random.seed(11)
+enc = FullEncoder(200)
+agree = 0
+frames = 0
+for trial in range(150):
+    stream = bytearray()
+    for part in range(random.getrandbits(3) + 1):
+        kind = random.getrandbits(3)
+        params = bytes(random.choice((0xFF, 0xFD, 0, random.getrandbits(8))) for _ in range(random.getrandbits(5)))
+        n = enc.status(random.choice((1, 2, 7)), random.getrandbits(8) & 0x81, params, len(params))
+        packet = bytearray(enc.buf[:n])
+        if kind == 3:
+            packet[4] = 253  # no such ID
+        elif kind == 0:
+            packet[random.getrandbits(8) % n] ^= 1 << random.getrandbits(3)  # a flipped bit
+        elif kind == 1:
+            packet = packet[:random.getrandbits(8) % n]  # cut short
+        elif kind == 2:
+            packet = bytes(random.choice((0xFF, 0xFD, 0, 5)) for _ in range(random.getrandbits(4)))  # garbage
+        stream += packet
+    a = dxl2.Dxl2Receiver(64, 16)
+    b = General(64, 16)
+    got = []
+    k = 0
+    while k <= len(stream):
+        step = 1 + random.getrandbits(4)
+        chunk = stream[k:k + step]
+        for rx in (a, b):
+            rx.feed(chunk)
+        k += step
+        idle = k > len(stream)
+        while True:
+            na = a.poll_packet(idle)
+            nb = b.poll_packet(idle)
+            same = na == nb and a.packet[:na] == b.packet[:nb] and a.id == b.id and a.error == b.error
+            got.append(same)
+            if not na or not same:
+                break
+            frames += 1
+    agree += all(got) and (a.frames, a.crc_errors, a.garbage_bytes) == (b.frames, b.crc_errors, b.garbage_bytes)
+print(agree, frames)
+"""
+
+
+def test_the_receivers_fast_path_takes_what_the_general_path_takes():
+    """Dxl2Receiver.poll takes a whole valid packet at the read position in one call (viper dxl_frame_at, or its
+    bytecode twin) and leaves everything else to FrameReceiver.poll: on 150 streams of statuses, flipped bits,
+    cut packets and garbage fed in random chunks, both give the same packets and the same counters, under the
+    SIL's build (viper) and on CPython (the bytecode twin)."""
+    from hil_sim import firmware
+
+    from .helpers import run_cpython
+
+    for proc in (firmware.run("micropython", ["-c", _FAST_POLL_SCRIPT]), run_cpython("-c", _FAST_POLL_SCRIPT)):
+        assert proc.returncode == 0, proc.stderr
+        uses_viper, agree, frames = proc.stdout.split()
+        assert agree == "150" and int(frames) > 200, proc.stdout
+    assert uses_viper == "False"  # the last run: CPython, the bytecode twin
+    assert firmware.run("micropython", ["-c", _FAST_POLL_SCRIPT]).stdout.split()[0] == "True"

@@ -1,0 +1,52 @@
+"""The framing's byte loops in bytecode, for a runtime without the viper emitter (CPython, a port built without
+it): framing.py and dxl2.py import these only when firmware_py.viper does not load, so MicroPython never holds
+both versions in its heap. The same results as viper.py's (tests compare them under MicroPython)."""
+
+from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, MAX_ID
+
+
+def crc16(buf, start, end, crc):
+    """CRC-16/BUYPASS (poly 0x8005, init 0) of buf[start:end], continuing from `crc` (0 to start one; no default, as
+    the viper version can have none) (CRC16_TABLE: big-endian pairs)."""
+    table = CRC16_TABLE
+    for i in range(start, end):
+        k = (((crc >> 8) ^ buf[i]) & 0xFF) << 1
+        crc = ((crc << 8) & 0xFFFF) ^ ((table[k] << 8) | table[k + 1])
+    return crc
+
+
+def copy_bytes(src, start, end, dst, dst_start):
+    """dst[dst_start:] = src[start:end] without a slice object (the buffers may be one, dst_start <= start)."""
+    for i in range(end - start):
+        dst[dst_start + i] = src[start + i]
+    return end - start
+
+
+def unstuff_copy(src, start, end, dst, dst_start):
+    """Copy src[start:end] to dst[dst_start:], dropping the FD after each FF FF FD; return bytes written."""
+    d = dst_start
+    i = start
+    while i < end:
+        byte = src[i]
+        dst[d] = byte
+        d += 1
+        if byte == 0xFD and i - 2 >= start and src[i - 1] == 0xFF and src[i - 2] == 0xFF:
+            # the run FF FF FD ends here: skip the stuffed FD that follows (if present)
+            if i + 1 < end and src[i + 1] == 0xFD:
+                i += 1
+        i += 1
+    return d - dst_start
+
+
+def dxl_frame_at(buf, r, w, max_length):
+    """The length of the packet at buf[r:w] if one starts exactly at r, is complete and its CRC holds, else 0
+    (viper.dxl_frame_at where the runtime has the emitter)."""
+    if w - r < 10 or buf[r] != 0xFF or buf[r + 1] != 0xFF or buf[r + 2] != 0xFD or buf[r + 3] != 0:
+        return 0
+    if buf[r + 4] > MAX_ID and buf[r + 4] != BROADCAST_ID:
+        return 0
+    length = buf[r + 5] | (buf[r + 6] << 8)
+    if length < 3 or length > max_length or w - r < 7 + length:
+        return 0
+    crc = crc16(buf, r, r + 5 + length, 0)
+    return 7 + length if (crc & 0xFF) == buf[r + 5 + length] and (crc >> 8) == buf[r + 6 + length] else 0
