@@ -360,40 +360,58 @@ def gen_texts(generated: dict[Path, str]) -> str:
     )
 
 
+_STRUCT_RANGE = {0: (0, 255), 1: (-128, 127), 2: (0, 65535), 3: (-32768, 32767), _LAYOUT_U32_LO: (0, 65535)}
+
+
+def _wrapped(head: str, items: list[str], sep: str, tail: str, indent: str) -> list[str]:
+    """head + items joined by sep + tail, in lines of at most 116 characters, continued at `indent`."""
+    lines, line = [], head
+    for k, item in enumerate(items):
+        piece = item + (sep if k < len(items) - 1 else tail)
+        if len(line) + len(piece) > 116:
+            lines.append(line.rstrip())
+            line = indent
+        line += piece
+    lines.append(line)
+    return lines
+
+
 def gen_fast_pack() -> str:
     """firmware_py/gen/fast_pack.py: a native pack_into for each of _NATIVE_PACK, one struct.pack_into call."""
     spec = fishlink_spec()
     by_name = {msg["name"]: msg for msg in spec["by_id"].values()}
     out = [
         _BANNER.format(src="fishlink.json"),
-        '"""Native packs of the messages the fish sends every few cycles (MicroPython only): one struct.pack_into\n'
-        "call from a native function, whose frame is on the C stack (a bytecode function with the 35 values on its\n"
-        "stack would take its frame from the heap at every call). Message.pack_into read and checked each field in\n"
-        "bytecode: TELEMETRY 180k -> 17k instructions on the unix port. No range check (struct keeps the low bytes):\n"
-        "telemetry.send_telemetry saturates or masks every field it sets, and CPython, which checks, packs these\n"
-        'with Message.pack_into. gen/fishlink_msgs.py installs them where this module imports."""\n',
+        '"""Native packs of the messages the fish sends every few cycles: one struct.pack_into call from a native\n'
+        "function, whose frame is on the C stack (a bytecode function with the 35 values on its stack would take its\n"
+        "frame from the heap at every call). Message.pack_into read and checked each field in bytecode: TELEMETRY\n"
+        "180k -> 24k instructions on the unix port. Each field is checked here too (struct alone would keep the low\n"
+        "bytes of a value out of range): a field out of its range or not an integer goes to Message.pack_into,\n"
+        "which names it. gen/fishlink_msgs.py installs these where this module imports (the native emitter).\n"
+        '"""\n',
         "import micropython",
         "from struct import pack_into",
+        "",
+        "from firmware_py.message import Message",
     ]
     for name in _NATIVE_PACK:
         msg = by_name[name]
         names, layout = _slots(msg)
-        fmt = "<" + "".join(_STRUCT_CODE[c] for c in layout)  # (a char or bytes field has no code: KeyError)
-        assert len(names) == len(layout)
+        fmt = "<" + "".join(_STRUCT_CODE[c] for c in layout)  # (a char, bytes or i32 field has none: KeyError)
         out.append("\n")
         out.append("@micropython.native")
         out.append(f"def {name.lower()}_pack_into(self, b, o):")
         out.append(f'    """{name}\'s payload at b[o:o + {msg["payload_size"]}]."""')
-        args = [f"self.{n}" for n in names]
-        lines, line = [], f"    pack_into({fmt!r}, b, o"
-        for a in args:
-            if len(line) + len(a) + 3 > 116:
-                lines.append(line + ",")
-                line = "              " + a
-            else:
-                line += ", " + a
-        lines.append(line + ")")
-        out += lines
+        out += [f"    v{k} = self.{n}" for k, n in enumerate(names)]
+        checks = [f"{_STRUCT_RANGE[c][0]} <= v{k} <= {_STRUCT_RANGE[c][1]}" for k, c in enumerate(layout)]
+        out.append("    try:")
+        out += _wrapped("        if (", checks, " and ", "):", "                ")
+        out += _wrapped(f"            pack_into({fmt!r}, b, o, ", [f"v{k}" for k in range(len(names))], ", ", ")",
+                        "                      ")
+        out.append("            return")
+        out.append("    except Exception:  # not a number, not an integer (TypeError here, struct.error on CPython)")
+        out.append("        pass")
+        out.append("    Message.pack_into(self, b, o)  # raises ValueError naming the field")
     return "\n".join(out) + "\n"
 
 

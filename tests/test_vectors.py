@@ -359,19 +359,31 @@ for trial in range(300):
     t.pack_into(a, 6)
     Message.pack_into(t, b, 6)
     same += a == b
-print(native, same)
+refused = 0
+for bad in (65536, -1, 1.5, None, 70000):
+    t.cycle_us = bad  # a u16
+    errors = []
+    for pack in (t.pack_into, lambda b, o: Message.pack_into(t, b, o)):
+        try:
+            pack(a, 6)
+            errors.append(None)
+        except ValueError as exc:
+            errors.append(str(exc))
+    refused += errors[0] is not None and errors[0] == errors[1] and "TELEMETRY.cycle_us" in errors[0]
+print(native, same, refused)
 """
 
 
 def test_telemetrys_native_pack_gives_the_generic_packs_bytes():
     # TELEMETRY is packed by one struct.pack_into call from a native function (gen/fast_pack.py) where the runtime
     # has the emitter: byte for byte what Message.pack_into gives, on 300 random payloads with the fields' extremes,
-    # in the SIL's .mpy build (native code for x64) and on CPython
+    # and a field out of range, negative where unsigned, a float or None is refused as Message.pack_into refuses
+    # it (ValueError naming it), in the SIL's .mpy build (native code for x64) and on CPython
     from hil_sim import firmware
 
     proc = firmware.run("micropython", ["-c", _NATIVE_PACK_SCRIPT])
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["True", "300"]
+    assert proc.stdout.split() == ["True", "300", "5"]
     proc = run_cpython("-c", _NATIVE_PACK_SCRIPT)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split()[1] == "300"
+    assert proc.stdout.split()[1:] == ["300", "5"]
