@@ -385,7 +385,7 @@ def gen_fast_pack() -> str:
         '"""Native packs of the messages the fish sends every few cycles: one struct.pack_into call from a native\n'
         "function, whose frame is on the C stack (a bytecode function with the 35 values on its stack would take its\n"
         "frame from the heap at every call). Message.pack_into read and checked each field in bytecode: TELEMETRY\n"
-        "180k -> 24k instructions on the unix port. Each field is checked here too (struct alone would keep the low\n"
+        "180k -> 21k instructions on the unix port. Each field is checked here too (struct alone would keep the low\n"
         "bytes of a value out of range): a field out of its range or not an integer goes to Message.pack_into,\n"
         "which names it. gen/fishlink_msgs.py installs these where this module imports (the native emitter).\n"
         '"""\n',
