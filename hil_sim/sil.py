@@ -101,6 +101,7 @@ def _shared_tables() -> SwimmerTables:
 
 
 BUILD_LINK = "fw"  # in a run's folder: the firmware's .mpy build, imported by this short relative path
+FIRMWARE_STDERR = "firmware_stderr.txt"  # in a run's folder: what a firmware that died wrote (its traceback)
 
 
 def firmware_command(runtime: str, firmware_root: Path | None = None, heap_kib: int | None = None,
@@ -171,7 +172,12 @@ class _ExternalFirmware:
 
 
 class FirmwareDiedError(RuntimeError):
-    pass
+    """The firmware process ended (or the lockstep server failed); `output`: the file with what the firmware
+    wrote to stderr (its traceback), in the run's folder, or None."""
+
+    def __init__(self, message: str, output: Path | None = None):
+        super().__init__(message)
+        self.output = output
 
 
 class BoardRun:
@@ -405,7 +411,13 @@ class LockstepSil:
                 if self.error is not None:
                     raise FirmwareDiedError(f"lockstep server failed: {self.error!r}")
                 if self.proc.poll() is not None:
-                    raise FirmwareDiedError(f"firmware exited ({self.proc.returncode}): {self._stderr()}")
+                    text = self._stderr()
+                    output = self.workdir / FIRMWARE_STDERR
+                    try:
+                        output.write_text(text)
+                    except OSError:
+                        output = None
+                    raise FirmwareDiedError(f"firmware exited ({self.proc.returncode}): {text[-2000:]}", output)
                 left = end - time.monotonic()
                 if left <= 0:
                     raise TimeoutError(f"sim time {self.sim_us / 1e6:.3f} s did not reach {t_s} s in {timeout_s} s")
@@ -473,6 +485,9 @@ class LockstepSil:
                 stream.close()
         if self.board is not None:
             self.board.close()
+        link = self.workdir / BUILD_LINK
+        if link.is_symlink():  # the build stays in the cache; a kept run's folder holds no link into it
+            link.unlink()
 
     def __enter__(self) -> LockstepSil:
         return self
@@ -481,8 +496,9 @@ class LockstepSil:
         self.close()
 
     def _stderr(self) -> str:
+        """What the ended firmware wrote to stderr (its last 64 KiB)."""
         try:
-            return (self.proc.stderr.read() or b"").decode(errors="replace")[-2000:] if self.proc.stderr else ""
+            return (self.proc.stderr.read() or b"").decode(errors="replace")[-65536:] if self.proc.stderr else ""
         except ValueError:
             return ""
 

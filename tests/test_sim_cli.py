@@ -102,7 +102,7 @@ def test_sim_params_lists_every_parameter():
         assert p.name in proc.stdout
 
 
-def test_the_firmware_heap_is_settable_and_too_small_a_heap_is_one_line():
+def test_the_firmware_heap_is_settable_and_too_small_a_heap_is_one_line(tmp_path):
     import subprocess
     import sys
 
@@ -121,3 +121,11 @@ def test_the_firmware_heap_is_settable_and_too_small_a_heap_is_one_line():
     small = subprocess.run([*base, "--heap-kib", "48"], capture_output=True, text=True, timeout=300)
     assert small.returncode == 1 and "the firmware died: MemoryError" in small.stderr
     assert "Traceback" not in small.stderr and small.stderr.strip().splitlines()[-1].startswith("crankfish: error")
+    assert "--out DIR keeps its traceback" in small.stderr
+    # with --out, the firmware's own traceback is kept in the run's folder, and the one line names the file
+    kept = subprocess.run([*base, "--heap-kib", "48", "--out", str(tmp_path)], capture_output=True, text=True,
+                          timeout=300)
+    output = tmp_path / "forward" / "firmware_stderr.txt"
+    assert kept.returncode == 1 and f"its traceback: {output}" in kept.stderr, kept.stderr
+    assert "Traceback (most recent call last)" in output.read_text() and "MemoryError" in output.read_text()
+    assert not (tmp_path / "forward" / "fw").is_symlink()  # the link to the build (sil.BUILD_LINK) went with the run

@@ -288,7 +288,9 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
                 sc.write_logs(result, Path(out_dir))
     except FirmwareDiedError as exc:
         last = [line for line in str(exc).splitlines() if line.strip()]
-        raise CliError(f"{name}: the firmware died: {last[-1].strip() if last else exc}") from None
+        where = (f" (its traceback: {exc.output})" if out_dir and exc.output is not None
+                 else " (--out DIR keeps its traceback)" if exc.output is not None else "")
+        raise CliError(f"{name}: the firmware died: {last[-1].strip() if last else exc}{where}") from None
     finally:
         if live is not None:
             live.close()
