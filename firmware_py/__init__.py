@@ -9,10 +9,13 @@ __version__ = "0.1.0"
 
 
 def _intern_texts():
-    """Intern gen/texts.TEXTS (a str used as a name is interned), then drop that module and collect."""
+    """Intern gen/texts.TEXTS (a str used as a name is interned), then drop that module and collect. Under
+    MicroPython only: CPython (the host's tools, the firmware's CPython runtime) has no use for it."""
     import gc
     import sys
 
+    if sys.implementation.name != "micropython":
+        return
     from firmware_py.gen import texts
 
     for text in texts.TEXTS:

@@ -154,7 +154,7 @@ _FISHLINK_KEEP = {"SPEC_HASH", "VERSION_MAJOR", "VERSION_MINOR", "MESSAGE_CLASSE
 # bytecode, ~180k instructions for TELEMETRY's 32 on the unix port, which made every 10th cycle (the p99) 70 %
 # longer; a bytecode function could not make that call without its frame on the heap (35 values on its stack)
 _NATIVE_PACK = ("TELEMETRY",)
-_STRUCT_CODE = {0: "B", 1: "b", 2: "H", 3: "h", 4: "i", _LAYOUT_U32_LO: "H"}  # by layout code (little-endian)
+_STRUCT_CODE = {0: "B", 1: "b", 2: "H", 3: "h", _LAYOUT_U32_LO: "H"}  # by layout code (little-endian)
 
 
 def _slots(msg: dict) -> tuple[list[str], bytes]:
@@ -261,7 +261,7 @@ def gen_fishlink() -> str:
     return "\n".join(_only_used(out, firmware_names() | _FISHLINK_KEEP)) + "\n"
 
 
-_INTERNED_LEN = 10  # MicroPython interns a string constant this long or shorter anyway (ALLOC_PARSE_INTERN_STRING_LEN)
+_INTERNED_LEN = 10  # a string constant in code this long or shorter is interned anyway (not one in a constant tuple)
 
 
 def _long_names() -> list[str]:
@@ -285,7 +285,7 @@ def gen_package() -> str:
         + '\n"""Tables generated from the specs by `python -m protocol.codegen` (do not edit; a test fails when '
         "stale).\n\n"
         "This package's own code names every fishlink field and message name longer than ten characters (shorter\n"
-        "ones are interned anyway). MicroPython interns the names in a module's code when it loads it, and a string\n"
+        "ones are in gen/texts.py). MicroPython interns the names in a module's code when it loads it, and a string\n"
         "constant loaded later that equals an interned name is that name: fishlink_msgs' SLOTS and NAMEs then take\n"
         "no heap of their own (64 bytes each on the unix port), and getattr() by them looks no name up.\n"
         '"""\n\n\n'

@@ -4,7 +4,7 @@
 """Tables generated from the specs by `python -m protocol.codegen` (do not edit; a test fails when stale).
 
 This package's own code names every fishlink field and message name longer than ten characters (shorter
-ones are interned anyway). MicroPython interns the names in a module's code when it loads it, and a string
+ones are in gen/texts.py). MicroPython interns the names in a module's code when it loads it, and a string
 constant loaded later that equals an interned name is that name: fishlink_msgs' SLOTS and NAMEs then take
 no heap of their own (64 bytes each on the unix port), and getattr() by them looks no name up.
 """
