@@ -35,24 +35,8 @@ _PATTERN = b"\xff\xff\xfd"
 _SYNC = b"\xff\xff\xfd\x00"
 
 
-def u16(b, i):
-    return b[i] | (b[i + 1] << 8)
-
-
-def i16(b, i):
-    v = b[i] | (b[i + 1] << 8)
-    return v - 65536 if v & 32768 else v
-
-
 def u32(b, i):
     return b[i] | (b[i + 1] << 8) | (b[i + 2] << 16) | (b[i + 3] << 24)
-
-
-def i32(b, i):
-    top = b[i + 3]
-    if top & 128:
-        top -= 256
-    return (top << 24) | b[i] | (b[i + 1] << 8) | (b[i + 2] << 16)
 
 
 def _check_int(value, lo, hi, name):
@@ -76,10 +60,12 @@ def stuff_in_place(buf, start, end, capacity):
     return end
 
 
-try:  # the viper versions where the runtime has the emitter, else the bytecode loops
-    from firmware_py.viper import dxl_frame_at, unstuff_copy
+# the viper versions where the runtime has the emitter, else the bytecode loops; u16, i16 and i32 (little-endian
+# reads of a packet's bytes) are the status decoders' too, imported from here
+try:
+    from firmware_py.viper import dxl_frame_at, i16, i32, u16, unstuff_copy  # noqa: F401
 except (ImportError, SyntaxError, NameError):
-    from firmware_py.loops import dxl_frame_at, unstuff_copy
+    from firmware_py.loops import dxl_frame_at, i16, i32, u16, unstuff_copy  # noqa: F401
 
 
 class InstructionEncoder:

@@ -1,6 +1,7 @@
-"""The framing's byte loops in bytecode, for a runtime without the viper emitter (CPython, a port built without
-it): framing.py and dxl2.py import these only when firmware_py.viper does not load, so MicroPython never holds
-both versions in its heap. The same results as viper.py's (tests compare them under MicroPython)."""
+"""The framing's byte loops and little-endian reads in bytecode, for a runtime without the viper emitter
+(CPython, a port built without it): framing.py and dxl2.py import these only when firmware_py.viper does not
+load, so MicroPython never holds both versions in its heap. The same results as viper.py's (tests compare them
+under MicroPython)."""
 
 from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, MAX_ID
 
@@ -50,3 +51,19 @@ def dxl_frame_at(buf, r, w, max_length):
         return 0
     crc = crc16(buf, r, r + 5 + length, 0)
     return 7 + length if (crc & 0xFF) == buf[r + 5 + length] and (crc >> 8) == buf[r + 6 + length] else 0
+
+
+def u16(b, i):
+    return b[i] | (b[i + 1] << 8)
+
+
+def i16(b, i):
+    v = b[i] | (b[i + 1] << 8)
+    return v - 65536 if v & 32768 else v
+
+
+def i32(b, i):
+    top = b[i + 3]
+    if top & 128:
+        top -= 256
+    return (top << 24) | b[i] | (b[i + 1] << 8) | (b[i + 2] << 16)

@@ -1,8 +1,8 @@
 """The framing's byte loops with the viper emitter (MicroPython only; the CRC about 10x the bytecode loop):
-CRC-16/BUYPASS, a plain copy, the DYNAMIXEL unstuffing copy, the receiver's compaction and its check of a whole
-packet at the read position. framing.py and dxl2.py import them when the runtime has the emitter, else their
-bytecode versions, firmware_py.loops (the same results: tests compare them). Compile with mpy-cross
--march=<arch> for a board."""
+CRC-16/BUYPASS, a plain copy, the DYNAMIXEL unstuffing copy, the receiver's compaction, its check of a whole
+packet at the read position, and the little-endian reads of a packet's fields. framing.py and dxl2.py import
+them when the runtime has the emitter, else their bytecode versions, firmware_py.loops (the same results: tests
+compare them). Compile with mpy-cross -march=<arch> for a board."""
 
 import micropython
 
@@ -73,3 +73,26 @@ def dxl_frame_at(buf: ptr8, r: int, w: int, max_length: int) -> int:  # noqa: F8
     if (crc & 0xFF) != buf[end] or (crc >> 8) != buf[end + 1]:
         return 0
     return 7 + length
+
+
+# little-endian reads of a packet's bytes (a status's present values, 10 a cycle): a viper call costs about a fifth
+# of a bytecode one (i32: 2.3k -> 0.5k instructions on the unix port)
+@micropython.viper
+def u16(b: ptr8, i: int) -> int:  # noqa: F821
+    return b[i] | (b[i + 1] << 8)
+
+
+@micropython.viper
+def i16(b: ptr8, i: int) -> int:  # noqa: F821
+    v = b[i] | (b[i + 1] << 8)
+    if v & 32768:
+        v -= 65536
+    return v
+
+
+@micropython.viper
+def i32(b: ptr8, i: int) -> int:  # noqa: F821
+    top = b[i + 3]
+    if top & 128:
+        top -= 256
+    return (top << 24) | b[i] | (b[i + 1] << 8) | (b[i + 2] << 16)

@@ -77,6 +77,31 @@ def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_p
     assert any(int(line.split()[1]) < len(c) - 1 for line, c in zip(lines, cases, strict=True))  # some were stuffed
 
 
+def test_viper_reads_equal_the_bytecode_reads_under_micropython(tmp_path):
+    """u16, i16 and i32 (a status's present values) in viper give what their bytecode twins give, on random bytes
+    and on each sign's edges."""
+    rng = random.Random(9)
+    cases = [bytes(rng.choice((0x00, 0x7F, 0x80, 0xFF, rng.randrange(256))) for _ in range(6)) for _ in range(80)]
+    script = tmp_path / "reads.py"
+    script.write_text(
+        "from firmware_py import dxl2, loops\n"
+        f"cases = {cases!r}\n"
+        "assert dxl2.i32 is not loops.i32 and dxl2.u16 is not loops.u16, 'viper reads not in use'\n"
+        "for c in cases:\n"
+        "    b = bytearray(c)\n"
+        "    print(dxl2.u16(b, 1), loops.u16(b, 1), dxl2.i16(b, 2), loops.i16(b, 2), dxl2.i32(b, 1), loops.i32(b, 1))\n"
+    )
+    proc = run_micropython(str(script))
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.split("\n")[:-1]
+    assert len(lines) == 80
+    for c, line in zip(cases, lines, strict=True):
+        u, u_b, s16, s16_b, s32, s32_b = map(int, line.split())
+        assert (u, s16, s32) == (u_b, s16_b, s32_b) == (int.from_bytes(c[1:3], "little"),
+                                                         int.from_bytes(c[2:4], "little", signed=True),
+                                                         int.from_bytes(c[1:5], "little", signed=True))
+
+
 def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[str, str], float]:
     """{(module path, qualified name): calls per cycle} of the firmware's functions a swimming cycle on the fakes
     calls at least `min_rate` times a cycle (telemetry's 10 Hz included, a tail beat's 1 Hz not), on CPython."""
