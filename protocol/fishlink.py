@@ -99,6 +99,18 @@ class _Unpacker:
         # one value per name, checked here once: the hot path's zip needs no strict check (0.7 us of a TELEMETRY)
         if len(self.struct.unpack(bytes(self.struct.size))) != len(self.names):
             raise ValueError(f"{message['name']}: struct format and field list disagree")
+        if not self.chars:  # the numbers-only messages (TELEMETRY among them): one dict display, made here
+            self.unpack_from = self._compiled_unpack()
+
+    def _compiled_unpack(self) -> Callable[[bytes | bytearray, int], dict[str, Any]]:
+        """unpack_from as one function with a dict display of the field names, the way namedtuple and dataclasses
+        make theirs: TELEMETRY's 30 fields 1.40 -> 1.12 us (the names are identifiers from the spec)."""
+        if not all(name.isidentifier() for name in self.names):
+            return self.unpack_from
+        body = ", ".join(f"{name!r}: v[{k}]" for k, name in enumerate(self.names))
+        scope: dict[str, Any] = {"_unpack": self.struct.unpack_from}
+        exec(f"def unpack_from(buf, offset):\n    v = _unpack(buf, offset)\n    return {{{body}}}\n", scope)  # noqa: S102
+        return scope["unpack_from"]
 
     def unpack_from(self, buf: bytes | bytearray, offset: int) -> dict[str, Any]:
         """The fields of the payload at buf[offset:] (read in place, no copy of it)."""
