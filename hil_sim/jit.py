@@ -31,10 +31,31 @@ def _cache_dir() -> str:
 
 os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
 
+_BLAS_PROBE = "scipy.linalg.cython_blas"  # what numba imports to learn whether compiled code has a BLAS
+
+
+def _load_numba_arrays_without_blas_check() -> None:
+    """Load numba's array library with its BLAS check answered "none". The check imports scipy.linalg, ~0.2 s
+    at every simulator start (a third of `forward`'s), so that compiled np.dot and the like may call BLAS; the
+    simulator's compiled code has no linear algebra (numba then uses its own loops for it anyway). scipy.linalg
+    itself imports as usual afterwards, for whatever wants it (model fits)."""
+    import sys
+
+    if _BLAS_PROBE in sys.modules:
+        return  # there already: nothing to save
+    sys.modules[_BLAS_PROBE] = None  # importing it raises ImportError at once (scipy.linalg is not loaded)
+    try:
+        import numba.np.arraymath  # noqa: F401 - its _check_blas() runs at import
+    finally:
+        if _BLAS_PROBE in sys.modules and sys.modules[_BLAS_PROBE] is None:
+            del sys.modules[_BLAS_PROBE]
+
+
 try:
     from numba import njit as _njit
 
     COMPILED = True
+    _load_numba_arrays_without_blas_check()
 except ImportError:  # pragma: no cover - only where numba has no wheel: same results, slower
     _njit = None
     COMPILED = False

@@ -227,3 +227,23 @@ def test_cached_tables_are_the_made_ones_and_a_bad_file_is_made_again(tmp_path):
     blocked = tmp_path / "file"
     blocked.write_text("")
     assert np.array_equal(SwimmerTables.cached(SwimmerParams(), blocked / "tables").table, made.table)
+
+
+def test_the_simulators_start_skips_numbas_blas_check_and_scipy_linalg_still_imports():
+    """numba's array library checks for a BLAS by importing scipy.linalg (~0.1 s of every simulator start, a
+    quarter of numba's): hil_sim.jit answers "none" (the compiled code has no linear algebra). After the first
+    compiled call scipy.linalg is not loaded, and it imports as usual when something wants it (a model fit)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys\n"
+        "from hil_sim import battery\n"
+        "battery.Battery()\n"
+        "print('scipy.linalg' in sys.modules, sys.modules.get('scipy.linalg.cython_blas', 0) is None)\n"
+        "import scipy.linalg, scipy.optimize\n"
+        "print(scipy.linalg.solve([[2.0]], [4.0])[0])\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["False", "False", "2.0"]
