@@ -16,6 +16,8 @@ from firmware_py.units import (
     wrap_pulses,
 )
 
+HEARTBEAT_OFFSET_MS = 50  # half the default telemetry period
+
 
 class TelemetryPublisher:
     def __init__(self, fish):
@@ -31,7 +33,9 @@ class TelemetryPublisher:
         self.m_hb.spec_hash_lo = fl.SPEC_HASH_LO
         self.sample_heading_mrad = 0  # the last sample's heading, wrapped
         self._telem_ms = 1 << 20  # due at once
-        self._beat_ms = 1 << 20
+        # the first HEARTBEAT HEARTBEAT_OFFSET_MS later: at the default 10 Hz telemetry they never share a cycle
+        # (each costs ~70k instructions on the unix port or more; together they made the 1 % slowest cycles)
+        self._beat_ms = 1000 - HEARTBEAT_OFFSET_MS
 
     def tick(self, step_ms):
         f = self.fish
