@@ -331,8 +331,13 @@ class Fish:
             raise FishAuthError("install key: the fish is keyed: connect with its current key")
         ts = signer.next_timestamp()
         wrapped = fishlink.wrap_key(self.key, new_key, signer.link_id, ts)
-        self.link.send("KEY_SET", timestamp=ts, token=token, action="INSTALL", key=wrapped)  # signed at ts
-        self._await_ack(token, "install key")
+        framer = self.link.stream.decoder.framer
+        framer.next_key = new_key  # the frames after the ACK, signed with it, may come in the ACK's read
+        try:
+            self.link.send("KEY_SET", timestamp=ts, token=token, action="INSTALL", key=wrapped)  # signed at ts
+            self._await_ack(token, "install key")
+        finally:
+            framer.next_key = None
         self._switch_key(signer, new_key)
 
     def remove_key(self) -> None:

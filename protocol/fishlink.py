@@ -426,12 +426,20 @@ class FishlinkFramer:
 
     def __init__(self, key: bytes | None = None):
         self.key = None if key is None else check_key(key)
+        # a key change under way (KEY_SET sent, its ACK not yet handled): frames the fish signs with the new key
+        # from its ACK on may come in the same read as the ACK, decoded before the receiver switches keys
+        self.next_key: bytes | None = None
 
     def frame_length(self, buf: bytearray, i: int) -> int:
         return _FRAME_LENGTHS.get((buf[i + 5], buf[i + 2], buf[i + 3]), -1)
 
     def check_and_decode(self, buf: bytearray, i: int, n: int) -> Message:
-        return _checked_message(buf, i, n, self.key)
+        msg = _checked_message(buf, i, n, self.key)
+        if msg.auth == "BAD_SIGNATURE" and self.next_key is not None:
+            with_next = _checked_message(buf, i, n, self.next_key)
+            if with_next.auth == "VERIFIED":
+                return with_next
+        return msg
 
 
 @dataclass

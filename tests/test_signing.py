@@ -326,3 +326,20 @@ def test_a_recording_of_a_keyed_fish_is_not_taken_for_the_fish():
         thread.join(timeout=5)
         host_link.close()
         player.close()
+
+
+def test_frames_signed_with_the_new_key_in_the_ack_s_read_verify_during_a_key_change():
+    """The fish signs its KEY_SET ACK with the old key and what follows with the new one; both may come in one
+    read, decoded before the host switches keys. While a change is under way (framer.next_key) a frame that fails
+    the current key is tried with the next one; without one it stays BAD_SIGNATURE (the SDK then raises)."""
+    old = fishlink.Signer(KEY, link_id=0)
+    new = fishlink.Signer(OTHER, link_id=0)
+    read = (fishlink.encode("COMMAND_ACK", seq=1, signer=old, token=7, result="ACCEPTED")
+            + fishlink.encode("TELEMETRY", seq=2, signer=new, mode="SYMMETRIC"))
+    stream = fishlink.LinkStream(key=KEY)
+    assert [m.auth for m in stream.feed(read)] == ["VERIFIED", "BAD_SIGNATURE"]
+    stream = fishlink.LinkStream(key=KEY)
+    stream.decoder.framer.next_key = OTHER
+    assert [m.auth for m in stream.feed(read)] == ["VERIFIED", "VERIFIED"]
+    forged = fishlink.encode("TELEMETRY", seq=3, signer=fishlink.Signer(bytes(32), link_id=0), mode="SYMMETRIC")
+    assert [m.auth for m in stream.feed(forged)] == ["BAD_SIGNATURE"]  # neither key: still refused
