@@ -118,6 +118,7 @@ class Fish:
         self.telemetry_count = 0  # TELEMETRY frames handled so far
         self.last_telemetry_s: float | None = None  # when the last one came (the link's clock)
         self._freq_max_hz: float | None = None  # the fish's FREQ_MAX parameter, read at the first command
+        self._removing_key: int | None = None  # the token of a KEY_SET REMOVE waiting for its ACK
         self._wait_heartbeat()
 
     # -- plumbing ----------------------------------------------------------------------------------------
@@ -131,6 +132,9 @@ class Fish:
         if self.key is not None:
             kept = []
             for msg in msgs:
+                if (msg.name == "COMMAND_ACK" and msg.token == self._removing_key and msg.auth == "VERIFIED"
+                        and msg.result == 0):
+                    self.allow_unsigned = True  # the key is gone: the next frames, in this read too, are unsigned
                 unsigned_ok = self.allow_unsigned or (msg.name == "HEARTBEAT" and self.heartbeat is None)
                 if msg.auth == "VERIFIED" or (msg.auth == "UNSIGNED" and unsigned_ok):  # connect judges that one
                     kept.append(msg)
@@ -344,8 +348,12 @@ class Fish:
         """Take the key off the fish (signed with it): it then takes unsigned frames, as one never keyed."""
         self._check_can_command("remove key")
         token = self._next_token()
-        self.link.send("KEY_SET", token=token, action="REMOVE")
-        self._await_ack(token, "remove key")
+        self._removing_key = token  # its ACK, signed, lets unsigned frames in from there on (_pump)
+        try:
+            self.link.send("KEY_SET", token=token, action="REMOVE")
+            self._await_ack(token, "remove key")
+        finally:
+            self._removing_key = None
         self.allow_unsigned = True
 
     def _switch_key(self, signer: fishlink.Signer, key: bytes) -> None:

@@ -130,9 +130,11 @@ def test_provisioning_key_change_and_removal_through_the_sdk(tmp_path):
                                              command="STOP"))
         fish.wait(0.5)
         assert fish.last_telemetry.mode == 1 and fish.last_telemetry.auth_rejected == before + 1
+        refused = fish.auth_refused
         fish.remove_key()
         fish.wait(1.5)
         assert fish.heartbeat.enum_name("auth") == "NONE"
+        assert fish.auth_refused == refused  # the unsigned frames after the ACK, in its read too, are the fish's
         fish.stop()
 
 
@@ -343,3 +345,44 @@ def test_frames_signed_with_the_new_key_in_the_ack_s_read_verify_during_a_key_ch
     assert [m.auth for m in stream.feed(read)] == ["VERIFIED", "VERIFIED"]
     forged = fishlink.encode("TELEMETRY", seq=3, signer=fishlink.Signer(bytes(32), link_id=0), mode="SYMMETRIC")
     assert [m.auth for m in stream.feed(forged)] == ["BAD_SIGNATURE"]  # neither key: still refused
+
+
+def test_the_unsigned_frames_after_a_key_removal_ack_in_its_read_are_taken():
+    """The fish acknowledges KEY_SET REMOVE (signed) and sends unsigned from then on; when both come in one read,
+    the SDK takes the unsigned frames after the ACK (it refused and counted them before, as if forged)."""
+    import threading
+
+    from host_sdk import transports
+
+    fish_end = transports.open_link("loop://remove", side="FISH", signer=fishlink.Signer(KEY, link_id=0))
+    stop = threading.Event()
+    beat = dict(spec_version_major=fishlink.VERSION[0], spec_version_minor=fishlink.VERSION[1],
+                spec_hash=fishlink.SPEC_HASH, mode="IDLE")
+
+    def play_the_fish():
+        keyed = True
+        k = 0
+        while not stop.is_set():
+            if keyed and k % 10 == 0:
+                fish_end.send("HEARTBEAT", auth="KEYED", **beat)
+            k += 1
+            for msg in fish_end.poll(0.02):
+                if msg.name == "KEY_SET":  # the ACK, signed, and the first unsigned frame: one write, one read
+                    ack = fishlink.encode("COMMAND_ACK", seq=1, signer=fish_end.signer, token=msg.token,
+                                          request_msg_id=msg_id, command=0, result="ACCEPTED")
+                    unsigned = fishlink.encode("HEARTBEAT", seq=2, sender="FISH", auth="NONE", **beat)
+                    fish_end.send_bytes(ack + unsigned)
+                    keyed = False
+
+    msg_id = fishlink.MESSAGES["KEY_SET"]["id"]
+    player = threading.Thread(target=play_the_fish, daemon=True)
+    player.start()
+    try:
+        with host_sdk.connect("loop://remove", timeout_s=2.0, key=KEY) as fish:
+            assert fish.heartbeat.enum_name("auth") == "KEYED"
+            fish.remove_key()
+            assert fish.auth_refused == 0 and fish.heartbeat.enum_name("auth") == "NONE"
+    finally:
+        stop.set()
+        player.join(timeout=2)
+        fish_end.close()
