@@ -103,10 +103,8 @@ class _Unpacker:
             self.unpack_from = self._compiled_unpack()
 
     def _compiled_unpack(self) -> Callable[[bytes | bytearray, int], dict[str, Any]]:
-        """unpack_from as one function with a dict display of the field names, the way namedtuple and dataclasses
-        make theirs: TELEMETRY's 30 fields 1.40 -> 1.12 us (the names are identifiers from the spec)."""
-        if not all(name.isidentifier() for name in self.names):
-            return self.unpack_from
+        """unpack_from as one function with a dict display of the field names (string literals), the way namedtuple
+        and dataclasses make theirs: TELEMETRY's 30 fields 1.40 -> 1.12 us."""
         body = ", ".join(f"{name!r}: v[{k}]" for k, name in enumerate(self.names))
         scope: dict[str, Any] = {"_unpack": self.struct.unpack_from}
         exec(f"def unpack_from(buf, offset):\n    v = _unpack(buf, offset)\n    return {{{body}}}\n", scope)  # noqa: S102

@@ -23,11 +23,19 @@ def test_no_heap_growth_over_10000_cycles_and_bounded_allocation():
     assert values["mode"].startswith("1 faults 0")  # still swimming symmetric, no fault
 
 
+def _micropython_lines(tmp_path, name: str, source: str) -> list[str]:
+    """Run `source` as tmp_path/name under MicroPython (the checkout's firmware_py): the lines it printed."""
+    script = tmp_path / name
+    script.write_text(source)
+    proc = run_micropython(str(script))
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.split("\n")[:-1]
+
+
 def test_viper_crc_equals_the_bytecode_crc_under_micropython(tmp_path):
     rng = random.Random(3)
     cases = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 60))) for _ in range(50)]
-    script = tmp_path / "crc.py"
-    script.write_text(
+    lines = _micropython_lines(tmp_path, "crc.py", (
         "from firmware_py import framing, loops\n"
         f"cases = {cases!r}\n"
         "assert framing.crc16 is not loops.crc16, 'viper CRC not in use'\n"
@@ -36,10 +44,7 @@ def test_viper_crc_equals_the_bytecode_crc_under_micropython(tmp_path):
         "    h = len(b) // 2\n"  # continued from the first half's CRC: the same as in one go
         "    print(framing.crc16(b, 0, len(b), 0), loops.crc16(b, 0, len(b), 0),\n"
         "          framing.crc16(b, h, len(b), framing.crc16(b, 0, h, 0)))\n"
-    )
-    proc = run_micropython(str(script))
-    assert proc.returncode == 0, proc.stderr
-    lines = proc.stdout.split("\n")[:-1]
+    ))
     assert len(lines) == 50
     for c, line in zip(cases, lines, strict=True):
         a, b, continued = map(int, line.split())
@@ -52,8 +57,7 @@ def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_p
     rng = random.Random(5)
     cases = [bytes(rng.choice((0xFF, 0xFD, 0x00, rng.randrange(256))) for _ in range(rng.randrange(3, 80)))
              for _ in range(60)]
-    script = tmp_path / "loops.py"
-    script.write_text(
+    lines = _micropython_lines(tmp_path, "loops.py", (
         "from firmware_py import dxl2, framing, loops\n"
         f"cases = {cases!r}\n"
         "assert dxl2.unstuff_copy is not loops.unstuff_copy, 'viper unstuff not in use'\n"
@@ -69,11 +73,8 @@ def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_p
         "    framing.copy_bytes(ca, 2, len(ca), ca, 0)\n"
         "    loops.copy_bytes(cb, 2, len(cb), cb, 0)\n"
         "    print(na == nb and a == b and ca == cb, na)\n"
-    )
-    proc = run_micropython(str(script))
-    assert proc.returncode == 0, proc.stderr
-    lines = proc.stdout.split("\n")[:-1]
-    assert len(lines) == 60 and all(line.startswith("True") for line in lines), proc.stdout
+    ))
+    assert len(lines) == 60 and all(line.startswith("True") for line in lines), lines
     assert any(int(line.split()[1]) < len(c) - 1 for line, c in zip(lines, cases, strict=True))  # some were stuffed
 
 
@@ -82,18 +83,14 @@ def test_viper_reads_equal_the_bytecode_reads_under_micropython(tmp_path):
     and on each sign's edges."""
     rng = random.Random(9)
     cases = [bytes(rng.choice((0x00, 0x7F, 0x80, 0xFF, rng.randrange(256))) for _ in range(6)) for _ in range(80)]
-    script = tmp_path / "reads.py"
-    script.write_text(
+    lines = _micropython_lines(tmp_path, "reads.py", (
         "from firmware_py import dxl2, loops\n"
         f"cases = {cases!r}\n"
         "assert dxl2.i32 is not loops.i32 and dxl2.u16 is not loops.u16, 'viper reads not in use'\n"
         "for c in cases:\n"
         "    b = bytearray(c)\n"
         "    print(dxl2.u16(b, 1), loops.u16(b, 1), dxl2.i16(b, 2), loops.i16(b, 2), dxl2.i32(b, 1), loops.i32(b, 1))\n"
-    )
-    proc = run_micropython(str(script))
-    assert proc.returncode == 0, proc.stderr
-    lines = proc.stdout.split("\n")[:-1]
+    ))
     assert len(lines) == 80
     for c, line in zip(cases, lines, strict=True):
         u, u_b, s16, s16_b, s32, s32_b = map(int, line.split())
