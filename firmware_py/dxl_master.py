@@ -17,7 +17,9 @@ than that baseline, it is stale, counted and dropped. So a read is either fresh 
 than the timeout is ever acted on.
 """
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, i16, i32, u16
+from array import array
+
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, dxl_state_take, dxl_status_at
 from firmware_py.framing import crc16
 from firmware_py.gen.dxl_consts import (
     ADDR_BUS_WATCHDOG,
@@ -59,8 +61,9 @@ STATE_ITEMS = (
     (ADDR_PRESENT_INPUT_VOLTAGE, 2),
     (ADDR_REALTIME_TICK, 2),
 )
-STATE_LEN = 18  # bytes per servo; offsets below
-_LOAD, _VEL, _POS, _TORQUE, _HW, _WATCHDOG, _TEMP, _VOLTS, _TICK = 0, 2, 6, 10, 11, 12, 13, 14, 16
+STATE_LEN = 18  # bytes per servo, decoded in this order by dxl_state_take (firmware_py.viper; a test checks it)
+# the freshness rule's figures (ServoMaster._taken): dxl_state_take has them as literals, and a test checks it
+# against a model of the rule made from these
 LATE_MS = 2  # a reply whose tick is older than this (beyond the baseline) answered an earlier read
 FOLLOW_REPLIES = 16  # replies in a row on one side of the baseline before it follows the clocks' drift by 1 ms
 REBASE_LATE = 12  # replies of one servo in a row judged late: the baseline is wrong, taken again
@@ -105,22 +108,28 @@ class ServoMaster:
         self.rx = Dxl2Receiver(MAX_STATUS)
         self.timeout_us = timeout_us
         self.retries = retries
-        self.pos = [0] * self.n  # Present Position (pulses)
-        self.vel = [0] * self.n  # Present Velocity (0.229 rpm)
-        self.load = [0] * self.n  # Present Load (0.1 %)
-        self.hw_error = [0] * self.n  # Hardware Error Status as read back (0x100: alert bit seen)
-        self.voltage_dv = [0] * self.n
-        self.torque = [0] * self.n  # Torque Enable as read back
-        self.watchdog = [0] * self.n  # Bus Watchdog as read back (255: it ran out)
-        self.temperature_c = [0] * self.n  # Present Temperature
+        # what each servo does, as read back, and the freshness rule's state: one array('i') that dxl_state_take
+        # fills where a status lies (its layout is in that function's docstring), seen through one view per item
+        self._st = array("i", bytes(4 * 23))
+        v = memoryview(self._st)
+        self.load = v[0:2]  # Present Load (0.1 %)
+        self.vel = v[2:4]  # Present Velocity (0.229 rpm)
+        self.pos = v[4:6]  # Present Position (pulses)
+        self.torque = v[6:8]  # Torque Enable as read back
+        self.hw_error = v[8:10]  # Hardware Error Status as read back (0x100: alert bit seen)
+        self.watchdog = v[10:12]  # Bus Watchdog as read back (255: it ran out)
+        self.temperature_c = v[12:14]  # Present Temperature
+        self.voltage_dv = v[14:16]
+        self.tick_offset = v[16:18]  # (request ms - Realtime Tick) of a prompt reply, -1 unknown
+        self._drift = v[18:20]  # replies in a row above (+) or below (-) the baseline, 16-bit two's complement
+        self._late_run = v[20:22]  # replies in a row judged late
+        # st[22]: this master's own ms counter (mod 32768) at the last state request
+        self.tick_offset[0] = -1
+        self.tick_offset[1] = -1
         self.mode = [MODE_VELOCITY] * self.n  # the mode this master set
         self.fresh = [False] * self.n
-        self.tick_offset = [-1] * self.n  # (request ms - Realtime Tick) of a prompt reply, -1 unknown
-        self._drift = [0] * self.n  # replies in a row above (+) or below (-) the baseline
-        self._late_run = [0] * self.n  # replies in a row judged late
         self.rebased = 0  # baselines taken again after REBASE_LATE late replies in a row
         self.late = 0  # state replies that answered an earlier read (too old), dropped
-        self._req_ms = 0  # this master's own ms counter (mod 32768) at the last state request
         self._ms_us = 0
         self._ms_tick = clock.ticks_us()
         self._seen = [False] * self.n
@@ -169,20 +178,20 @@ class ServoMaster:
         rx.reset()
 
     def _index(self, dxl_id):
+        """Which of the two servos dxl_id is (0 or 1), -1 for neither."""
         ids = self.ids
-        for k in range(self.n):
-            if ids[k] == dxl_id:
-                return k
+        if ids[0] == dxl_id:
+            return 0
+        if ids[1] == dxl_id:
+            return 1
         return -1
 
     def _collect(self, count, nparams):
         """Receive `count` statuses (one per servo) with `nparams` parameters, calling _on_state(k) for each;
         False on timeout. A status of another length answers something else: skipped and counted stale.
         (In three functions: one would keep 17 words of locals and stack, a frame MicroPython takes from the heap.)"""
-        n = -1
-        while n < self.n - 1:
-            n += 1
-            self._seen[n] = False
+        self._seen[0] = False
+        self._seen[1] = False
         got = 0
         start = self.clock.ticks_us()
         while True:
@@ -205,7 +214,7 @@ class ServoMaster:
         """The statuses the receiver holds: each first answer of one of the servos is taken (_on_state) and marked
         in _seen; returns how many were. idle: the line is quiet, an incomplete frame will not complete."""
         rx = self.rx
-        got = 0
+        got = self._take_clean() if nparams == STATE_LEN else 0
         while rx.poll_packet(idle) > 0:
             if rx.instruction != INST_STATUS:
                 continue
@@ -224,6 +233,28 @@ class ServoMaster:
             self._seen[k] = True
             got += 1
         return got
+
+    def _take_clean(self):
+        """_take_statuses' common case, at the receiver's read position: each clean state status (dxl_status_at:
+        whole, valid, error 0, nothing to unstuff) is taken where it lies by one call (dxl_state_take), not copied
+        out first; returns how many were taken. The first that is not clean, and all after it, are left to the
+        general way. (A cycle's two statuses: 68k -> ~20k instructions on the unix port.)"""
+        rx = self.rx
+        got = 0
+        while True:
+            n = dxl_status_at(rx.buf, rx.r, rx.w, STATE_LEN)
+            if not n:
+                return got
+            k = self._index(rx.buf[rx.r + 4])
+            rx.frame_start = rx.r
+            rx.frame_len = n
+            rx.r += n
+            rx.frames += 1
+            if k >= 0 and not self._seen[k]:
+                n = dxl_state_take(rx.buf, rx.frame_start + 9, k, self._st)
+                if self._taken(k, n):
+                    self._seen[k] = True
+                    got += 1
 
     def _wait_reply(self, start):
         """Wait for more of a reply, until timeout_us after `start`; False at the timeout."""
@@ -382,69 +413,27 @@ class ServoMaster:
         return ok
 
     # -- cyclic ------------------------------------------------------------------------------------------------
-    def _fresh(self, k, tick):
-        """Is a state reply with this Realtime Tick the answer to the last request (not an earlier one)?
+    def _on_state(self, k):
+        """A state status the general way (copied out into rx.packet): taken as _take_clean's are."""
+        return self._taken(k, dxl_state_take(self.rx.packet, self.rx.params_start, k, self._st))
 
-        d = (request ms - tick) is the clocks' offset less the request's transit delay: a request that reached
-        the servo late (a busy board, a slow adapter) gives a smaller d and fresher data, and is taken without
-        moving the baseline; a reply to an earlier request gives a larger d. The baseline follows the clocks'
-        slow drift (FOLLOW_REPLIES replies in a row to one side move it 1 ms), and REBASE_LATE replies in a
-        row judged late say the baseline itself is wrong (a stale reply cannot repeat: input is flushed
-        before every request), so it is taken again from the reply."""
-        d = (self._req_ms - tick) & TICK_MASK
-        off = self.tick_offset[k]
-        if off < 0:
-            self.tick_offset[k] = d
-            self._drift[k] = 0
-            self._late_run[k] = 0
+    def _taken(self, k, how):
+        """Servo k's state after dxl_state_take said `how` (1 taken; 0 judged late, dropped; 2 judged late, the
+        baseline taken again): counted, and True if it was taken.
+
+        Freshness: d = (request ms - tick) is the clocks' offset less the request's transit delay: a request that
+        reached the servo late (a busy board, a slow adapter) gives a smaller d and fresher data, and is taken
+        without moving the baseline; a reply to an earlier request gives a larger d, more than LATE_MS: late. The
+        baseline follows the clocks' slow drift (FOLLOW_REPLIES replies in a row to one side move it 1 ms), and
+        REBASE_LATE replies in a row judged late say the baseline itself is wrong (a stale reply cannot repeat:
+        input is flushed before every request), so it is taken again from the reply."""
+        if how == 1:
+            self.fresh[k] = True
             return True
-        diff = (d - off) & TICK_MASK
-        if diff >= 16384:
-            diff -= 32768
-        if diff > LATE_MS:
-            return self._late(k, d)
-        self._late_run[k] = 0
-        drift = self._drift[k]
-        if diff > 0:
-            drift = drift + 1 if drift > 0 else 1
-        elif diff < 0:
-            drift = drift - 1 if drift < 0 else -1
-        else:
-            drift = 0
-        if drift >= FOLLOW_REPLIES or drift <= -FOLLOW_REPLIES:
-            self.tick_offset[k] = (off + (1 if drift > 0 else -1)) & TICK_MASK
-            drift = 0
-        self._drift[k] = drift
-        return True
-
-    def _late(self, k, d):
-        """A reply judged late (an earlier request's): False, unless REBASE_LATE in a row say the baseline is
-        wrong: then it is taken again from this reply (True)."""
         self.late += 1
-        run = self._late_run[k] + 1
-        if run < REBASE_LATE:
-            self._late_run[k] = run
+        if not how:
             return False
         self.rebased += 1
-        self.tick_offset[k] = d
-        self._drift[k] = 0
-        self._late_run[k] = 0
-        return True
-
-    def _on_state(self, k):
-        p = self.rx.packet
-        o = self.rx.params_start
-        # a servo that rebooted reads all zeros (tick and torque included): taken, the supervisor must see it
-        if p[o + _TORQUE] and not self._fresh(k, u16(p, o + _TICK)):
-            return False
-        self.load[k] = i16(p, o + _LOAD)
-        self.vel[k] = i32(p, o + _VEL)
-        self.pos[k] = i32(p, o + _POS)
-        self.torque[k] = p[o + _TORQUE]
-        self.hw_error[k] = p[o + _HW]
-        self.watchdog[k] = p[o + _WATCHDOG]
-        self.temperature_c[k] = p[o + _TEMP]
-        self.voltage_dv[k] = u16(p, o + _VOLTS)
         self.fresh[k] = True
         return True
 
@@ -458,12 +447,12 @@ class ServoMaster:
             us = self._ms_us + d
             ms = us // 1000
             self._ms_us = us - ms * 1000
-            self._req_ms = (self._req_ms + ms) & TICK_MASK
+            self._st[22] = (self._st[22] + ms) & TICK_MASK  # the request's ms (dxl_state_take's st[22])
 
     def request_state(self):
         """Send the sync read of the cyclic state (collect_state() takes the replies)."""
-        for k in range(self.n):
-            self.fresh[k] = False
+        self.fresh[0] = False
+        self.fresh[1] = False
         self._stamp()
         self._request(self._req_state)
 

@@ -3,7 +3,7 @@
 load, so MicroPython never holds both versions in its heap. The same results as viper.py's (tests compare them
 under MicroPython)."""
 
-from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, MAX_ID
+from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, INST_STATUS, MAX_ID
 
 
 def crc16(buf, start, end, crc):
@@ -52,6 +52,66 @@ def dxl_frame_at(buf, r, w, max_length):
     crc = crc16(buf, r, r + 5 + length, 0)
     return 7 + length if (crc & 0xFF) == buf[r + 5 + length] and (crc >> 8) == buf[r + 6 + length] else 0
 
+
+
+def dxl_status_at(buf, r, w, nparams):
+    """The length of a clean status with exactly nparams parameters at buf[r:w] (a whole valid packet, a status,
+    error byte 0, no FF FF FD in it), else 0 (viper.dxl_status_at where the runtime has the emitter)."""
+    n = dxl_frame_at(buf, r, w, nparams + 4)
+    if n != nparams + 11 or buf[r + 7] != INST_STATUS or buf[r + 8] != 0:
+        return 0
+    return 0 if buf.find(b"\xff\xff\xfd", r + 7, r + 9 + nparams) >= 0 else n
+
+
+def dxl_state_take(b, o, k, st):
+    """Servo k's cyclic state from the status parameters at b[o:] into st unless it answered an earlier read: 1
+    taken, 0 judged late, 2 late but the baseline taken again (viper.dxl_state_take's twin: its docstring has st's
+    layout)."""
+    taken = 1
+    if b[o + 10]:
+        d = (st[22] - u16(b, o + 16)) & 0x7FFF
+        off = st[16 + k]
+        if off < 0 or off > 0x7FFF:
+            st[16 + k] = d
+            st[18 + k] = 0
+            st[20 + k] = 0
+        else:
+            diff = (d - off) & 0x7FFF
+            if diff >= 16384:
+                diff -= 32768
+            if diff > 2:  # LATE_MS
+                run = st[20 + k] + 1
+                if run < 12:  # REBASE_LATE
+                    st[20 + k] = run
+                    return 0
+                st[16 + k] = d
+                st[18 + k] = 0
+                st[20 + k] = 0
+                taken = 2
+            else:
+                st[20 + k] = 0
+                drift = st[18 + k]
+                if drift & 0x8000:
+                    drift -= 0x10000
+                if diff > 0:
+                    drift = drift + 1 if drift > 0 else 1
+                elif diff < 0:
+                    drift = drift - 1 if drift < 0 else -1
+                else:
+                    drift = 0
+                if drift >= 16 or drift <= -16:  # FOLLOW_REPLIES
+                    st[16 + k] = (off + (1 if drift > 0 else -1)) & 0x7FFF
+                    drift = 0
+                st[18 + k] = drift & 0xFFFF
+    st[k] = i16(b, o)
+    st[2 + k] = i32(b, o + 2)
+    st[4 + k] = i32(b, o + 6)
+    st[6 + k] = b[o + 10]
+    st[8 + k] = b[o + 11]
+    st[10 + k] = b[o + 12]
+    st[12 + k] = b[o + 13]
+    st[14 + k] = u16(b, o + 14)
+    return taken
 
 def u16(b, i):
     return b[i] | (b[i + 1] << 8)

@@ -6,7 +6,7 @@ compare them). Compile with mpy-cross -march=<arch> for a board."""
 
 import micropython
 
-from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, MAX_ID  # the table: 256 big-endian pairs
+from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, INST_STATUS, MAX_ID  # the table: 256 big-endian pairs
 
 
 @micropython.viper
@@ -74,6 +74,88 @@ def dxl_frame_at(buf: ptr8, r: int, w: int, max_length: int) -> int:  # noqa: F8
         return 0
     return 7 + length
 
+
+
+@micropython.viper
+def dxl_status_at(buf, r: int, w: int, nparams: int) -> int:
+    """The length of a clean status with exactly nparams parameters at buf[r:w]: a whole valid packet (dxl_frame_at)
+    that is a status, error byte 0, nothing to unstuff (no FF FF FD in it); else 0. What the general path would take
+    there too, so a master may take it without copying it out (ServoMaster's cyclic read)."""
+    n = int(dxl_frame_at(buf, r, w, nparams + 4))
+    b = ptr8(buf)  # noqa: F821
+    if n != nparams + 11 or b[r + 7] != int(INST_STATUS) or b[r + 8] != 0:
+        return 0
+    i = r + 7
+    end = r + 7 + nparams  # the last place a FF FF FD (three bytes, the instruction..parameters region) can start
+    while i < end:
+        if b[i] == 0xFF and b[i + 1] == 0xFF and b[i + 2] == 0xFD:
+            return 0
+        i += 1
+    return n
+
+
+@micropython.viper
+def dxl_state_take(b: ptr8, o: int, k: int, st: ptr32) -> int:  # noqa: F821
+    """Servo k's cyclic state from the status parameters at b[o:] (ServoMaster.STATE_ITEMS) into st, ServoMaster's
+    array('i'), unless its Realtime Tick says it answered an earlier read (ServoMaster's rule, in dxl_master's
+    docstring). st: the 8 state fields at 2 * field + k (load, velocity, position, torque, hardware error, watchdog,
+    temperature, voltage), then tick_offset at 16 + k (-1 unknown), drift at 18 + k (16-bit two's complement: a
+    32-bit load is zero-extended on a 64-bit port), late_run at 20 + k, the request's ms at 22. Returns 1 taken, 0
+    judged late (dropped), 2 judged late but the baseline taken again from it (taken); the caller counts."""
+    taken = 1
+    if b[o + 10]:  # torque on (a servo that rebooted reads all zeros, tick included: taken, the supervisor acts)
+        d = (st[22] - (b[o + 16] | (b[o + 17] << 8))) & 0x7FFF
+        off = st[16 + k]
+        if off < 0 or off > 0x7FFF:  # unknown (-1, read as 2**32 - 1 on a 64-bit port)
+            st[16 + k] = d
+            st[18 + k] = 0
+            st[20 + k] = 0
+        else:
+            diff = (d - off) & 0x7FFF
+            if diff >= 16384:
+                diff -= 32768
+            if diff > 2:  # LATE_MS
+                run = st[20 + k] + 1
+                if run < 12:  # REBASE_LATE
+                    st[20 + k] = run
+                    return 0
+                st[16 + k] = d
+                st[18 + k] = 0
+                st[20 + k] = 0
+                taken = 2
+            else:
+                st[20 + k] = 0
+                drift = st[18 + k]
+                if drift & 0x8000:
+                    drift -= 0x10000
+                if diff > 0:
+                    drift = drift + 1 if drift > 0 else 1
+                elif diff < 0:
+                    drift = drift - 1 if drift < 0 else -1
+                else:
+                    drift = 0
+                if drift >= 16 or drift <= -16:  # FOLLOW_REPLIES
+                    st[16 + k] = (off + (1 if drift > 0 else -1)) & 0x7FFF
+                    drift = 0
+                st[18 + k] = drift & 0xFFFF
+    v = b[o] | (b[o + 1] << 8)
+    if v & 32768:
+        v -= 65536
+    st[k] = v
+    top = b[o + 5]
+    if top & 128:
+        top -= 256
+    st[2 + k] = (top << 24) | b[o + 2] | (b[o + 3] << 8) | (b[o + 4] << 16)
+    top = b[o + 9]
+    if top & 128:
+        top -= 256
+    st[4 + k] = (top << 24) | b[o + 6] | (b[o + 7] << 8) | (b[o + 8] << 16)
+    st[6 + k] = b[o + 10]
+    st[8 + k] = b[o + 11]
+    st[10 + k] = b[o + 12]
+    st[12 + k] = b[o + 13]
+    st[14 + k] = b[o + 14] | (b[o + 15] << 8)
+    return taken
 
 # little-endian reads of a packet's bytes (a status's present values, 10 a cycle): a viper call costs about a fifth
 # of a bytecode one (i32: 2.3k -> 0.5k instructions on the unix port)

@@ -275,3 +275,249 @@ def test_the_receivers_fast_path_takes_what_the_general_path_takes():
         assert agree == "150" and int(frames) > 200, proc.stdout
     assert uses_viper == "False"  # the last run: CPython, the bytecode twin
     assert firmware.run("micropython", ["-c", _FAST_POLL_SCRIPT]).stdout.split()[0] == "True"
+
+
+def _with_master_figures(script: str) -> str:
+    """script with FIGURES = dxl_master's (LATE_MS, FOLLOW_REPLIES, REBASE_LATE, STATE_LEN) set first: the build
+    folds a module's int constants into its code, so MicroPython cannot import them."""
+    from firmware_py import dxl_master as m
+
+    return f"FIGURES = {(m.LATE_MS, m.FOLLOW_REPLIES, m.REBASE_LATE, m.STATE_LEN)!r}\n" + script
+
+
+_STATE_TAKE_SCRIPT = """
+import random
+from array import array
+from firmware_py import dxl2, loops
+from firmware_py.dxl_master import STATE_ITEMS
+
+LATE_MS, FOLLOW_REPLIES, REBASE_LATE, STATE_LEN = FIGURES  # dxl_master's (the build folds its int constants)
+print(dxl2.dxl_state_take is not loops.dxl_state_take)
+
+
+class Model:
+    # the freshness rule as ServoMaster._taken states it, from dxl_master's named figures
+    def __init__(self):
+        self.off = [-1, -1]
+        self.drift = [0, 0]
+        self.run = [0, 0]
+
+    def take(self, k, req_ms, tick):
+        d = (req_ms - tick) & 0x7FFF
+        if self.off[k] < 0:
+            self.off[k], self.drift[k], self.run[k] = d, 0, 0
+            return 1
+        diff = (d - self.off[k]) & 0x7FFF
+        if diff >= 16384:
+            diff -= 32768
+        if diff > LATE_MS:
+            self.run[k] += 1
+            if self.run[k] < REBASE_LATE:
+                return 0
+            self.off[k], self.drift[k], self.run[k] = d, 0, 0
+            return 2
+        self.run[k] = 0
+        dr = self.drift[k]
+        if diff > 0:
+            dr = dr + 1 if dr > 0 else 1
+        elif diff < 0:
+            dr = dr - 1 if dr < 0 else -1
+        else:
+            dr = 0
+        if dr >= FOLLOW_REPLIES or dr <= -FOLLOW_REPLIES:
+            self.off[k] = (self.off[k] + (1 if dr > 0 else -1)) & 0x7FFF
+            dr = 0
+        self.drift[k] = dr
+        return 1
+
+
+def item(b, o, size, signed):
+    v = 0
+    for j in range(size):
+        v |= b[o + j] << (8 * j)
+    if signed and v >= 1 << (8 * size - 1):
+        v -= 1 << (8 * size)
+    return v
+
+
+SIGNED = (True, True, True, False, False, False, False, False, False)  # load, velocity, position: signed
+random.seed(3)
+ok = 0
+kinds = [0, 0, 0]
+for trial in range(60):
+    model = Model()
+    st = array("i", bytes(4 * 23))
+    st[16] = -1
+    st[17] = -1
+    base = [random.getrandbits(15), random.getrandbits(15)]
+    req = random.getrandbits(15)
+    good = True
+    for step in range(80):
+        req = (req + 10) & 0x7FFF
+        st[22] = req
+        k = random.getrandbits(1)
+        if random.getrandbits(5) == 0:
+            base[k] = (base[k] + random.choice((-20, 20, 5000))) & 0x7FFF  # the servo's clock jumped
+        tick = (req - base[k] - random.choice((0, 0, 0, 0, 1, 1, -1, -1, 2, 3, 30))) & 0x7FFF
+        params = bytearray(random.getrandbits(8) for _ in range(STATE_LEN + 4))
+        o = random.getrandbits(2)
+        params[o + 10] = random.choice((1, 1, 1, 1, 0))
+        params[o + 16] = tick & 0xFF
+        params[o + 17] = tick >> 8
+        before = list(st)
+        how = dxl2.dxl_state_take(params, o, k, st)
+        want = model.take(k, req, tick) if params[o + 10] else 1
+        kinds[want] += 1
+        good = good and how == want
+        good = good and [st[16 + j] for j in (0, 1)] == model.off
+        good = good and [st[18 + j] for j in (0, 1)] == [v & 0xFFFF for v in model.drift]
+        good = good and [st[20 + j] for j in (0, 1)] == model.run
+        at = o
+        for f in range(8):
+            size = STATE_ITEMS[f][1]
+            value = item(params, at, size, SIGNED[f]) if want else before[2 * f + k]
+            good = good and st[2 * f + k] == value and st[2 * f + 1 - k] == before[2 * f + 1 - k]
+            at += size
+    ok += good
+print(ok, kinds[0], kinds[1], kinds[2])
+"""
+
+
+def test_the_state_take_follows_the_freshness_rule_and_the_items_layout():
+    """dxl_state_take (viper, or its bytecode twin) against a model of the freshness rule made from dxl_master's
+    LATE_MS, FOLLOW_REPLIES and REBASE_LATE, on 60 random runs of 80 replies (prompt, early, late, clocks that
+    jump): the same verdicts, the same baseline, drift and late run; the fields taken are STATE_ITEMS decoded by
+    their sizes (load, velocity, position signed), nothing is stored for a reply judged late, and the other
+    servo's fields are untouched. Under the SIL's build and on CPython."""
+    from hil_sim import firmware
+
+    from .helpers import run_cpython
+
+    script = _with_master_figures(_STATE_TAKE_SCRIPT)
+    for proc, viper in ((firmware.run("micropython", ["-c", script]), "True"), (run_cpython("-c", script), "False")):
+        assert proc.returncode == 0, proc.stderr
+        uses_viper, agree, late, taken, rebased = proc.stdout.split()
+        assert uses_viper == viper
+        assert agree == "60", proc.stdout
+        assert int(late) > 100 and int(taken) > 2000 and int(rebased) > 5, proc.stdout  # each verdict was seen
+
+
+_CLEAN_TAKE_SCRIPT = """
+import random
+from firmware_py import dxl2, loops
+from firmware_py.dxl_master import ServoMaster
+from firmware_py.dxl2_full import FullEncoder
+from firmware_py.framing import crc16
+
+STATE_LEN = FIGURES[3]
+print(dxl2.dxl_status_at is not loops.dxl_status_at)
+
+
+class Port:
+    def send(self, data):
+        pass
+
+
+class Clock:
+    def ticks_us(self):
+        return 0
+
+
+class Counted(ServoMaster):
+    clean = 0
+
+    def _take_clean(self):
+        got = ServoMaster._take_clean(self)
+        self.clean += got
+        return got
+
+
+class General(ServoMaster):
+    def _take_clean(self):
+        return 0  # the general way only
+
+
+def view(m):
+    rx = m.rx
+    return (list(m._st), m.fresh, m.late, m.rebased, m.stale, m.errors, rx.frames, rx.crc_errors, rx.garbage_bytes,
+            rx.r, rx.w)
+
+
+random.seed(5)
+enc = FullEncoder(200)
+agree = 0
+taken = 0
+clean = 0
+for trial in range(120):
+    a = Counted(Port(), Clock())
+    b = General(Port(), Clock())
+    base = random.getrandbits(15)
+    req = random.getrandbits(15)
+    same = True
+    for cycle in range(10):
+        req = (req + 10) & 0x7FFF
+        for m in (a, b):
+            m._st[22] = req
+            m._seen[0] = False
+            m._seen[1] = False
+        stream = bytearray()
+        for part in range(random.getrandbits(2) + 1):
+            kind = random.getrandbits(3)
+            tick = (req - base - random.choice((0, 0, 0, 1, -1, 3, 40))) & 0x7FFF
+            state = bytearray(random.getrandbits(8) for _ in range(STATE_LEN))
+            if random.getrandbits(2) == 0:
+                state[3:6] = b"\\xff\\xff\\xfd"  # stuffed: not clean, the general way unstuffs it
+            state[10] = random.choice((1, 1, 1, 0))
+            state[16] = tick & 0xFF
+            state[17] = tick >> 8
+            nparams = random.getrandbits(4) if kind == 4 else STATE_LEN
+            error = random.choice((0x80, 0x01, 0x81)) if kind == 5 else 0
+            n = enc.status(random.choice((1, 2, 1, 2, 7)), error, state, nparams)
+            packet = bytearray(enc.buf[:n])
+            if kind == 6 and n == 29:  # a stuffed FF FF FD FD in 18 bytes: 17 parameters, not a state
+                packet[12:16] = b"\\xff\\xff\\xfd\\xfd"
+                crc = crc16(packet, 0, 27, 0)
+                packet[27] = crc & 0xFF
+                packet[28] = crc >> 8
+            if kind == 0:
+                packet[random.getrandbits(8) % n] ^= 1 << random.getrandbits(3)  # a flipped bit
+            elif kind == 1:
+                packet = packet[:random.getrandbits(8) % n]  # cut short
+            elif kind == 2:
+                packet = bytes(random.choice((0xFF, 0xFD, 0, 0x55)) for _ in range(random.getrandbits(4)))
+            stream += packet
+        k = 0
+        while k <= len(stream):
+            step = 1 + random.getrandbits(6)
+            chunk = stream[k:k + step]
+            k += step
+            idle = k > len(stream)
+            got = []
+            for m in (a, b):
+                m.rx.feed(chunk)
+                got.append(m._take_statuses(STATE_LEN, idle))
+            same = same and got[0] == got[1] and view(a) == view(b)
+            taken += got[0]
+    agree += same
+    clean += a.clean
+print(agree, taken, clean)
+"""
+
+
+def test_the_masters_clean_path_takes_what_the_general_path_takes():
+    """ServoMaster takes a clean state status where it lies (dxl_status_at, dxl_state_take) and leaves the rest to
+    the receiver's general way: on 120 runs of 10 cycles of statuses from both servos and a stranger, with flipped
+    bits, cut packets, garbage, wrong lengths, error and alert bytes, stuffed parameters (and a stuffed pair
+    counted in a state's length), late and rebooted replies, fed in random chunks, both give the same state,
+    verdicts, counters and read position after every chunk. Under the SIL's build (viper) and on CPython."""
+    from hil_sim import firmware
+
+    from .helpers import run_cpython
+
+    script = _with_master_figures(_CLEAN_TAKE_SCRIPT)
+    for proc, viper in ((firmware.run("micropython", ["-c", script]), "True"), (run_cpython("-c", script), "False")):
+        assert proc.returncode == 0, proc.stderr
+        uses_viper, agree, taken, clean = proc.stdout.split()
+        assert uses_viper == viper
+        assert agree == "120", proc.stdout
+        assert int(taken) > 500 and 0.2 * int(taken) < int(clean) < int(taken), proc.stdout  # both ways were used
