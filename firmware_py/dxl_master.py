@@ -110,7 +110,7 @@ class ServoMaster:
         self.retries = retries
         # what each servo does, as read back, and the freshness rule's state: one array('i') that dxl_state_take
         # fills where a status lies (its layout is in that function's docstring), seen through one view per item
-        self._st = array("i", bytes(4 * 23))
+        self._st = array("i", bytes(4 * 28))
         v = memoryview(self._st)
         self.load = v[0:2]  # Present Load (0.1 %)
         self.vel = v[2:4]  # Present Velocity (0.229 rpm)
@@ -123,16 +123,18 @@ class ServoMaster:
         self.tick_offset = v[16:18]  # (request ms - Realtime Tick) of a prompt reply, -1 unknown
         self._drift = v[18:20]  # replies in a row above (+) or below (-) the baseline, 16-bit two's complement
         self._late_run = v[20:22]  # replies in a row judged late
-        # st[22]: this master's own ms counter (mod 32768) at the last state request
+        # st[22]: this master's own ms counter (mod 32768) at the last state request; st[25]: the servos that
+        # answered the read under way (bit k)
+        self.fresh = v[26:28]  # 1: this cycle's read gave servo k's state (its figures above are this cycle's)
         self.tick_offset[0] = -1
         self.tick_offset[1] = -1
+        self._st[23] = self.ids[0]
+        self._st[24] = self.ids[1]
         self.mode = [MODE_VELOCITY] * self.n  # the mode this master set
-        self.fresh = [False] * self.n
         self.rebased = 0  # baselines taken again after REBASE_LATE late replies in a row
         self.late = 0  # state replies that answered an earlier read (too old), dropped
         self._ms_us = 0
         self._ms_tick = clock.ticks_us()
-        self._seen = [False] * self.n
         self._bw_ids = bytearray(ids)
         self._bw_addrs = [ADDR_GOAL_VELOCITY] * self.n
         self._bw_sizes = [4] * self.n
@@ -187,11 +189,10 @@ class ServoMaster:
         return -1
 
     def _collect(self, count, nparams):
-        """Receive `count` statuses (one per servo) with `nparams` parameters, calling _on_state(k) for each;
+        """Receive `count` statuses (one per servo) with `nparams` parameters, each taken by dxl_state_take;
         False on timeout. A status of another length answers something else: skipped and counted stale.
         (In three functions: one would keep 17 words of locals and stack, a frame MicroPython takes from the heap.)"""
-        self._seen[0] = False
-        self._seen[1] = False
+        self._st[25] = 0  # the servos that answered this read (bit k)
         got = 0
         start = self.clock.ticks_us()
         while True:
@@ -211,26 +212,26 @@ class ServoMaster:
             return False
 
     def _take_statuses(self, nparams, idle=False):
-        """The statuses the receiver holds: each first answer of one of the servos is taken (_on_state) and marked
-        in _seen; returns how many were. idle: the line is quiet, an incomplete frame will not complete."""
+        """The statuses the receiver holds: each first answer of one of the servos is taken (dxl_state_take) and
+        marked in st[25]; returns how many were. idle: the line is quiet, an incomplete frame will not complete."""
         rx = self.rx
         got = self._take_clean() if nparams == STATE_LEN else 0
         while rx.poll_packet(idle) > 0:
             if rx.instruction != INST_STATUS:
                 continue
             k = self._index(rx.id)
-            if k < 0 or self._seen[k]:
+            if k < 0 or self._st[25] & (1 << k):
                 continue
             if rx.params_len != nparams and not rx.error & 0x7F:
                 self.stale += 1
                 continue
             if rx.error & 0x7F:
                 self.errors += 1
-            elif not self._on_state(k):  # a method call, not a bound method passed in: no allocation
+                self._st[25] |= 1 << k
+            elif not self._on_state():  # a method call, not a bound method passed in: no allocation
                 continue  # not an answer to this request: keep waiting for the real one
             if rx.error & ALERT_BIT:
                 self.hw_error[k] = self.hw_error[k] | 0x100  # alert seen; the state read gives the bits
-            self._seen[k] = True
             got += 1
         return got
 
@@ -245,16 +246,15 @@ class ServoMaster:
             n = dxl_status_at(rx.buf, rx.r, rx.w, STATE_LEN)
             if not n:
                 return got
-            k = self._index(rx.buf[rx.r + 4])
             rx.frame_start = rx.r
             rx.frame_len = n
             rx.r += n
             rx.frames += 1
-            if k >= 0 and not self._seen[k]:
-                n = dxl_state_take(rx.buf, rx.frame_start + 9, k, self._st)
-                if self._taken(k, n):
-                    self._seen[k] = True
-                    got += 1
+            n = dxl_state_take(rx.buf, rx.frame_start + 9, self._st)
+            if n & 3 == 1:  # taken (-1: not ours, or that servo answered already)
+                got += 1
+            elif n >= 0:
+                got += self._taken(n)
 
     def _wait_reply(self, start):
         """Wait for more of a reply, until timeout_us after `start`; False at the timeout."""
@@ -413,13 +413,15 @@ class ServoMaster:
         return ok
 
     # -- cyclic ------------------------------------------------------------------------------------------------
-    def _on_state(self, k):
-        """A state status the general way (copied out into rx.packet): taken as _take_clean's are."""
-        return self._taken(k, dxl_state_take(self.rx.packet, self.rx.params_start, k, self._st))
+    def _on_state(self):
+        """The state status the general way copied out (rx.packet), taken as _take_clean's are: 1 or 0."""
+        rx = self.rx
+        return self._taken(dxl_state_take(rx.packet, rx.params_start, self._st))
 
-    def _taken(self, k, how):
-        """Servo k's state after dxl_state_take said `how` (1 taken; 0 judged late, dropped; 2 judged late, the
-        baseline taken again): counted, and True if it was taken.
+    def _taken(self, said):
+        """1 if dxl_state_take took the state (it said 4 * k + how: how 1 taken, 2 judged late but the baseline
+        taken again from it), 0 if not (how 0: judged late, dropped; -1: not one of ours, or answered already);
+        the late ones counted.
 
         Freshness: d = (request ms - tick) is the clocks' offset less the request's transit delay: a request that
         reached the servo late (a busy board, a slow adapter) gives a smaller d and fresher data, and is taken
@@ -427,15 +429,15 @@ class ServoMaster:
         baseline follows the clocks' slow drift (FOLLOW_REPLIES replies in a row to one side move it 1 ms), and
         REBASE_LATE replies in a row judged late say the baseline itself is wrong (a stale reply cannot repeat:
         input is flushed before every request), so it is taken again from the reply."""
-        if how == 1:
-            self.fresh[k] = True
-            return True
+        if said < 0:
+            return 0
+        if said & 3 == 1:
+            return 1
         self.late += 1
-        if not how:
-            return False
+        if not said & 3:
+            return 0
         self.rebased += 1
-        self.fresh[k] = True
-        return True
+        return 1
 
     def _stamp(self):
         """This master's ms counter (mod 32768, from wrap-safe tick differences) at a state request."""
@@ -451,8 +453,8 @@ class ServoMaster:
 
     def request_state(self):
         """Send the sync read of the cyclic state (collect_state() takes the replies)."""
-        self.fresh[0] = False
-        self.fresh[1] = False
+        self.fresh[0] = 0
+        self.fresh[1] = 0
         self._stamp()
         self._request(self._req_state)
 

@@ -57,16 +57,20 @@ def dxl_frame_at(buf, r, w, max_length):
 def dxl_status_at(buf, r, w, nparams):
     """The length of a clean status with exactly nparams parameters at buf[r:w] (a whole valid packet, a status,
     error byte 0, no FF FF FD in it), else 0 (viper.dxl_status_at where the runtime has the emitter)."""
-    n = dxl_frame_at(buf, r, w, nparams + 4)
+    n = dxl_frame_at(buf, r, w, nparams + 4) if w - r >= nparams + 11 else 0
     if n != nparams + 11 or buf[r + 7] != INST_STATUS or buf[r + 8] != 0:
         return 0
     return 0 if buf.find(b"\xff\xff\xfd", r + 7, r + 9 + nparams) >= 0 else n
 
 
-def dxl_state_take(b, o, k, st):
-    """Servo k's cyclic state from the status parameters at b[o:] into st unless it answered an earlier read: 1
-    taken, 0 judged late, 2 late but the baseline taken again (viper.dxl_state_take's twin: its docstring has st's
-    layout)."""
+def dxl_state_take(b, o, st):
+    """A state status of one of the two servos (its parameters at b[o:]) into st unless it answered an earlier read:
+    -1 not one of them or answered already, else 4 * k + how (how 1 taken, 0 judged late, 2 late but the baseline
+    taken again) (viper.dxl_state_take's twin: its docstring has st's layout)."""
+    dxl_id = b[o - 5]
+    k = 0 if dxl_id == st[23] else 1 if dxl_id == st[24] else -1
+    if k < 0 or st[25] & (1 << k):
+        return -1
     taken = 1
     if b[o + 10]:
         d = (st[22] - u16(b, o + 16)) & 0x7FFF
@@ -83,7 +87,7 @@ def dxl_state_take(b, o, k, st):
                 run = st[20 + k] + 1
                 if run < 12:  # REBASE_LATE
                     st[20 + k] = run
-                    return 0
+                    return 4 * k
                 st[16 + k] = d
                 st[18 + k] = 0
                 st[20 + k] = 0
@@ -111,7 +115,9 @@ def dxl_state_take(b, o, k, st):
     st[10 + k] = b[o + 12]
     st[12 + k] = b[o + 13]
     st[14 + k] = u16(b, o + 14)
-    return taken
+    st[25] |= 1 << k
+    st[26 + k] = 1
+    return 4 * k + taken
 
 def u16(b, i):
     return b[i] | (b[i + 1] << 8)

@@ -81,6 +81,8 @@ def dxl_status_at(buf, r: int, w: int, nparams: int) -> int:
     """The length of a clean status with exactly nparams parameters at buf[r:w]: a whole valid packet (dxl_frame_at)
     that is a status, error byte 0, nothing to unstuff (no FF FF FD in it); else 0. What the general path would take
     there too, so a master may take it without copying it out (ServoMaster's cyclic read)."""
+    if w - r < nparams + 11:
+        return 0
     n = int(dxl_frame_at(buf, r, w, nparams + 4))
     b = ptr8(buf)  # noqa: F821
     if n != nparams + 11 or b[r + 7] != int(INST_STATUS) or b[r + 8] != 0:
@@ -95,13 +97,23 @@ def dxl_status_at(buf, r: int, w: int, nparams: int) -> int:
 
 
 @micropython.viper
-def dxl_state_take(b: ptr8, o: int, k: int, st: ptr32) -> int:  # noqa: F821
-    """Servo k's cyclic state from the status parameters at b[o:] (ServoMaster.STATE_ITEMS) into st, ServoMaster's
-    array('i'), unless its Realtime Tick says it answered an earlier read (ServoMaster's rule, in dxl_master's
-    docstring). st: the 8 state fields at 2 * field + k (load, velocity, position, torque, hardware error, watchdog,
+def dxl_state_take(b: ptr8, o: int, st: ptr32) -> int:  # noqa: F821
+    """A state status of one of the two servos, its parameters at b[o:] (its ID at b[o - 5]), into st, ServoMaster's
+    array('i'), unless its Realtime Tick says it answered an earlier read (ServoMaster._taken has the rule).
+    st: the 8 fields of STATE_ITEMS at 2 * field + k (load, velocity, position, torque, hardware error, watchdog,
     temperature, voltage), then tick_offset at 16 + k (-1 unknown), drift at 18 + k (16-bit two's complement: a
-    32-bit load is zero-extended on a 64-bit port), late_run at 20 + k, the request's ms at 22. Returns 1 taken, 0
-    judged late (dropped), 2 judged late but the baseline taken again from it (taken); the caller counts."""
+    32-bit load is zero-extended on a 64-bit port), late_run at 20 + k, the request's ms at 22, the two IDs at 23
+    and 24, the servos that answered this read at 25 (bit k), fresh at 26 + k. Returns -1 if the ID is neither
+    servo's or that servo answered already (nothing done), else 4 * k + how: how 1 taken, 0 judged late (dropped),
+    2 judged late but the baseline taken again from it (taken); the caller counts the late ones."""
+    dxl_id = b[o - 5]
+    k = 0
+    if dxl_id != st[23]:
+        k = 1
+        if dxl_id != st[24]:
+            return -1
+    if st[25] & (1 << k):
+        return -1
     taken = 1
     if b[o + 10]:  # torque on (a servo that rebooted reads all zeros, tick included: taken, the supervisor acts)
         d = (st[22] - (b[o + 16] | (b[o + 17] << 8))) & 0x7FFF
@@ -118,7 +130,7 @@ def dxl_state_take(b: ptr8, o: int, k: int, st: ptr32) -> int:  # noqa: F821
                 run = st[20 + k] + 1
                 if run < 12:  # REBASE_LATE
                     st[20 + k] = run
-                    return 0
+                    return 4 * k
                 st[16 + k] = d
                 st[18 + k] = 0
                 st[20 + k] = 0
@@ -155,7 +167,9 @@ def dxl_state_take(b: ptr8, o: int, k: int, st: ptr32) -> int:  # noqa: F821
     st[10 + k] = b[o + 12]
     st[12 + k] = b[o + 13]
     st[14 + k] = b[o + 14] | (b[o + 15] << 8)
-    return taken
+    st[25] |= 1 << k
+    st[26 + k] = 1
+    return 4 * k + taken
 
 # little-endian reads of a packet's bytes (a status's present values, 10 a cycle): a viper call costs about a fifth
 # of a bytecode one (i32: 2.3k -> 0.5k instructions on the unix port)

@@ -341,37 +341,49 @@ def item(b, o, size, signed):
 
 
 SIGNED = (True, True, True, False, False, False, False, False, False)  # load, velocity, position: signed
+IDS = (3, 9)
 random.seed(3)
 ok = 0
-kinds = [0, 0, 0]
+kinds = [0, 0, 0, 0]  # late, taken, rebased, not ours or answered already
 for trial in range(60):
     model = Model()
-    st = array("i", bytes(4 * 23))
+    st = array("i", bytes(4 * 28))
     st[16] = -1
     st[17] = -1
+    st[23], st[24] = IDS
     base = [random.getrandbits(15), random.getrandbits(15)]
     req = random.getrandbits(15)
     good = True
     for step in range(80):
         req = (req + 10) & 0x7FFF
         st[22] = req
+        if random.getrandbits(2):
+            st[25] = 0  # a new read (else the servo answered already if it was taken)
         k = random.getrandbits(1)
         if random.getrandbits(5) == 0:
             base[k] = (base[k] + random.choice((-20, 20, 5000))) & 0x7FFF  # the servo's clock jumped
         tick = (req - base[k] - random.choice((0, 0, 0, 0, 1, 1, -1, -1, 2, 3, 30))) & 0x7FFF
-        params = bytearray(random.getrandbits(8) for _ in range(STATE_LEN + 4))
-        o = random.getrandbits(2)
+        o = 5 + random.getrandbits(2)
+        params = bytearray(random.getrandbits(8) for _ in range(o + STATE_LEN))
+        params[o - 5] = IDS[k] if random.getrandbits(4) else 7  # the status's ID (7: a stranger)
         params[o + 10] = random.choice((1, 1, 1, 1, 0))
         params[o + 16] = tick & 0xFF
         params[o + 17] = tick >> 8
         before = list(st)
-        how = dxl2.dxl_state_take(params, o, k, st)
+        said = dxl2.dxl_state_take(params, o, st)
+        if params[o - 5] == 7 or before[25] & (1 << k):
+            want = -1
+            good = good and said == -1 and list(st) == before
+            kinds[3] += 1
+            continue
         want = model.take(k, req, tick) if params[o + 10] else 1
         kinds[want] += 1
-        good = good and how == want
+        good = good and said == 4 * k + want
         good = good and [st[16 + j] for j in (0, 1)] == model.off
         good = good and [st[18 + j] for j in (0, 1)] == [v & 0xFFFF for v in model.drift]
         good = good and [st[20 + j] for j in (0, 1)] == model.run
+        good = good and st[25] == before[25] | ((1 << k) if want else 0)
+        good = good and st[26 + k] == (1 if want else before[26 + k]) and st[27 - k] == before[27 - k]
         at = o
         for f in range(8):
             size = STATE_ITEMS[f][1]
@@ -379,16 +391,17 @@ for trial in range(60):
             good = good and st[2 * f + k] == value and st[2 * f + 1 - k] == before[2 * f + 1 - k]
             at += size
     ok += good
-print(ok, kinds[0], kinds[1], kinds[2])
+print(ok, kinds[0], kinds[1], kinds[2], kinds[3])
 """
 
 
 def test_the_state_take_follows_the_freshness_rule_and_the_items_layout():
     """dxl_state_take (viper, or its bytecode twin) against a model of the freshness rule made from dxl_master's
     LATE_MS, FOLLOW_REPLIES and REBASE_LATE, on 60 random runs of 80 replies (prompt, early, late, clocks that
-    jump): the same verdicts, the same baseline, drift and late run; the fields taken are STATE_ITEMS decoded by
-    their sizes (load, velocity, position signed), nothing is stored for a reply judged late, and the other
-    servo's fields are untouched. Under the SIL's build and on CPython."""
+    jump, strangers, a servo that answered already): the same verdicts, the same baseline, drift and late run; the
+    fields taken are STATE_ITEMS decoded by their sizes (load, velocity, position signed) and the servo is marked
+    answered and fresh; nothing is stored for a reply judged late, nothing at all for a stranger or a second
+    answer, and the other servo's fields are untouched. Under the SIL's build and on CPython."""
     from hil_sim import firmware
 
     from .helpers import run_cpython
@@ -396,10 +409,10 @@ def test_the_state_take_follows_the_freshness_rule_and_the_items_layout():
     script = _with_master_figures(_STATE_TAKE_SCRIPT)
     for proc, viper in ((firmware.run("micropython", ["-c", script]), "True"), (run_cpython("-c", script), "False")):
         assert proc.returncode == 0, proc.stderr
-        uses_viper, agree, late, taken, rebased = proc.stdout.split()
+        uses_viper, agree, late, taken, rebased, skipped = proc.stdout.split()
         assert uses_viper == viper
         assert agree == "60", proc.stdout
-        assert int(late) > 100 and int(taken) > 2000 and int(rebased) > 5, proc.stdout  # each verdict was seen
+        assert int(late) > 100 and int(taken) > 1500 and int(rebased) > 5 and int(skipped) > 300, proc.stdout
 
 
 _CLEAN_TAKE_SCRIPT = """
@@ -439,7 +452,7 @@ class General(ServoMaster):
 
 def view(m):
     rx = m.rx
-    return (list(m._st), m.fresh, m.late, m.rebased, m.stale, m.errors, rx.frames, rx.crc_errors, rx.garbage_bytes,
+    return (list(m._st), m.late, m.rebased, m.stale, m.errors, rx.frames, rx.crc_errors, rx.garbage_bytes,
             rx.r, rx.w)
 
 
@@ -458,8 +471,7 @@ for trial in range(120):
         req = (req + 10) & 0x7FFF
         for m in (a, b):
             m._st[22] = req
-            m._seen[0] = False
-            m._seen[1] = False
+            m._st[25] = 0  # a new read
         stream = bytearray()
         for part in range(random.getrandbits(2) + 1):
             kind = random.getrandbits(3)

@@ -539,7 +539,7 @@ def test_a_state_reply_that_comes_by_the_timeout_is_taken():
     master = ServoMaster(LateServos(clock), clock, (1, 2), 3000, 0)
     master.request_state()
     assert master.collect_state() is True
-    assert master.timeouts == 0 and master.fresh == [True, True] and master.consecutive_failures == 0
+    assert master.timeouts == 0 and list(master.fresh) == [True, True] and master.consecutive_failures == 0
     assert list(master.vel) == [262, 262]
 
 
