@@ -133,3 +133,9 @@ def i32(b, i):
     if top & 128:
         top -= 256
     return (top << 24) | b[i] | (b[i + 1] << 8) | (b[i + 2] << 16)
+
+
+def age_add(age_ms, step_ms):
+    """age + step, saturating at timebase.AGE_MAX_MS (viper.age_add's twin)."""
+    age_ms += step_ms
+    return age_ms if age_ms < 1 << 29 else 1 << 29

@@ -11,11 +11,12 @@ them without ever making an integer of 2**30 or more, which a 32-bit board would
 
 AGE_MAX_MS = 1 << 29  # 6.2 days: an age saturates here (a small int on every board)
 
-
-def age_add(age_ms, step_ms):
-    """age + step, saturating at AGE_MAX_MS."""
-    age_ms += step_ms
-    return age_ms if age_ms < AGE_MAX_MS else AGE_MAX_MS
+# age_add(age_ms, step_ms): age + step, saturating at AGE_MAX_MS; six a cycle, so in viper where the runtime has the
+# emitter (a fifth of a bytecode call), else the bytecode version
+try:
+    from firmware_py.viper import age_add  # noqa: F401
+except (ImportError, SyntaxError, NameError):
+    from firmware_py.loops import age_add  # noqa: F401
 
 
 class Uptime:

@@ -192,3 +192,10 @@ def i32(b: ptr8, i: int) -> int:  # noqa: F821
     if top & 128:
         top -= 256
     return (top << 24) | b[i] | (b[i + 1] << 8) | (b[i + 2] << 16)
+
+
+@micropython.viper
+def age_add(age_ms: int, step_ms: int) -> int:
+    """age + step, saturating at timebase.AGE_MAX_MS (1 << 29: a test checks the two agree)."""
+    age_ms += step_ms
+    return age_ms if age_ms < (1 << 29) else (1 << 29)

@@ -99,6 +99,22 @@ def test_viper_reads_equal_the_bytecode_reads_under_micropython(tmp_path):
                                                          int.from_bytes(c[1:5], "little", signed=True))
 
 
+
+def test_viper_age_add_saturates_where_timebase_says_under_micropython(tmp_path):
+    """timebase.age_add is viper's under MicroPython; it and its bytecode twin add and saturate at AGE_MAX_MS (the
+    figure the viper version has as a literal)."""
+    from firmware_py.timebase import AGE_MAX_MS
+
+    cases = [(0, 0), (5, 10), (AGE_MAX_MS - 11, 10), (AGE_MAX_MS - 10, 10), (AGE_MAX_MS - 1, 1), (AGE_MAX_MS, 10),
+             (AGE_MAX_MS - 3, 65535)]
+    lines = _micropython_lines(tmp_path, "ages.py", (
+        "from firmware_py import loops, timebase, viper\n"
+        "assert timebase.age_add is viper.age_add, 'viper age_add not in use'\n"
+        f"for a, s in {cases!r}:\n"
+        "    print(timebase.age_add(a, s), loops.age_add(a, s))\n"
+    ))
+    assert [tuple(map(int, line.split())) for line in lines] == [(min(a + s, AGE_MAX_MS),) * 2 for a, s in cases]
+
 def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[str, str], float]:
     """{(module path, qualified name): calls per cycle} of the firmware's functions a swimming cycle on the fakes
     calls at least `min_rate` times a cycle (telemetry's 10 Hz included, a tail beat's 1 Hz not), on CPython."""

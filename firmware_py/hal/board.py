@@ -9,19 +9,14 @@ import time
 class BoardClock:
     """time.ticks_* as they are: on a board they count on a 2**30 circle, and ticks_diff / ticks_add follow the
     port's own period (masking here broke them on the unix port, whose period is 2**62: deadlines were passed
-    at once)."""
+    at once). time's own functions are bound on the instance, so clock.ticks_us() is one C call, not a bytecode
+    call around one (~1k instructions each on the unix port, and a cycle makes about 15)."""
 
-    def ticks_us(self):
-        return time.ticks_us()
-
-    def cpu_us(self):
-        return time.ticks_us()
-
-    def ticks_diff(self, a, b):
-        return time.ticks_diff(a, b)
-
-    def ticks_add(self, a, b):
-        return time.ticks_add(a, b)
+    def __init__(self):
+        self.ticks_us = time.ticks_us
+        self.cpu_us = time.ticks_us
+        self.ticks_diff = time.ticks_diff
+        self.ticks_add = time.ticks_add
 
     def sleep_until(self, t_us):
         while True:
