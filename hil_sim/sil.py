@@ -288,29 +288,7 @@ class LockstepSil:
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.params = params or SimParams()
         self.params.update(faults)
-        self.bus = ServoBus(servo_ids, self.params)
-        for servo in self.bus.servos:
-            servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
-        self.imu = EmulatedBno055(self.params)
-        overrides = load_plant(plant)
-        if overrides:  # a fitted or perturbed plant: its own tables (and mechanism)
-            from hil_sim.plant.kinematics import Mechanism
-            from hil_sim.plant.swimmer import SwimmerParams
-            from hil_sim.plant.tail import param_values
-
-            geometry = param_values("mechanism")
-            mech = Mechanism(**{**geometry, **{k: v for k, v in overrides.items() if k in geometry}})
-            swimmer = SwimmerParams({k: v for k, v in overrides.items() if k not in geometry})
-            self.plant = FishPlant(self.bus.servos, mech=mech, params=swimmer, tables=SwimmerTables(swimmer),
-                                   history_s=history_s)
-        else:
-            self.plant = FishPlant(self.bus.servos, tables=_shared_tables(), history_s=history_s)
-        self.plant_overrides = overrides
-        self.plant.set_pose(*pose)
-        self.plant.imu = self.imu
-        self.imu.set_truth(pose[2], 0.0)
-        self.bus.physics = self.plant
-        self.plant.warm_up()
+        overrides = load_plant(plant)  # a bad plant file fails here, before anything is started
         self.realtime = realtime
         self.links = {name: PtyLink(self.workdir / f"tty{name}") for name in ("dxl", "imu", "link")}
         self.clock_link = None if realtime else FifoPair(self.workdir, "clock")
@@ -343,6 +321,47 @@ class LockstepSil:
         self.config_path = self.workdir / "board.json"
         self.config_path.write_text(json.dumps(self.config, indent=1))
         self.runtime = runtime
+        # lockstep: the firmware and the simulation thread take turns on one CPU (CpuClaim says why)
+        self._cpu = CpuClaim() if not realtime and not external_firmware else None
+        if self._cpu is not None:
+            # started before the plant is made: its start (MicroPython, the firmware's imports, ~30 ms) runs beside
+            # the plant's (numba's first compiled call, ~70 ms), and it then waits at its first clock request
+            self._start_firmware(firmware_root, heap_kib)
+        try:
+            self.bus = ServoBus(servo_ids, self.params)
+            for servo in self.bus.servos:
+                servo.table.set("BAUD_RATE", 3)  # the lab's servos are set to 1 Mbit/s
+            self.imu = EmulatedBno055(self.params)
+            if overrides:  # a fitted or perturbed plant: its own tables (and mechanism)
+                from hil_sim.plant.kinematics import Mechanism
+                from hil_sim.plant.swimmer import SwimmerParams
+                from hil_sim.plant.tail import param_values
+
+                geometry = param_values("mechanism")
+                mech = Mechanism(**{**geometry, **{k: v for k, v in overrides.items() if k in geometry}})
+                swimmer = SwimmerParams({k: v for k, v in overrides.items() if k not in geometry})
+                self.plant = FishPlant(self.bus.servos, mech=mech, params=swimmer, tables=SwimmerTables(swimmer),
+                                       history_s=history_s)
+            else:
+                self.plant = FishPlant(self.bus.servos, tables=_shared_tables(), history_s=history_s)
+            self.plant_overrides = overrides
+            self.plant.set_pose(*pose)
+            self.plant.imu = self.imu
+            self.imu.set_truth(pose[2], 0.0)
+            self.bus.physics = self.plant
+            self.plant.warm_up()
+        except BaseException:  # nothing of this run is left behind: its firmware, CPU, ptys and FIFOs
+            if self._cpu is not None:
+                self.proc.kill()
+                self.proc.wait(5)
+                for stream in (self.proc.stdout, self.proc.stderr):
+                    stream.close()
+                self._cpu.close()
+            for link in self.links.values():
+                link.close()
+            if self.clock_link is not None:
+                self.clock_link.close()
+            raise
         self.sim_us = 0
         self._limit_us = 0
         # lockstep: the simulation thread waits at the limit (the firmware held at its next clock request, all it
@@ -378,24 +397,26 @@ class LockstepSil:
                                   board_dir_pin_wired)
         if realtime:
             gc.freeze()  # what exists now is never collected again: no long gen-2 pause while serving replies
-        # lockstep: the firmware and the simulation thread take turns on one CPU (CpuClaim says why)
-        self._cpu = CpuClaim() if not realtime and not external_firmware else None
         if external_firmware:  # the user starts it: micropython -m firmware_py --config WORKDIR/board.json
             self.proc = _ExternalFirmware()
         elif self.board is not None:
             self.proc = self.board.start()
-        else:
-            cmd, env = firmware_command(runtime, Path(firmware_root) if firmware_root else None, heap_kib,
-                                        workdir=self.workdir)
-            self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
-                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                         preexec_fn=_firmware_preexec(realtime, self._cpu))
+        elif realtime:
+            self._start_firmware(firmware_root, heap_kib)
         self._stall_timer: threading.Timer | None = None
         if realtime:
             self.params.observe(self._stall_in_real_time)
         self._thread = threading.Thread(target=self._serve_realtime if realtime else self._serve,
                                         name="realtime" if realtime else "lockstep", daemon=True)
         self._thread.start()
+
+    def _start_firmware(self, firmware_root: str | os.PathLike[str] | None, heap_kib: int | None) -> None:
+        """The firmware's process, on this SIL's config (`self.proc`)."""
+        cmd, env = firmware_command(self.runtime, Path(firmware_root) if firmware_root else None, heap_kib,
+                                    workdir=self.workdir)
+        self.proc = subprocess.Popen([*cmd, "--config", str(self.config_path)], env=env, cwd=str(self.workdir),
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     preexec_fn=_firmware_preexec(self.realtime, self._cpu))
 
     # -- control from the test ------------------------------------------------------------------------------
     def run_until(self, t_s: float, timeout_s: float = 120.0) -> None:

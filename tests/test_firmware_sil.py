@@ -477,3 +477,29 @@ def test_the_firmware_process_dies_with_the_simulator(tmp_path):
     finally:
         if _alive(pid):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_lockstep_starts_the_firmware_before_the_plant_and_stops_it_if_the_plant_fails(tmp_path, monkeypatch):
+    """In lockstep the firmware's process starts before the plant is made (its start, ~30 ms, runs beside numba's
+    first compiled call; it then waits at its first clock request), and a plant that fails to build takes that
+    process with it: the error comes through, no firmware (nor its pipes) is left behind."""
+    import hil_sim.sil as sil_module
+
+    started: list[subprocess.Popen] = []
+    real_popen = subprocess.Popen
+
+    def popen(*args, **kwargs):
+        proc = real_popen(*args, **kwargs)
+        started.append(proc)
+        return proc
+
+    def broken_plant(*args, **kwargs):
+        assert len(started) == 1 and started[0].poll() is None  # the firmware is up already
+        raise RuntimeError("plant: cannot be built")
+
+    monkeypatch.setattr(sil_module.subprocess, "Popen", popen)
+    monkeypatch.setattr(sil_module, "FishPlant", broken_plant)
+    with pytest.raises(RuntimeError, match="plant: cannot be built"):
+        LockstepSil(tmp_path)
+    assert len(started) == 1 and started[0].poll() is not None  # killed and reaped
+    assert started[0].stdout.closed and started[0].stderr.closed
