@@ -139,3 +139,13 @@ def age_add(age_ms, step_ms):
     """age + step, saturating at timebase.AGE_MAX_MS (viper.age_add's twin)."""
     age_ms += step_ms
     return age_ms if age_ms < 1 << 29 else 1 << 29
+
+
+def ticks30_diff(a, b):
+    """a - b on the 30-bit tick circle, as time.ticks_diff does on a board (viper.ticks30_diff's twin)."""
+    return ((a - b + 0x20000000) & 0x3FFFFFFF) - 0x20000000
+
+
+def ticks30_add(a, b):
+    """a + b on the 30-bit tick circle (viper.ticks30_add's twin)."""
+    return (a + b) & 0x3FFFFFFF

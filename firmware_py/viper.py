@@ -199,3 +199,17 @@ def age_add(age_ms: int, step_ms: int) -> int:
     """age + step, saturating at timebase.AGE_MAX_MS (1 << 29: a test checks the two agree)."""
     age_ms += step_ms
     return age_ms if age_ms < (1 << 29) else (1 << 29)
+
+
+# time on the 30-bit microsecond tick circle of a board's time.ticks_us (the SIL's and the fakes' clocks: the unix
+# port's own ticks count on a 2**62 circle), several a cycle
+@micropython.viper
+def ticks30_diff(a: int, b: int) -> int:
+    """a - b on the 30-bit tick circle (as time.ticks_diff on a board): -2**29 .. 2**29 - 1."""
+    return ((a - b + 0x20000000) & 0x3FFFFFFF) - 0x20000000
+
+
+@micropython.viper
+def ticks30_add(a: int, b: int) -> int:
+    """a + b on the 30-bit tick circle (as time.ticks_add on a board)."""
+    return (a + b) & 0x3FFFFFFF

@@ -115,6 +115,24 @@ def test_viper_age_add_saturates_where_timebase_says_under_micropython(tmp_path)
     ))
     assert [tuple(map(int, line.split())) for line in lines] == [(min(a + s, AGE_MAX_MS),) * 2 for a, s in cases]
 
+
+def test_viper_ticks_arithmetic_is_the_30_bit_circles_under_micropython(tmp_path):
+    """The lockstep and fake clocks' ticks_diff / ticks_add are viper's under MicroPython; they and their bytecode
+    twins give a board's time.ticks_diff / ticks_add on the 30-bit circle, across its wrap and at half a circle."""
+    circle, half = 1 << 30, 1 << 29
+    edges = [0, 1, half - 1, half, half + 1, circle - 1, circle - 2, 12345]
+    cases = [(a, b) for a in edges for b in edges]
+    lines = _micropython_lines(tmp_path, "ticks.py", (
+        "from firmware_py import loops, viper\n"
+        "from firmware_py.hal import fake, unix\n"
+        "assert unix.ticks_diff is viper.ticks30_diff and fake.FakeClock.ticks_diff is viper.ticks30_diff\n"
+        f"for a, b in {cases!r}:\n"
+        "    print(unix.ticks_diff(a, b), loops.ticks30_diff(a, b), unix.ticks_add(a, b), loops.ticks30_add(a, b))\n"
+    ))
+    want = [(((a - b + half) % circle) - half, (a + b) % circle) for a, b in cases]
+    got = [tuple(map(int, line.split())) for line in lines]
+    assert [(d, s) for d, _, s, _ in got] == want and [(d, s) for _, d, _, s in got] == want
+
 def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[str, str], float]:
     """{(module path, qualified name): calls per cycle} of the firmware's functions a swimming cycle on the fakes
     calls at least `min_rate` times a cycle (telemetry's 10 Hz included, a tail beat's 1 Hz not), on CPython."""

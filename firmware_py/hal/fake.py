@@ -7,6 +7,11 @@ from firmware_py.dxl2_full import FullEncoder
 from firmware_py.framing import crc16
 from firmware_py.gen.dxl_consts import INST_PING, INST_SYNC_READ, MODEL_NUMBER
 
+try:
+    from firmware_py.viper import ticks30_add, ticks30_diff
+except (ImportError, SyntaxError, NameError):
+    from firmware_py.loops import ticks30_add, ticks30_diff
+
 
 class FakeClock:
     """Board time that the cycles move: ticks_us() is a 30-bit microsecond tick (as time.ticks_us on a board,
@@ -21,11 +26,10 @@ class FakeClock:
     def ticks_us(self):
         return self.t & 0x3FFFFFFF
 
-    def ticks_diff(self, a, b):
-        return ((a - b + 0x20000000) & 0x3FFFFFFF) - 0x20000000
-
-    def ticks_add(self, a, b):
-        return (a + b) & 0x3FFFFFFF
+    # the 30-bit circle's arithmetic as a board's time module has it in C: viper here (a bytecode call each would be
+    # the fake's time charged to the firmware's cycle)
+    ticks_diff = staticmethod(ticks30_diff)
+    ticks_add = staticmethod(ticks30_add)
 
     if hasattr(time, "ticks_us"):
 

@@ -9,17 +9,17 @@ import time
 
 _MICROPYTHON = sys.implementation.name == "micropython"
 _MASK = (1 << 30) - 1
-_HALF = 1 << 29
 _VTIME, _VMIN = 5, 6  # Linux c_cc indexes (MicroPython's termios has no constants for them)
 
 
-def ticks_diff(a, b):
-    """a - b on the 30-bit tick circle, as time.ticks_diff does on a board."""
-    return ((a - b + _HALF) & _MASK) - _HALF
-
-
-def ticks_add(a, b):
-    return (a + b) & _MASK
+# ticks_diff(a, b), ticks_add(a, b) on the 30-bit tick circle, as time.ticks_diff / ticks_add on a board: viper
+# where the runtime has the emitter (the lockstep clock's, several a cycle), else bytecode
+try:
+    from firmware_py.viper import ticks30_add as ticks_add
+    from firmware_py.viper import ticks30_diff as ticks_diff
+except (ImportError, SyntaxError, NameError):
+    from firmware_py.loops import ticks30_add as ticks_add
+    from firmware_py.loops import ticks30_diff as ticks_diff
 
 
 def make_raw(fd):
