@@ -567,3 +567,41 @@ def test_the_masters_clean_path_takes_what_the_general_path_takes():
         assert uses_viper == viper
         assert agree == "120", proc.stdout
         assert int(taken) > 500 and 0.2 * int(taken) < int(clean) < int(taken), proc.stdout  # both ways were used
+
+
+_FAKE_SERVOS_SCRIPT = """
+from firmware_py import dxl2
+from firmware_py.dxl_master import ServoMaster
+from firmware_py.hal import fake
+
+clock = fake.FakeClock(1000)
+servos = fake.FakeServos(clock)
+servos.pos1 = (1 << 24) - 41 * 150  # the position's top byte changes half way
+master = ServoMaster(servos, clock)
+rx = dxl2.Dxl2Receiver(96)
+good = 0
+for cycle in range(300):
+    clock.t += 10000 + 37 * (cycle % 5)
+    servos.send(master._req_state)  # the master's own sync read of the state
+    rx.fill(servos)
+    seen = []
+    while rx.poll_packet(True):
+        seen.append((rx.id, rx.params_len, rx.param_i32(6), rx.param_u16(16)))
+    tick = (servos._us // 1000) & 0x7FFF
+    good += seen == [(1, 18, servos.pos1, tick), (2, 18, servos.pos1 + 2048, tick)]
+    rx.reset()
+print(good, rx.crc_errors, rx.garbage_bytes)
+"""
+
+
+def test_the_fake_servos_answer_a_valid_state_read_each_cycle():
+    """The fakes' state reply, patched in place each read (viper under MicroPython, bytecode on CPython): two
+    statuses with good CRCs, motor 1's position (across a change of its top byte) and motor 2's 2048 on, and the
+    servos' own ms tick, 300 reads."""
+    from hil_sim import firmware
+
+    from .helpers import run_cpython
+
+    for proc in (firmware.run("micropython", ["-c", _FAKE_SERVOS_SCRIPT]), run_cpython("-c", _FAKE_SERVOS_SCRIPT)):
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.split() == ["300", "0", "0"], proc.stdout

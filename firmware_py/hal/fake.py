@@ -13,6 +13,42 @@ except (ImportError, SyntaxError, NameError):
     from firmware_py.loops import ticks30_add, ticks30_diff
 
 
+# _patch_status(b, start, p, tick): position p and the tick into the state status packet at b[start:], its CRC
+# recomputed in place. In viper where the runtime has the emitter: a board's UART driver hands the firmware its bytes
+# from C, and what the fakes do in Python is charged to the cycle they measure (two a cycle: ~7k instructions less)
+try:
+    import micropython
+
+    @micropython.viper
+    def _patch_status(buf, start: int, p: int, tick: int) -> int:
+        b = ptr8(buf)  # noqa: F821
+        b[start + 15] = p & 0xFF
+        b[start + 16] = (p >> 8) & 0xFF
+        b[start + 17] = (p >> 16) & 0xFF
+        b[start + 18] = (p >> 24) & 0xFF
+        b[start + 25] = tick & 0xFF
+        b[start + 26] = tick >> 8
+        crc = int(crc16(buf, start, start + 27, 0))
+        b[start + 27] = crc & 0xFF
+        b[start + 28] = crc >> 8
+        return 0
+
+except (ImportError, SyntaxError, NameError):
+
+    def _patch_status(b, start, p, tick):
+        """Position p and the tick into the state status packet at b[start:], its CRC recomputed in place."""
+        b[start + 15] = p & 0xFF
+        b[start + 16] = (p >> 8) & 0xFF
+        b[start + 17] = (p >> 16) & 0xFF
+        b[start + 18] = (p >> 24) & 0xFF
+        b[start + 25] = tick & 0xFF
+        b[start + 26] = tick >> 8
+        crc = crc16(b, start, start + 27, 0)
+        b[start + 27] = crc & 0xFF
+        b[start + 28] = crc >> 8
+        return 0
+
+
 class FakeClock:
     """Board time that the cycles move: ticks_us() is a 30-bit microsecond tick (as time.ticks_us on a board,
     started at start_us: a test starts it near its wrap) that only sleep_until() and waits advance, or a test
@@ -141,21 +177,8 @@ class FakeServos(FakePort):
         self._us = (self._us + self.clock.ticks_diff(now, self._last)) % 32768000
         self._last = now
         tick = (self._us // 1000) & 0x7FFF
-        self._patch(b, 0, self.pos1, tick)  # no tuples: the fake allocates nothing, so what is measured is
-        self._patch(b, 29, self.pos1 + 2048, tick)  # the firmware's own allocation
-
-    @staticmethod
-    def _patch(b, start, p, tick):
-        """Position p and the tick into the status packet at b[start:], its CRC recomputed in place."""
-        b[start + 15] = p & 0xFF
-        b[start + 16] = (p >> 8) & 0xFF
-        b[start + 17] = (p >> 16) & 0xFF
-        b[start + 18] = (p >> 24) & 0xFF
-        b[start + 25] = tick & 0xFF
-        b[start + 26] = tick >> 8
-        crc = crc16(b, start, start + 27, 0)
-        b[start + 27] = crc & 0xFF
-        b[start + 28] = crc >> 8
+        _patch_status(b, 0, self.pos1, tick)  # no tuples: the fake allocates nothing, so what is measured is
+        _patch_status(b, 29, self.pos1 + 2048, tick)  # the firmware's own allocation
 
 
 class FakeImu(FakePort):
