@@ -61,12 +61,30 @@ def stuff_in_place(buf, start, end, capacity):
 
 
 # the viper versions where the runtime has the emitter, else the bytecode loops; u16, i16 and i32 (little-endian
-# reads of a packet's bytes) are the status decoders' too, and the master's cyclic read takes its clean statuses
-# with dxl_status_at and dxl_state_take: all imported from here
+# reads of a packet's bytes) are the status decoders' too; the master's cyclic read takes its clean statuses with
+# dxl_status_at and dxl_state_take, and its goal write is patched by dxl_goals_patch: all imported from here
 try:
-    from firmware_py.viper import dxl_frame_at, dxl_state_take, dxl_status_at, i16, i32, u16, unstuff_copy  # noqa: F401
+    from firmware_py.viper import (  # noqa: F401
+        dxl_frame_at,
+        dxl_goals_patch,
+        dxl_state_take,
+        dxl_status_at,
+        i16,
+        i32,
+        u16,
+        unstuff_copy,
+    )
 except (ImportError, SyntaxError, NameError):
-    from firmware_py.loops import dxl_frame_at, dxl_state_take, dxl_status_at, i16, i32, u16, unstuff_copy  # noqa: F401
+    from firmware_py.loops import (  # noqa: F401
+        dxl_frame_at,
+        dxl_goals_patch,
+        dxl_state_take,
+        dxl_status_at,
+        i16,
+        i32,
+        u16,
+        unstuff_copy,
+    )
 
 
 class InstructionEncoder:

@@ -19,8 +19,7 @@ than the timeout is ever acted on.
 
 from array import array
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, dxl_state_take, dxl_status_at
-from firmware_py.framing import crc16
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, dxl_goals_patch, dxl_state_take, dxl_status_at
 from firmware_py.gen.dxl_consts import (
     ADDR_BUS_WATCHDOG,
     ADDR_GOAL_POSITION,
@@ -480,24 +479,11 @@ class ServoMaster:
         """Bulk write: motor 1's Goal Velocity, motor 2's Goal Velocity or Goal Position (by its mode).
         Patches the prebuilt packet; falls back to the encoder if the bytes would need stuffing."""
         address2 = ADDR_GOAL_POSITION if self.mode[1] == MODE_POSITION else ADDR_GOAL_VELOCITY
-        b = self._goal
-        # layout: header(7) 0x93 | id1 a a l l v v v v | id2 a a l l v v v v | crc
-        b[13] = goal1_velocity & 0xFF
-        b[14] = (goal1_velocity >> 8) & 0xFF
-        b[15] = (goal1_velocity >> 16) & 0xFF
-        b[16] = (goal1_velocity >> 24) & 0xFF
-        b[18] = address2
-        b[22] = goal2 & 0xFF
-        b[23] = (goal2 >> 8) & 0xFF
-        b[24] = (goal2 >> 16) & 0xFF
-        b[25] = (goal2 >> 24) & 0xFF
-        if b.find(b"\xff\xff\xfd", 7, 26) >= 0:
+        # layout: header(7) 0x93 | id1 a a l l v v v v | id2 a a l l v v v v | crc (dxl_goals_patch)
+        if dxl_goals_patch(self._goal, goal1_velocity, address2, goal2):
+            self.port.send(self._goal)
+        else:
             self._write_goals_stuffed(goal1_velocity, goal2, address2)
-            return
-        crc = crc16(b, 0, 26, 0)
-        b[26] = crc & 0xFF
-        b[27] = crc >> 8
-        self.port.send(b)
 
     def _write_goals_stuffed(self, goal1_velocity, goal2, address2):
         """write_goals' packet when its bytes need stuffing: made by the encoder."""

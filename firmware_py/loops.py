@@ -119,6 +119,26 @@ def dxl_state_take(b, o, st):
     st[26 + k] = 1
     return 4 * k + taken
 
+
+def dxl_goals_patch(b, goal1, address2, goal2):
+    """ServoMaster's cyclic goal write patched into its BULK_WRITE template, its CRC made: 28, or 0 if it now needs
+    stuffing (viper.dxl_goals_patch's twin: its docstring has the layout)."""
+    b[13] = goal1 & 0xFF
+    b[14] = (goal1 >> 8) & 0xFF
+    b[15] = (goal1 >> 16) & 0xFF
+    b[16] = (goal1 >> 24) & 0xFF
+    b[18] = address2
+    b[22] = goal2 & 0xFF
+    b[23] = (goal2 >> 8) & 0xFF
+    b[24] = (goal2 >> 16) & 0xFF
+    b[25] = (goal2 >> 24) & 0xFF
+    if b.find(b"\xff\xff\xfd", 7, 26) >= 0:
+        return 0
+    crc = crc16(b, 0, 26, 0)
+    b[26] = crc & 0xFF
+    b[27] = crc >> 8
+    return 28
+
 def u16(b, i):
     return b[i] | (b[i + 1] << 8)
 

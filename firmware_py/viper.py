@@ -171,6 +171,33 @@ def dxl_state_take(b: ptr8, o: int, st: ptr32) -> int:  # noqa: F821
     st[26 + k] = 1
     return 4 * k + taken
 
+
+@micropython.viper
+def dxl_goals_patch(buf, goal1: int, address2: int, goal2: int) -> int:
+    """ServoMaster's cyclic goal write, a 28-byte BULK_WRITE template (header and instruction 0..7; motor 1's ID,
+    address, length at 8..12 and its 4-byte goal at 13..16; motor 2's ID at 17, address at 18..19, length, its goal
+    at 22..25; CRC at 26..27): the goals and motor 2's address put in and the CRC made, 28; or 0 if the packet now
+    holds FF FF FD (it needs stuffing: the caller has the encoder make it)."""
+    b = ptr8(buf)  # noqa: F821
+    b[13] = goal1 & 0xFF
+    b[14] = (goal1 >> 8) & 0xFF
+    b[15] = (goal1 >> 16) & 0xFF
+    b[16] = (goal1 >> 24) & 0xFF
+    b[18] = address2
+    b[22] = goal2 & 0xFF
+    b[23] = (goal2 >> 8) & 0xFF
+    b[24] = (goal2 >> 16) & 0xFF
+    b[25] = (goal2 >> 24) & 0xFF
+    i = 7
+    while i < 24:  # a FF FF FD within bytes 7..25 (instruction and parameters)
+        if b[i] == 0xFF and b[i + 1] == 0xFF and b[i + 2] == 0xFD:
+            return 0
+        i += 1
+    crc = int(crc16(buf, 0, 26, 0))
+    b[26] = crc & 0xFF
+    b[27] = crc >> 8
+    return 28
+
 # little-endian reads of a packet's bytes (a status's present values, 10 a cycle): a viper call costs about a fifth
 # of a bytecode one (i32: 2.3k -> 0.5k instructions on the unix port)
 @micropython.viper

@@ -605,3 +605,58 @@ def test_the_fake_servos_answer_a_valid_state_read_each_cycle():
     for proc in (firmware.run("micropython", ["-c", _FAKE_SERVOS_SCRIPT]), run_cpython("-c", _FAKE_SERVOS_SCRIPT)):
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.split() == ["300", "0", "0"], proc.stdout
+
+
+_GOALS_SCRIPT = """
+import random
+from firmware_py import dxl2, loops
+from firmware_py.dxl_master import ServoMaster
+
+print(dxl2.dxl_goals_patch is not loops.dxl_goals_patch)
+
+
+class Port:
+    def send(self, data):
+        self.sent = bytes(data)
+
+    def recv_into(self, out):
+        return 0
+
+
+class Clock:
+    def ticks_us(self):
+        return 0
+
+
+random.seed(8)
+port = Port()
+master = ServoMaster(port, Clock(), (3, 9))
+enc = dxl2.InstructionEncoder(128)
+ok = 0
+stuffed = 0
+for trial in range(400):
+    master.mode[1] = random.choice((1, 3))  # velocity or position mode: motor 2's goal item
+    g1 = random.choice((-0xFD0001, 0xFDFFFF, -1, 0, random.getrandbits(10) - 512))
+    g2 = random.choice((0xFFFD, 0xFDFFFF00 - (1 << 32), 2048, random.getrandbits(12)))
+    master.write_goals(g1, g2)
+    address2 = 116 if master.mode[1] == 3 else 104
+    n = enc.bulk_write(bytearray((3, 9)), [104, address2], [4, 4], [g1, g2], 2)
+    ok += port.sent == bytes(enc.buf[:n])
+    stuffed += n > 28
+print(ok, stuffed)
+"""
+
+
+def test_the_masters_goal_write_is_the_encoders_bulk_write():
+    """ServoMaster.write_goals patches its BULK_WRITE template (dxl_goals_patch: viper, or its bytecode twin) and
+    has the encoder make the packet when the goals need stuffing: on 400 random goal pairs, many with FF FF FD in
+    their bytes, in velocity and position mode, it sends exactly InstructionEncoder.bulk_write's packet."""
+    from hil_sim import firmware
+
+    from .helpers import run_cpython
+
+    for proc, viper in ((firmware.run("micropython", ["-c", _GOALS_SCRIPT]), "True"),
+                        (run_cpython("-c", _GOALS_SCRIPT), "False")):
+        assert proc.returncode == 0, proc.stderr
+        uses_viper, ok, stuffed = proc.stdout.split()
+        assert uses_viper == viper and ok == "400" and int(stuffed) > 40, proc.stdout
