@@ -238,7 +238,7 @@ class ServoMaster:
         """_take_statuses' common case, at the receiver's read position: each clean state status (dxl_status_at:
         whole, valid, error 0, nothing to unstuff) is taken where it lies by one call (dxl_state_take), not copied
         out first; returns how many were taken. The first that is not clean, and all after it, are left to the
-        general way. (A cycle's two statuses: 68k -> ~20k instructions on the unix port.)"""
+        general way. (The cycle's servo read, the firmware's part: ~105k -> ~52k instructions on the unix port.)"""
         rx = self.rx
         got = 0
         while True:

@@ -1,7 +1,7 @@
-"""The framing's byte loops and little-endian reads in bytecode, for a runtime without the viper emitter
-(CPython, a port built without it): framing.py and dxl2.py import these only when firmware_py.viper does not
-load, so MicroPython never holds both versions in its heap. The same results as viper.py's (tests compare them
-under MicroPython)."""
+"""firmware_py.viper's functions in bytecode (the byte loops, the servo master's cyclic take and goal patch, the
+little-endian reads, ages, the 30-bit tick circle), for a runtime without the viper emitter (CPython, a port built
+without it): the firmware imports these only when firmware_py.viper does not load, so MicroPython never holds
+both versions in its heap. The same results as viper.py's (tests compare them under MicroPython)."""
 
 from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, INST_STATUS, MAX_ID
 

@@ -1,8 +1,10 @@
-"""The framing's byte loops with the viper emitter (MicroPython only; the CRC about 10x the bytecode loop):
-CRC-16/BUYPASS, a plain copy, the DYNAMIXEL unstuffing copy, the receiver's compaction, its check of a whole
-packet at the read position, and the little-endian reads of a packet's fields. framing.py and dxl2.py import
-them when the runtime has the emitter, else their bytecode versions, firmware_py.loops (the same results: tests
-compare them). Compile with mpy-cross -march=<arch> for a board."""
+"""The firmware's byte loops and small hot helpers with the viper emitter (MicroPython only; the CRC about 10x the
+bytecode loop, a call about a fifth of a bytecode call): CRC-16/BUYPASS, a plain copy, the DYNAMIXEL unstuffing
+copy, the receiver's check of a whole packet at the read position, the servo master's cyclic work (a clean state
+status taken where it lies, with the Realtime-Tick freshness rule; the goal write patched), the little-endian reads
+of a packet's fields, saturating ages and the 30-bit tick circle. framing.py, dxl2.py, timebase.py and the unix
+and fake HALs import them when the runtime has the emitter, else their bytecode versions, firmware_py.loops (the
+same results: tests compare them). Compile with mpy-cross -march=<arch> for a board."""
 
 import micropython
 
@@ -73,7 +75,6 @@ def dxl_frame_at(buf: ptr8, r: int, w: int, max_length: int) -> int:  # noqa: F8
     if (crc & 0xFF) != buf[end] or (crc >> 8) != buf[end + 1]:
         return 0
     return 7 + length
-
 
 
 @micropython.viper
@@ -197,6 +198,7 @@ def dxl_goals_patch(buf, goal1: int, address2: int, goal2: int) -> int:
     b[26] = crc & 0xFF
     b[27] = crc >> 8
     return 28
+
 
 # little-endian reads of a packet's bytes (a status's present values, 10 a cycle): a viper call costs about a fifth
 # of a bytecode one (i32: 2.3k -> 0.5k instructions on the unix port)
