@@ -207,19 +207,27 @@ def decode_packet(raw: bytes | bytearray | memoryview) -> Packet:
         raise ValueError("packet: no header, or shorter than 10 bytes")
     if len(raw) != 7 + (raw[5] | (raw[6] << 8)):
         raise ValueError(f"packet: LENGTH says {7 + (raw[5] | (raw[6] << 8))} bytes, got {len(raw)}")
-    return _checked_packet(raw)
+    return _checked_packet(raw, 0, len(raw))
 
 
-def _checked_packet(raw: bytes) -> Packet:
-    """A frame of the right length: check its CRC, unstuff, split (the stream decoder's hot path)."""
-    if crc16(raw[:-2]) != raw[-2] | (raw[-1] << 8):
+_new_packet = tuple.__new__  # Packet(...) is a Python-level __new__ around this (namedtuple's _make calls it too)
+
+
+def _checked_packet(buf: bytes | bytearray, i: int, end: int) -> Packet:
+    """The frame buf[i:end], of the right length: check its CRC, unstuff, split (the stream decoder's hot path).
+    Read where it lies: only the parameters are copied out, and unstuffed only if they hold a stuffed FF FF FD."""
+    if crc16(buf[i : end - 2]) != buf[end - 2] | (buf[end - 1] << 8):
         raise CrcError("packet: bad CRC")
-    if raw[7] == INST_STATUS:
-        region = raw[7:-2] if raw[4] == BROADCAST_ID else raw[7:-2].replace(_STUFFED, _PATTERN)
-        if len(region) < 2:
+    dxl_id = buf[i + 4]
+    if buf[i + 7] == INST_STATUS:
+        if end - i < 11:
             raise ValueError("packet: status without error byte")
-        return Packet(raw[4], INST_STATUS, region[1], region[2:])
-    return Packet(raw[4], raw[7], None, raw[7:-2].replace(_STUFFED, _PATTERN)[1:])
+        if dxl_id == BROADCAST_ID or buf.find(_STUFFED, i + 7, end - 2) < 0:  # (a fast read's reply is not stuffed)
+            params = bytes(buf[i + 9 : end - 2])
+        else:
+            params = bytes(buf[i + 7 : end - 2]).replace(_STUFFED, _PATTERN)[2:]
+        return _new_packet(Packet, (dxl_id, INST_STATUS, buf[i + 8], params))
+    return _new_packet(Packet, (dxl_id, buf[i + 7], None, bytes(buf[i + 7 : end - 2]).replace(_STUFFED, _PATTERN)[1:]))
 
 
 def parse_packet(raw: bytes | bytearray | memoryview) -> Packet:
@@ -373,7 +381,7 @@ class Dxl2Framer:
         return 7 + length
 
     def check_and_decode(self, buf: bytearray, i: int, n: int) -> Packet:
-        return _checked_packet(bytes(buf[i : i + n]))  # a Packet keeps its params: bytes of its own
+        return _checked_packet(buf, i, i + n)  # a Packet keeps its params: bytes of its own
 
 
 def stream_decoder(max_frame_len: int = 1024) -> StreamDecoder[Packet]:
