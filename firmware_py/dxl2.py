@@ -283,6 +283,19 @@ class Dxl2Receiver(FrameReceiver):
             return n
         return FrameReceiver.poll(self, idle)
 
+    def poll_clean_status(self, nparams):
+        """The length of a clean status of exactly nparams parameters at the read position (dxl_status_at: whole,
+        valid, error 0, nothing to unstuff), taken as poll() takes a frame (at buf[frame_start:], not copied out:
+        its parameters start at frame_start + 9); 0, taking nothing, if the next bytes are anything else."""
+        r = self.r
+        n = dxl_status_at(self.buf, r, self.w, nparams)
+        if n:
+            self.frame_start = r
+            self.frame_len = n
+            self.r = r + n
+            self.frames += 1
+        return n
+
     def poll_packet(self, idle=False):
         """Return the unstuffed packet length (without CRC) of the next valid packet, or 0."""
         while True:

@@ -19,7 +19,7 @@ than the timeout is ever acted on.
 
 from array import array
 
-from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, dxl_goals_patch, dxl_state_take, dxl_status_at
+from firmware_py.dxl2 import Dxl2Receiver, InstructionEncoder, dxl_goals_patch, dxl_state_take
 from firmware_py.gen.dxl_consts import (
     ADDR_BUS_WATCHDOG,
     ADDR_GOAL_POSITION,
@@ -235,25 +235,19 @@ class ServoMaster:
         return got
 
     def _take_clean(self):
-        """_take_statuses' common case, at the receiver's read position: each clean state status (dxl_status_at:
-        whole, valid, error 0, nothing to unstuff) is taken where it lies by one call (dxl_state_take), not copied
-        out first; returns how many were taken. The first that is not clean, and all after it, are left to the
-        general way. (The cycle's servo read, the firmware's part: ~105k -> ~52k instructions on the unix port.)"""
+        """_take_statuses' common case, at the receiver's read position: each clean state status
+        (Dxl2Receiver.poll_clean_status) is taken where it lies by one call (dxl_state_take), not copied out first;
+        returns how many were taken. The first that is not clean, and all after it, are left to the general way.
+        (The cycle's servo read, the firmware's part: ~105k -> ~52k instructions on the unix port.)"""
         rx = self.rx
         got = 0
-        while True:
-            n = dxl_status_at(rx.buf, rx.r, rx.w, STATE_LEN)
-            if not n:
-                return got
-            rx.frame_start = rx.r
-            rx.frame_len = n
-            rx.r += n
-            rx.frames += 1
+        while rx.poll_clean_status(STATE_LEN):
             n = dxl_state_take(rx.buf, rx.frame_start + 9, self._st)
             if n & 3 == 1:  # taken (-1: not ours, or that servo answered already)
                 got += 1
             elif n >= 0:
                 got += self._taken(n)
+        return got
 
     def _wait_reply(self, start):
         """Wait for more of a reply, until timeout_us after `start`; False at the timeout."""

@@ -356,11 +356,7 @@ class LockstepSil:
                 self.proc.wait(5)
                 for stream in (self.proc.stdout, self.proc.stderr):
                     stream.close()
-                self._cpu.close()
-            for link in self.links.values():
-                link.close()
-            if self.clock_link is not None:
-                self.clock_link.close()
+            self._release_channels()
             raise
         self.sim_us = 0
         self._limit_us = 0
@@ -493,12 +489,7 @@ class LockstepSil:
                 self.proc.kill()
                 self.proc.wait(timeout=timeout_s)
         self._thread.join(timeout=timeout_s)
-        if self._cpu is not None:
-            self._cpu.close()
-        for link in self.links.values():
-            link.close()
-        if self.clock_link is not None:
-            self.clock_link.close()
+        self._release_channels()
         if self.bridge is not None:
             self.bridge.close()
         for stream in (self.proc.stdout, self.proc.stderr):
@@ -509,6 +500,15 @@ class LockstepSil:
         link = self.workdir / BUILD_LINK
         if link.is_symlink():  # the build stays in the cache; a kept run's folder holds no link into it
             link.unlink()
+
+    def _release_channels(self) -> None:
+        """Give back the claimed CPU, close the ptys and the clock FIFOs."""
+        if self._cpu is not None:
+            self._cpu.close()
+        for link in self.links.values():
+            link.close()
+        if self.clock_link is not None:
+            self.clock_link.close()
 
     def __enter__(self) -> LockstepSil:
         return self
