@@ -85,8 +85,8 @@ class LinkEncoder:
         b[3] = self.flags | FRAME_FLAG_SIGNED if self.signer is not None else self.flags
         b[4] = self.seq
         b[5] = msg.MSG_ID
-        crc = crc16(b, 2, HEADER_LEN + n, 0)
-        crc = crc16_byte(crc, msg.CRC_EXTRA)
+        b[HEADER_LEN + n] = msg.CRC_EXTRA  # covered, never sent: the CRC runs over it in one call, then writes here
+        crc = crc16(b, 2, HEADER_LEN + n + 1, 0)
         b[HEADER_LEN + n] = crc & 0xFF
         b[HEADER_LEN + n + 1] = crc >> 8
         self.seq = (self.seq + 1) & 0xFF

@@ -8,20 +8,12 @@ incomplete candidate (a false header of a long frame) never holds back a complet
 Every byte that is not part of a delivered frame is counted in `garbage_bytes`.
 """
 
-from firmware_py.gen.dxl_consts import CRC16_TABLE
-
 # the viper versions where the runtime has the emitter (MicroPython), else the bytecode loops (firmware_py.loops);
-# the codecs import crc16 from here
+# the codecs import the CRC from here
 try:
-    from firmware_py.viper import copy_bytes, crc16  # noqa: F401
+    from firmware_py.viper import copy_bytes, crc16, crc16_byte  # noqa: F401
 except (ImportError, SyntaxError, NameError):
-    from firmware_py.loops import copy_bytes, crc16  # noqa: F401
-
-
-def crc16_byte(crc, byte):
-    """One CRC step; used for bytes that are covered but not stored (fishlink's CRC_EXTRA)."""
-    k = (((crc >> 8) ^ byte) & 0xFF) << 1
-    return ((crc << 8) & 0xFFFF) ^ ((CRC16_TABLE[k] << 8) | CRC16_TABLE[k + 1])
+    from firmware_py.loops import copy_bytes, crc16, crc16_byte  # noqa: F401
 
 
 class FrameReceiver:

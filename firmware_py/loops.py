@@ -16,6 +16,12 @@ def crc16(buf, start, end, crc):
     return crc
 
 
+def crc16_byte(crc, byte):
+    """One CRC step; for bytes that are covered but not stored (fishlink's CRC_EXTRA)."""
+    k = (((crc >> 8) ^ byte) & 0xFF) << 1
+    return ((crc << 8) & 0xFFFF) ^ ((CRC16_TABLE[k] << 8) | CRC16_TABLE[k + 1])
+
+
 def copy_bytes(src, start, end, dst, dst_start):
     """dst[dst_start:] = src[start:end] without a slice object (the buffers may be one, dst_start <= start)."""
     for i in range(end - start):

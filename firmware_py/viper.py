@@ -1,10 +1,11 @@
 """The firmware's byte loops and small hot helpers with the viper emitter (MicroPython only; the CRC about 10x the
-bytecode loop, a call about a fifth of a bytecode call): CRC-16/BUYPASS, a plain copy, the DYNAMIXEL unstuffing
-copy, the receiver's check of a whole packet at the read position, the servo master's cyclic work (a clean state
-status taken where it lies, with the Realtime-Tick freshness rule; the goal write patched), the little-endian reads
-of a packet's fields, saturating ages and the 30-bit tick circle. framing.py, dxl2.py, timebase.py and the unix
-and fake HALs import them when the runtime has the emitter, else their bytecode versions, firmware_py.loops (the
-same results: tests compare them). Compile with mpy-cross -march=<arch> for a board."""
+bytecode loop, a call about a fifth of a bytecode call): CRC-16/BUYPASS (of a buffer, and one step for a byte that
+is covered but not stored), a plain copy, the DYNAMIXEL unstuffing copy, the receiver's check of a whole packet at
+the read position, the servo master's cyclic work (a clean state status taken where it lies, with the Realtime-Tick
+freshness rule; the goal write patched), the little-endian reads of a packet's fields, saturating ages and the
+30-bit tick circle. framing.py, dxl2.py, timebase.py and the unix and fake HALs import them when the runtime has the
+emitter, else their bytecode versions, firmware_py.loops (the same results: tests compare them). Compile with
+mpy-cross -march=<arch> for a board."""
 
 import micropython
 
@@ -22,6 +23,15 @@ def crc16(buf: ptr8, start: int, end: int, crc: int) -> int:  # noqa: F821 - vip
         crc = (((crc << 8) & 0xFFFF) ^ ((table[2 * k] << 8) | table[2 * k + 1])) & 0xFFFF
         i += 1
     return crc
+
+
+@micropython.viper
+def crc16_byte(crc: int, byte: int) -> int:
+    """One CRC step, for a byte that is covered but not stored (fishlink's CRC_EXTRA): a bytecode call of the same
+    three lines costs ~2.9k instructions on the unix port, this one about a fifth."""
+    table = ptr8(CRC16_TABLE)  # noqa: F821
+    k = ((crc >> 8) ^ byte) & 0xFF
+    return (((crc << 8) & 0xFFFF) ^ ((table[2 * k] << 8) | table[2 * k + 1])) & 0xFFFF
 
 
 @micropython.viper

@@ -153,7 +153,7 @@ _FISHLINK_KEEP = {"SPEC_HASH", "VERSION_MAJOR", "VERSION_MINOR", "MESSAGE_CLASSE
 # (gen/fast_pack.py) where the runtime has the native emitter: Message.pack_into reads and checks each field in
 # bytecode, ~180k instructions for TELEMETRY's 32 on the unix port, which made every 10th cycle (the p99) 70 %
 # longer; a bytecode function could not make that call without its frame on the heap (35 values on its stack)
-_NATIVE_PACK = ("TELEMETRY",)
+_NATIVE_PACK = ("TELEMETRY", "HEARTBEAT", "HEADING_SAMPLE")
 _STRUCT_CODE = {0: "B", 1: "b", 2: "H", 3: "h", _LAYOUT_U32_LO: "H"}  # by layout code (little-endian)
 
 

@@ -39,16 +39,19 @@ def test_viper_crc_equals_the_bytecode_crc_under_micropython(tmp_path):
         "from firmware_py import framing, loops\n"
         f"cases = {cases!r}\n"
         "assert framing.crc16 is not loops.crc16, 'viper CRC not in use'\n"
+        "assert framing.crc16_byte is not loops.crc16_byte, 'viper CRC step not in use'\n"
         "for c in cases:\n"
         "    b = bytearray(c)\n"
         "    h = len(b) // 2\n"  # continued from the first half's CRC: the same as in one go
+        "    s = framing.crc16(b, 0, len(b) - 1, 0)\n"  # and the last byte as one step (fishlink's CRC_EXTRA)
         "    print(framing.crc16(b, 0, len(b), 0), loops.crc16(b, 0, len(b), 0),\n"
-        "          framing.crc16(b, h, len(b), framing.crc16(b, 0, h, 0)))\n"
+        "          framing.crc16(b, h, len(b), framing.crc16(b, 0, h, 0)), framing.crc16_byte(s, b[-1]),\n"
+        "          loops.crc16_byte(s, b[-1]))\n"
     ))
     assert len(lines) == 50
     for c, line in zip(cases, lines, strict=True):
-        a, b, continued = map(int, line.split())
-        assert a == b == continued == loops.crc16(c, 0, len(c), 0)
+        a, b, continued, step, step_bytecode = map(int, line.split())
+        assert a == b == continued == step == step_bytecode == loops.crc16(c, 0, len(c), 0)
 
 
 def test_viper_copy_and_unstuff_equal_the_bytecode_loops_under_micropython(tmp_path):

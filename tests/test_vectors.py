@@ -341,49 +341,50 @@ import random
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.message import Message, _MAX, _MIN
 
-native = fl.Telemetry.pack_into is not Message.pack_into
 random.seed(7)
-t = fl.Telemetry()
-a = bytearray(80)
-b = bytearray(80)
-same = 0
-for trial in range(300):
-    for k in range(len(t.SLOTS)):
-        c = t.LAYOUT[k]
-        lo, hi = _MIN[c], _MAX[c]
-        if c == 4:  # I32: _MIN/_MAX hold its top 16 bits
-            lo, hi = -(1 << 30), (1 << 30) - 1
-        pick = random.getrandbits(3)
-        v = lo if pick == 0 else hi if pick == 1 else lo + random.getrandbits(16) % (hi - lo + 1)
-        setattr(t, t.SLOTS[k], v)
-    t.pack_into(a, 6)
-    Message.pack_into(t, b, 6)
-    same += a == b
-refused = 0
-for bad in (65536, -1, 1.5, None, 70000):
-    t.cycle_us = bad  # a u16
-    errors = []
-    for pack in (t.pack_into, lambda b, o: Message.pack_into(t, b, o)):
-        try:
-            pack(a, 6)
-            errors.append(None)
-        except ValueError as exc:
-            errors.append(str(exc))
-    refused += errors[0] is not None and errors[0] == errors[1] and "TELEMETRY.cycle_us" in errors[0]
-print(native, same, refused)
+for cls, u16_field in ((fl.Telemetry, "cycle_us"), (fl.Heartbeat, "fault_flags"), (fl.HeadingSample, "time_ms_lo")):
+    native = cls.pack_into is not Message.pack_into
+    a = bytearray(80)
+    b = bytearray(80)
+    t = cls()
+    same = 0
+    for trial in range(300):
+        for k in range(len(t.SLOTS)):
+            c = t.LAYOUT[k]
+            lo, hi = _MIN[c], _MAX[c]
+            pick = random.getrandbits(3)
+            v = lo if pick == 0 else hi if pick == 1 else lo + random.getrandbits(16) % (hi - lo + 1)
+            setattr(t, t.SLOTS[k], v)
+        t.pack_into(a, 6)
+        Message.pack_into(t, b, 6)
+        same += a == b
+    refused = 0
+    for bad in (65536, -1, 1.5, None, 70000):
+        setattr(t, u16_field, bad)
+        errors = []
+        for pack in (t.pack_into, lambda b, o: Message.pack_into(t, b, o)):
+            try:
+                pack(a, 6)
+                errors.append(None)
+            except ValueError as exc:
+                errors.append(str(exc))
+        refused += errors[0] is not None and errors[0] == errors[1] and (t.NAME + "." + u16_field) in errors[0]
+    print(t.NAME, native, same, refused)
 """
 
 
-def test_telemetrys_native_pack_gives_the_generic_packs_bytes():
-    # TELEMETRY is packed by one struct.pack_into call from a native function (gen/fast_pack.py) where the runtime
-    # has the emitter: byte for byte what Message.pack_into gives, on 300 random payloads with the fields' extremes,
+def test_the_native_packs_give_the_generic_packs_bytes():
+    # TELEMETRY, HEARTBEAT and HEADING_SAMPLE (the messages the fish sends every few cycles or once a second) are
+    # packed by one struct.pack_into call from a native function (gen/fast_pack.py) where the runtime has the
+    # emitter: byte for byte what Message.pack_into gives, on 300 random payloads with the fields' extremes each,
     # and a field out of range, negative where unsigned, a float or None is refused as Message.pack_into refuses
     # it (ValueError naming it), in the SIL's .mpy build (native code for x64) and on CPython
     from hil_sim import firmware
 
     proc = firmware.run("micropython", ["-c", _NATIVE_PACK_SCRIPT])
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["True", "300", "5"]
+    names = ("TELEMETRY", "HEARTBEAT", "HEADING_SAMPLE")
+    assert proc.stdout.split("\n")[:-1] == [f"{name} True 300 5" for name in names]
     proc = run_cpython("-c", _NATIVE_PACK_SCRIPT)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split()[1:] == ["300", "5"]
+    assert [line.split()[2:] for line in proc.stdout.split("\n")[:-1]] == [["300", "5"]] * 3

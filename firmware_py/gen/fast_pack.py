@@ -67,3 +67,48 @@ def telemetry_pack_into(self, b, o):
     except Exception:  # not a number, not an integer (TypeError here, struct.error on CPython)
         pass
     Message.pack_into(self, b, o)  # raises ValueError naming the field
+
+
+@micropython.native
+def heartbeat_pack_into(self, b, o):
+    """HEARTBEAT's payload at b[o:o + 14]."""
+    v0 = self.spec_version_major
+    v1 = self.spec_version_minor
+    v2 = self.spec_hash_lo
+    v3 = self.spec_hash_hi
+    v4 = self.uptime_ms_lo
+    v5 = self.uptime_ms_hi
+    v6 = self.mode
+    v7 = self.fault_flags
+    v8 = self.auth
+    try:
+        if (0 <= v0 <= 255 and 0 <= v1 <= 255 and 0 <= v2 <= 65535 and 0 <= v3 <= 65535 and 0 <= v4 <= 65535 and
+                0 <= v5 <= 65535 and 0 <= v6 <= 255 and 0 <= v7 <= 65535 and 0 <= v8 <= 255):
+            pack_into('<BBHHHHBHB', b, o, v0, v1, v2, v3, v4, v5, v6, v7, v8)
+            return
+    except Exception:  # not a number, not an integer (TypeError here, struct.error on CPython)
+        pass
+    Message.pack_into(self, b, o)  # raises ValueError naming the field
+
+
+@micropython.native
+def heading_sample_pack_into(self, b, o):
+    """HEADING_SAMPLE's payload at b[o:o + 18]."""
+    v0 = self.time_ms_lo
+    v1 = self.time_ms_hi
+    v2 = self.sample_count_lo
+    v3 = self.sample_count_hi
+    v4 = self.heading_mrad
+    v5 = self.heading_avg_mrad
+    v6 = self.target_mrad
+    v7 = self.theta2_target_mrad
+    v8 = self.error_mrad
+    try:
+        if (0 <= v0 <= 65535 and 0 <= v1 <= 65535 and 0 <= v2 <= 65535 and 0 <= v3 <= 65535 and
+                -32768 <= v4 <= 32767 and -32768 <= v5 <= 32767 and -32768 <= v6 <= 32767 and
+                -32768 <= v7 <= 32767 and -32768 <= v8 <= 32767):
+            pack_into('<HHHHhhhhh', b, o, v0, v1, v2, v3, v4, v5, v6, v7, v8)
+            return
+    except Exception:  # not a number, not an integer (TypeError here, struct.error on CPython)
+        pass
+    Message.pack_into(self, b, o)  # raises ValueError naming the field

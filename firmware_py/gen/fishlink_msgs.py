@@ -242,6 +242,8 @@ try:  # the native packs where the runtime has the emitter (MicroPython), else M
     from firmware_py.gen import fast_pack
 
     Telemetry.pack_into = fast_pack.telemetry_pack_into
+    Heartbeat.pack_into = fast_pack.heartbeat_pack_into
+    HeadingSample.pack_into = fast_pack.heading_sample_pack_into
     del fast_pack
 except (ImportError, SyntaxError, NameError):
     pass
