@@ -4,9 +4,13 @@ only the firmware's own work is timed.
 
     micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES [plain|keyed [SOAK_CYCLES]]]
     micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES run [COLLECTIONS [t|-]]
+    micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES marked
 `run` only runs CYCLES cycles after the warm-up, as the loop does, then COLLECTIONS more gc.collect() calls: what
 an instruction counter (callgrind) is wrapped around; two counts apart give the instructions of one cycle, or of
-one collection (`-`: without TELEMETRY, whose share two such counts give).
+one collection (`-`: without TELEMETRY, whose share two such counts give). `marked` calls gc.isenabled() after
+each cycle, a C function the cycle never calls, where callgrind (--dump-before=gc_isenabled) dumps its count: one
+count per cycle. It then prints `cycle K FRAMES SAMPLES IMU GC` for each: the frames sent, heading samples taken,
+IMU requests and the scheduled collection (1 or 0) in that cycle, what makes it long.
 Prints `key value` lines: cycles, us_median, us_p99, us_max, gc_cycles and us_gc_cycle_median (the cycles that
 end with the scheduled gc.collect(), one in gc_every_cycles), us_p99_without_gc (the other cycles),
 alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles without collection), alloc_cycles (how many of those
@@ -89,6 +93,41 @@ def run_only(cycles, collections=0, telemetry=True):
     for _ in range(collections):
         gc.collect()
     print("ran", cycles, "collected", collections, "mode", fish.scheduler.mode, "faults", fish.failsafe.flags())
+    return 0
+
+
+def run_marked(cycles):
+    """CYCLES cycles, each followed by the marker call gc.isenabled(); then what each cycle did (as the module's
+    docstring says). The record is made before and printed after, so the cycles count only their own work."""
+    from array import array
+
+    from firmware_py.app import GC_EVERY
+
+    fish, hal = swimming_fish()
+    link = fish.link
+    marker = gc.isenabled
+    frames = array("H", bytearray(2 * cycles))
+    samples = array("H", bytearray(2 * cycles))
+    imu_requests = array("H", bytearray(2 * cycles))
+    imu = hal.ports["imu"]
+    sampler = fish.scheduler.sampler
+    outbox = fish.outbox
+    marker()  # the start and the warm-up end here
+    for k in range(cycles):
+        f0 = outbox.frames_sent
+        s0 = sampler.count
+        i0 = imu.sent
+        next_period(hal.clock)
+        link.host_silent_ms = 0
+        fish.step(0.01)
+        marker()
+        frames[k] = outbox.frames_sent - f0
+        samples[k] = sampler.count - s0
+        imu_requests[k] = imu.sent - i0
+    first = fish.cycle - cycles
+    for k in range(cycles):
+        print("cycle", k, frames[k], samples[k], imu_requests[k], 1 if (first + k + 1) % GC_EVERY == 0 else 0)
+    print("mode", fish.scheduler.mode, "faults", fish.failsafe.flags())
     return 0
 
 
@@ -191,6 +230,8 @@ def main(cycles, keyed=False, soak_cycles=0):
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[2] == "marked":
+        sys.exit(run_marked(int(sys.argv[1])))
     if len(sys.argv) > 2 and sys.argv[2] == "run":
         sys.exit(run_only(int(sys.argv[1]), int(sys.argv[3]) if len(sys.argv) > 3 else 0,
                           len(sys.argv) <= 4 or sys.argv[4] != "-"))

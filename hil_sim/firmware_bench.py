@@ -11,7 +11,10 @@ does float math and memory traffic, which scale differently on a Cortex-M: treat
 The same ratio without the host's timing noise (with valgrind): the instructions the unix port executes for one
 cycle and for one pystone, counted by callgrind (the same count on every run, whatever else the machine is
 doing), give a board's cycle as (cycle instructions / pystone instructions) / the board's pystones per second.
-That is the median-like steady cycle, and the cycle that ends with the scheduled collection; a p99 needs times.
+That is the mean steady cycle and the cycle that ends with the scheduled collection; and, each of 1000 cycles
+counted on its own (callgrind dumps its count at a marker call between cycles), the median, p99 and slowest cycle,
+with what the slowest did: the p99 measured, not assumed to be a cycle that sends TELEMETRY (the heading sample's
+was slower).
 """
 
 from __future__ import annotations
@@ -114,12 +117,11 @@ def _instructions(args: list[str]) -> int:
 
 
 def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: int = 10,
-                         loops: tuple[int, int] = (500, 1500)) -> dict | None:
-    """Instruction counts (callgrind) on the unix port: cycle_instructions (a steady cycle on the fakes, the
-    scheduled collection's share taken out), telemetry_cycle_instructions (a cycle that sends TELEMETRY, one in
-    LOOP_HZ / TELEM_HZ: the p99 cycle, as the heading sample and the heartbeat come once a second),
-    gc_collect_instructions (one gc.collect() of the swimming fish's heap) and pystone_instructions (one pystone
-    loop): each the difference of two runs of different lengths, so that start-up cancels. None without valgrind."""
+                         loops: tuple[int, int] = (500, 1500), window: int = 1000) -> dict | None:
+    """Instruction counts (callgrind) on the unix port: cycle_instructions (the mean steady cycle on the fakes, the
+    scheduled collection's share taken out), gc_collect_instructions (one gc.collect() of the swimming fish's heap)
+    and pystone_instructions (one pystone loop), each the difference of two runs of different lengths, so that
+    start-up cancels; and the distribution of `window` single cycles (cycle_distribution). None without valgrind."""
     import shutil
 
     from firmware_py.app import GC_EVERY
@@ -134,31 +136,64 @@ def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: in
     # 2.8M instructions apart)
     width = len(str(collections))
     runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width, "t"]) for n in cycles]
-    quiet = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width, "-"]) for n in cycles]
     collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections), "t"])
     stones = [_instructions([str(PYSTONE), str(n)]) for n in loops]
     collect = (collected - runs[1]) / collections
     cycle = (runs[1] - runs[0]) / (long - short) - collect / GC_EVERY
-    without = (quiet[1] - quiet[0]) / (long - short) - collect / GC_EVERY
-    from firmware_py.params import TABLE
+    return {"cycle_instructions": cycle, "gc_collect_instructions": collect,
+            "pystone_instructions": (stones[1] - stones[0]) / (3 * (loops[1] - loops[0])),  # 3 runs of LOOPS
+            **cycle_distribution(window)}
 
-    defaults = {row[0]: row[2] for row in TABLE}
-    every = defaults["LOOP_HZ"] // defaults["TELEM_HZ"]  # cycles per TELEMETRY
-    return {"cycle_instructions": cycle, "telemetry_cycle_instructions": without + (cycle - without) * every,
-            "gc_collect_instructions": collect,
-            "pystone_instructions": (stones[1] - stones[0]) / (3 * (loops[1] - loops[0]))}  # 3 runs of LOOPS
+
+def cycle_distribution(window: int = 1000) -> dict:
+    """Each of `window` steady cycles counted on its own (selftest_cycle's `marked` run: callgrind dumps its count
+    at a marker call after each cycle), so the p99 is measured, not assumed: cycle_median_instructions,
+    cycle_p99_instructions and cycle_max_instructions over the cycles without the scheduled collection (the p99
+    is the value below which 99 % of them lie, as the timed p99), gc_cycle_instructions (a cycle that ends with
+    it), and slow_cycles: what the slowest 1 % did, [{"instructions", "frames", "samples", "imu_requests"}] (frames
+    sent, heading samples taken, IMU requests: 2 when it also read the calibration), slowest first. A 1000-cycle
+    window is 10 s of swimming: 100 TELEMETRY frames, 10 heartbeats, 10 calibration reads, the fakes' 10 tail
+    beats."""
+    import tempfile
+
+    if window < 100:
+        raise ValueError("window: at least 100 cycles (the p99 is the slowest 1 %)")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "cg.out"
+        proc = firmware.run("micropython", ["-m", "firmware_py.selftest_cycle", str(window), "marked"], 900,
+                            check=True, extra_env={"PYTHONHASHSEED": "0"},
+                            prefix=("valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
+                                    "--dump-before=gc_isenabled"))
+        dumps = sorted(Path(tmp).glob("cg.out.*"), key=lambda p: int(p.suffix[1:]))
+        # dump k holds what ran since dump k - 1: the first, the start and the warm-up; then one cycle each
+        counts = [callgrind_total(p) for p in dumps[1:]]
+    done = [line.split()[1:] for line in proc.stdout.splitlines() if line.startswith("cycle ")]
+    if len(counts) != window or len(done) != window:
+        raise ValueError(f"callgrind: {len(counts)} cycle counts for {window} cycles (a micropython without its "
+                         "symbols has no gc_isenabled to dump at)")
+    cycles = [(n, int(f), int(s), int(i), int(g)) for n, (_, f, s, i, g) in zip(counts, done, strict=True)]
+    steady = sorted((c for c in cycles if not c[4]), reverse=True)
+    collected = [c[0] for c in cycles if c[4]]
+    quantile = sorted(c[0] for c in steady)
+    p99 = quantile[min(len(quantile) - 1, int(0.99 * len(quantile)))]
+    slow = [c for c in steady if c[0] >= p99]
+    return {"cycle_median_instructions": statistics.median(quantile), "cycle_p99_instructions": p99,
+            "cycle_max_instructions": quantile[-1], "window_cycles": window,
+            "gc_cycle_instructions": statistics.median(collected) if collected else None,
+            "slow_cycles": [{"instructions": n, "frames": f, "samples": s, "imu_requests": i}
+                            for n, f, s, i, _ in slow]}
 
 
 def project_instructions(counts: dict, figures: dict) -> None:
-    """Each board's steady cycle and collection cycle in ms from the instruction counts (in `figures`)."""
+    """Each board's mean, p99 and collection cycle in ms from the instruction counts (in `figures`)."""
     figures["instructions"] = counts
     per_stone = counts["pystone_instructions"]
     for name, (_, rate) in BOARDS.items():
         if name in figures["boards"]:
             board = figures["boards"][name]
             board["cycle_ms_by_instructions"] = counts["cycle_instructions"] / per_stone / rate * 1000
-            board["telemetry_cycle_ms_by_instructions"] = (counts["telemetry_cycle_instructions"] / per_stone / rate
-                                                           * 1000)
+            board["cycle_p99_ms_by_instructions"] = counts["cycle_p99_instructions"] / per_stone / rate * 1000
+            board["period_share_by_instructions"] = board["cycle_p99_ms_by_instructions"] * 1000 / PERIOD_US
             board["gc_cycle_ms_by_instructions"] = (counts["cycle_instructions"] + counts["gc_collect_instructions"]) \
                 / per_stone / rate * 1000
 
@@ -234,19 +269,25 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
                      f"{b['cycle_p99_without_gc_ms']:>14.2f} {b['gc_cycle_ms']:>12.2f}")
     counts = figures.get("instructions")
     if counts:
-        lines.append(f"by instruction count (callgrind, no timing noise): a cycle "
-                     f"{counts['cycle_instructions'] / 1000:.1f}k instructions, one that sends TELEMETRY (the p99) "
-                     f"{counts['telemetry_cycle_instructions'] / 1000:.1f}k, the scheduled gc.collect() "
-                     f"+{counts['gc_collect_instructions'] / 1000:.1f}k, a pystone "
-                     f"{counts['pystone_instructions'] / 1000:.2f}k")
-        lines.append(f"{'board':<22} {'cycle ms':>9} {'of 10 ms':>9} {'telemetry cycle ms':>19} {'of 10 ms':>9} "
+        slow = counts["slow_cycles"]
+        k = {key: value / 1000 for key, value in counts.items() if key.endswith("_instructions") and value}
+        lines.append(f"by instruction count (callgrind, no timing noise): a cycle {k['cycle_instructions']:.1f}k "
+                     f"instructions (mean); of {counts['window_cycles']} cycles counted one by one, median "
+                     f"{k['cycle_median_instructions']:.1f}k, p99 {k['cycle_p99_instructions']:.1f}k, max "
+                     f"{k['cycle_max_instructions']:.1f}k; the scheduled gc.collect() "
+                     f"+{k['gc_collect_instructions']:.1f}k; a pystone {k['pystone_instructions']:.2f}k")
+        lines.append(f"the slowest 1 % ({len(slow)} cycles): " + ", ".join(
+            f"{c['instructions'] / 1000:.0f}k ({c['frames']} frame{'s' if c['frames'] != 1 else ''}"
+            f"{', a heading sample' if c['samples'] else ''}"
+            f"{', the IMU calibration read' if c['imu_requests'] > 1 else ''})" for c in slow))
+        lines.append(f"{'board':<22} {'cycle ms':>9} {'of 10 ms':>9} {'p99 ms':>9} {'of 10 ms':>9} "
                      f"{'gc cycle ms':>12}")
         for name, b in figures["boards"].items():
             if (boards and name not in boards) or "cycle_ms_by_instructions" not in b:
                 continue
             lines.append(f"{b['label']:<22} {b['cycle_ms_by_instructions']:>9.2f} "
                          f"{10 * b['cycle_ms_by_instructions']:>8.0f}% "
-                         f"{b['telemetry_cycle_ms_by_instructions']:>19.2f} "
-                         f"{10 * b['telemetry_cycle_ms_by_instructions']:>8.0f}% "
+                         f"{b['cycle_p99_ms_by_instructions']:>9.2f} "
+                         f"{100 * b['period_share_by_instructions']:>8.0f}% "
                          f"{b['gc_cycle_ms_by_instructions']:>12.2f}")
     return lines

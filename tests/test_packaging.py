@@ -151,11 +151,20 @@ def test_bench_firmware_projects_the_boards_from_instruction_counts_too(tmp_path
     # a cycle is some hundred thousand instructions of the unix port, a pystone some ten thousand
     assert 50_000 < counts["cycle_instructions"] < 5_000_000 and 5_000 < counts["pystone_instructions"] < 500_000
     assert counts["gc_collect_instructions"] > 10_000
-    # a cycle that sends TELEMETRY costs more than the mean cycle, and less than the mean plus ten of them
-    assert counts["cycle_instructions"] < counts["telemetry_cycle_instructions"] < 10 * counts["cycle_instructions"]
+    # 1000 cycles counted one by one: the p99 is the 10th slowest of those without the scheduled collection, the
+    # slowest 1 % each send a frame or take a heading sample (the cycles' slow jobs), and the mean lies between the
+    # median and the slowest
+    assert counts["window_cycles"] == 1000
+    slow = counts["slow_cycles"]
+    assert len(slow) >= 9 and all(c["instructions"] >= counts["cycle_p99_instructions"] for c in slow)
+    assert all(c["frames"] or c["samples"] for c in slow)
+    assert (counts["cycle_median_instructions"] < counts["cycle_instructions"] < counts["cycle_p99_instructions"]
+            <= counts["cycle_max_instructions"] < 10 * counts["cycle_instructions"])
+    assert counts["gc_cycle_instructions"] > counts["cycle_max_instructions"]
     board = figures["boards"]["rp2040"]
-    assert board["telemetry_cycle_ms_by_instructions"] == pytest.approx(
-        counts["telemetry_cycle_instructions"] / counts["pystone_instructions"] / 1.2)
+    assert board["cycle_p99_ms_by_instructions"] == pytest.approx(
+        counts["cycle_p99_instructions"] / counts["pystone_instructions"] / 1.2)
+    assert board["period_share_by_instructions"] == pytest.approx(board["cycle_p99_ms_by_instructions"] / 10)
     expected = counts["cycle_instructions"] / counts["pystone_instructions"] / 1200.0 * 1000
     assert board["cycle_ms_by_instructions"] == pytest.approx(expected)
     assert board["gc_cycle_ms_by_instructions"] == pytest.approx(
