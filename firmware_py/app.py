@@ -53,6 +53,9 @@ class Firmware:
         # cycles_hi, cycles_lo: the cycle counter as u32 halves (TELEMETRY.cycle); cycle: cycles modulo 2**30, for
         # scheduling slow work; sample_psi_mrad: the last heading sample the controller got (unwrapped)
         self.cycles_hi = self.cycles_lo = self.cycle = self.overruns = self.cycle_us = self.sample_psi_mrad = 0
+        # slow_cycle: this cycle did slow work of its own (a heading sample, the IMU's calibration read), so the
+        # telemetry's jobs wait for the next (TelemetryPublisher)
+        self.slow_cycle = False
         self.gc_each_cycle = True
         self.hal = hal
         self.clock = hal.clock
@@ -176,10 +179,13 @@ class Firmware:
         self.imu.request()
         self.master.collect_state()
         self.imu.collect()
+        self.slow_cycle = False
         if self.cycle % 100 == 50:
             self.imu.read_calibration()
+            self.slow_cycle = True
         if self.master.fresh[0] and self.scheduler.sampler.update(self.master.pos[0], self.imu.yaw_mrad, now):
-            self.on_sample(now)
+            self.on_sample()
+            self.slow_cycle = True
         self._act(step_ms, dt_s)
         self.cycle = (self.cycle + 1) & 0x3FFFFFFF
         self.cycles_lo += 1
@@ -203,9 +209,9 @@ class Firmware:
         self.telemetry.tick(step_ms)
         self.param_server.tick()
 
-    def on_sample(self, now):
+    def on_sample(self):
         s = self.scheduler.sampler
         use_avg = self.params.get("HDG_SOURCE") == 1
         self.sample_psi_mrad = s.average_mrad if use_avg else s.heading_mrad
         self.scheduler.on_sample(self.sample_psi_mrad)
-        self.telemetry.heading_sample(now)
+        self.telemetry.heading_sample()

@@ -9,8 +9,9 @@ only the firmware's own work is timed.
 an instruction counter (callgrind) is wrapped around; two counts apart give the instructions of one cycle, or of
 one collection (`-`: without TELEMETRY, whose share two such counts give). `marked` calls gc.isenabled() after
 each cycle, a C function the cycle never calls, where callgrind (--dump-before=gc_isenabled) dumps its count: one
-count per cycle. It then prints `cycle K FRAMES SAMPLES IMU GC` for each: the frames sent, heading samples taken,
-IMU requests and the scheduled collection (1 or 0) in that cycle, what makes it long.
+count per cycle. It then prints `cycle K FRAMES FILLED SAMPLES IMU GC` for each: the frames sent, whether it filled a
+frame's fields (sent by the next cycle), heading samples taken, IMU requests and the scheduled collection (1 or 0)
+in that cycle, what makes it long.
 Prints `key value` lines: cycles, us_median, us_p99, us_max, gc_cycles and us_gc_cycle_median (the cycles that
 end with the scheduled gc.collect(), one in gc_every_cycles), us_p99_without_gc (the other cycles),
 alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles without collection), alloc_cycles (how many of those
@@ -109,7 +110,9 @@ def run_marked(cycles):
     frames = array("H", bytearray(2 * cycles))
     samples = array("H", bytearray(2 * cycles))
     imu_requests = array("H", bytearray(2 * cycles))
+    filled = bytearray(cycles)
     imu = hal.ports["imu"]
+    telemetry = fish.telemetry
     sampler = fish.scheduler.sampler
     outbox = fish.outbox
     marker()  # the start and the warm-up end here
@@ -124,9 +127,11 @@ def run_marked(cycles):
         frames[k] = outbox.frames_sent - f0
         samples[k] = sampler.count - s0
         imu_requests[k] = imu.sent - i0
+        filled[k] = telemetry._filled is not None
     first = fish.cycle - cycles
     for k in range(cycles):
-        print("cycle", k, frames[k], samples[k], imu_requests[k], 1 if (first + k + 1) % GC_EVERY == 0 else 0)
+        gc_done = 1 if (first + k + 1) % GC_EVERY == 0 else 0
+        print("cycle", k, frames[k], filled[k], samples[k], imu_requests[k], gc_done)
     print("mode", fish.scheduler.mode, "faults", fish.failsafe.flags())
     return 0
 

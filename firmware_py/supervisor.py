@@ -32,13 +32,18 @@ class ServoSupervisor:
         self.cause = ""
         self.enabled = False  # from the end of a clean boot
         self.recovered = False  # this cycle did a (long) re-arm
+        # what was read since the last TELEMETRY took it, in SERVO_STATE's places: bit k servo k's torque read off,
+        # bit 2 + k its Bus Watchdog read tripped (a servo re-armed in the cycle that saw it is still reported)
+        self.faults_seen = 0
 
     def _problem(self, k, goal):
         """Why servo k is not doing what it was told, or None; `goal` is its goal register this cycle."""
         m = self.master
         if m.torque[k] != 1:
+            self.faults_seen |= 1 << k
             return "torque off (rebooted or browned out)"
         if m.watchdog[k] == WATCHDOG_TRIPPED:
+            self.faults_seen |= 4 << k
             return "bus watchdog ran out"
         if self.stall_ms[k] >= self._values[self._stall_ms_i]:
             return "not following its goal " + str(goal) + " (jammed?)"
@@ -93,6 +98,15 @@ class ServoSupervisor:
             why = why + "; re-arm: " + error
         self.stopped |= 1 << k
         self.cause = name + " stopped: " + why
+
+    def take_servo_state(self):
+        """TELEMETRY's servo_state: each servo's Torque Enable and Bus Watchdog as read this cycle, and a torque
+        read off or a watchdog read tripped in any cycle since the last call (then forgotten)."""
+        m = self.master
+        seen = self.faults_seen
+        self.faults_seen = 0
+        return ((((m.torque[0] == 1) | ((m.torque[1] == 1) << 1)) & ~seen) | (seen & 0xC)
+                | ((m.watchdog[0] == WATCHDOG_TRIPPED) << 2) | ((m.watchdog[1] == WATCHDOG_TRIPPED) << 3))
 
     def clear(self):
         """CLEAR_FAULT: set the stopped servos up again; True if none is left stopped."""

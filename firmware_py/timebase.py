@@ -24,7 +24,7 @@ class Uptime:
 
     def __init__(self, clock, start_ms=0):
         self.clock = clock
-        self._last = clock.ticks_us()
+        self.last_ticks = clock.ticks_us()  # the clock's tick at the last update (this cycle's)
         self._us = 0  # microseconds not yet counted into the milliseconds
         self.hi = (start_ms >> 16) & 0xFFFF
         self.lo = start_ms & 0xFFFF
@@ -35,8 +35,8 @@ class Uptime:
     def update(self):
         clock = self.clock
         now = clock.ticks_us()
-        d = clock.ticks_diff(now, self._last)
-        self._last = now
+        d = clock.ticks_diff(now, self.last_ticks)
+        self.last_ticks = now
         if d < 0:  # the clock cannot go back; a tick from before the last one is ignored
             d = 0
         us = self._us + d

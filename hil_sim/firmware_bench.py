@@ -150,8 +150,9 @@ def cycle_distribution(window: int = 1000) -> dict:
     at a marker call after each cycle), so the p99 is measured, not assumed: cycle_median_instructions,
     cycle_p99_instructions and cycle_max_instructions over the cycles without the scheduled collection (the p99
     is the value below which 99 % of them lie, as the timed p99), gc_cycle_instructions (a cycle that ends with
-    it), and slow_cycles: what the slowest 1 % did, [{"instructions", "frames", "samples", "imu_requests"}] (frames
-    sent, heading samples taken, IMU requests: 2 when it also read the calibration), slowest first. A 1000-cycle
+    it), and slow_cycles: what the slowest 1 % did, [{"instructions", "frames", "filled", "samples",
+    "imu_requests"}] (frames sent, a frame's fields filled, heading samples taken, IMU requests: 2 when it also read
+    the calibration), slowest first. A 1000-cycle
     window is 10 s of swimming: 100 TELEMETRY frames, 10 heartbeats, 10 calibration reads, the fakes' 10 tail
     beats."""
     import tempfile
@@ -171,17 +172,17 @@ def cycle_distribution(window: int = 1000) -> dict:
     if len(counts) != window or len(done) != window:
         raise ValueError(f"callgrind: {len(counts)} cycle counts for {window} cycles (a micropython without its "
                          "symbols has no gc_isenabled to dump at)")
-    cycles = [(n, int(f), int(s), int(i), int(g)) for n, (_, f, s, i, g) in zip(counts, done, strict=True)]
-    steady = sorted((c for c in cycles if not c[4]), reverse=True)
-    collected = [c[0] for c in cycles if c[4]]
+    cycles = [(n, *map(int, fields[1:])) for n, fields in zip(counts, done, strict=True)]
+    steady = sorted((c for c in cycles if not c[5]), reverse=True)
+    collected = [c[0] for c in cycles if c[5]]
     quantile = sorted(c[0] for c in steady)
     p99 = quantile[min(len(quantile) - 1, int(0.99 * len(quantile)))]
     slow = [c for c in steady if c[0] >= p99]
     return {"cycle_median_instructions": statistics.median(quantile), "cycle_p99_instructions": p99,
             "cycle_max_instructions": quantile[-1], "window_cycles": window,
             "gc_cycle_instructions": statistics.median(collected) if collected else None,
-            "slow_cycles": [{"instructions": n, "frames": f, "samples": s, "imu_requests": i}
-                            for n, f, s, i, _ in slow]}
+            "slow_cycles": [{"instructions": n, "frames": f, "filled": filled, "samples": s, "imu_requests": i}
+                            for n, f, filled, s, i, _ in slow]}
 
 
 def project_instructions(counts: dict, figures: dict) -> None:
@@ -277,8 +278,8 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
                      f"{k['cycle_max_instructions']:.1f}k; the scheduled gc.collect() "
                      f"+{k['gc_collect_instructions']:.1f}k; a pystone {k['pystone_instructions']:.2f}k")
         lines.append(f"the slowest 1 % ({len(slow)} cycles): " + ", ".join(
-            f"{c['instructions'] / 1000:.0f}k ({c['frames']} frame{'s' if c['frames'] != 1 else ''}"
-            f"{', a heading sample' if c['samples'] else ''}"
+            f"{c['instructions'] / 1000:.0f}k ({c['frames']} frame{'s' if c['frames'] != 1 else ''} sent"
+            f"{', a frame filled' if c['filled'] else ''}{', a heading sample' if c['samples'] else ''}"
             f"{', the IMU calibration read' if c['imu_requests'] > 1 else ''})" for c in slow))
         lines.append(f"{'board':<22} {'cycle ms':>9} {'of 10 ms':>9} {'p99 ms':>9} {'of 10 ms':>9} "
                      f"{'gc cycle ms':>12}")

@@ -152,12 +152,12 @@ def test_bench_firmware_projects_the_boards_from_instruction_counts_too(tmp_path
     assert 50_000 < counts["cycle_instructions"] < 5_000_000 and 5_000 < counts["pystone_instructions"] < 500_000
     assert counts["gc_collect_instructions"] > 10_000
     # 1000 cycles counted one by one: the p99 is the 10th slowest of those without the scheduled collection, the
-    # slowest 1 % each send a frame or take a heading sample (the cycles' slow jobs), and the mean lies between the
-    # median and the slowest
+    # slowest 1 % each did slow work (sent or filled a frame, took a heading sample, read the IMU's calibration),
+    # and the mean lies between the median and the slowest
     assert counts["window_cycles"] == 1000
     slow = counts["slow_cycles"]
     assert len(slow) >= 9 and all(c["instructions"] >= counts["cycle_p99_instructions"] for c in slow)
-    assert all(c["frames"] or c["samples"] for c in slow)
+    assert all(c["frames"] or c["filled"] or c["samples"] or c["imu_requests"] > 1 for c in slow)
     assert (counts["cycle_median_instructions"] < counts["cycle_instructions"] < counts["cycle_p99_instructions"]
             <= counts["cycle_max_instructions"] < 10 * counts["cycle_instructions"])
     assert counts["gc_cycle_instructions"] > counts["cycle_max_instructions"]
