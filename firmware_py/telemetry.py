@@ -54,7 +54,8 @@ class TelemetryPublisher:
         self._telem_ms = age_add(self._telem_ms, step_ms)
         self._beat_ms = age_add(self._beat_ms, step_ms)
         # one job a cycle while the loop has cycles to spare (4 or more a telemetry period); a slower loop (or one
-        # with telemetry off) does all that is due at once, slow cycle or not
+        # with telemetry off) does all that is due at once, slow cycle or not. TELEMETRY first (its values are this
+        # cycle's: at most a slow cycle and a waiting send delay them); a sample's frame has its time already
         jobs = 1 if telem_hz and 4 * step_ms * telem_hz <= 1000 else 6
         if jobs == 1 and f.slow_cycle:
             return
@@ -63,6 +64,14 @@ class TelemetryPublisher:
             if self._filled is not None:
                 f.outbox.send(self._filled)
                 self._filled = None
+            elif telem_hz and self._telem_ms >= 1000 // telem_hz:
+                self._telem_ms -= 1000 // telem_hz  # the due time kept: a frame that waited a cycle keeps the rate
+                if self._telem_ms >= 1000 // telem_hz:  # (one more period behind: a stall, not a wait)
+                    self._telem_ms = 0
+                self.fill_telemetry()
+                self._filled = self.m_tel
+            elif self._sample_due:
+                self._fill_sample()
             elif self._beat_ms >= 1000:
                 self._beat_ms = 0
                 hb = self.m_hb
@@ -72,14 +81,6 @@ class TelemetryPublisher:
                 hb.fault_flags = f.failsafe.flags()
                 hb.auth = f.auth.state
                 f.outbox.send(hb)
-            elif self._sample_due:
-                self._fill_sample()
-            elif telem_hz and self._telem_ms >= 1000 // telem_hz:
-                self._telem_ms -= 1000 // telem_hz  # the due time kept: a frame that waited a cycle keeps the rate
-                if self._telem_ms >= 1000 // telem_hz:  # (one more period behind: a stall, not a wait)
-                    self._telem_ms = 0
-                self.fill_telemetry()
-                self._filled = self.m_tel
             else:
                 return
 

@@ -310,6 +310,50 @@ def test_a_wrong_freshness_baseline_is_taken_again_not_kept():
     assert master.late > late
 
 
+def test_the_telemetry_does_one_job_a_cycle_and_keeps_its_rates():
+    """TELEMETRY's fields are filled in one cycle and the frame sent in the next, a heading sample's frame likewise,
+    the heartbeat is one job: at 100 Hz no cycle sends more than one frame, none sends one in a cycle that took a
+    heading sample or read the IMU's calibration, and over 10 s TELEMETRY keeps 10 Hz (each frame 80-120 ms after
+    the last: a slow cycle and a frame waiting to be sent delay it), HEARTBEAT 1 Hz, and every heading sample is
+    published. Each TELEMETRY carries the motor angle and uptime of the cycle before the one that sent it. A loop of
+    10 Hz (no cycles to spare) sends every frame due."""
+    from firmware_py.units import pulses_to_mrad, wrap_pulses
+
+    fish, clock, ports = _stepped_fish(0)
+    ports["imu"] = fake.FakeImu()
+    fish.imu.port = ports["imu"]
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, 50)
+    heard = ports["link"].heard
+    sampler = fish.scheduler.sampler
+    samples0 = sampler.count
+    theta1 = {}  # uptime (ms) -> motor 1's angle as TELEMETRY reports it, each cycle
+    start = len(heard)
+    for _ in range(1000):
+        n, count = len(heard), sampler.count
+        calibration = fish.cycle % 100 == 50
+        _swim_cycles(fish, clock, 1)
+        assert len(heard) - n <= 1, [m.name for m in heard[n:]]
+        if sampler.count != count or calibration:
+            assert len(heard) == n, (heard[n].name, "sent in a slow cycle")
+        theta1[fish.uptime.ms()] = pulses_to_mrad(wrap_pulses(fish.master.pos[0]))
+    names = [m.name for m in heard[start:]]
+    tel = [m for m in heard[start:] if m.name == "TELEMETRY"]
+    times = np.array([m.time_ms for m in tel])
+    assert len(tel) in (99, 100, 101) and np.all((np.diff(times) >= 80) & (np.diff(times) <= 120))
+    assert names.count("HEARTBEAT") == 10
+    assert names.count("HEADING_SAMPLE") == sampler.count - samples0 >= 9
+    assert all(m.theta1_mrad == theta1[m.time_ms] for m in tel)  # the filling cycle's state, with its time
+    fish, clock, ports = _stepped_fish(0)
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    for _ in range(30):
+        fish.link.host_silent_ms = 0
+        clock.t += 100_000
+        fish.step(0.1)
+    names = [m.name for m in ports["link"].heard]
+    assert names.count("TELEMETRY") >= 29 and names.count("HEARTBEAT") == 3
+
+
 def test_uptime_wraps_at_2_to_the_32():
     fish, clock, ports = _stepped_fish(0, {"uptime_start_ms": 2**32 - 1500})
     for _ in range(30):
