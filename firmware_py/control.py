@@ -30,6 +30,8 @@ class HeadingSampler:
         self._have = False
         self._sum = 0
         self._n = 0
+        self._frac_num = 0  # the last crossing's interpolation (_crossing, then _interpolate)
+        self._span = 1
 
     def reset(self):
         self._have = False
@@ -66,20 +68,26 @@ class HeadingSampler:
         return True
 
     def _crossing(self, pos1, yaw_mrad, t_us):
-        """Motor 1 crossed a multiple of a turn between the last cycle and this one: the sample, interpolated."""
+        """Motor 1 crossed a multiple of a turn between the last cycle and this one: the sample, interpolated. (In
+        two parts, so that each frame fits in the 11 words MicroPython keeps off the heap: the one function took
+        17, a heap frame at every tail beat, ~20k instructions on the unix port.)"""
+        p0 = self._prev_pos
+        k = pos1 // TURN
+        if k < p0 // TURN:
+            k = p0 // TURN  # the multiple of a turn crossed: the start of the later of the two turns
+        self._frac_num = k * TURN - p0  # the step's fraction before the crossing: _frac_num / _span
+        self._span = pos1 - p0
+        self._interpolate(yaw_mrad, t_us)
+
+    def _interpolate(self, yaw_mrad, t_us):
         clock = self.clock
         dt = clock.ticks_diff(t_us, self._prev_t)
-        p0 = self._prev_pos
-        turn0, turn1 = p0 // TURN, pos1 // TURN
-        boundary = turn1 * TURN if turn1 > turn0 else turn0 * TURN  # the multiple of a turn crossed
-        span = pos1 - p0
-        frac_num = boundary - p0  # fraction = frac_num / span
-        crossing_us = (self._prev_t + dt * frac_num // span) & ((1 << 30) - 1)
+        crossing_us = (self._prev_t + dt * self._frac_num // self._span) & ((1 << 30) - 1)
         if self.count and self.age_us < AGE_MAX_US:
             self.period_us = clock.ticks_diff(crossing_us, self.time_us)
         self.age_us = clock.ticks_diff(t_us, crossing_us)
         self.time_us = crossing_us
-        self.heading_mrad = self._prev_yaw + (yaw_mrad - self._prev_yaw) * frac_num // span
+        self.heading_mrad = self._prev_yaw + (yaw_mrad - self._prev_yaw) * self._frac_num // self._span
         if self._n:
             self.average_mrad = self._sum // self._n
         self._sum = 0
@@ -99,6 +107,7 @@ class HeadingController:
         self.command_q8 = 0  # slew-limited theta2 sent to motor 2
         self.error_mrad = 0
         self._last_sample_us = -1  # none yet (ticks are never negative)
+        self._dt_us = -1  # from the last sample to this one (-1: none before)
         self._version = -1  # the parameters' version the gains below were taken at
         self._kp_milli = 0
         self._lim_q8 = 0
@@ -112,46 +121,56 @@ class HeadingController:
 
     def on_sample(self, target_mrad, psi_mrad, t_us, clock):
         """A new heading sample (target and heading in mrad, the heading unwrapped): recompute the theta2 target
-        (P, or PI with anti-windup); returns it (Q8)."""
-        p = self.params
-        if p.version != self._version:  # floats only when a parameter changed
-            self._version = p.version
-            self._kp_milli = to_milli(p.get("HDG_KP"))
-            self._lim_q8 = rad_to_q8(p.get("THETA2_MAX"))
-            self._lim_urad = to_milli(p.get("THETA2_MAX")) * 1000 + 1000  # beyond the exact limit (Q8) below
-        error = wrap_mrad(target_mrad - psi_mrad)
-        self.error_mrad = error
-        dt_us = -1 if self._last_sample_us < 0 else clock.ticks_diff(t_us, self._last_sample_us)
+        (P, or PI with anti-windup); returns it (Q8). (The gains, the P law and the PI law each in a function of
+        their own: each frame within the 11 words MicroPython keeps off the heap, where the one function took 21, a
+        heap frame at every tail beat.)"""
+        if self.params.version != self._version:  # floats only when a parameter changed
+            self._take_gains()
+        self.error_mrad = wrap_mrad(target_mrad - psi_mrad)
+        self._dt_us = -1 if self._last_sample_us < 0 else clock.ticks_diff(t_us, self._last_sample_us)
         self._last_sample_us = t_us
-        value = self._kp_milli * error  # the P term, exact in urad (KP 20 and pi: 62.8 million)
-        ki = p.get("HDG_KI")
-        if ki > 0:  # PI: the law in floats, as written (a few floats a sample)
-            lim = p.get("THETA2_MAX")
-            e = error / 1000
-            unsat = value / 1e6 + ki * self.integral
-            if dt_us > 0:
-                saturated_same_way = (unsat > lim and e > 0) or (unsat < -lim and e < 0)
-                if not saturated_same_way:  # conditional integration: no wind-up while saturated
-                    self.integral += e * dt_us / 1e6
-                bound = p.get("HDG_I_MAX") / ki
-                if self.integral > bound:
-                    self.integral = bound
-                elif self.integral < -bound:
-                    self.integral = -bound
-            q8 = rad_to_q8(value / 1e6 + ki * self.integral)
-        else:  # P: limited first, so that the Q8 conversion stays below 2**30 (no long int on a board)
-            if value > self._lim_urad:
-                value = self._lim_urad
-            elif value < -self._lim_urad:
-                value = -self._lim_urad
-            q8 = urad_to_q8(value)
-        lim_q8 = self._lim_q8
-        if q8 > lim_q8:
-            q8 = lim_q8
-        elif q8 < -lim_q8:
-            q8 = -lim_q8
+        q8 = self._pi_q8() if self.params.get("HDG_KI") > 0 else self._p_q8()
+        if q8 > self._lim_q8:
+            q8 = self._lim_q8
+        elif q8 < -self._lim_q8:
+            q8 = -self._lim_q8
         self.target_q8 = q8
         return q8
+
+    def _take_gains(self):
+        p = self.params
+        self._version = p.version
+        self._kp_milli = to_milli(p.get("HDG_KP"))
+        self._lim_q8 = rad_to_q8(p.get("THETA2_MAX"))
+        self._lim_urad = to_milli(p.get("THETA2_MAX")) * 1000 + 1000  # beyond the exact limit (Q8) below
+
+    def _p_q8(self):
+        """The P law in integers: limited first, so that the Q8 conversion stays below 2**30 (no long int on a
+        board)."""
+        value = self._kp_milli * self.error_mrad  # exact in urad (KP 20 and pi: 62.8 million)
+        if value > self._lim_urad:
+            value = self._lim_urad
+        elif value < -self._lim_urad:
+            value = -self._lim_urad
+        return urad_to_q8(value)
+
+    def _pi_q8(self):
+        """The PI law in floats, as written (a few floats a sample), with conditional integration: no wind-up while
+        saturated."""
+        ki = self.params.get("HDG_KI")
+        e = self.error_mrad / 1000
+        value = self._kp_milli * self.error_mrad / 1e6  # the P term, rad
+        if self._dt_us > 0:
+            lim = self.params.get("THETA2_MAX")
+            unsat = value + ki * self.integral
+            if not ((unsat > lim and e > 0) or (unsat < -lim and e < 0)):
+                self.integral += e * self._dt_us / 1e6
+            lim = self.params.get("HDG_I_MAX") / ki  # the integral's bound
+            if self.integral > lim:
+                self.integral = lim
+            elif self.integral < -lim:
+                self.integral = -lim
+        return rad_to_q8(value + ki * self.integral)
 
     def step(self, slew_q8):
         """Move the command towards the target by at most slew_q8 (this cycle's slew limit); returns it (Q8)."""

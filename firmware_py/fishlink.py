@@ -18,7 +18,7 @@ field access (get_field, set_field) is in firmware_py.msgfields, which the fish 
             mid = rx.poll_message()
 """
 
-from firmware_py.framing import FrameReceiver, crc16, crc16_byte
+from firmware_py.framing import FrameReceiver, copy_bytes, crc16, crc16_byte
 from firmware_py.gen.fishlink_msgs import (
     CRC_EXTRA,
     FRAME_FLAG_FROM_FISH,
@@ -98,6 +98,22 @@ class LinkEncoder:
         if self._views[k] is None:
             self._views[k] = self._mv[:OVERHEAD + n]
         return self._views[k]
+
+
+class PayloadFrame:
+    """A message of class `cls` whose payload its sender writes in place, into `payload` (the fish's TELEMETRY:
+    firmware_py.telemetry, at the generated offsets <MESSAGE>_<FIELD>_AT): no object of its fields to fill and
+    then pack. LinkEncoder.encode() takes it as a message; its pack_into copies the payload."""
+
+    def __init__(self, cls):
+        self.MSG_ID = cls.MSG_ID
+        self.NAME = cls.NAME
+        self.PAYLOAD_LEN = cls.PAYLOAD_LEN
+        self.CRC_EXTRA = cls.CRC_EXTRA
+        self.payload = bytearray(cls.PAYLOAD_LEN)
+
+    def pack_into(self, b, o):
+        copy_bytes(self.payload, 0, self.PAYLOAD_LEN, b, o)
 
 
 def _longest(from_fish):

@@ -1,7 +1,8 @@
 """firmware_py.viper's functions in bytecode (the byte loops, the servo master's cyclic take and goal patch, the
-little-endian reads, ages, the 30-bit tick circle), for a runtime without the viper emitter (CPython, a port built
-without it): the firmware imports these only when firmware_py.viper does not load, so MicroPython never holds
-both versions in its heap. The same results as viper.py's (tests compare them under MicroPython)."""
+little-endian reads and saturating writes, ages, the 30-bit tick circle), for a runtime without the viper emitter
+(CPython, a port built without it): the firmware imports these only when firmware_py.viper does not load, so
+MicroPython never holds both versions in its heap. The same results as viper.py's (tests compare them under
+MicroPython)."""
 
 from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, INST_STATUS, MAX_ID
 
@@ -144,6 +145,28 @@ def dxl_goals_patch(b, goal1, address2, goal2):
     b[26] = crc & 0xFF
     b[27] = crc >> 8
     return 28
+
+def put_u8(b, o, v):
+    """b[o] = v saturated to 0..255."""
+    b[o] = 255 if v > 255 else 0 if v < 0 else v
+    return 0
+
+
+def put_u16(b, o, v):
+    """b[o:o + 2] = v little-endian, saturated to 0..65535."""
+    v = 65535 if v > 65535 else 0 if v < 0 else v
+    b[o] = v & 0xFF
+    b[o + 1] = v >> 8
+    return 0
+
+
+def put_i16(b, o, v):
+    """b[o:o + 2] = v little-endian two's complement, saturated to -32768..32767."""
+    v = 32767 if v > 32767 else -32768 if v < -32768 else v
+    b[o] = v & 0xFF
+    b[o + 1] = (v >> 8) & 0xFF
+    return 0
+
 
 def u16(b, i):
     return b[i] | (b[i + 1] << 8)

@@ -118,3 +118,4 @@ class Message:
                     v -= 65536
                 o += 2
             setattr(self, slots[k], v)
+

@@ -4,6 +4,7 @@ Watchdog as read back, the IMU's health and calibration), except the fields name
 uptime (u32 ms since boot, wraps at 2**32), built from its 16-bit halves."""
 
 from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
+from firmware_py.fishlink import PayloadFrame
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.timebase import age_add
 from firmware_py.units import (
@@ -16,23 +17,28 @@ from firmware_py.units import (
     wrap_pulses,
 )
 
+try:
+    from firmware_py.viper import put_i16, put_u8, put_u16
+except (ImportError, SyntaxError, NameError):
+    from firmware_py.loops import put_i16, put_u8, put_u16
+
 HEARTBEAT_OFFSET_MS = 50  # half the default telemetry period
 
 
 class TelemetryPublisher:
-    """The fish's periodic frames, as jobs of at most one a cycle: a frame's fields are filled in one cycle and the
-    frame is sent (packed, CRC, port) in the next, from the values of the cycle that filled it; the heartbeat is one
-    job. A cycle that did slow work of its own already (the fish's `slow_cycle`: a heading sample's control step,
-    the IMU's calibration read) runs none. Each costs 25k-50k instructions on the unix port; in one cycle together
-    they made the slowest 1 % (a heading sample published in its crossing's cycle beside TELEMETRY: 392k, the plain
-    cycle 235k). A job that waits keeps its due time: TELEMETRY keeps its rate. A loop of fewer than 4 cycles a
-    telemetry period has no cycles to spare: it does all that is due in the cycle."""
+    """The fish's periodic frames, as jobs of at most one a cycle: TELEMETRY's status (mode, faults, counters) in one
+    cycle, its time and measurements in the next, the frame sent (CRC, port) in the one after; a heading sample's
+    fields in one cycle, its frame sent in the next; the heartbeat is one job. A cycle that did slow work of its own
+    (the fish's `slow_cycle`: a heading sample's control step, the IMU's calibration read) runs none. Done in one
+    cycle, a heading sample's frame beside TELEMETRY's made the slowest 1 % (392k instructions on the unix port,
+    the plain cycle 235k). A job that waits keeps its due time: TELEMETRY keeps its rate. A loop of fewer than 8
+    cycles a telemetry period has no cycles to spare: it does all that is due in the cycle."""
 
     def __init__(self, fish):
         self.fish = fish
         self._values = fish.params.values  # TELEM_HZ by index (read every cycle)
         self._telem_hz_i = fish.params.index["TELEM_HZ"]
-        self.m_tel = fl.Telemetry()
+        self.tel = PayloadFrame(fl.Telemetry)  # written in place (fill_telemetry)
         self.m_hb = fl.Heartbeat()
         self.m_sample = fl.HeadingSample()
         self.m_hb.spec_version_major = fl.VERSION_MAJOR
@@ -44,6 +50,7 @@ class TelemetryPublisher:
         # the first HEARTBEAT HEARTBEAT_OFFSET_MS later: at the default 10 Hz telemetry they fall due apart
         self._beat_ms = 1000 - HEARTBEAT_OFFSET_MS
         self._filled = None  # the frame filled last cycle, sent this one
+        self._status_taken = False  # TELEMETRY's status is in its payload, its measurements come next cycle
         self._sample_due = False  # a heading sample taken, its frame not filled yet
         self._sample_target_mrad = 0  # what the controller had at the crossing (a command may change it after)
         self._sample_theta2_q8 = 0
@@ -53,10 +60,11 @@ class TelemetryPublisher:
         telem_hz = self._values[self._telem_hz_i]
         self._telem_ms = age_add(self._telem_ms, step_ms)
         self._beat_ms = age_add(self._beat_ms, step_ms)
-        # one job a cycle while the loop has cycles to spare (4 or more a telemetry period); a slower loop (or one
-        # with telemetry off) does all that is due at once, slow cycle or not. TELEMETRY first (its values are this
-        # cycle's: at most a slow cycle and a waiting send delay them); a sample's frame has its time already
-        jobs = 1 if telem_hz and 4 * step_ms * telem_hz <= 1000 else 6
+        # one job a cycle while the loop has cycles to spare (8 or more a telemetry period: TELEMETRY takes 3, a
+        # sample 2); a slower loop (or one with telemetry off) does all that is due at once, slow cycle or not.
+        # TELEMETRY first (its values are this cycle's: at most a slow cycle and a waiting send delay them); a
+        # sample's frame has its time already
+        jobs = 1 if telem_hz and 8 * step_ms * telem_hz <= 1000 else 8
         if jobs == 1 and f.slow_cycle:
             return
         while jobs:
@@ -64,12 +72,16 @@ class TelemetryPublisher:
             if self._filled is not None:
                 f.outbox.send(self._filled)
                 self._filled = None
+            elif self._status_taken:
+                self.fill_measured()
+                self._status_taken = False
+                self._filled = self.tel
             elif telem_hz and self._telem_ms >= 1000 // telem_hz:
                 self._telem_ms -= 1000 // telem_hz  # the due time kept: a frame that waited a cycle keeps the rate
                 if self._telem_ms >= 1000 // telem_hz:  # (one more period behind: a stall, not a wait)
                     self._telem_ms = 0
-                self.fill_telemetry()
-                self._filled = self.m_tel
+                self.fill_status()
+                self._status_taken = True
             elif self._sample_due:
                 self._fill_sample()
             elif self._beat_ms >= 1000:
@@ -102,6 +114,10 @@ class TelemetryPublisher:
         if self._filled is not None:
             f.outbox.send(self._filled)
             self._filled = None
+        if self._status_taken:
+            self.fill_measured()
+            self._status_taken = False
+            f.outbox.send(self.tel)
         if self._sample_due:
             self._fill_sample()
             f.outbox.send(self._filled)
@@ -126,46 +142,64 @@ class TelemetryPublisher:
         self._sample_due = False
         self._filled = e
 
-    def fill_telemetry(self):
-        """TELEMETRY's fields, from this cycle's state (sent by the next cycle's tick)."""
+    def fill_status(self):
+        """TELEMETRY's first job: the mode and what was commanded with it, the faults, counters and the servos' and
+        the IMU's state, written where they lie in its payload. put_* saturate to the field's range."""
         f = self.fish
-        t = self.m_tel
+        b = self.tel.payload
+        m = f.master
+        put_u8(b, fl.TELEMETRY_MODE_AT, f.scheduler.mode)
+        put_u16(b, fl.TELEMETRY_FREQ_MHZ_AT, f.scheduler.freq_mhz)
+        put_u16(b, fl.TELEMETRY_FAULT_FLAGS_AT, f.failsafe.flags())
+        put_i16(b, fl.TELEMETRY_SAMPLE_HEADING_MRAD_AT, self.sample_heading_mrad)  # wrapped when the sample came
+        # counters: modulo 2**16 on the wire
+        put_u16(b, fl.TELEMETRY_DXL_ERRORS_AT,
+                (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF)
+        put_u16(b, fl.TELEMETRY_IMU_ERRORS_AT, f.imu.errors & 0xFFFF)
+        put_u16(b, fl.TELEMETRY_LINK_ERRORS_AT, f.link.rx.crc_errors & 0xFFFF)
+        put_u16(b, fl.TELEMETRY_LINK_DISCARDED_AT, f.link.discarded() & 0xFFFF)
+        put_u16(b, fl.TELEMETRY_LOOP_OVERRUNS_AT, f.overruns & 0xFFFF)
+        put_u16(b, fl.TELEMETRY_AUTH_REJECTED_AT, f.auth.rejected & 0xFFFF)
+        put_u8(b, fl.TELEMETRY_HW_ERROR1_AT, m.hw_error[0] & 0xFF)
+        put_u8(b, fl.TELEMETRY_HW_ERROR2_AT, m.hw_error[1] & 0xFF)
+        put_u8(b, fl.TELEMETRY_SERVO_STATE_AT, f.supervisor.take_servo_state())
+        put_u8(b, fl.TELEMETRY_IMU_HEALTH_AT, f.imu_monitor.health)
+        put_u8(b, fl.TELEMETRY_IMU_CALIB_AT, f.imu.calib)
+
+    def fill_measured(self):
+        """TELEMETRY's second job, the next cycle: its time and cycle, and what was measured in that cycle (the
+        motors' angles, speeds and loads, the voltage, heading and yaw rate, the beat) with theta2's command. A
+        value from a servo that could pass a machine word (a velocity times its scale) is saturated first, by
+        to_i16 (viper would refuse a bigger integer)."""
+        f = self.fish
+        b = self.tel.payload
         m = f.master
         sch = f.scheduler
-        t.time_ms_hi = f.uptime.hi
-        t.time_ms_lo = f.uptime.lo
-        t.cycle_hi = f.cycles_hi
-        t.cycle_lo = f.cycles_lo
-        t.mode = sch.mode
-        t.fault_flags = f.failsafe.flags()
-        # integers only: TELEMETRY is sent every few cycles, it must not make floats
-        t.theta1_mrad = pulses_to_mrad(wrap_pulses(m.pos[0]))
-        t.theta2_mrad = pulses_to_mrad(wrap_pulses(m.pos[1] - MOTOR2_HOMING_OFFSET))
-        t.omega1_mradps = to_i16(velocity_lsb_to_mradps(m.vel[0]))
-        t.omega2_mradps = to_i16(velocity_lsb_to_mradps(m.vel[1]))
-        t.load1_permille = m.load[0]
-        t.load2_permille = m.load[1]
-        t.voltage_mv = f.failsafe.voltage_mv
-        t.heading_mrad = f.imu.heading_mrad
-        t.yaw_rate_mradps = max(-32768, min(32767, f.imu.yaw_rate_mradps))
-        t.sample_heading_mrad = self.sample_heading_mrad  # wrapped when the sample came (heading_sample)
-        t.theta2_cmd_mrad = to_i16(q8_to_mrad(sch.theta2_cmd_q8))
-        t.freq_mhz = sch.freq_mhz
-        beat = sch.sampler.beat_mhz()  # the beat measured over the last revolution, else motor 1's speed now
-        if beat >= 0:
-            t.freq_meas_mhz = to_i16(beat if m.vel[0] >= 0 else -beat)
+        put_u16(b, fl.TELEMETRY_TIME_MS_HI_AT, f.uptime.hi)
+        put_u16(b, fl.TELEMETRY_TIME_MS_LO_AT, f.uptime.lo)
+        put_u16(b, fl.TELEMETRY_CYCLE_HI_AT, f.cycles_hi)
+        put_u16(b, fl.TELEMETRY_CYCLE_LO_AT, f.cycles_lo)
+        # integers only: TELEMETRY is sent every few cycles, it must not make floats (v: a nested call's result, so
+        # that the stack stays shallow: the frame within MicroPython's 11 words)
+        v = pulses_to_mrad(wrap_pulses(m.pos[0]))
+        put_i16(b, fl.TELEMETRY_THETA1_MRAD_AT, v)
+        v = pulses_to_mrad(wrap_pulses(m.pos[1] - MOTOR2_HOMING_OFFSET))
+        put_i16(b, fl.TELEMETRY_THETA2_MRAD_AT, v)
+        v = to_i16(velocity_lsb_to_mradps(m.vel[0]))
+        put_i16(b, fl.TELEMETRY_OMEGA1_MRADPS_AT, v)
+        v = to_i16(velocity_lsb_to_mradps(m.vel[1]))
+        put_i16(b, fl.TELEMETRY_OMEGA2_MRADPS_AT, v)
+        put_i16(b, fl.TELEMETRY_LOAD1_PERMILLE_AT, m.load[0])
+        put_i16(b, fl.TELEMETRY_LOAD2_PERMILLE_AT, m.load[1])
+        put_u16(b, fl.TELEMETRY_VOLTAGE_MV_AT, f.failsafe.voltage_mv)
+        put_i16(b, fl.TELEMETRY_HEADING_MRAD_AT, f.imu.heading_mrad)
+        put_i16(b, fl.TELEMETRY_YAW_RATE_MRADPS_AT, f.imu.yaw_rate_mradps)
+        put_i16(b, fl.TELEMETRY_THETA2_CMD_MRAD_AT, q8_to_mrad(sch.theta2_cmd_q8))
+        v = sch.sampler.beat_mhz()  # the beat measured over the last revolution, else motor 1's speed now
+        if v >= 0:
+            put_i16(b, fl.TELEMETRY_FREQ_MEAS_MHZ_AT, v if m.vel[0] >= 0 else -v)
         else:
-            t.freq_meas_mhz = to_i16(velocity_lsb_to_mhz(m.vel[0]))
-        t.phase_error_mrad = pulses_to_mrad(sch.phase_error_pulses)
-        t.dxl_errors = (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF
-        t.imu_errors = f.imu.errors & 0xFFFF
-        t.link_errors = f.link.rx.crc_errors & 0xFFFF
-        t.link_discarded = f.link.discarded() & 0xFFFF
-        t.loop_overruns = f.overruns & 0xFFFF
-        t.cycle_us = min(f.cycle_us, 65535)
-        t.hw_error1 = m.hw_error[0] & 0xFF
-        t.hw_error2 = m.hw_error[1] & 0xFF
-        t.servo_state = f.supervisor.take_servo_state()
-        t.imu_health = f.imu_monitor.health
-        t.imu_calib = f.imu.calib
-        t.auth_rejected = f.auth.rejected
+            v = to_i16(velocity_lsb_to_mhz(m.vel[0]))
+            put_i16(b, fl.TELEMETRY_FREQ_MEAS_MHZ_AT, v)
+        put_i16(b, fl.TELEMETRY_PHASE_ERROR_MRAD_AT, pulses_to_mrad(sch.phase_error_pulses))
+        put_u16(b, fl.TELEMETRY_CYCLE_US_AT, f.cycle_us)

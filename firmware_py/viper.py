@@ -2,10 +2,10 @@
 bytecode loop, a call about a fifth of a bytecode call): CRC-16/BUYPASS (of a buffer, and one step for a byte that
 is covered but not stored), a plain copy, the DYNAMIXEL unstuffing copy, the receiver's check of a whole packet at
 the read position, the servo master's cyclic work (a clean state status taken where it lies, with the Realtime-Tick
-freshness rule; the goal write patched), the little-endian reads of a packet's fields, saturating ages and the
-30-bit tick circle. framing.py, dxl2.py, timebase.py and the unix and fake HALs import them when the runtime has the
-emitter, else their bytecode versions, firmware_py.loops (the same results: tests compare them). Compile with
-mpy-cross -march=<arch> for a board."""
+freshness rule; the goal write patched), the little-endian reads of a packet's fields and saturating writes of a
+payload's, saturating ages and the 30-bit tick circle. framing.py, dxl2.py, timebase.py, telemetry.py and the unix
+and fake HALs import them when the runtime has the emitter, else their bytecode versions, firmware_py.loops (the
+same results: tests compare them). Compile with mpy-cross -march=<arch> for a board."""
 
 import micropython
 
@@ -208,6 +208,43 @@ def dxl_goals_patch(buf, goal1: int, address2: int, goal2: int) -> int:
     b[26] = crc & 0xFF
     b[27] = crc >> 8
     return 28
+
+
+# saturating little-endian writes of a payload's fields where it lies (the fish's TELEMETRY, ~30 a frame): no message
+# object to fill and pack (the native pack alone was 21k instructions on the unix port)
+@micropython.viper
+def put_u8(b: ptr8, o: int, v: int) -> int:  # noqa: F821
+    """b[o] = v saturated to 0..255 (a payload written in place: the fish's TELEMETRY)."""
+    if v > 255:
+        v = 255
+    elif v < 0:
+        v = 0
+    b[o] = v
+    return 0
+
+
+@micropython.viper
+def put_u16(b: ptr8, o: int, v: int) -> int:  # noqa: F821
+    """b[o:o + 2] = v little-endian, saturated to 0..65535."""
+    if v > 65535:
+        v = 65535
+    elif v < 0:
+        v = 0
+    b[o] = v & 0xFF
+    b[o + 1] = v >> 8
+    return 0
+
+
+@micropython.viper
+def put_i16(b: ptr8, o: int, v: int) -> int:  # noqa: F821
+    """b[o:o + 2] = v little-endian two's complement, saturated to -32768..32767."""
+    if v > 32767:
+        v = 32767
+    elif v < -32768:
+        v = -32768
+    b[o] = v & 0xFF
+    b[o + 1] = (v >> 8) & 0xFF
+    return 0
 
 
 # little-endian reads of a packet's bytes (a status's present values, 10 a cycle): a viper call costs about a fifth

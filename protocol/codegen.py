@@ -176,6 +176,15 @@ def _slots(msg: dict) -> tuple[list[str], bytes]:
     return names, bytes(codes)
 
 
+def _layout_size(code: int) -> int:
+    """The bytes a slot of layout code `code` takes in a payload."""
+    if code >= _LAYOUT_BYTES:
+        return code - _LAYOUT_BYTES
+    if code >= _LAYOUT_CHAR:
+        return code - _LAYOUT_CHAR
+    return {_LAYOUT["u8"]: 1, _LAYOUT["i8"]: 1, _LAYOUT["i32"]: 4}.get(code, 2)
+
+
 def gen_fishlink() -> str:
     spec = fishlink_spec()
     framing = spec["framing"]
@@ -245,6 +254,16 @@ def gen_fishlink() -> str:
         names, layout = _slots(msg)
         out.append("    SLOTS = (" + "".join(f"{n!r}, " for n in names).rstrip() + ")")
         out.append(f"    LAYOUT = {layout!r}")
+    out.append("\n")
+    out.append("# each field's offset in its message's payload, for a sender that writes a payload in place")
+    out.append("# (the fish's TELEMETRY: firmware_py.telemetry); only the ones the firmware names are kept")
+    for mid in sorted(spec["by_id"]):
+        msg = spec["by_id"][mid]
+        offset = 0
+        for name, code in zip(*_slots(msg), strict=True):
+            out.append(f"{msg['name']}_{name.upper()}_AT = const({offset})")
+            offset += _layout_size(code)
+        assert offset == msg["payload_size"], msg["name"]
     classes = ", ".join(_class_name(spec["by_id"][mid]["name"]) for mid in sorted(spec["by_id"]))
     out.append("\n")
     out.append(f"MESSAGE_CLASSES = ({classes},)")

@@ -103,6 +103,35 @@ def test_viper_reads_equal_the_bytecode_reads_under_micropython(tmp_path):
 
 
 
+def test_viper_writes_saturate_as_the_bytecode_writes_under_micropython(tmp_path):
+    """put_u8, put_u16 and put_i16 (TELEMETRY written where it lies) in viper write what their bytecode twins write,
+    saturated to the field's range, for values inside, at and beyond each range (up to +-2**31: a servo's 32-bit
+    register), and leave the bytes around them alone."""
+    rng = random.Random(11)
+    edges = (0, 1, -1, 255, 256, 65535, 65536, 32767, 32768, -32768, -32769, 2**31 - 1, -2**31)
+    values = [rng.choice((rng.choice(edges), rng.randrange(-70000, 70000), rng.randrange(-2**31, 2**31)))
+              for _ in range(120)]
+    lines = _micropython_lines(tmp_path, "writes.py", (
+        "from firmware_py import loops, telemetry\n"
+        f"values = {values!r}\n"
+        "assert telemetry.put_i16 is not loops.put_i16, 'viper writes not in use'\n"
+        "for v in values:\n"
+        "    out = []\n"
+        "    for put in (telemetry.put_u8, loops.put_u8, telemetry.put_u16, loops.put_u16, telemetry.put_i16,\n"
+        "                loops.put_i16):\n"
+        "        b = bytearray(b'\\xaa' * 5)\n"
+        "        put(b, 1, v)\n"
+        "        out.append(bytes(b).hex())\n"
+        "    print(' '.join(out))\n"
+    ))
+    assert len(lines) == 120
+    for v, line in zip(values, lines, strict=True):
+        u8, u8_b, u16, u16_b, s16, s16_b = line.split()
+        assert u8 == u8_b == "aa" + f"{min(max(v, 0), 255):02x}" + "aaaaaa"
+        assert u16 == u16_b == "aa" + min(max(v, 0), 65535).to_bytes(2, "little").hex() + "aaaa"
+        assert s16 == s16_b == "aa" + min(max(v, -32768), 32767).to_bytes(2, "little", signed=True).hex() + "aaaa"
+
+
 def test_viper_age_add_saturates_where_timebase_says_under_micropython(tmp_path):
     """timebase.age_add is viper's under MicroPython; it and its bytecode twin add and saturate at AGE_MAX_MS (the
     figure the viper version has as a literal)."""
@@ -136,9 +165,11 @@ def test_viper_ticks_arithmetic_is_the_30_bit_circles_under_micropython(tmp_path
     got = [tuple(map(int, line.split())) for line in lines]
     assert [(d, s) for d, _, s, _ in got] == want and [(d, s) for _, d, _, s in got] == want
 
-def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[str, str], float]:
+def _steady_functions(cycles: int = 600, min_rate: float = 0.005) -> dict[tuple[str, str], float]:
     """{(module path, qualified name): calls per cycle} of the firmware's functions a swimming cycle on the fakes
-    calls at least `min_rate` times a cycle (telemetry's 10 Hz included, a tail beat's 1 Hz not), on CPython."""
+    calls at least `min_rate` times a cycle, on CPython, with the heading law run at each sample as HEADING mode
+    runs it (the fakes' servos turn together: HEADING's motor 2 would not follow them). A tail beat's 1 Hz is in
+    (0.01 a cycle): what a board's slowest 1 % of cycles (its p99) runs counts as much as telemetry's 10 Hz."""
     import sys
     from collections import Counter
     from pathlib import Path
@@ -148,6 +179,7 @@ def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[st
     fish, hal = swimming_fish()
     package = Path(framing.__file__).resolve().parent
     calls: Counter[tuple[str, str]] = Counter()
+    sch = fish.scheduler
 
     def profile(frame, event, arg):
         if event == "call":
@@ -158,12 +190,16 @@ def _steady_functions(cycles: int = 300, min_rate: float = 0.1) -> dict[tuple[st
     sys.setprofile(profile)
     try:
         for _ in range(cycles):
+            samples = sch.sampler.count
             next_period(hal.clock)
             fish.link.host_silent_ms = 0
             fish.step(0.01)
+            if sch.sampler.count != samples:
+                sch.controller.on_sample(500, fish.sample_psi_mrad, sch.sampler.time_us, fish.clock)
     finally:
         sys.setprofile(None)
-    assert fish.scheduler.mode == 1 and not fish.failsafe.flags()
+    assert sch.mode == 1 and not fish.failsafe.flags()
+    assert calls[("control", "HeadingController.on_sample")] >= 5  # the heading law ran at the samples
     return {key: n / cycles for key, n in calls.items() if n / cycles >= min_rate}
 
 

@@ -354,6 +354,69 @@ def test_the_telemetry_does_one_job_a_cycle_and_keeps_its_rates():
     assert names.count("TELEMETRY") >= 29 and names.count("HEARTBEAT") == 3
 
 
+def test_telemetry_written_in_place_is_what_the_message_packs():
+    """The fish writes TELEMETRY's fields where they lie in its payload (put_u8/u16/i16 at the generated offsets,
+    each saturating): the payload decodes as the fields the old fill set on the message object, with its explicit
+    saturations and masks, here with values at and beyond the fields' ranges (a servo's velocity of 2**31 - 1, a
+    yaw rate of 40000, counters past 2**16, a cycle of 70 ms)."""
+    from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
+    from firmware_py.gen import fishlink_msgs as fl
+    from firmware_py.units import (
+        pulses_to_mrad,
+        q8_to_mrad,
+        to_i16,
+        velocity_lsb_to_mhz,
+        velocity_lsb_to_mradps,
+        wrap_pulses,
+    )
+
+    rng = np.random.default_rng(5)
+    fish, clock, ports = _stepped_fish(0)
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, 250)  # two tail beats: a beat measured
+    m, imu, sch, tel = fish.master, fish.imu, fish.scheduler, fish.telemetry
+    period_us = sch.sampler.period_us
+    assert period_us > 0
+    for trial in range(40):
+        m.pos[0], m.pos[1] = (int(v) for v in rng.integers(-2**31, 2**31, 2))
+        m.vel[0] = int(rng.choice([2**31 - 1, -2**31, 0, -5, 262, int(rng.integers(-3000, 3000))]))
+        m.vel[1] = int(rng.integers(-2**31, 2**31))
+        m.load[0], m.load[1] = (int(v) for v in rng.integers(-1000, 1001, 2))
+        imu.yaw_rate_mradps = int(rng.choice([40000, -40000, int(rng.integers(-32768, 32768))]))
+        imu.errors = int(rng.integers(0, 200000))
+        fish.overruns = int(rng.integers(0, 200000))
+        fish.cycle_us = int(rng.choice([70000, int(rng.integers(0, 65536))]))
+        sch.phase_error_pulses = int(rng.integers(-2048, 2048))
+        sch.theta2_cmd_q8 = int(rng.integers(-200000, 200000))
+        sch.sampler.period_us = 0 if trial % 2 else period_us  # no beat measured: motor 1's speed
+        tel.fill_status()
+        tel.fill_measured()
+        got = fl.Telemetry()
+        got.unpack_from(tel.tel.payload, 0)
+        beat = sch.sampler.beat_mhz()
+        want = {
+            "time_ms_hi": fish.uptime.hi, "time_ms_lo": fish.uptime.lo, "cycle_hi": fish.cycles_hi,
+            "cycle_lo": fish.cycles_lo, "mode": sch.mode, "fault_flags": fish.failsafe.flags(),
+            "theta1_mrad": pulses_to_mrad(wrap_pulses(m.pos[0])),
+            "theta2_mrad": pulses_to_mrad(wrap_pulses(m.pos[1] - MOTOR2_HOMING_OFFSET)),
+            "omega1_mradps": to_i16(velocity_lsb_to_mradps(m.vel[0])),
+            "omega2_mradps": to_i16(velocity_lsb_to_mradps(m.vel[1])),
+            "load1_permille": m.load[0], "load2_permille": m.load[1], "voltage_mv": fish.failsafe.voltage_mv,
+            "heading_mrad": imu.heading_mrad, "yaw_rate_mradps": max(-32768, min(32767, imu.yaw_rate_mradps)),
+            "sample_heading_mrad": tel.sample_heading_mrad, "theta2_cmd_mrad": to_i16(q8_to_mrad(sch.theta2_cmd_q8)),
+            "freq_mhz": sch.freq_mhz,
+            "freq_meas_mhz": to_i16((beat if m.vel[0] >= 0 else -beat) if beat >= 0 else velocity_lsb_to_mhz(m.vel[0])),
+            "phase_error_mrad": pulses_to_mrad(sch.phase_error_pulses),
+            "dxl_errors": (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF,
+            "imu_errors": imu.errors & 0xFFFF, "link_errors": fish.link.rx.crc_errors & 0xFFFF,
+            "link_discarded": fish.link.discarded() & 0xFFFF, "loop_overruns": fish.overruns & 0xFFFF,
+            "cycle_us": min(fish.cycle_us, 65535), "hw_error1": m.hw_error[0] & 0xFF,
+            "hw_error2": m.hw_error[1] & 0xFF, "servo_state": 3, "imu_health": fish.imu_monitor.health,
+            "imu_calib": imu.calib, "auth_rejected": fish.auth.rejected,
+        }
+        assert {k: getattr(got, k) for k in want} == want
+
+
 def test_uptime_wraps_at_2_to_the_32():
     fish, clock, ports = _stepped_fish(0, {"uptime_start_ms": 2**32 - 1500})
     for _ in range(30):

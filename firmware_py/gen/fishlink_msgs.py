@@ -236,6 +236,42 @@ class KeySet(Message):
     LAYOUT = b'\x02\x00\xa0'
 
 
+# each field's offset in its message's payload, for a sender that writes a payload in place
+# (the fish's TELEMETRY: firmware_py.telemetry); only the ones the firmware names are kept
+TELEMETRY_TIME_MS_LO_AT = const(0)
+TELEMETRY_TIME_MS_HI_AT = const(2)
+TELEMETRY_CYCLE_LO_AT = const(4)
+TELEMETRY_CYCLE_HI_AT = const(6)
+TELEMETRY_MODE_AT = const(8)
+TELEMETRY_FAULT_FLAGS_AT = const(9)
+TELEMETRY_THETA1_MRAD_AT = const(11)
+TELEMETRY_THETA2_MRAD_AT = const(13)
+TELEMETRY_OMEGA1_MRADPS_AT = const(15)
+TELEMETRY_OMEGA2_MRADPS_AT = const(17)
+TELEMETRY_LOAD1_PERMILLE_AT = const(19)
+TELEMETRY_LOAD2_PERMILLE_AT = const(21)
+TELEMETRY_VOLTAGE_MV_AT = const(23)
+TELEMETRY_HEADING_MRAD_AT = const(25)
+TELEMETRY_YAW_RATE_MRADPS_AT = const(27)
+TELEMETRY_SAMPLE_HEADING_MRAD_AT = const(29)
+TELEMETRY_THETA2_CMD_MRAD_AT = const(31)
+TELEMETRY_FREQ_MHZ_AT = const(33)
+TELEMETRY_FREQ_MEAS_MHZ_AT = const(35)
+TELEMETRY_PHASE_ERROR_MRAD_AT = const(37)
+TELEMETRY_DXL_ERRORS_AT = const(39)
+TELEMETRY_IMU_ERRORS_AT = const(41)
+TELEMETRY_LINK_ERRORS_AT = const(43)
+TELEMETRY_LINK_DISCARDED_AT = const(45)
+TELEMETRY_LOOP_OVERRUNS_AT = const(47)
+TELEMETRY_CYCLE_US_AT = const(49)
+TELEMETRY_HW_ERROR1_AT = const(51)
+TELEMETRY_HW_ERROR2_AT = const(52)
+TELEMETRY_SERVO_STATE_AT = const(53)
+TELEMETRY_IMU_HEALTH_AT = const(54)
+TELEMETRY_IMU_CALIB_AT = const(55)
+TELEMETRY_AUTH_REJECTED_AT = const(56)
+
+
 MESSAGE_CLASSES = (Heartbeat, Command, CommandAck, ParamGet, ParamSet, ParamList, ParamStore, ParamValue, Telemetry, HeadingSample, StatusText, KeySet,)
 
 try:  # the native packs where the runtime has the emitter (MicroPython), else Message.pack_into
