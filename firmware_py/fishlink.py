@@ -67,6 +67,8 @@ class LinkEncoder:
     def __init__(self, from_fish=True):
         self.flags = FRAME_FLAG_FROM_FISH if from_fish else 0
         self.buf = bytearray(OVERHEAD + MAX_PAYLOAD + SIG_LEN)
+        self.buf[0] = SYNC0  # every frame's first two bytes, written once
+        self.buf[1] = SYNC1
         self._mv = memoryview(self.buf)
         # the frame's view per message id (signed: + SIG_LEN), made when that message is first sent: a side
         # sends half the messages only
@@ -76,28 +78,27 @@ class LinkEncoder:
 
     def encode(self, msg):
         """Frame `msg`; return a memoryview of the frame (valid until the next encode)."""
-        b = self.buf  # (few locals, no nested call: this frame stays off the heap)
+        b = self.buf  # (few locals, no nested call: this frame stays off the heap; SYNC is in b[0:2] already)
         n = msg.PAYLOAD_LEN
+        k = msg.MSG_ID
         msg.pack_into(b, HEADER_LEN)
-        b[0] = SYNC0
-        b[1] = SYNC1
         b[2] = n
-        b[3] = self.flags | FRAME_FLAG_SIGNED if self.signer is not None else self.flags
+        b[3] = self.flags if self.signer is None else self.flags | FRAME_FLAG_SIGNED
         b[4] = self.seq
-        b[5] = msg.MSG_ID
+        b[5] = k
         b[HEADER_LEN + n] = msg.CRC_EXTRA  # covered, never sent: the CRC runs over it in one call, then writes here
         crc = crc16(b, 2, HEADER_LEN + n + 1, 0)
         b[HEADER_LEN + n] = crc & 0xFF
         b[HEADER_LEN + n + 1] = crc >> 8
         self.seq = (self.seq + 1) & 0xFF
-        k = msg.MSG_ID
         if self.signer is not None:
             self.signer.sign_into(b, OVERHEAD + n)
             k += MAX_MSG_ID + 1
             n += SIG_LEN
-        if self._views[k] is None:
-            self._views[k] = self._mv[:OVERHEAD + n]
-        return self._views[k]
+        b = self._views[k]  # (b, the frame's view now: one local fewer)
+        if b is None:
+            b = self._views[k] = self._mv[:OVERHEAD + n]
+        return b
 
 
 class PayloadFrame:

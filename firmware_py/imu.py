@@ -24,6 +24,8 @@ class Bno055:
         self._mv = memoryview(self._rx)
         self._views = [self._mv[k:] for k in range(16)]
         self._tx4 = memoryview(self._tx)[:4]
+        # the cyclic read's request, made once: one send a cycle, no bytes to write (~2.5k instructions a cycle)
+        self._read_cyclic = bytes((_START, _READ, _GYR_Z_AND_HEADING, 4))
         self.heading_mrad = 0  # wrapped compass heading converted to CCW yaw, -pi..pi
         self.yaw_mrad = 0  # unwrapped CCW yaw
         self.yaw_rate_mradps = 0
@@ -135,7 +137,7 @@ class Bno055:
     def request(self):
         """Ask for yaw rate and heading (collect() reads the answer): the bus work can overlap the wait."""
         self.fresh = False
-        self._request(_READ, _GYR_Z_AND_HEADING, 4)
+        self.port.send(self._read_cyclic)
 
     def collect(self):
         got = self._receive(6)

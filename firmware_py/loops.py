@@ -5,6 +5,8 @@ MicroPython never holds both versions in its heap. The same results as viper.py'
 MicroPython)."""
 
 from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, INST_STATUS, MAX_ID
+from firmware_py.gen.fishlink_msgs import TELEMETRY_OMEGA1_MRADPS_AT, TELEMETRY_OMEGA2_MRADPS_AT
+from firmware_py.units import pulses_to_mrad, velocity_lsb_to_mradps, wrap_pulses
 
 
 def crc16(buf, start, end, crc):
@@ -165,6 +167,20 @@ def put_i16(b, o, v):
     v = 32767 if v > 32767 else -32768 if v < -32768 else v
     b[o] = v & 0xFF
     b[o + 1] = (v >> 8) & 0xFF
+    return 0
+
+
+def put_pulses_mrad(b, o, pulses, offset):
+    """b[o:o + 2] = the angle of `pulses - offset` wrapped to one turn, in mrad, as firmware_py.units converts it."""
+    put_i16(b, o, pulses_to_mrad(wrap_pulses(pulses - offset)))
+    return 0
+
+
+def put_speeds_mradps(b, vel1, vel2, num):
+    """omega1_mradps and omega2_mradps into TELEMETRY's payload b, as firmware_py.units converts them (num: the
+    viper version's argument, units.MRADPS_PER_LSB_NUM)."""
+    put_i16(b, TELEMETRY_OMEGA1_MRADPS_AT, velocity_lsb_to_mradps(vel1))
+    put_i16(b, TELEMETRY_OMEGA2_MRADPS_AT, velocity_lsb_to_mradps(vel2))
     return 0
 
 

@@ -7,20 +7,12 @@ from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
 from firmware_py.fishlink import PayloadFrame
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.timebase import age_add
-from firmware_py.units import (
-    pulses_to_mrad,
-    q8_to_mrad,
-    to_i16,
-    velocity_lsb_to_mhz,
-    velocity_lsb_to_mradps,
-    wrap_mrad,
-    wrap_pulses,
-)
+from firmware_py.units import MRADPS_PER_LSB_NUM, q8_to_mrad, to_i16, velocity_lsb_to_mhz, wrap_mrad
 
 try:
-    from firmware_py.viper import put_i16, put_u8, put_u16
+    from firmware_py.viper import put_i16, put_pulses_mrad, put_speeds_mradps, put_u8, put_u16
 except (ImportError, SyntaxError, NameError):
-    from firmware_py.loops import put_i16, put_u8, put_u16
+    from firmware_py.loops import put_i16, put_pulses_mrad, put_speeds_mradps, put_u8, put_u16
 
 HEARTBEAT_OFFSET_MS = 50  # half the default telemetry period
 
@@ -28,8 +20,9 @@ HEARTBEAT_OFFSET_MS = 50  # half the default telemetry period
 class TelemetryPublisher:
     """The fish's periodic frames, as jobs of at most one a cycle: TELEMETRY's status (mode, faults, counters) in one
     cycle, its time and measurements in the next, the frame sent (CRC, port) in the one after; a heading sample's
-    fields in one cycle, its frame sent in the next; the heartbeat is one job. A cycle that did slow work of its own
-    (the fish's `slow_cycle`: a heading sample's control step, the IMU's calibration read) runs none. Done in one
+    fields in two cycles, its frame sent in the next; the heartbeat's in one, sent in the next. All three are
+    written where they lie in their payload (fishlink.PayloadFrame). A cycle that did slow work of its own (the
+    fish's `slow_cycle`: a heading sample's control step, the IMU's calibration read) runs none. Done in one
     cycle, a heading sample's frame beside TELEMETRY's made the slowest 1 % (392k instructions on the unix port,
     the plain cycle 235k). A job that waits keeps its due time: TELEMETRY keeps its rate. A loop of fewer than 8
     cycles a telemetry period has no cycles to spare: it does all that is due in the cycle."""
@@ -39,19 +32,19 @@ class TelemetryPublisher:
         self._values = fish.params.values  # TELEM_HZ by index (read every cycle)
         self._telem_hz_i = fish.params.index["TELEM_HZ"]
         self.tel = PayloadFrame(fl.Telemetry)  # written in place (fill_telemetry)
-        self.m_hb = fl.Heartbeat()
-        self.m_sample = fl.HeadingSample()
-        self.m_hb.spec_version_major = fl.VERSION_MAJOR
-        self.m_hb.spec_version_minor = fl.VERSION_MINOR
-        self.m_hb.spec_hash_hi = fl.SPEC_HASH_HI
-        self.m_hb.spec_hash_lo = fl.SPEC_HASH_LO
+        self.hb = PayloadFrame(fl.Heartbeat)  # written in place; the spec's version and hash once, here
+        self.sample = PayloadFrame(fl.HeadingSample)  # written in place
+        put_u8(self.hb.payload, fl.HEARTBEAT_SPEC_VERSION_MAJOR_AT, fl.VERSION_MAJOR)
+        put_u8(self.hb.payload, fl.HEARTBEAT_SPEC_VERSION_MINOR_AT, fl.VERSION_MINOR)
+        put_u16(self.hb.payload, fl.HEARTBEAT_SPEC_HASH_HI_AT, fl.SPEC_HASH_HI)
+        put_u16(self.hb.payload, fl.HEARTBEAT_SPEC_HASH_LO_AT, fl.SPEC_HASH_LO)
         self.sample_heading_mrad = 0  # the last sample's heading, wrapped
         self._telem_ms = 1 << 20  # due at once
         # the first HEARTBEAT HEARTBEAT_OFFSET_MS later: at the default 10 Hz telemetry they fall due apart
         self._beat_ms = 1000 - HEARTBEAT_OFFSET_MS
         self._filled = None  # the frame filled last cycle, sent this one
         self._status_taken = False  # TELEMETRY's status is in its payload, its measurements come next cycle
-        self._sample_due = False  # a heading sample taken, its frame not filled yet
+        self._sample_stage = 0  # a heading sample taken: 1 its frame's first job due, 2 its second
         self._sample_target_mrad = 0  # what the controller had at the crossing (a command may change it after)
         self._sample_theta2_q8 = 0
 
@@ -61,9 +54,9 @@ class TelemetryPublisher:
         self._telem_ms = age_add(self._telem_ms, step_ms)
         self._beat_ms = age_add(self._beat_ms, step_ms)
         # one job a cycle while the loop has cycles to spare (8 or more a telemetry period: TELEMETRY takes 3, a
-        # sample 2); a slower loop (or one with telemetry off) does all that is due at once, slow cycle or not.
-        # TELEMETRY first (its values are this cycle's: at most a slow cycle and a waiting send delay them); a
-        # sample's frame has its time already
+        # sample 3, the heartbeat 2); a slower loop (or one with telemetry off) does all that is due at once, slow
+        # cycle or not. TELEMETRY first (its values are this cycle's: at most a slow cycle and a waiting send delay
+        # them); a sample's frame has its time already
         jobs = 1 if telem_hz and 8 * step_ms * telem_hz <= 1000 else 8
         if jobs == 1 and f.slow_cycle:
             return
@@ -82,17 +75,19 @@ class TelemetryPublisher:
                     self._telem_ms = 0
                 self.fill_status()
                 self._status_taken = True
-            elif self._sample_due:
-                self._fill_sample()
+            elif self._sample_stage == 1:
+                self._fill_sample_time()
+            elif self._sample_stage == 2:
+                self._fill_sample_rest()
             elif self._beat_ms >= 1000:
                 self._beat_ms = 0
-                hb = self.m_hb
-                hb.uptime_ms_hi = f.uptime.hi
-                hb.uptime_ms_lo = f.uptime.lo
-                hb.mode = f.scheduler.mode
-                hb.fault_flags = f.failsafe.flags()
-                hb.auth = f.auth.state
-                f.outbox.send(hb)
+                b = self.hb.payload
+                put_u16(b, fl.HEARTBEAT_UPTIME_MS_HI_AT, f.uptime.hi)
+                put_u16(b, fl.HEARTBEAT_UPTIME_MS_LO_AT, f.uptime.lo)
+                put_u8(b, fl.HEARTBEAT_MODE_AT, f.scheduler.mode)
+                put_u16(b, fl.HEARTBEAT_FAULT_FLAGS_AT, f.failsafe.flags())
+                put_u8(b, fl.HEARTBEAT_AUTH_AT, f.auth.state)
+                self._filled = self.hb
             else:
                 return
 
@@ -100,12 +95,12 @@ class TelemetryPublisher:
         """The sampler just saw a crossing and the controller took it: its frame is filled in a later cycle, from
         what the controller had now. A sample whose frame is still waiting goes out first, at once (crossings in
         consecutive cycles: motor 1 held at theta1 = 0)."""
-        if self._sample_due or self._filled is self.m_sample:
+        if self._sample_stage or self._filled is self.sample:
             self.flush()
         sch = self.fish.scheduler
         self._sample_target_mrad = sch.heading_target_mrad
         self._sample_theta2_q8 = sch.controller.target_q8
-        self._sample_due = True
+        self._sample_stage = 1
 
     def flush(self):
         """Send what waits (a filled frame, a heading sample not filled yet) now: before a new sample, and for
@@ -118,40 +113,48 @@ class TelemetryPublisher:
             self.fill_measured()
             self._status_taken = False
             f.outbox.send(self.tel)
-        if self._sample_due:
-            self._fill_sample()
+        if self._sample_stage == 1:
+            self._fill_sample_time()
+        if self._sample_stage == 2:
+            self._fill_sample_rest()
             f.outbox.send(self._filled)
             self._filled = None
 
-    def _fill_sample(self):
-        """HEADING_SAMPLE's fields (time: the interpolated crossing instant, from this cycle's tick)."""
+    def _fill_sample_time(self):
+        """HEADING_SAMPLE's first job: its time (the interpolated crossing instant, from this cycle's tick), count
+        and headings (the sampler's values hold until the next crossing)."""
         f = self.fish
         s = f.scheduler.sampler
-        e = self.m_sample
+        b = self.sample.payload
         ago_ms = f.clock.ticks_diff(f.uptime.last_ticks, s.time_us) // 1000
         f.uptime.stamp(ago_ms if 0 <= ago_ms < 65536 else 0)
-        e.time_ms_hi = f.uptime.stamp_hi
-        e.time_ms_lo = f.uptime.stamp_lo
-        e.sample_count_hi = (s.count >> 16) & 0xFFFF
-        e.sample_count_lo = s.count & 0xFFFF
-        e.heading_mrad = self.sample_heading_mrad = wrap_mrad(s.heading_mrad)
-        e.heading_avg_mrad = wrap_mrad(s.average_mrad)
-        e.target_mrad = self._sample_target_mrad
-        e.theta2_target_mrad = to_i16(q8_to_mrad(self._sample_theta2_q8))
-        e.error_mrad = wrap_mrad(self._sample_target_mrad - f.sample_psi_mrad)
-        self._sample_due = False
-        self._filled = e
+        put_u16(b, fl.HEADING_SAMPLE_TIME_MS_HI_AT, f.uptime.stamp_hi)
+        put_u16(b, fl.HEADING_SAMPLE_TIME_MS_LO_AT, f.uptime.stamp_lo)
+        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_HI_AT, (s.count >> 16) & 0xFFFF)
+        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_LO_AT, s.count & 0xFFFF)
+        self.sample_heading_mrad = wrap_mrad(s.heading_mrad)
+        put_i16(b, fl.HEADING_SAMPLE_HEADING_MRAD_AT, self.sample_heading_mrad)
+        put_i16(b, fl.HEADING_SAMPLE_HEADING_AVG_MRAD_AT, wrap_mrad(s.average_mrad))
+        self._sample_stage = 2
+
+    def _fill_sample_rest(self):
+        """HEADING_SAMPLE's second job: what the controller had at the crossing; the frame is sent next cycle."""
+        b = self.sample.payload
+        put_i16(b, fl.HEADING_SAMPLE_TARGET_MRAD_AT, self._sample_target_mrad)
+        put_i16(b, fl.HEADING_SAMPLE_THETA2_TARGET_MRAD_AT, q8_to_mrad(self._sample_theta2_q8))
+        put_i16(b, fl.HEADING_SAMPLE_ERROR_MRAD_AT, wrap_mrad(self._sample_target_mrad - self.fish.sample_psi_mrad))
+        self._sample_stage = 0
+        self._filled = self.sample
 
     def fill_status(self):
-        """TELEMETRY's first job: the mode and what was commanded with it, the faults, counters and the servos' and
-        the IMU's state, written where they lie in its payload. put_* saturate to the field's range."""
+        """TELEMETRY's first job: the mode and what was commanded with it, the faults, counters and the servos'
+        state, written where they lie in its payload. put_* saturate to the field's range."""
         f = self.fish
         b = self.tel.payload
         m = f.master
         put_u8(b, fl.TELEMETRY_MODE_AT, f.scheduler.mode)
         put_u16(b, fl.TELEMETRY_FREQ_MHZ_AT, f.scheduler.freq_mhz)
         put_u16(b, fl.TELEMETRY_FAULT_FLAGS_AT, f.failsafe.flags())
-        put_i16(b, fl.TELEMETRY_SAMPLE_HEADING_MRAD_AT, self.sample_heading_mrad)  # wrapped when the sample came
         # counters: modulo 2**16 on the wire
         put_u16(b, fl.TELEMETRY_DXL_ERRORS_AT,
                 (m.timeouts + m.errors + m.stale + m.late + m.rx.crc_errors) & 0xFFFF)
@@ -163,8 +166,6 @@ class TelemetryPublisher:
         put_u8(b, fl.TELEMETRY_HW_ERROR1_AT, m.hw_error[0] & 0xFF)
         put_u8(b, fl.TELEMETRY_HW_ERROR2_AT, m.hw_error[1] & 0xFF)
         put_u8(b, fl.TELEMETRY_SERVO_STATE_AT, f.supervisor.take_servo_state())
-        put_u8(b, fl.TELEMETRY_IMU_HEALTH_AT, f.imu_monitor.health)
-        put_u8(b, fl.TELEMETRY_IMU_CALIB_AT, f.imu.calib)
 
     def fill_measured(self):
         """TELEMETRY's second job, the next cycle: its time and cycle, and what was measured in that cycle (the
@@ -179,16 +180,10 @@ class TelemetryPublisher:
         put_u16(b, fl.TELEMETRY_TIME_MS_LO_AT, f.uptime.lo)
         put_u16(b, fl.TELEMETRY_CYCLE_HI_AT, f.cycles_hi)
         put_u16(b, fl.TELEMETRY_CYCLE_LO_AT, f.cycles_lo)
-        # integers only: TELEMETRY is sent every few cycles, it must not make floats (v: a nested call's result, so
-        # that the stack stays shallow: the frame within MicroPython's 11 words)
-        v = pulses_to_mrad(wrap_pulses(m.pos[0]))
-        put_i16(b, fl.TELEMETRY_THETA1_MRAD_AT, v)
-        v = pulses_to_mrad(wrap_pulses(m.pos[1] - MOTOR2_HOMING_OFFSET))
-        put_i16(b, fl.TELEMETRY_THETA2_MRAD_AT, v)
-        v = to_i16(velocity_lsb_to_mradps(m.vel[0]))
-        put_i16(b, fl.TELEMETRY_OMEGA1_MRADPS_AT, v)
-        v = to_i16(velocity_lsb_to_mradps(m.vel[1]))
-        put_i16(b, fl.TELEMETRY_OMEGA2_MRADPS_AT, v)
+        # integers only: TELEMETRY is sent every few cycles, it must not make floats
+        put_pulses_mrad(b, fl.TELEMETRY_THETA1_MRAD_AT, m.pos[0], 0)
+        put_pulses_mrad(b, fl.TELEMETRY_THETA2_MRAD_AT, m.pos[1], MOTOR2_HOMING_OFFSET)
+        put_speeds_mradps(b, m.vel[0], m.vel[1], MRADPS_PER_LSB_NUM)
         put_i16(b, fl.TELEMETRY_LOAD1_PERMILLE_AT, m.load[0])
         put_i16(b, fl.TELEMETRY_LOAD2_PERMILLE_AT, m.load[1])
         put_u16(b, fl.TELEMETRY_VOLTAGE_MV_AT, f.failsafe.voltage_mv)
@@ -201,5 +196,9 @@ class TelemetryPublisher:
         else:
             v = to_i16(velocity_lsb_to_mhz(m.vel[0]))
             put_i16(b, fl.TELEMETRY_FREQ_MEAS_MHZ_AT, v)
-        put_i16(b, fl.TELEMETRY_PHASE_ERROR_MRAD_AT, pulses_to_mrad(sch.phase_error_pulses))
+        put_pulses_mrad(b, fl.TELEMETRY_PHASE_ERROR_MRAD_AT, sch.phase_error_pulses, 0)  # (wrapped already)
         put_u16(b, fl.TELEMETRY_CYCLE_US_AT, f.cycle_us)
+        # (and three that change slowly, here so that the two jobs cost about the same)
+        put_i16(b, fl.TELEMETRY_SAMPLE_HEADING_MRAD_AT, self.sample_heading_mrad)  # wrapped when the sample came
+        put_u8(b, fl.TELEMETRY_IMU_HEALTH_AT, f.imu_monitor.health)
+        put_u8(b, fl.TELEMETRY_IMU_CALIB_AT, f.imu.calib)

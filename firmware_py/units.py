@@ -35,9 +35,9 @@ def pulses_to_rad(pulses):
 Q8_PER_PULSE = 256
 _HALF_TURN = PULSES_PER_REV // 2
 # milliradians per pulse as a ratio of small integers: 2 pi 1000 / 4096 = 6283.185 / 4096
-_MRAD_PER_TURN = 6283
+MRAD_PER_TURN = 6283
 # Present Velocity to mrad/s: 0.229 rpm = 0.229 * 2 pi / 60 rad/s = 23.981 mrad/s per LSB
-_MRADPS_PER_LSB_NUM = int(SCALE_PRESENT_VELOCITY * 2 * math.pi / 60 * 1e6 + 0.5)  # / 1000
+MRADPS_PER_LSB_NUM = int(SCALE_PRESENT_VELOCITY * 2 * math.pi / 60 * 1e6 + 0.5)  # / 1000
 
 
 # the phase lock's gain: PHASE_KP (1/s) times a phase error in pulses, as Goal Velocity LSB, is
@@ -74,14 +74,14 @@ def wrap_pulses(p):
 
 def pulses_to_mrad(p):
     """Pulses (|p| up to a few turns) to milliradians, in integers."""
-    return div_round(p * _MRAD_PER_TURN, PULSES_PER_REV)
+    return div_round(p * MRAD_PER_TURN, PULSES_PER_REV)
 
 
 # 2 pi in microradians: a heading in mrad is wrapped at this precision (2 pi = 6283 mrad would drift 0.185 mrad
 # for every turn the unwrapped yaw has made)
 _URAD_PER_TURN = 6283185
 _URAD_HALF_TURN = 3141593
-_URAD_SHORT = _URAD_PER_TURN - 1000 * _MRAD_PER_TURN  # what 6283 whole mrad miss of a turn, in urad (185)
+_URAD_SHORT = _URAD_PER_TURN - 1000 * MRAD_PER_TURN  # what 6283 whole mrad miss of a turn, in urad (185)
 # Q8 (1/256 pulse) per mrad, 1048576 / 6283.185 = 166.886053, as 183074 / 1097 (within 1e-8)
 _Q8_PER_MRAD_NUM, _Q8_PER_MRAD_DEN = 183074, 1097
 
@@ -89,8 +89,8 @@ _Q8_PER_MRAD_NUM, _Q8_PER_MRAD_DEN = 183074, 1097
 def wrap_mrad(x):
     """An angle in mrad (an unwrapped heading: any number of turns) into [-pi, pi) as mrad, in integers (the
     heading sample's path makes no float)."""
-    turns = x // _MRAD_PER_TURN
-    r = (x - turns * _MRAD_PER_TURN) * 1000 - turns * _URAD_SHORT  # x less (about) its whole turns, in urad
+    turns = x // MRAD_PER_TURN
+    r = (x - turns * MRAD_PER_TURN) * 1000 - turns * _URAD_SHORT  # x less (about) its whole turns, in urad
     return div_round((r + _URAD_HALF_TURN) % _URAD_PER_TURN - _URAD_HALF_TURN, 1000)
 
 
@@ -103,7 +103,7 @@ def urad_to_q8(u):
 
 def q8_to_mrad(q):
     """A Q8 angle (1/256 pulse) to milliradians, in integers (16 bits of precision kept, below 2**30)."""
-    return div_round((q >> 4) * _MRAD_PER_TURN, PULSES_PER_REV * 16)
+    return div_round((q >> 4) * MRAD_PER_TURN, PULSES_PER_REV * 16)
 
 
 def rad_to_q8(angle_rad):
@@ -116,7 +116,7 @@ def q8_to_rad(q):
 
 def velocity_lsb_to_mradps(lsb):
     """Present Velocity in mrad/s of the shaft, in integers."""
-    return div_round(lsb * _MRADPS_PER_LSB_NUM, 1000)
+    return div_round(lsb * MRADPS_PER_LSB_NUM, 1000)
 
 
 def to_milli(x):

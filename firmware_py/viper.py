@@ -9,7 +9,15 @@ same results: tests compare them). Compile with mpy-cross -march=<arch> for a bo
 
 import micropython
 
-from firmware_py.gen.dxl_consts import BROADCAST_ID, CRC16_TABLE, INST_STATUS, MAX_ID  # the table: 256 big-endian pairs
+from firmware_py.gen.dxl_consts import (  # the table: 256 big-endian pairs
+    BROADCAST_ID,
+    CRC16_TABLE,
+    INST_STATUS,
+    MAX_ID,
+    PULSES_PER_REV,
+)
+from firmware_py.gen.fishlink_msgs import TELEMETRY_OMEGA1_MRADPS_AT, TELEMETRY_OMEGA2_MRADPS_AT
+from firmware_py.units import MRAD_PER_TURN
 
 
 @micropython.viper
@@ -244,6 +252,48 @@ def put_i16(b: ptr8, o: int, v: int) -> int:  # noqa: F821
         v = -32768
     b[o] = v & 0xFF
     b[o + 1] = (v >> 8) & 0xFF
+    return 0
+
+
+# TELEMETRY's motor angles, phase error and speeds from the servos' registers, converted and saturated as
+# firmware_py.units does it (the twins in loops.py are those very functions; a test compares them): four calls where
+# the bytecode made thirteen (~15k instructions a frame on the unix port). Machine words: a register of 32 bits is
+# wrapped (an angle: only its low 12 bits count) or clamped (a speed: beyond +-2000 LSB the i16 saturates anyway)
+# before it is multiplied
+@micropython.viper
+def put_pulses_mrad(b: ptr8, o: int, pulses: int, offset: int) -> int:  # noqa: F821
+    """b[o:o + 2] = an angle of `pulses - offset` (a Present Position, motor 2's at its homing offset; a phase
+    error) wrapped to one turn around 0, in mrad rounded half away from zero, as an i16."""
+    turn = int(PULSES_PER_REV)  # (int(): a module's name is an object to viper)
+    half = turn >> 1
+    a = (((pulses - offset + half) & (turn - 1)) - half) * int(MRAD_PER_TURN)
+    v = (a + half) // turn if a >= 0 else 0 - (half - a) // turn
+    b[o] = v & 0xFF
+    b[o + 1] = (v >> 8) & 0xFF
+    return 0
+
+
+@micropython.viper
+def put_speeds_mradps(b: ptr8, vel1: int, vel2: int, num: int) -> int:  # noqa: F821
+    """omega1_mradps and omega2_mradps into TELEMETRY's payload b: each Present Velocity times num / 1000 (num:
+    units.MRADPS_PER_LSB_NUM), rounded half away from zero, saturated to an i16."""
+    o = int(TELEMETRY_OMEGA1_MRADPS_AT)
+    lsb = vel1
+    while o <= int(TELEMETRY_OMEGA2_MRADPS_AT):
+        if lsb > 2000:
+            lsb = 2000
+        elif lsb < -2000:
+            lsb = -2000
+        a = lsb * num
+        v = (a + 500) // 1000 if a >= 0 else 0 - (500 - a) // 1000
+        if v > 32767:
+            v = 32767
+        elif v < -32768:
+            v = -32768
+        b[o] = v & 0xFF
+        b[o + 1] = (v >> 8) & 0xFF
+        lsb = vel2
+        o += int(TELEMETRY_OMEGA2_MRADPS_AT) - int(TELEMETRY_OMEGA1_MRADPS_AT)
     return 0
 
 

@@ -10,22 +10,16 @@ from pathlib import Path
 import firmware_py
 from protocol.toolchain import FLASH_SKIP, StageError, find_tool, stage_firmware
 
-# TELEMETRY's native pack (gen/fast_pack.py): ~4 KiB of machine code (armv6m 4.4, xtensawin 4.6, armv7emsp 3.7),
-# in the heap of a board that loads .mpy files from its filesystem; without it the firmware packs TELEMETRY in
-# bytecode (Message.pack_into: ~160k instructions more a telemetry cycle on the unix port)
-NATIVE_ONLY = ("fast_pack",)
-
 
 class FlashError(RuntimeError):
     pass
 
 
-def stage(target: Path, compile_mpy: bool = False, march: str | None = None, native: bool = True) -> Path:
-    """A clean copy of firmware_py in target (sources, or .mpy files), without the self-tests (and without
-    NATIVE_ONLY if not `native`)."""
+def stage(target: Path, compile_mpy: bool = False, march: str | None = None) -> Path:
+    """A clean copy of firmware_py in target (sources, or .mpy files), without the self-tests."""
     try:
         return stage_firmware(Path(firmware_py.__file__).resolve().parent, target, compile_mpy, march,
-                              skip=FLASH_SKIP + (() if native else NATIVE_ONLY))
+                              skip=FLASH_SKIP)
     except StageError as exc:
         raise FlashError(str(exc)) from None
 
@@ -38,13 +32,13 @@ def _tool(name: str) -> str:
 
 
 def flash(port: str, config: Path, compile_mpy: bool = False, march: str | None = None, resume: bool = False,
-          reset: bool = True, timeout_s: float = 300, key: bytes | None = None, native: bool = True) -> list[str]:
+          reset: bool = True, timeout_s: float = 300, key: bytes | None = None) -> list[str]:
     """Copy the firmware and config (and a signing key, to :crankfish.key) to the board at `port`; returns what
-    was done, one line each. native=False leaves out NATIVE_ONLY (a board short of RAM)."""
+    was done, one line each."""
     if not config.is_file():
         raise FlashError(f"{config}: no such board config")
     with tempfile.TemporaryDirectory() as tmp:
-        staged = stage(Path(tmp), compile_mpy, march, native)
+        staged = stage(Path(tmp), compile_mpy, march)
         main = Path(firmware_py.__file__).resolve().parent / "board_main.py"
         connect = ["connect", port] + (["resume"] if resume else [])
         mkdir = "import os\ntry:\n    os.mkdir('lib')\nexcept OSError:\n    pass\n"

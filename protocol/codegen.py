@@ -149,12 +149,6 @@ _LAYOUT_BYTES = 128
 
 _FISHLINK_KEEP = {"SPEC_HASH", "VERSION_MAJOR", "VERSION_MINOR", "MESSAGE_CLASSES", "PAYLOAD_LEN", "CRC_EXTRA"}
 
-# the messages the fish sends every few cycles, packed by one struct.pack_into call from a native function
-# (gen/fast_pack.py) where the runtime has the native emitter: Message.pack_into reads and checks each field in
-# bytecode, ~180k instructions for TELEMETRY's 32 on the unix port, which made every 10th cycle (the p99) 70 %
-# longer; a bytecode function could not make that call without its frame on the heap (35 values on its stack)
-_NATIVE_PACK = ("TELEMETRY", "HEARTBEAT", "HEADING_SAMPLE")
-_STRUCT_CODE = {0: "B", 1: "b", 2: "H", 3: "h", _LAYOUT_U32_LO: "H"}  # by layout code (little-endian)
 
 
 def _slots(msg: dict) -> tuple[list[str], bytes]:
@@ -267,14 +261,6 @@ def gen_fishlink() -> str:
     classes = ", ".join(_class_name(spec["by_id"][mid]["name"]) for mid in sorted(spec["by_id"]))
     out.append("\n")
     out.append(f"MESSAGE_CLASSES = ({classes},)")
-    out.append("\ntry:  # the native packs where the runtime has the emitter (MicroPython), else Message.pack_into")
-    out.append("    from firmware_py.gen import fast_pack")
-    out.append("")
-    for name in _NATIVE_PACK:
-        out.append(f"    {_class_name(name)}.pack_into = fast_pack.{name.lower()}_pack_into")
-    out.append("    del fast_pack")
-    out.append("except (ImportError, SyntaxError, NameError):")
-    out.append("    pass")
     # module-level names the firmware never mentions cost heap on the board: only the used ones, and the ones a
     # peer checks the build against
     return "\n".join(_only_used(out, firmware_names() | _FISHLINK_KEEP)) + "\n"
@@ -355,7 +341,7 @@ def gen_texts(generated: dict[Path, str]) -> str:
         if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
             if node.targets[0].id in ("MODULES", "HAL_MODULES"):
                 boot[node.targets[0].id] = ast.literal_eval(node.value)
-    modules = ("firmware_py.__main__", "firmware_py.boot", "firmware_py.gen.fast_pack", *boot["MODULES"],
+    modules = ("firmware_py.__main__", "firmware_py.boot", *boot["MODULES"],
                *sorted(set(boot["HAL_MODULES"].values())), "firmware_py.hal")
     named = set(_long_names())  # interned by gen/__init__ already
     texts: list[str] = []
@@ -379,64 +365,9 @@ def gen_texts(generated: dict[Path, str]) -> str:
     )
 
 
-_STRUCT_RANGE = {0: (0, 255), 1: (-128, 127), 2: (0, 65535), 3: (-32768, 32767), _LAYOUT_U32_LO: (0, 65535)}
-
-
-def _wrapped(head: str, items: list[str], sep: str, tail: str, indent: str) -> list[str]:
-    """head + items joined by sep + tail, in lines of at most 116 characters, continued at `indent`."""
-    lines, line = [], head
-    for k, item in enumerate(items):
-        piece = item + (sep if k < len(items) - 1 else tail)
-        if len(line) + len(piece) > 116:
-            lines.append(line.rstrip())
-            line = indent
-        line += piece
-    lines.append(line)
-    return lines
-
-
-def gen_fast_pack() -> str:
-    """firmware_py/gen/fast_pack.py: a native pack_into for each of _NATIVE_PACK, one struct.pack_into call."""
-    spec = fishlink_spec()
-    by_name = {msg["name"]: msg for msg in spec["by_id"].values()}
-    out = [
-        _BANNER.format(src="fishlink.json"),
-        '"""Native packs of the messages the fish sends every few cycles: one struct.pack_into call from a native\n'
-        "function, whose frame is on the C stack (a bytecode function with the 35 values on its stack would take its\n"
-        "frame from the heap at every call). Message.pack_into read and checked each field in bytecode: TELEMETRY\n"
-        "180k -> 21k instructions on the unix port. Each field is checked here too (struct alone would keep the low\n"
-        "bytes of a value out of range): a field out of its range or not an integer goes to Message.pack_into,\n"
-        "which names it. gen/fishlink_msgs.py installs these where this module imports (the native emitter).\n"
-        '"""\n',
-        "import micropython",
-        "from struct import pack_into",
-        "",
-        "from firmware_py.message import Message",
-    ]
-    for name in _NATIVE_PACK:
-        msg = by_name[name]
-        names, layout = _slots(msg)
-        fmt = "<" + "".join(_STRUCT_CODE[c] for c in layout)  # (a char, bytes or i32 field has none: KeyError)
-        out.append("\n")
-        out.append("@micropython.native")
-        out.append(f"def {name.lower()}_pack_into(self, b, o):")
-        out.append(f'    """{name}\'s payload at b[o:o + {msg["payload_size"]}]."""')
-        out += [f"    v{k} = self.{n}" for k, n in enumerate(names)]
-        checks = [f"{_STRUCT_RANGE[c][0]} <= v{k} <= {_STRUCT_RANGE[c][1]}" for k, c in enumerate(layout)]
-        out.append("    try:")
-        out += _wrapped("        if (", checks, " and ", "):", "                ")
-        out += _wrapped(f"            pack_into({fmt!r}, b, o, ", [f"v{k}" for k in range(len(names))], ", ", ")",
-                        "                      ")
-        out.append("            return")
-        out.append("    except Exception:  # not a number, not an integer (TypeError here, struct.error on CPython)")
-        out.append("        pass")
-        out.append("    Message.pack_into(self, b, o)  # raises ValueError naming the field")
-    return "\n".join(out) + "\n"
-
-
 def outputs() -> dict[Path, str]:
     out = {GEN_DIR / "__init__.py": gen_package(), GEN_DIR / "dxl_consts.py": gen_dxl(),
-           GEN_DIR / "fishlink_msgs.py": gen_fishlink(), GEN_DIR / "fast_pack.py": gen_fast_pack()}
+           GEN_DIR / "fishlink_msgs.py": gen_fishlink()}
     out[GEN_DIR / "texts.py"] = gen_texts(out)
     return out
 

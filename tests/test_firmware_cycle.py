@@ -132,6 +132,53 @@ def test_viper_writes_saturate_as_the_bytecode_writes_under_micropython(tmp_path
         assert s16 == s16_b == "aa" + min(max(v, -32768), 32767).to_bytes(2, "little", signed=True).hex() + "aaaa"
 
 
+def test_viper_telemetry_angles_and_speeds_are_the_units_conversions_under_micropython(tmp_path):
+    """put_pulses_mrad and put_speeds_mradps (TELEMETRY's angles and speeds from the servos' registers, in machine
+    words) write what their twins write, which are firmware_py.units' conversions (pulses_to_mrad(wrap_pulses()),
+    velocity_lsb_to_mradps saturated to an i16), for registers anywhere in 32 bits, in the sources and in the SIL's
+    .mpy build (constants folded); the payload's other bytes untouched."""
+    from hil_sim import firmware
+
+    rng = random.Random(13)
+    edges = (0, 1, -1, 2047, 2048, -2048, -2049, 4095, 4096, 1366, 1367, -1367, 2**31 - 1, -2**31)
+    cases = [tuple(rng.choice((rng.choice(edges), rng.randrange(-5000, 5000), rng.randrange(-2**31, 2**31)))
+                   for _ in range(4)) for _ in range(150)]
+    script = (
+        "from firmware_py import loops, telemetry\n"
+        "from firmware_py.units import MRADPS_PER_LSB_NUM\n"
+        f"cases = {cases!r}\n"
+        "assert telemetry.put_pulses_mrad is not loops.put_pulses_mrad, 'viper angles not in use'\n"
+        "for p1, p2, v1, v2 in cases:\n"
+        "    out = []\n"
+        "    for angle, speeds in ((telemetry.put_pulses_mrad, telemetry.put_speeds_mradps),\n"
+        "                          (loops.put_pulses_mrad, loops.put_speeds_mradps)):\n"
+        "        b = bytearray(b'\\xaa' * 58)\n"
+        "        angle(b, 11, p1, 0)\n"
+        "        angle(b, 13, p2, 2048)\n"
+        "        speeds(b, v1, v2, MRADPS_PER_LSB_NUM)\n"
+        "        out.append(bytes(b).hex())\n"
+        "    print(' '.join(out))\n"
+    )
+    sources = _micropython_lines(tmp_path, "angles.py", script)
+    proc = firmware.run("micropython", ["-c", script])
+    assert proc.returncode == 0, proc.stderr
+    built = proc.stdout.split("\n")[:-1]
+    from firmware_py.gen import fishlink_msgs as fl
+    from firmware_py.units import pulses_to_mrad, to_i16, velocity_lsb_to_mradps, wrap_pulses
+
+    assert (fl.TELEMETRY_THETA1_MRAD_AT, fl.TELEMETRY_THETA2_MRAD_AT, fl.TELEMETRY_OMEGA1_MRADPS_AT) == (11, 13, 15)
+    for (p1, p2, v1, v2), line, line_built in zip(cases, sources, built, strict=True):
+        viper, twin = line.split()
+        assert line_built == line and viper == twin
+        got = fl.Telemetry()
+        got.unpack_from(bytes.fromhex(viper), 0)
+        assert (got.theta1_mrad, got.theta2_mrad, got.omega1_mradps, got.omega2_mradps) == (
+            pulses_to_mrad(wrap_pulses(p1)), pulses_to_mrad(wrap_pulses(p2 - 2048)),
+            to_i16(velocity_lsb_to_mradps(v1)), to_i16(velocity_lsb_to_mradps(v2)))
+        raw = bytes.fromhex(viper)
+        assert raw[:11] == b"\xaa" * 11 and raw[19:] == b"\xaa" * 39
+
+
 def test_viper_age_add_saturates_where_timebase_says_under_micropython(tmp_path):
     """timebase.age_add is viper's under MicroPython; it and its bytecode twin add and saturate at AGE_MAX_MS (the
     figure the viper version has as a literal)."""
@@ -225,10 +272,9 @@ def test_the_steady_cycle_calls_no_function_whose_frame_is_on_the_heap():
     steady = _steady_functions()
     # the fakes too: they are the benchmark's instrument (a heap frame in FakeServos.send cost ~12k instructions a
     # call, charged to the firmware's cycle); `loops` holds the fallbacks of the viper loops MicroPython runs
-    # (test_viper_* above); gen/fast_pack is native code (its frame is on the C stack); the lockstep clock's round
-    # trip is the SIL's, a few times a cycle
+    # (test_viper_* above); the lockstep clock's round trip is the SIL's, a few times a cycle
     steady = {key: rate for key, rate in steady.items()
-              if not key[0].startswith(("selftest", "gen/fast_pack", "loops"))}
+              if not key[0].startswith(("selftest", "loops"))}
     steady[("hal/unix", "LockstepClock._sync")] = 3.0
     assert len(steady) > 40, steady  # the profile saw the cycle
     assert HEAP_FRAMES_ACCEPTED <= set(steady), HEAP_FRAMES_ACCEPTED - set(steady)  # the list does not rot

@@ -19,9 +19,8 @@ def flash(*args):
                           timeout=300)
 
 
-@pytest.mark.parametrize("mpy,native", [(False, True), (True, True), (True, False)],
-                         ids=["source", "mpy", "mpy-no-native"])
-def test_flash_to_a_virtual_board_then_run_the_flashed_copy(tmp_path, mpy, native):
+@pytest.mark.parametrize("mpy", [False, True], ids=["source", "mpy"])
+def test_flash_to_a_virtual_board_then_run_the_flashed_copy(tmp_path, mpy):
     config = tmp_path / "board.json"
     config.write_text(json.dumps({"hal": "board", "servo_ids": [1, 2], "ports": {}}))
     root = tmp_path / "board"
@@ -29,7 +28,7 @@ def test_flash_to_a_virtual_board_then_run_the_flashed_copy(tmp_path, mpy, nativ
     key.write_bytes(bytes(range(32)))
     with VirtualBoard(root) as board:
         proc = flash("--port", board.path, "--config", str(config), "--resume", "--no-reset", "--key", str(key),
-                     *(["--mpy", "--march", "x64"] if mpy else []), *([] if native else ["--no-native"]))
+                     *(["--mpy", "--march", "x64"] if mpy else []))
         assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (root / "crankfish.key").read_bytes() == key.read_bytes()  # the board's key file (/crankfish.key)
     lib = root / "lib" / "firmware_py"
@@ -37,7 +36,6 @@ def test_flash_to_a_virtual_board_then_run_the_flashed_copy(tmp_path, mpy, nativ
     suffix = ".mpy" if mpy else ".py"
     assert (lib / f"app{suffix}").exists() and (lib / "hal" / f"unix{suffix}").exists()
     assert not list(lib.glob("selftest_*"))
-    assert (lib / "gen" / f"fast_pack{suffix}").exists() == native  # --no-native: TELEMETRY packed in bytecode
     if mpy:
         assert not (lib / "app.py").exists()  # only the compiled files: the run below imports .mpy
     # the flashed copy, and only it, runs the fish
@@ -48,7 +46,7 @@ def test_flash_to_a_virtual_board_then_run_the_flashed_copy(tmp_path, mpy, nativ
         sil.command("SWIM", token=1, freq_mhz=1000)
         sil.run_until(2.0)
         assert {m.token: m for m in sil.messages("COMMAND_ACK")}[1].result == 0
-        assert len(sil.messages("TELEMETRY")) >= 10  # packed natively, or in bytecode without gen/fast_pack
+        assert len(sil.messages("TELEMETRY")) >= 10
 
 
 def test_flash_errors_are_one_line(tmp_path):

@@ -97,9 +97,9 @@ def _firmware_imports(module: str) -> list[str]:
                     out.append(f"{node.module}.{alias.name}")
         elif isinstance(node, ast.Import):
             out += [a.name for a in node.names if a.name.startswith("firmware_py")]
-    # viper, gen.fast_pack: optional imports (MicroPython's emitters), and loops, their fallbacks: loaded by the
-    # module that tries them
-    packages = {"firmware_py", "firmware_py.gen", "firmware_py.viper", "firmware_py.gen.fast_pack", "firmware_py.loops"}
+    # viper: an optional import (MicroPython's emitter), and loops, its fallbacks: loaded by the module that tries
+    # them
+    packages = {"firmware_py", "firmware_py.gen", "firmware_py.viper", "firmware_py.loops"}
     return [m for m in out if m not in packages]
 
 

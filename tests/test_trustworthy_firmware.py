@@ -344,6 +344,12 @@ def test_the_telemetry_does_one_job_a_cycle_and_keeps_its_rates():
     assert names.count("HEARTBEAT") == 10
     assert names.count("HEADING_SAMPLE") == sampler.count - samples0 >= 9
     assert all(m.theta1_mrad == theta1[m.time_ms] for m in tel)  # the filling cycle's state, with its time
+    # the other two, written in place too: the spec's hash and the uptime; each sample's count, in order
+    beats = [m for m in heard[start:] if m.name == "HEARTBEAT"]
+    assert all(m.spec_hash == fishlink.SPEC_HASH and m.mode == MODE_SYMMETRIC and m.fault_flags == 0 for m in beats)
+    assert len(beats) == 10 and np.all(np.diff([m.uptime_ms for m in beats]) == 1000)
+    counts = [m.sample_count for m in heard[start:] if m.name == "HEADING_SAMPLE"]
+    assert counts == list(range(samples0 + 1, sampler.count + 1))
     fish, clock, ports = _stepped_fish(0)
     fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
     for _ in range(30):

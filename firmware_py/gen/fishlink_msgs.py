@@ -238,6 +238,15 @@ class KeySet(Message):
 
 # each field's offset in its message's payload, for a sender that writes a payload in place
 # (the fish's TELEMETRY: firmware_py.telemetry); only the ones the firmware names are kept
+HEARTBEAT_SPEC_VERSION_MAJOR_AT = const(0)
+HEARTBEAT_SPEC_VERSION_MINOR_AT = const(1)
+HEARTBEAT_SPEC_HASH_LO_AT = const(2)
+HEARTBEAT_SPEC_HASH_HI_AT = const(4)
+HEARTBEAT_UPTIME_MS_LO_AT = const(6)
+HEARTBEAT_UPTIME_MS_HI_AT = const(8)
+HEARTBEAT_MODE_AT = const(10)
+HEARTBEAT_FAULT_FLAGS_AT = const(11)
+HEARTBEAT_AUTH_AT = const(13)
 TELEMETRY_TIME_MS_LO_AT = const(0)
 TELEMETRY_TIME_MS_HI_AT = const(2)
 TELEMETRY_CYCLE_LO_AT = const(4)
@@ -270,16 +279,15 @@ TELEMETRY_SERVO_STATE_AT = const(53)
 TELEMETRY_IMU_HEALTH_AT = const(54)
 TELEMETRY_IMU_CALIB_AT = const(55)
 TELEMETRY_AUTH_REJECTED_AT = const(56)
+HEADING_SAMPLE_TIME_MS_LO_AT = const(0)
+HEADING_SAMPLE_TIME_MS_HI_AT = const(2)
+HEADING_SAMPLE_SAMPLE_COUNT_LO_AT = const(4)
+HEADING_SAMPLE_SAMPLE_COUNT_HI_AT = const(6)
+HEADING_SAMPLE_HEADING_MRAD_AT = const(8)
+HEADING_SAMPLE_HEADING_AVG_MRAD_AT = const(10)
+HEADING_SAMPLE_TARGET_MRAD_AT = const(12)
+HEADING_SAMPLE_THETA2_TARGET_MRAD_AT = const(14)
+HEADING_SAMPLE_ERROR_MRAD_AT = const(16)
 
 
 MESSAGE_CLASSES = (Heartbeat, Command, CommandAck, ParamGet, ParamSet, ParamList, ParamStore, ParamValue, Telemetry, HeadingSample, StatusText, KeySet,)
-
-try:  # the native packs where the runtime has the emitter (MicroPython), else Message.pack_into
-    from firmware_py.gen import fast_pack
-
-    Telemetry.pack_into = fast_pack.telemetry_pack_into
-    Heartbeat.pack_into = fast_pack.heartbeat_pack_into
-    HeadingSample.pack_into = fast_pack.heading_sample_pack_into
-    del fast_pack
-except (ImportError, SyntaxError, NameError):
-    pass

@@ -58,7 +58,6 @@ TEXTS = (
     'servo_ids: ',
     'crankfish firmware: config ',
     'crankfish firmware: cannot read the config ',
-    '<HHHHBHhhhhhhHhhhhHhhHHHHHHBBBBBH',
     '[0, 255]',
     '[-128, 127]',
     '[0, 65535]',

@@ -20,11 +20,8 @@ from host_sdk.cli.base import CliError, cli
 @click.option("--no-reset", is_flag=True, help="do not reset the board afterwards")
 @click.option("--key", "key_path", type=click.Path(dir_okay=False),
               help="signing key file to put on the board (:crankfish.key): the fish then takes only signed frames")
-@click.option("--no-native", is_flag=True,
-              help="leave out TELEMETRY's native pack (~4 KiB of a board's heap with .mpy files); it is then packed "
-                   "in bytecode, slower")
 def flash_cmd(port: str, config_path: str, mpy: bool, march: str | None, resume: bool, no_reset: bool,
-              key_path: str | None, no_native: bool) -> None:
+              key_path: str | None) -> None:
     """Copy the firmware and a board config to a MicroPython board with mpremote, then reset it."""
     from host_sdk.client import load_key
     from host_sdk.flash import FlashError, flash
@@ -34,7 +31,7 @@ def flash_cmd(port: str, config_path: str, mpy: bool, march: str | None, resume:
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--key") from None
     try:
-        for line in flash(port, Path(config_path), mpy, march, resume, not no_reset, key=key, native=not no_native):
+        for line in flash(port, Path(config_path), mpy, march, resume, not no_reset, key=key):
             click.echo(line)
     except FlashError as exc:
         raise CliError(str(exc)) from None
