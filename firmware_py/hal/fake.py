@@ -141,6 +141,7 @@ class FakeServos(FakePort):
         a = bytes(enc.buf[:n1])
         n2 = enc.status(2, 0, state, 18)
         self.state_reply = bytearray(a + bytes(enc.buf[:n2]))  # patched in place at each read
+        self.state_len = len(self.state_reply)
         self.ping = [None, None, None]
         self.empty = [None, None, None]
         for dxl_id in (1, 2):
@@ -171,7 +172,9 @@ class FakeServos(FakePort):
         phase: its register counts from its homing offset, 2048)."""
         self.pos1 += 41
         b = self.state_reply
-        self._load(b, len(b))
+        self.cur = b  # (_load's three stores here: a bytecode call less of the fakes' time in the cycle)
+        self.n = self.state_len
+        self.pos = 0
         now = self.clock.ticks_us()
         # the servo's own ms clock (Realtime Tick), kept below 2**30 (no boxed integer)
         self._us = (self._us + self.clock.ticks_diff(now, self._last)) % 32768000
@@ -196,11 +199,14 @@ class FakeImu(FakePort):
     def send(self, data):
         self.sent += 1
         if data[1] == 0x01:
-            if data[3] == 4:
+            if data[3] == 4:  # the cyclic read: answered without _load's call (the fakes' time is the cycle's)
                 self.heading ^= 1
                 self.read4[4] = self.heading & 0xFF
                 self.read4[5] = self.heading >> 8
-                r = self.read4
+                self.cur = self.read4
+                self.n = 6
+                self.pos = 0
+                return
             elif data[2] == 0x00:
                 r = self.chip
             else:
