@@ -277,10 +277,14 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
                      f"{k['cycle_median_instructions']:.1f}k, p99 {k['cycle_p99_instructions']:.1f}k, max "
                      f"{k['cycle_max_instructions']:.1f}k; the scheduled gc.collect() "
                      f"+{k['gc_collect_instructions']:.1f}k; a pystone {k['pystone_instructions']:.2f}k")
-        lines.append(f"the slowest 1 % ({len(slow)} cycles): " + ", ".join(
-            f"{c['instructions'] / 1000:.0f}k ({c['frames']} frame{'s' if c['frames'] != 1 else ''} sent"
-            f"{', a frame filled' if c['filled'] else ''}{', a heading sample' if c['samples'] else ''}"
-            f"{', the IMU calibration read' if c['imu_requests'] > 1 else ''})" for c in slow))
+        kinds: dict[str, list[int]] = {}
+        for c in slow:
+            what = ", ".join([f"{c['frames']} frame{'s' if c['frames'] != 1 else ''} sent"] * bool(c["frames"])
+                             + ["a frame filled"] * bool(c["filled"]) + ["a heading sample"] * bool(c["samples"])
+                             + ["the IMU calibration read"] * (c["imu_requests"] > 1)) or "no slow job"
+            kinds.setdefault(what, []).append(c["instructions"])
+        lines.append(f"the slowest 1 % ({len(slow)} cycles): " + "; ".join(
+            f"{len(v)} x {min(v) / 1000:.0f}-{max(v) / 1000:.0f}k ({what})" for what, v in kinds.items()))
         lines.append(f"{'board':<22} {'cycle ms':>9} {'of 10 ms':>9} {'p99 ms':>9} {'of 10 ms':>9} "
                      f"{'gc cycle ms':>12}")
         for name, b in figures["boards"].items():
