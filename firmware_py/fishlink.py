@@ -102,9 +102,10 @@ class LinkEncoder:
 
 
 class PayloadFrame:
-    """A message of class `cls` whose payload its sender writes in place, into `payload` (the fish's TELEMETRY:
-    firmware_py.telemetry, at the generated offsets <MESSAGE>_<FIELD>_AT): no object of its fields to fill and
-    then pack. LinkEncoder.encode() takes it as a message; its pack_into copies the payload."""
+    """A message of class `cls` whose payload its sender writes in place, into `payload` (the fish's TELEMETRY,
+    HEARTBEAT and HEADING_SAMPLE: firmware_py.telemetry, at the generated offsets <MESSAGE>_<FIELD>_AT): no object
+    of its fields to fill and then pack. LinkEncoder.encode() takes it as a message; its pack_into copies the
+    payload."""
 
     def __init__(self, cls):
         self.MSG_ID = cls.MSG_ID

@@ -24,7 +24,7 @@ class Bno055:
         self._mv = memoryview(self._rx)
         self._views = [self._mv[k:] for k in range(16)]
         self._tx4 = memoryview(self._tx)[:4]
-        # the cyclic read's request, made once: one send a cycle, no bytes to write (~2.5k instructions a cycle)
+        # the cyclic read's request, made once: one send a cycle, no bytes to write (~1.6k instructions a cycle)
         self._read_cyclic = bytes((_START, _READ, _GYR_Z_AND_HEADING, 4))
         self.heading_mrad = 0  # wrapped compass heading converted to CCW yaw, -pi..pi
         self.yaw_mrad = 0  # unwrapped CCW yaw

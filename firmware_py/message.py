@@ -118,4 +118,3 @@ class Message:
                     v -= 65536
                 o += 2
             setattr(self, slots[k], v)
-

@@ -99,7 +99,8 @@ def run_only(cycles, collections=0, telemetry=True):
 
 def run_marked(cycles):
     """CYCLES cycles, each followed by the marker call gc.isenabled(); then what each cycle did (as the module's
-    docstring says). The record is made before and printed after, so the cycles count only their own work."""
+    docstring says), printed after all of them. Each count holds the loop's own steps too (the sleep to the next
+    period, the record of the last cycle): ~0.8k instructions, the same in every cycle."""
     from array import array
 
     from firmware_py.app import GC_EVERY

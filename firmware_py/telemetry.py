@@ -31,7 +31,7 @@ class TelemetryPublisher:
         self.fish = fish
         self._values = fish.params.values  # TELEM_HZ by index (read every cycle)
         self._telem_hz_i = fish.params.index["TELEM_HZ"]
-        self.tel = PayloadFrame(fl.Telemetry)  # written in place (fill_telemetry)
+        self.tel = PayloadFrame(fl.Telemetry)  # written in place (fill_status, then fill_measured)
         self.hb = PayloadFrame(fl.Heartbeat)  # written in place; the spec's version and hash once, here
         self.sample = PayloadFrame(fl.HeadingSample)  # written in place
         put_u8(self.hb.payload, fl.HEARTBEAT_SPEC_VERSION_MAJOR_AT, fl.VERSION_MAJOR)
@@ -169,9 +169,10 @@ class TelemetryPublisher:
 
     def fill_measured(self):
         """TELEMETRY's second job, the next cycle: its time and cycle, and what was measured in that cycle (the
-        motors' angles, speeds and loads, the voltage, heading and yaw rate, the beat) with theta2's command. A
-        value from a servo that could pass a machine word (a velocity times its scale) is saturated first, by
-        to_i16 (viper would refuse a bigger integer)."""
+        motors' angles, speeds and loads, the voltage, heading and yaw rate, the beat) with theta2's command. The
+        angles and speeds are converted in viper from the registers as they are (wrapped or clamped first); the
+        beat from motor 1's speed is saturated in bytecode, by to_i16, before its write (a velocity times its scale
+        can pass a machine word, which viper would refuse)."""
         f = self.fish
         b = self.tel.payload
         m = f.master

@@ -152,9 +152,8 @@ def cycle_distribution(window: int = 1000) -> dict:
     is the value below which 99 % of them lie, as the timed p99), gc_cycle_instructions (a cycle that ends with
     it), and slow_cycles: what the slowest 1 % did, [{"instructions", "frames", "filled", "samples",
     "imu_requests"}] (frames sent, a frame's fields filled, heading samples taken, IMU requests: 2 when it also read
-    the calibration), slowest first. A 1000-cycle
-    window is 10 s of swimming: 100 TELEMETRY frames, 10 heartbeats, 10 calibration reads, the fakes' 10 tail
-    beats."""
+    the calibration), slowest first. A 1000-cycle window is 10 s of swimming: 100 TELEMETRY frames, 10 heartbeats,
+    10 calibration reads, the fakes' 10 tail beats."""
     import tempfile
 
     if window < 100:
