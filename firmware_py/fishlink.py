@@ -109,7 +109,6 @@ class PayloadFrame:
 
     def __init__(self, cls):
         self.MSG_ID = cls.MSG_ID
-        self.NAME = cls.NAME
         self.PAYLOAD_LEN = cls.PAYLOAD_LEN
         self.CRC_EXTRA = cls.CRC_EXTRA
         self.payload = bytearray(cls.PAYLOAD_LEN)

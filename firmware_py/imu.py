@@ -22,7 +22,9 @@ class Bno055:
         self._tx = bytearray(5)
         self._rx = bytearray(16)
         self._mv = memoryview(self._rx)
-        self._views = [self._mv[k:] for k in range(16)]
+        # a read resumes where the last stopped: one view per offset a reply can stop at (the longest is 6 bytes,
+        # the cyclic read's; 32 bytes of heap each on the unix port)
+        self._views = [self._mv[k:] for k in range(6)]
         self._tx4 = memoryview(self._tx)[:4]
         # the cyclic read's request, made once: one send a cycle, no bytes to write (~1.6k instructions a cycle)
         self._read_cyclic = bytes((_START, _READ, _GYR_Z_AND_HEADING, 4))

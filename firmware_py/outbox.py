@@ -18,6 +18,7 @@ class Outbox:
         self.texts_dropped = 0
         self._refill_ms = 0
         self.frames_sent = 0
+        self.acks_sent = 0  # (a frame whose state was taken before an ACK is taken again: TelemetryPublisher)
 
     def send(self, msg):
         self.port.send(self.enc.encode(msg))
@@ -43,6 +44,7 @@ class Outbox:
         return True
 
     def ack(self, token, request_id, command, result, reason, detail=""):
+        self.acks_sent += 1
         a = self.m_ack
         a.token, a.request_msg_id, a.command, a.result, a.reason = token, request_id, command, result, reason
         set_text(a.detail, detail[:40])

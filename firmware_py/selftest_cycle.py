@@ -128,7 +128,8 @@ def run_marked(cycles):
         frames[k] = outbox.frames_sent - f0
         samples[k] = sampler.count - s0
         imu_requests[k] = imu.sent - i0
-        filled[k] = telemetry._filled is not None
+        # (a fill job leaves a frame waiting, TELEMETRY's status taken, or a sample's first half written)
+        filled[k] = telemetry._filled is not None or telemetry._status_taken or telemetry._sample_stage == 2
     first = fish.cycle - cycles
     for k in range(cycles):
         gc_done = 1 if (first + k + 1) % GC_EVERY == 0 else 0

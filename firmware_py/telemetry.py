@@ -44,9 +44,11 @@ class TelemetryPublisher:
         self._beat_ms = 1000 - HEARTBEAT_OFFSET_MS
         self._filled = None  # the frame filled last cycle, sent this one
         self._status_taken = False  # TELEMETRY's status is in its payload, its measurements come next cycle
+        self._acks_seen = 0  # the outbox's ACK count when the frame's state was taken
         self._sample_stage = 0  # a heading sample taken: 1 its frame's first job due, 2 its second
-        self._sample_target_mrad = 0  # what the controller had at the crossing (a command may change it after)
-        self._sample_theta2_q8 = 0
+        # the last sample as the sampler and the controller had it at the crossing (heading_sample)
+        self._sample_time_us = self._sample_count = self._sample_heading_mrad = self._sample_average_mrad = 0
+        self._sample_psi_mrad = self._sample_target_mrad = self._sample_theta2_q8 = 0
 
     def tick(self, step_ms):
         f = self.fish
@@ -63,8 +65,7 @@ class TelemetryPublisher:
         while jobs:
             jobs -= 1
             if self._filled is not None:
-                f.outbox.send(self._filled)
-                self._filled = None
+                self._send_filled()
             elif self._status_taken:
                 self.fill_measured()
                 self._status_taken = False
@@ -81,38 +82,63 @@ class TelemetryPublisher:
                 self._fill_sample_rest()
             elif self._beat_ms >= 1000:
                 self._beat_ms = 0
-                b = self.hb.payload
-                put_u16(b, fl.HEARTBEAT_UPTIME_MS_HI_AT, f.uptime.hi)
-                put_u16(b, fl.HEARTBEAT_UPTIME_MS_LO_AT, f.uptime.lo)
-                put_u8(b, fl.HEARTBEAT_MODE_AT, f.scheduler.mode)
-                put_u16(b, fl.HEARTBEAT_FAULT_FLAGS_AT, f.failsafe.flags())
-                put_u8(b, fl.HEARTBEAT_AUTH_AT, f.auth.state)
+                self._fill_heartbeat()
                 self._filled = self.hb
             else:
                 return
 
+    def _send_filled(self):
+        """Send the frame filled before. If an ACK went out since its state was taken (a command in between),
+        take that state again first: no HEARTBEAT or TELEMETRY sent after an ACK shows the fish as it was before
+        the command (a host reads the mode it set from the next frame)."""
+        f = self.fish
+        if self._filled is not self.sample and f.outbox.acks_sent != self._acks_seen:
+            if self._filled is self.tel:
+                self.fill_status()
+            else:
+                self._fill_heartbeat()
+        f.outbox.send(self._filled)
+        self._filled = None
+
+    def _fill_heartbeat(self):
+        f = self.fish
+        b = self.hb.payload
+        self._acks_seen = f.outbox.acks_sent
+        put_u16(b, fl.HEARTBEAT_UPTIME_MS_HI_AT, f.uptime.hi)
+        put_u16(b, fl.HEARTBEAT_UPTIME_MS_LO_AT, f.uptime.lo)
+        put_u8(b, fl.HEARTBEAT_MODE_AT, f.scheduler.mode)
+        put_u16(b, fl.HEARTBEAT_FAULT_FLAGS_AT, f.failsafe.flags())
+        put_u8(b, fl.HEARTBEAT_AUTH_AT, f.auth.state)
+
     def heading_sample(self):
-        """The sampler just saw a crossing and the controller took it: its frame is filled in a later cycle, from
-        what the controller had now. A sample whose frame is still waiting goes out first, at once (crossings in
-        consecutive cycles: motor 1 held at theta1 = 0)."""
+        """The sampler just saw a crossing and the controller took it: its frame is filled in later cycles, from
+        what the sampler and the controller have now (kept here). A sample whose frame is still waiting goes out
+        first, at once (crossings in consecutive cycles: motor 1 held at theta1 = 0)."""
         if self._sample_stage or self._filled is self.sample:
             self.flush()
-        sch = self.fish.scheduler
+        f = self.fish
+        sch = f.scheduler
+        s = sch.sampler
+        self._sample_time_us = s.time_us  # the sampler's and the fish's values are the next sample's by then
+        self._sample_count = s.count
+        self._sample_heading_mrad = s.heading_mrad
+        self._sample_average_mrad = s.average_mrad
+        self._sample_psi_mrad = f.sample_psi_mrad
         self._sample_target_mrad = sch.heading_target_mrad
         self._sample_theta2_q8 = sch.controller.target_q8
         self._sample_stage = 1
 
     def flush(self):
-        """Send what waits (a filled frame, a heading sample not filled yet) now: before a new sample, and for
-        tests that read a frame right after the cycle that made it."""
+        """Send what waits (a filled frame, a heading sample not filled yet) now: a new sample came before the last
+        one's frame was out."""
         f = self.fish
         if self._filled is not None:
-            f.outbox.send(self._filled)
-            self._filled = None
+            self._send_filled()
         if self._status_taken:
             self.fill_measured()
             self._status_taken = False
-            f.outbox.send(self.tel)
+            self._filled = self.tel
+            self._send_filled()
         if self._sample_stage == 1:
             self._fill_sample_time()
         if self._sample_stage == 2:
@@ -121,20 +147,19 @@ class TelemetryPublisher:
             self._filled = None
 
     def _fill_sample_time(self):
-        """HEADING_SAMPLE's first job: its time (the interpolated crossing instant, from this cycle's tick), count
-        and headings (the sampler's values hold until the next crossing)."""
+        """HEADING_SAMPLE's first job: its time (the interpolated crossing instant, stamped from this cycle's
+        tick), count and headings."""
         f = self.fish
-        s = f.scheduler.sampler
         b = self.sample.payload
-        ago_ms = f.clock.ticks_diff(f.uptime.last_ticks, s.time_us) // 1000
+        ago_ms = f.clock.ticks_diff(f.uptime.last_ticks, self._sample_time_us) // 1000
         f.uptime.stamp(ago_ms if 0 <= ago_ms < 65536 else 0)
         put_u16(b, fl.HEADING_SAMPLE_TIME_MS_HI_AT, f.uptime.stamp_hi)
         put_u16(b, fl.HEADING_SAMPLE_TIME_MS_LO_AT, f.uptime.stamp_lo)
-        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_HI_AT, (s.count >> 16) & 0xFFFF)
-        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_LO_AT, s.count & 0xFFFF)
-        self.sample_heading_mrad = wrap_mrad(s.heading_mrad)
+        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_HI_AT, (self._sample_count >> 16) & 0xFFFF)
+        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_LO_AT, self._sample_count & 0xFFFF)
+        self.sample_heading_mrad = wrap_mrad(self._sample_heading_mrad)
         put_i16(b, fl.HEADING_SAMPLE_HEADING_MRAD_AT, self.sample_heading_mrad)
-        put_i16(b, fl.HEADING_SAMPLE_HEADING_AVG_MRAD_AT, wrap_mrad(s.average_mrad))
+        put_i16(b, fl.HEADING_SAMPLE_HEADING_AVG_MRAD_AT, wrap_mrad(self._sample_average_mrad))
         self._sample_stage = 2
 
     def _fill_sample_rest(self):
@@ -142,7 +167,7 @@ class TelemetryPublisher:
         b = self.sample.payload
         put_i16(b, fl.HEADING_SAMPLE_TARGET_MRAD_AT, self._sample_target_mrad)
         put_i16(b, fl.HEADING_SAMPLE_THETA2_TARGET_MRAD_AT, q8_to_mrad(self._sample_theta2_q8))
-        put_i16(b, fl.HEADING_SAMPLE_ERROR_MRAD_AT, wrap_mrad(self._sample_target_mrad - self.fish.sample_psi_mrad))
+        put_i16(b, fl.HEADING_SAMPLE_ERROR_MRAD_AT, wrap_mrad(self._sample_target_mrad - self._sample_psi_mrad))
         self._sample_stage = 0
         self._filled = self.sample
 
@@ -152,6 +177,7 @@ class TelemetryPublisher:
         f = self.fish
         b = self.tel.payload
         m = f.master
+        self._acks_seen = f.outbox.acks_sent
         put_u8(b, fl.TELEMETRY_MODE_AT, f.scheduler.mode)
         put_u16(b, fl.TELEMETRY_FREQ_MHZ_AT, f.scheduler.freq_mhz)
         put_u16(b, fl.TELEMETRY_FAULT_FLAGS_AT, f.failsafe.flags())

@@ -113,7 +113,7 @@ def test_the_firmware_heap_is_settable_and_too_small_a_heap_is_one_line(tmp_path
         parse_url("sim://?heap_kib=lots")
     base = [sys.executable, "-m", "host_sdk.cli", "sim", "run", "forward"]
     # the whole heading scenario (its figures checked) in 128 KiB of unix-port heap, issue 14's target: it passes
-    # in 126 and dies at 125 (it needed 192 to 256 KiB before the firmware's heap work, 134 before the firmware's
+    # in 127 and dies at 126 (it needed 192 to 256 KiB before the firmware's heap work, 134 before the firmware's
     # tuple strings were interned)
     ok = subprocess.run([sys.executable, "-m", "host_sdk.cli", "sim", "run", "heading", "--heap-kib", "128"],
                         capture_output=True, text=True, timeout=300)

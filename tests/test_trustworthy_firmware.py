@@ -360,6 +360,51 @@ def test_the_telemetry_does_one_job_a_cycle_and_keeps_its_rates():
     assert names.count("TELEMETRY") >= 29 and names.count("HEARTBEAT") == 3
 
 
+@pytest.mark.parametrize("phase", range(10))
+def test_no_frame_sent_after_an_ack_shows_the_state_before_the_command(phase):
+    """TELEMETRY's status is taken a cycle or two before its frame goes out, HEARTBEAT's one: a STOP that comes in
+    between (at each of the ten cycles of a telemetry period) makes the fish take that state again, so every
+    TELEMETRY and HEARTBEAT sent after the STOP's ACK says IDLE (a host reads the mode it set from the next frame)."""
+    fish, clock, ports = _stepped_fish(0)
+    ports["imu"] = fake.FakeImu()
+    fish.imu.port = ports["imu"]
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, 95 + phase)  # the stop lands beside the first heartbeat too (at 950 ms)
+    ports["link"].give(fishlink.encode("COMMAND", seq=1, token=9, command="STOP"))
+    for _ in range(30):
+        fish.link.host_silent_ms = 0
+        clock.t += 10_000
+        fish.step(0.01)
+    heard = ports["link"].heard
+    ack = next(k for k, m in enumerate(heard) if m.name == "COMMAND_ACK" and m.token == 9)
+    assert heard[ack].result == fishlink.ENUMS["RESULT"]["ACCEPTED"]
+    after = [m for m in heard[ack + 1:] if m.name in ("TELEMETRY", "HEARTBEAT")]
+    assert sum(m.name == "TELEMETRY" for m in after) >= 2
+    assert all(m.mode == MODE["IDLE"] for m in after), [(m.name, m.mode) for m in after]
+
+
+def test_heading_samples_in_consecutive_cycles_are_all_published():
+    """A sample's frame takes three cycles; motor 1 crossing theta1 = 0 in each of five cycles in a row (a motor
+    held at the crossing, or an encoder glitch) sends each waiting frame before the next sample: every sample is
+    published once, in order, with its own count, and TELEMETRY goes on."""
+    fish, clock, ports = _stepped_fish(0)
+    ports["imu"] = fake.FakeImu()
+    fish.imu.port = ports["imu"]
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, 150)
+    heard = ports["link"].heard
+    servos = ports["dxl"]
+    start, count = len(heard), fish.scheduler.sampler.count
+    for _ in range(5):  # each cycle's position a turn past the last one's: one crossing a cycle
+        servos.pos1 += 4096 - 41
+        _swim_cycles(fish, clock, 1)
+    _swim_cycles(fish, clock, 20)
+    assert fish.scheduler.sampler.count == count + 5
+    counts = [m.sample_count for m in heard[start:] if m.name == "HEADING_SAMPLE"]
+    assert counts == list(range(count + 1, count + 6))
+    assert sum(m.name == "TELEMETRY" for m in heard[start:]) >= 2
+
+
 def test_telemetry_written_in_place_is_what_the_message_packs():
     """The fish writes TELEMETRY's fields where they lie in its payload (put_u8/u16/i16 at the generated offsets,
     each saturating): the payload decodes as the fields the old fill set on the message object, with its explicit
