@@ -3,6 +3,8 @@ crossing. Everything reported is measured (the servos' present values and their 
 Watchdog as read back, the IMU's health and calibration), except the fields named as commands; times are the
 uptime (u32 ms since boot, wraps at 2**32), built from its 16-bit halves."""
 
+from array import array
+
 from firmware_py.dxl_master import MOTOR2_HOMING_OFFSET
 from firmware_py.fishlink import PayloadFrame
 from firmware_py.gen import fishlink_msgs as fl
@@ -15,6 +17,17 @@ except (ImportError, SyntaxError, NameError):
     from firmware_py.loops import put_i16, put_pulses_mrad, put_speeds_mradps, put_u8, put_u16
 
 HEARTBEAT_OFFSET_MS = 50  # half the default telemetry period
+
+# TelemetryPublisher._kept: a heading sample as it was at its crossing, by index (32-bit: an unwrapped heading passes
+# 2**31 mrad after 340,000 turns; the build makes these const())
+_KEPT_TIME_US = 0
+_KEPT_COUNT = 1
+_KEPT_HEADING_MRAD = 2
+_KEPT_AVERAGE_MRAD = 3
+_KEPT_PSI_MRAD = 4
+_KEPT_TARGET_MRAD = 5
+_KEPT_THETA2_Q8 = 6
+_KEPT_N = 7
 
 
 class TelemetryPublisher:
@@ -46,9 +59,9 @@ class TelemetryPublisher:
         self._status_taken = False  # TELEMETRY's status is in its payload, its measurements come next cycle
         self._acks_seen = 0  # the outbox's ACK count when the frame's state was taken
         self._sample_stage = 0  # a heading sample taken: 1 its frame's first job due, 2 its second
-        # the last sample as the sampler and the controller had it at the crossing (heading_sample)
-        self._sample_time_us = self._sample_count = self._sample_heading_mrad = self._sample_average_mrad = 0
-        self._sample_psi_mrad = self._sample_target_mrad = self._sample_theta2_q8 = 0
+        # the last sample as the sampler and the controller had it at the crossing (heading_sample), _KEPT_* by index:
+        # one attribute, not seven (the heading scenario's least heap)
+        self._kept = array("i", bytearray(4 * _KEPT_N))
 
     def tick(self, step_ms):
         f = self.fish
@@ -94,7 +107,12 @@ class TelemetryPublisher:
         f = self.fish
         if self._filled is not self.sample and f.outbox.acks_sent != self._acks_seen:
             if self._filled is self.tel:
+                # servo_state's latch was handed over at the first take: kept (a torque seen off, a watchdog seen
+                # tripped stay so)
+                seen = self.tel.payload[fl.TELEMETRY_SERVO_STATE_AT]
                 self.fill_status()
+                now = self.tel.payload[fl.TELEMETRY_SERVO_STATE_AT]
+                self.tel.payload[fl.TELEMETRY_SERVO_STATE_AT] = (now & seen & 0x3) | ((now | seen) & 0xC)
             else:
                 self._fill_heartbeat()
         f.outbox.send(self._filled)
@@ -119,13 +137,14 @@ class TelemetryPublisher:
         f = self.fish
         sch = f.scheduler
         s = sch.sampler
-        self._sample_time_us = s.time_us  # the sampler's and the fish's values are the next sample's by then
-        self._sample_count = s.count
-        self._sample_heading_mrad = s.heading_mrad
-        self._sample_average_mrad = s.average_mrad
-        self._sample_psi_mrad = f.sample_psi_mrad
-        self._sample_target_mrad = sch.heading_target_mrad
-        self._sample_theta2_q8 = sch.controller.target_q8
+        k = self._kept  # the sampler's and the fish's values are the next sample's by the time it is filled
+        k[_KEPT_TIME_US] = s.time_us
+        k[_KEPT_COUNT] = s.count
+        k[_KEPT_HEADING_MRAD] = s.heading_mrad
+        k[_KEPT_AVERAGE_MRAD] = s.average_mrad
+        k[_KEPT_PSI_MRAD] = f.sample_psi_mrad
+        k[_KEPT_TARGET_MRAD] = sch.heading_target_mrad
+        k[_KEPT_THETA2_Q8] = sch.controller.target_q8
         self._sample_stage = 1
 
     def flush(self):
@@ -151,23 +170,25 @@ class TelemetryPublisher:
         tick), count and headings."""
         f = self.fish
         b = self.sample.payload
-        ago_ms = f.clock.ticks_diff(f.uptime.last_ticks, self._sample_time_us) // 1000
+        k = self._kept
+        ago_ms = f.clock.ticks_diff(f.uptime.last_ticks, k[_KEPT_TIME_US]) // 1000
         f.uptime.stamp(ago_ms if 0 <= ago_ms < 65536 else 0)
         put_u16(b, fl.HEADING_SAMPLE_TIME_MS_HI_AT, f.uptime.stamp_hi)
         put_u16(b, fl.HEADING_SAMPLE_TIME_MS_LO_AT, f.uptime.stamp_lo)
-        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_HI_AT, (self._sample_count >> 16) & 0xFFFF)
-        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_LO_AT, self._sample_count & 0xFFFF)
-        self.sample_heading_mrad = wrap_mrad(self._sample_heading_mrad)
+        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_HI_AT, (k[_KEPT_COUNT] >> 16) & 0xFFFF)
+        put_u16(b, fl.HEADING_SAMPLE_SAMPLE_COUNT_LO_AT, k[_KEPT_COUNT] & 0xFFFF)
+        self.sample_heading_mrad = wrap_mrad(k[_KEPT_HEADING_MRAD])
         put_i16(b, fl.HEADING_SAMPLE_HEADING_MRAD_AT, self.sample_heading_mrad)
-        put_i16(b, fl.HEADING_SAMPLE_HEADING_AVG_MRAD_AT, wrap_mrad(self._sample_average_mrad))
+        put_i16(b, fl.HEADING_SAMPLE_HEADING_AVG_MRAD_AT, wrap_mrad(k[_KEPT_AVERAGE_MRAD]))
         self._sample_stage = 2
 
     def _fill_sample_rest(self):
         """HEADING_SAMPLE's second job: what the controller had at the crossing; the frame is sent next cycle."""
         b = self.sample.payload
-        put_i16(b, fl.HEADING_SAMPLE_TARGET_MRAD_AT, self._sample_target_mrad)
-        put_i16(b, fl.HEADING_SAMPLE_THETA2_TARGET_MRAD_AT, q8_to_mrad(self._sample_theta2_q8))
-        put_i16(b, fl.HEADING_SAMPLE_ERROR_MRAD_AT, wrap_mrad(self._sample_target_mrad - self._sample_psi_mrad))
+        k = self._kept
+        put_i16(b, fl.HEADING_SAMPLE_TARGET_MRAD_AT, k[_KEPT_TARGET_MRAD])
+        put_i16(b, fl.HEADING_SAMPLE_THETA2_TARGET_MRAD_AT, q8_to_mrad(k[_KEPT_THETA2_Q8]))
+        put_i16(b, fl.HEADING_SAMPLE_ERROR_MRAD_AT, wrap_mrad(k[_KEPT_TARGET_MRAD] - k[_KEPT_PSI_MRAD]))
         self._sample_stage = 0
         self._filled = self.sample
 

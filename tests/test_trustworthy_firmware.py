@@ -383,6 +383,23 @@ def test_no_frame_sent_after_an_ack_shows_the_state_before_the_command(phase):
     assert all(m.mode == MODE["IDLE"] for m in after), [(m.name, m.mode) for m in after]
 
 
+def test_a_status_taken_again_after_an_ack_keeps_the_servo_latch():
+    """A watchdog seen tripped (and re-armed) is handed to TELEMETRY at its status job; if an ACK then makes the
+    frame take its status again, the trip is still in the servo_state it sends."""
+    fish, clock, ports = _stepped_fish(0)
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, 60)
+    tel, heard = fish.telemetry, ports["link"].heard
+    tel.flush()
+    fish.supervisor.faults_seen = 4 | 2  # servo 1's watchdog seen tripped, servo 2's torque seen off
+    tel.fill_status()
+    tel.fill_measured()
+    tel._filled = tel.tel
+    fish.outbox.acks_sent += 1  # an ACK went out in between
+    tel._send_filled()
+    assert heard[-1].name == "TELEMETRY" and heard[-1].servo_state == (1 | 4)  # servo 1 on, tripped; servo 2 off
+
+
 def test_heading_samples_in_consecutive_cycles_are_all_published():
     """A sample's frame takes three cycles; motor 1 crossing theta1 = 0 in each of five cycles in a row (a motor
     held at the crossing, or an encoder glitch) sends each waiting frame before the next sample: every sample is
