@@ -218,11 +218,12 @@ def dxl_goals_patch(buf, goal1: int, address2: int, goal2: int) -> int:
     return 28
 
 
-# saturating little-endian writes of a payload's fields where it lies (the fish's TELEMETRY, ~30 a frame): no message
-# object to fill and pack (the native pack alone was 21k instructions on the unix port)
+# saturating little-endian writes of a payload's fields where it lies (the fish's TELEMETRY, HEARTBEAT and
+# HEADING_SAMPLE; ~30 a TELEMETRY): no message object to fill and pack (TELEMETRY's native pack was 21k instructions
+# on the unix port)
 @micropython.viper
 def put_u8(b: ptr8, o: int, v: int) -> int:  # noqa: F821
-    """b[o] = v saturated to 0..255 (a payload written in place: the fish's TELEMETRY)."""
+    """b[o] = v saturated to 0..255 (a payload written in place: fishlink.PayloadFrame)."""
     if v > 255:
         v = 255
     elif v < 0:

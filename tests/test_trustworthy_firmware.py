@@ -310,6 +310,16 @@ def test_a_wrong_freshness_baseline_is_taken_again_not_kept():
     assert master.late > late
 
 
+def _swimming_with_an_imu(cycles):
+    """A fish on the fakes with a live IMU, swimming for `cycles` cycles of 10 ms: (fish, clock, ports)."""
+    fish, clock, ports = _stepped_fish(0)
+    ports["imu"] = fake.FakeImu()
+    fish.imu.port = ports["imu"]
+    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
+    _swim_cycles(fish, clock, cycles)
+    return fish, clock, ports
+
+
 def test_the_telemetry_does_one_job_a_cycle_and_keeps_its_rates():
     """TELEMETRY's fields are filled in one cycle and the frame sent in the next, a heading sample's frame likewise,
     the heartbeat is one job: at 100 Hz no cycle sends more than one frame, none sends one in a cycle that took a
@@ -319,11 +329,7 @@ def test_the_telemetry_does_one_job_a_cycle_and_keeps_its_rates():
     10 Hz (no cycles to spare) sends every frame due."""
     from firmware_py.units import pulses_to_mrad, wrap_pulses
 
-    fish, clock, ports = _stepped_fish(0)
-    ports["imu"] = fake.FakeImu()
-    fish.imu.port = ports["imu"]
-    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
-    _swim_cycles(fish, clock, 50)
+    fish, clock, ports = _swimming_with_an_imu(50)
     heard = ports["link"].heard
     sampler = fish.scheduler.sampler
     samples0 = sampler.count
@@ -365,11 +371,7 @@ def test_no_frame_sent_after_an_ack_shows_the_state_before_the_command(phase):
     """TELEMETRY's status is taken a cycle or two before its frame goes out, HEARTBEAT's one: a STOP that comes in
     between (at each of the ten cycles of a telemetry period) makes the fish take that state again, so every
     TELEMETRY and HEARTBEAT sent after the STOP's ACK says IDLE (a host reads the mode it set from the next frame)."""
-    fish, clock, ports = _stepped_fish(0)
-    ports["imu"] = fake.FakeImu()
-    fish.imu.port = ports["imu"]
-    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
-    _swim_cycles(fish, clock, 95 + phase)  # the stop lands beside the first heartbeat too (at 950 ms)
+    fish, clock, ports = _swimming_with_an_imu(95 + phase)  # the stop lands beside the first heartbeat (950 ms) too
     ports["link"].give(fishlink.encode("COMMAND", seq=1, token=9, command="STOP"))
     for _ in range(30):
         fish.link.host_silent_ms = 0
@@ -404,11 +406,7 @@ def test_heading_samples_in_consecutive_cycles_are_all_published():
     """A sample's frame takes three cycles; motor 1 crossing theta1 = 0 in each of five cycles in a row (a motor
     held at the crossing, or an encoder glitch) sends each waiting frame before the next sample: every sample is
     published once, in order, with its own count, and TELEMETRY goes on."""
-    fish, clock, ports = _stepped_fish(0)
-    ports["imu"] = fake.FakeImu()
-    fish.imu.port = ports["imu"]
-    fish.scheduler.command(MODE_SYMMETRIC, 1.0, 0.0, 0.0)
-    _swim_cycles(fish, clock, 150)
+    fish, clock, ports = _swimming_with_an_imu(150)
     heard = ports["link"].heard
     servos = ports["dxl"]
     start, count = len(heard), fish.scheduler.sampler.count
