@@ -129,7 +129,8 @@ class HeadingController:
         self.error_mrad = wrap_mrad(target_mrad - psi_mrad)
         self._dt_us = -1 if self._last_sample_us < 0 else clock.ticks_diff(t_us, self._last_sample_us)
         self._last_sample_us = t_us
-        q8 = self._pi_q8() if self.params.get("HDG_KI") > 0 else self._p_q8()
+        ki = self.params.get("HDG_KI")
+        q8 = self._pi_q8(ki) if ki > 0 else self._p_q8()
         if q8 > self._lim_q8:
             q8 = self._lim_q8
         elif q8 < -self._lim_q8:
@@ -154,10 +155,9 @@ class HeadingController:
             value = -self._lim_urad
         return urad_to_q8(value)
 
-    def _pi_q8(self):
+    def _pi_q8(self, ki):
         """The PI law in floats, as written (a few floats a sample), with conditional integration: no wind-up while
         saturated."""
-        ki = self.params.get("HDG_KI")
         e = self.error_mrad / 1000
         value = self._kp_milli * self.error_mrad / 1e6  # the P term, rad
         if self._dt_us > 0:

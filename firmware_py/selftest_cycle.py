@@ -3,15 +3,14 @@ heap growth over many cycles. The ports are in-memory fakes that answer like the
 only the firmware's own work is timed.
 
     micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES [plain|keyed [SOAK_CYCLES]]]
-    micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES run [COLLECTIONS [t|-]]
+    micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES run [COLLECTIONS]
     micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES marked
-`run` only runs CYCLES cycles after the warm-up, as the loop does, then COLLECTIONS more gc.collect() calls: what
-an instruction counter (callgrind) is wrapped around; two counts apart give the instructions of one cycle, or of
-one collection (`-`: without TELEMETRY, whose share two such counts give). `marked` calls gc.isenabled() after
-each cycle, a C function the cycle never calls, where callgrind (--dump-before=gc_isenabled) dumps its count: one
-count per cycle. It then prints `cycle K FRAMES FILLED SAMPLES IMU GC` for each: the frames sent, whether it filled a
-frame's fields (sent by the next cycle), heading samples taken, IMU requests and the scheduled collection (1 or 0)
-in that cycle, what makes it long.
+`run` only runs CYCLES cycles after the warm-up, as the loop does, then COLLECTIONS more gc.collect() calls: what an
+instruction counter (callgrind) is wrapped around; two counts apart give the instructions of one cycle, or of one
+collection. `marked` calls gc.isenabled() after each cycle, a C function the cycle never calls, where callgrind
+(--dump-before=gc_isenabled) dumps its count: one count per cycle. It then prints `cycle K FRAMES FILLED SAMPLES IMU
+GC` for each: the frames sent, whether it filled a frame's fields (sent by the next cycle), heading samples taken,
+IMU requests and the scheduled collection (1 or 0) in that cycle, what makes it long.
 Prints `key value` lines: cycles, us_median, us_p99, us_max, gc_cycles and us_gc_cycle_median (the cycles that
 end with the scheduled gc.collect(), one in gc_every_cycles), us_p99_without_gc (the other cycles),
 alloc_bytes_per_cycle (the mean over ALLOC_CYCLES cycles without collection), alloc_cycles (how many of those
@@ -81,11 +80,8 @@ def next_period(clock):
     clock.sleep_until(clock.ticks_add(clock.ticks_us(), PERIOD_US))
 
 
-def run_only(cycles, collections=0, telemetry=True):
-    """telemetry False: TELEM_HZ 0 (the heartbeat stays), so that two counts apart give telemetry's share."""
+def run_only(cycles, collections=0):
     fish, hal = swimming_fish()
-    if not telemetry:
-        fish.params.values[fish.params.index["TELEM_HZ"]] = 0
     link = fish.link
     for _ in range(cycles):
         next_period(hal.clock)
@@ -240,7 +236,6 @@ if __name__ == "__main__":
     if len(sys.argv) > 2 and sys.argv[2] == "marked":
         sys.exit(run_marked(int(sys.argv[1])))
     if len(sys.argv) > 2 and sys.argv[2] == "run":
-        sys.exit(run_only(int(sys.argv[1]), int(sys.argv[3]) if len(sys.argv) > 3 else 0,
-                          len(sys.argv) <= 4 or sys.argv[4] != "-"))
+        sys.exit(run_only(int(sys.argv[1]), int(sys.argv[3]) if len(sys.argv) > 3 else 0))
     sys.exit(main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000, len(sys.argv) > 2 and sys.argv[2] == "keyed",
                   int(sys.argv[3]) if len(sys.argv) > 3 else 0))

@@ -135,8 +135,8 @@ def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: in
     # which moves the rest (the cycle's heap frames then scan other holes: "2000 run" and "2000 run 0" were
     # 2.8M instructions apart)
     width = len(str(collections))
-    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width, "t"]) for n in cycles]
-    collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections), "t"])
+    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width]) for n in cycles]
+    collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections)])
     stones = [_instructions([str(PYSTONE), str(n)]) for n in loops]
     collect = (collected - runs[1]) / collections
     cycle = (runs[1] - runs[0]) / (long - short) - collect / GC_EVERY

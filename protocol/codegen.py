@@ -170,15 +170,6 @@ def _slots(msg: dict) -> tuple[list[str], bytes]:
     return names, bytes(codes)
 
 
-def _layout_size(code: int) -> int:
-    """The bytes a slot of layout code `code` takes in a payload."""
-    if code >= _LAYOUT_BYTES:
-        return code - _LAYOUT_BYTES
-    if code >= _LAYOUT_CHAR:
-        return code - _LAYOUT_CHAR
-    return {_LAYOUT["u8"]: 1, _LAYOUT["i8"]: 1, _LAYOUT["i32"]: 4}.get(code, 2)
-
-
 def gen_fishlink() -> str:
     spec = fishlink_spec()
     framing = spec["framing"]
@@ -253,11 +244,10 @@ def gen_fishlink() -> str:
     out.append("# (the fish's TELEMETRY: firmware_py.telemetry); only the ones the firmware names are kept")
     for mid in sorted(spec["by_id"]):
         msg = spec["by_id"][mid]
-        offset = 0
-        for name, code in zip(*_slots(msg), strict=True):
-            out.append(f"{msg['name']}_{name.upper()}_AT = const({offset})")
-            offset += _layout_size(code)
-        assert offset == msg["payload_size"], msg["name"]
+        for f in msg["field_list"]:  # (a u32 is two u16 slots, as _slots makes them)
+            halves = ((f"{f['name']}_lo", 0), (f"{f['name']}_hi", 2)) if f["base"] == "u32" else ((f["name"], 0),)
+            for name, at in halves:
+                out.append(f"{msg['name']}_{name.upper()}_AT = const({f['offset'] + at})")
     classes = ", ".join(_class_name(spec["by_id"][mid]["name"]) for mid in sorted(spec["by_id"]))
     out.append("\n")
     out.append(f"MESSAGE_CLASSES = ({classes},)")
