@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import keyword
 import struct
 import threading
 import time
@@ -85,46 +86,6 @@ def _payload_struct(message: dict[str, Any]) -> cs.Construct:
 PAYLOADS: dict[str, cs.Construct] = {name: _payload_struct(m) for name, m in MESSAGES.items()}
 """The declarative payload structure of each message."""
 
-
-class _Unpacker:
-    """The payload structure flattened to one `struct` format (the same layout as PAYLOADS[name]; the
-    tests check they agree), for the hot path: construct's own parser costs ~13 us per TELEMETRY."""
-
-    def __init__(self, message: dict[str, Any]):
-        self.struct = struct.Struct(message["struct_format"])
-        self.names = tuple(f["name"] for f in message["field_list"])
-        self.chars = tuple(k for k, f in enumerate(message["field_list"]) if f["base"] == "char")
-        self._template = dict.fromkeys(self.names)  # copied and filled: no resizing while 30 fields go in (a burst
-        # of frames decodes 5 % faster than with dict(zip()), which grows each dict as it fills)
-        # one value per name, checked here once: the hot path's zip needs no strict check (0.7 us of a TELEMETRY)
-        if len(self.struct.unpack(bytes(self.struct.size))) != len(self.names):
-            raise ValueError(f"{message['name']}: struct format and field list disagree")
-        if not self.chars:  # the numbers-only messages (TELEMETRY among them): one dict display, made here
-            self.unpack_from = self._compiled_unpack()
-
-    def _compiled_unpack(self) -> Callable[[bytes | bytearray, int], dict[str, Any]]:
-        """unpack_from as one function with a dict display of the field names (string literals), the way namedtuple
-        and dataclasses make theirs: TELEMETRY's 30 fields 1.40 -> 1.12 us."""
-        body = ", ".join(f"{name!r}: v[{k}]" for k, name in enumerate(self.names))
-        scope: dict[str, Any] = {"_unpack": self.struct.unpack_from}
-        exec(f"def unpack_from(buf, offset):\n    v = _unpack(buf, offset)\n    return {{{body}}}\n", scope)  # noqa: S102
-        return scope["unpack_from"]
-
-    def unpack_from(self, buf: bytes | bytearray, offset: int) -> dict[str, Any]:
-        """The fields of the payload at buf[offset:] (read in place, no copy of it)."""
-        values = self.struct.unpack_from(buf, offset)
-        if self.chars:
-            values = list(values)
-            for k in self.chars:
-                values[k] = values[k].split(b"\0", 1)[0].decode("ascii")
-        fields = self._template.copy()
-        fields.update(zip(self.names, values, strict=False))  # lengths checked in __init__
-        return fields
-
-
-_UNPACKERS = {name: _Unpacker(m) for name, m in MESSAGES.items()}
-# what the decoder's hot path needs of each message, by id: name, CRC_EXTRA, unpacker
-_DECODE_BY_ID = {m["id"]: (name, m["crc_extra"], _UNPACKERS[name]) for name, m in MESSAGES.items()}
 
 FROM_FISH: int = ENUMS["FRAME_FLAG"]["FROM_FISH"]
 SIGNED: int = ENUMS["FRAME_FLAG"]["SIGNED"]
@@ -296,6 +257,49 @@ def crc_of(body: bytes, crc_extra: int) -> int:
     return crc16(body + _BYTES[crc_extra])
 
 
+def _text(raw: bytes) -> str:
+    """A char[N] field's text: up to its first NUL (as CharField and the firmware's get_text)."""
+    return raw.split(b"\0", 1)[0].decode("ascii")
+
+
+def _compiled_decoder(message: dict[str, Any]) -> Callable[[bytes | bytearray, int], Message]:
+    """decode(buf, i): the frame of `message` at buf[i:] (its length already known to be right) read in place to a
+    Message: the CRC checked (CrcMismatchError), the payload unpacked by one `struct` (the layout of
+    PAYLOADS[name]; the tests check they agree) into a dict of the fields. Made per message, the way namedtuple
+    makes its own: construct's parser costs ~13 us a TELEMETRY, this ~2.
+
+    The dict is the __dict__ of an object whose __init__ stores the fields as attributes, as pymavlink's messages
+    do: CPython shares one key table among a class's instances (up to 30 keys), so the values go in without a
+    hash insert each. TELEMETRY's 30 fields: 0.9 us, against 1.3 us for a dict display. A field name that cannot
+    be an attribute (a keyword, a leading "__") falls back to the display."""
+    fields = message["field_list"]
+    unpack = struct.Struct(message["struct_format"])
+    if len(unpack.unpack(bytes(unpack.size))) != len(fields):
+        raise ValueError(f"{message['name']}: struct format and field list disagree")
+    values = [f"_text(v[{k}])" if f["base"] == "char" else f"v[{k}]" for k, f in enumerate(fields)]
+    names = [f["name"] for f in fields]
+    crc_at = OVERHEAD + message["payload_size"] - 2
+    source = (f"def decode(buf, i):\n"
+              f"    if _crc(buf[i + 2:i + {crc_at}] + _EXTRA) != buf[i + {crc_at}] | buf[i + {crc_at + 1}] << 8:\n"
+              f"        raise CrcMismatchError('frame: bad CRC')\n")
+    if names and all(n.isidentifier() and not keyword.iskeyword(n) and not n.startswith("__") for n in names):
+        stores = "".join(f"        self.{n} = {value}\n" for n, value in zip(names, values, strict=True))
+        source = (f"class _Payload:\n    def __init__(self, v):\n{stores}\n" + source
+                  + f"    fields = _Payload(_unpack(buf, i + {HEADER_LEN})).__dict__\n")
+    else:
+        display = ", ".join(f"{n!r}: {value}" for n, value in zip(names, values, strict=True))
+        source += f"    v = _unpack(buf, i + {HEADER_LEN})\n    fields = {{{display}}}\n"
+    source += f"    return _Message(_NAME, fields, buf[i + 4], _SENDERS[buf[i + 3] & {FROM_FISH}])\n"
+    scope: dict[str, Any] = {"_crc": crc16, "_EXTRA": bytes((message["crc_extra"],)), "_unpack": unpack.unpack_from,
+                             "_text": _text, "_Message": Message, "_NAME": message["name"], "_SENDERS": SENDERS,
+                             "CrcMismatchError": CrcMismatchError}
+    exec(source, scope)  # noqa: S102
+    return scope["decode"]
+
+
+_DECODERS = {m["id"]: _compiled_decoder(m) for m in MESSAGES.values()}
+
+
 def _check_fields(message: dict[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
     name = message["name"]
     known = {f["name"]: f for f in message["field_list"]}
@@ -379,23 +383,24 @@ def decode_frame(frame: bytes | bytearray | memoryview, key: bytes | None = None
     return _checked_message(frame, 0, len(frame), key)
 
 
-def _checked_message(buf: bytes | bytearray, i: int, n: int, key: bytes | None = None) -> Message:
+def _checked_message(buf: bytes | bytearray, i: int, n: int, key: bytes | None = None,
+                     next_key: bytes | None = None) -> Message:
     """The frame buf[i:i + n] of a known message with the right length, read in place: check the CRC, unpack;
-    a signed frame's signature is checked with `key` (auth VERIFIED or BAD_SIGNATURE; SIGNED without a key)."""
-    name, crc_extra, unpacker = _DECODE_BY_ID[buf[i + 5]]
-    end = i + OVERHEAD + buf[i + 2]
-    if crc_of(buf[i + 2 : end - 2], crc_extra) != buf[end - 2] | (buf[end - 1] << 8):
-        raise CrcMismatchError("frame: bad CRC")
-    flags = buf[i + 3]
-    msg = Message(name, unpacker.unpack_from(buf, i + HEADER_LEN), buf[i + 4], SENDERS[flags & FROM_FISH])
-    if flags & SIGNED:
+    a signed frame's signature is checked with `key` (auth VERIFIED or BAD_SIGNATURE; SIGNED without a key), and
+    with `next_key` (a key change under way) if `key` fails."""
+    msg = _DECODERS[buf[i + 5]](buf, i)
+    if buf[i + 3] & SIGNED:
+        end = i + n - SIG_LEN
         msg.link_id = buf[end]
         msg.timestamp = int.from_bytes(buf[end + 1 : end + 7], "little")
         if key is None:
             msg.auth = "SIGNED"
         else:
             stop = i + n - SIG_MAC_LEN
-            good = hmac.compare_digest(frame_mac(key, buf[i:stop]), buf[stop : i + n])
+            mac = buf[stop : i + n]
+            signed = buf[i:stop]
+            good = hmac.compare_digest(frame_mac(key, signed), mac) or (
+                next_key is not None and hmac.compare_digest(frame_mac(next_key, signed), mac))
             msg.auth = "VERIFIED" if good else "BAD_SIGNATURE"
     return msg
 
@@ -432,12 +437,9 @@ class FishlinkFramer:
         return _FRAME_LENGTHS.get((buf[i + 5], buf[i + 2], buf[i + 3]), -1)
 
     def check_and_decode(self, buf: bytearray, i: int, n: int) -> Message:
-        msg = _checked_message(buf, i, n, self.key)
-        if msg.auth == "BAD_SIGNATURE" and self.next_key is not None:
-            with_next = _checked_message(buf, i, n, self.next_key)
-            if with_next.auth == "VERIFIED":
-                return with_next
-        return msg
+        if buf[i + 3] & SIGNED:
+            return _checked_message(buf, i, n, self.key, self.next_key)
+        return _DECODERS[buf[i + 5]](buf, i)  # the common frame, one call less
 
 
 @dataclass
@@ -472,8 +474,11 @@ class LinkStream:
 
     def _account(self, messages: list[Message]) -> list[Message]:
         out = []
+        sender = self.sender
+        last_seq = self._last_seq
+        lost = 0  # added once: a burst of frames is the hot path
         for msg in messages:
-            if self.sender is not None and msg.sender != self.sender:
+            if sender is not None and msg.sender != sender:
                 self.foreign += 1
                 continue
             if msg.auth == "VERIFIED":
@@ -482,8 +487,10 @@ class LinkStream:
                     msg.auth = "REPLAYED"
                 else:
                     self.last_timestamps[msg.link_id] = msg.timestamp
-            if self._last_seq is not None:
-                self.lost_frames += (msg.seq - self._last_seq - 1) & 0xFF
-            self._last_seq = msg.seq
+            if last_seq is not None:
+                lost += (msg.seq - last_seq - 1) & 0xFF
+            last_seq = msg.seq
             out.append(msg)
+        self._last_seq = last_seq
+        self.lost_frames += lost
         return out

@@ -336,3 +336,24 @@ def test_heap_lock_check_detects_an_allocation(tmp_path):
     assert "MemoryError" in proc.stdout, proc.stdout + proc.stderr
 
 
+
+
+def test_fishlink_decoder_falls_back_for_names_that_cannot_be_attributes():
+    """Field names the attribute path cannot store (a keyword, a leading "__", which a class body would mangle)
+    decode through the dict display, with the same result; and two decoded messages never share a fields dict."""
+    spec = fishlink.MESSAGES["PARAM_SET"]
+    wire = fishlink.encode("PARAM_SET", seq=9, token=3, name="LOOP_HZ", value_milli=-7000, sender="HOST")
+    values = list(fishlink.decode_frame(wire).fields.values())
+    for names in (("token", "index", "from", "value_milli"), ("token", "__index", "name", "value_milli")):
+        renamed = dict(spec, field_list=[dict(f, name=new) for f, new in zip(spec["field_list"], names, strict=True)])
+        decoded = fishlink._compiled_decoder(renamed)(wire, 0)
+        assert (decoded.name, decoded.seq, decoded.sender, decoded.fields) == (
+            "PARAM_SET", 9, "HOST", dict(zip(names, values, strict=True)))
+        bad = bytearray(wire)
+        bad[-1] ^= 1
+        with pytest.raises(fishlink.CrcMismatchError):
+            fishlink._compiled_decoder(renamed)(bad, 0)
+    one, two = fishlink.decode_frame(wire), fishlink.decode_frame(wire)
+    one.fields["value_milli"] = 1
+    one.fields["added"] = 2
+    assert two.fields == fishlink.parse_frame(wire).fields and "added" not in fishlink.decode_frame(wire).fields
