@@ -2,6 +2,7 @@
 ports that answer like the two servos, the BNO055 and a silent host link (firmware_py.selftest_cycle)."""
 
 import time
+from array import array
 
 from firmware_py.dxl2_full import FullEncoder
 from firmware_py.framing import crc16
@@ -13,40 +14,62 @@ except (ImportError, SyntaxError, NameError):
     from firmware_py.loops import ticks30_add, ticks30_diff
 
 
-# _patch_status(b, start, p, tick): position p and the tick into the state status packet at b[start:], its CRC
-# recomputed in place. In viper where the runtime has the emitter: a board's UART driver hands the firmware its bytes
-# from C, and what the fakes do in Python is charged to the cycle they measure (two a cycle: ~7k instructions less)
+# _patch_state(b, p, tick, head_crcs): the two state statuses in b (motor 1's at 0, motor 2's at 29) patched in place:
+# position p (and p + 2048), the servos' tick, each CRC recomputed from that of its first 15 bytes, which never change
+# (head_crcs, array('H') of 2). In viper where the runtime has the emitter, in one call with
+# the CRC loops inline: a servo makes its reply in its own hardware, a board's UART driver hands the bytes over from
+# C, and what the fakes do in Python is charged to the cycle they measure (a cycle's reply: ~13k instructions in 2
+# viper calls and a bytecode one, ~3k in this one)
 try:
     import micropython
 
+    from firmware_py.gen.dxl_consts import CRC16_TABLE
+
     @micropython.viper
-    def _patch_status(buf, start: int, p: int, tick: int) -> int:
+    def _patch_state(buf, p: int, tick: int, head_crcs) -> int:
         b = ptr8(buf)  # noqa: F821
-        b[start + 15] = p & 0xFF
-        b[start + 16] = (p >> 8) & 0xFF
-        b[start + 17] = (p >> 16) & 0xFF
-        b[start + 18] = (p >> 24) & 0xFF
-        b[start + 25] = tick & 0xFF
-        b[start + 26] = tick >> 8
-        crc = int(crc16(buf, start, start + 27, 0))
-        b[start + 27] = crc & 0xFF
-        b[start + 28] = crc >> 8
+        table = ptr8(CRC16_TABLE)  # noqa: F821
+        heads = ptr16(head_crcs)  # noqa: F821
+        start = 0
+        while start < 58:
+            b[start + 15] = p & 0xFF
+            b[start + 16] = (p >> 8) & 0xFF
+            b[start + 17] = (p >> 16) & 0xFF
+            b[start + 18] = (p >> 24) & 0xFF
+            b[start + 25] = tick & 0xFF
+            b[start + 26] = tick >> 8
+            crc = heads[start // 29]
+            i = start + 15
+            while i < start + 27:
+                k = ((crc >> 8) ^ b[i]) & 0xFF
+                crc = (((crc << 8) & 0xFFFF) ^ ((table[2 * k] << 8) | table[2 * k + 1])) & 0xFFFF
+                i += 1
+            b[start + 27] = crc & 0xFF
+            b[start + 28] = crc >> 8
+            p += 2048
+            start += 29
         return 0
 
 except (ImportError, SyntaxError, NameError):
 
-    def _patch_status(b, start, p, tick):
-        """Position p and the tick into the state status packet at b[start:], its CRC recomputed in place."""
+    def _patch_state(b, p, tick, head_crcs):
+        """The two state statuses in b patched: position p (and p + 2048), the tick, each CRC recomputed from the
+        CRC of its unchanging first 15 bytes (head_crcs). (In two calls: one loop would keep 13 words of locals
+        and stack, a frame MicroPython puts on the heap.)"""
+        _patch_one(b, 0, p, tick, head_crcs[0])
+        _patch_one(b, 29, p + 2048, tick, head_crcs[1])
+        return 0
+
+    def _patch_one(b, start, p, tick, head_crc):
         b[start + 15] = p & 0xFF
         b[start + 16] = (p >> 8) & 0xFF
         b[start + 17] = (p >> 16) & 0xFF
         b[start + 18] = (p >> 24) & 0xFF
         b[start + 25] = tick & 0xFF
         b[start + 26] = tick >> 8
-        crc = crc16(b, start, start + 27, 0)
+        crc = crc16(b, start + 15, start + 27, head_crc)
         b[start + 27] = crc & 0xFF
         b[start + 28] = crc >> 8
-        return 0
 
 
 class FakeClock:
@@ -142,6 +165,9 @@ class FakeServos(FakePort):
         n2 = enc.status(2, 0, state, 18)
         self.state_reply = bytearray(a + bytes(enc.buf[:n2]))  # patched in place at each read
         self.state_len = len(self.state_reply)
+        if self.state_len != 58:  # _patch_state's layout: two statuses of 29 bytes
+            raise ValueError("state reply: " + str(self.state_len) + " bytes, not 58")
+        self.head_crcs = array("H", (crc16(self.state_reply, 0, 15, 0), crc16(self.state_reply, 29, 44, 0)))
         self.ping = [None, None, None]
         self.empty = [None, None, None]
         for dxl_id in (1, 2):
@@ -171,17 +197,15 @@ class FakeServos(FakePort):
         """The state reply, patched: motor 1 turns at about 1 Hz, 41 pulses per 10 ms cycle (motor 2 with it, in
         phase: its register counts from its homing offset, 2048)."""
         self.pos1 += 41
-        b = self.state_reply
-        self.cur = b  # (_load's three stores here: a bytecode call less of the fakes' time in the cycle)
+        self.cur = self.state_reply  # (_load's three stores here: a bytecode call less of the fakes' time in the cycle)
         self.n = self.state_len
         self.pos = 0
-        now = self.clock.ticks_us()
+        now = self.clock.t & 0x3FFFFFFF  # the fake clock's own tick (its ticks_us() would be a bytecode call)
         # the servo's own ms clock (Realtime Tick), kept below 2**30 (no boxed integer)
         self._us = (self._us + self.clock.ticks_diff(now, self._last)) % 32768000
         self._last = now
-        tick = (self._us // 1000) & 0x7FFF
-        _patch_status(b, 0, self.pos1, tick)  # no tuples: the fake allocates nothing, so what is measured is
-        _patch_status(b, 29, self.pos1 + 2048, tick)  # the firmware's own allocation
+        # no tuples: the fake allocates nothing, so what is measured is the firmware's own allocation
+        _patch_state(self.state_reply, self.pos1, (self._us // 1000) & 0x7FFF, self.head_crcs)
 
 
 class FakeImu(FakePort):
