@@ -2,11 +2,14 @@
 cycle, median and p99 over 10,000 cycles of steady swimming, median of runs; bytes allocated per cycle; heap in
 use at its peak) and projected onto boards by the pystone ratio measured in the same run.
 
-Method and its error bars: a board's cycle = the host's cycle x (host pystones/s / the board's pystones/s).
+Method and its error bars: a board's cycle = the host's cycle x (host pystones/s / the board's pystones/s), the
+host's rate measured just before and just after each cycle run (a shared host's speed drifts).
 The boards' rates are published MicroPython pystone figures (reference/micropython.md section 5: STM32H743 at
-400 MHz about 6,500/s, ESP32 at 240 MHz about 1,600/s, RP2040 at 125 MHz about 1,200/s); the host's is measured
-with the same pystone beside the cycle. Pystone is integer- and call-heavy like the cycle, but the cycle also
-does float math and memory traffic, which scale differently on a Cortex-M: treat a projection as +-30 %.
+400 MHz about 6,500/s, ESP32 at 240 MHz about 1,600/s, RP2040 at 125 MHz about 1,200/s, in the units of
+MicroPython's tests/perf_bench/misc_pystone.py); the host's is measured with mp_pystone.py, which does the same work
+a loop (callgrind on the unix port: 42.6k instructions a loop, misc_pystone's 42.7k). Pystone is integer- and
+call-heavy like the cycle, but the cycle also does float math and memory traffic, which scale differently on a
+Cortex-M: treat a projection as +-30 %.
 
 The same ratio without the host's timing noise (with valgrind): the instructions the unix port executes for one
 cycle and for one pystone, counted by callgrind (the same count on every run, whatever else the machine is
@@ -61,14 +64,29 @@ SOAK_CYCLES = 360_000  # an hour of swimming at 100 Hz
 
 def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES) -> dict:
     """The figures of `crankfish bench firmware --json`: cycle_median_us, cycle_p99_us, cycle_max_us,
-    alloc_bytes_per_cycle, heap_peak_kib, host_pystones_per_s, gc_every_cycles, gc_cycle_median_us (the cycles that
-    end with the scheduled collection), cycle_p99_without_gc_us (the other cycles' p99), boards {name: {label,
-    pystones_per_s, cycle_median_ms, cycle_p99_ms, period_share, cycle_p99_without_gc_ms, gc_cycle_ms}}
-    (period_share: p99 over the 100 Hz period, 1.0 = all of it), and after soak_cycles more cycles (an hour)
-    soak_heap_in_use_kib and largest_free_block_kib (fragmentation)."""
-    results = [_run(["-m", "firmware_py.selftest_cycle", str(cycles)]) for _ in range(runs)]
+    alloc_bytes_per_cycle, heap_peak_kib, host_pystones_per_s (the median of the pystone runs, host_pystones_runs),
+    gc_every_cycles, gc_cycle_median_us (the cycles that end with the scheduled collection), cycle_p99_without_gc_us
+    (the other cycles' p99), cycle_median_pystones / cycle_p99_pystones / cycle_p99_without_gc_pystones /
+    gc_cycle_pystones (the cycle in pystones: each run's figure times the host's pystone rate measured just before
+    and just after it, the median over runs), boards {name: {label, pystones_per_s, cycle_median_ms, cycle_p99_ms,
+    period_share, cycle_p99_without_gc_ms, gc_cycle_ms}} (the pystone figures over the board's rate; period_share:
+    p99 over the 100 Hz period, 1.0 = all of it), and after soak_cycles more cycles (an hour) soak_heap_in_use_kib
+    and largest_free_block_kib (fragmentation).
+
+    A pystone run before the first cycle run and after each: a shared machine's speed moves by 2x within minutes
+    (this machine, 2026-12-20: 350k, then 190k pystones/s), and a rate taken apart from the cycle it divides would
+    carry that into every board's figure."""
+    stones = [_run([str(PYSTONE)])["pystones_per_s"]]
+    results = []
+    for _ in range(runs):
+        results.append(_run(["-m", "firmware_py.selftest_cycle", str(cycles)]))
+        stones.append(_run([str(PYSTONE)])["pystones_per_s"])
+    rates = [(stones[k] + stones[k + 1]) / 2 for k in range(runs)]  # the host's speed around each cycle run
     soak = _run(["-m", "firmware_py.selftest_cycle", "1000", "plain", str(soak_cycles)]) if soak_cycles else {}
-    stones = _run([str(PYSTONE)])["pystones_per_s"]
+
+    def in_pystones(key: str) -> float:
+        return statistics.median(r[key] * rate / 1e6 for r, rate in zip(results, rates, strict=True))
+
     median = statistics.median(r["us_median"] for r in results)
     p99 = statistics.median(r["us_p99"] for r in results)
     collection = statistics.median(r["us_gc_cycle_median"] for r in results)
@@ -79,17 +97,21 @@ def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES)
            "alloc_bytes_per_cycle": statistics.median(r["alloc_bytes_per_cycle"] for r in results),
            "alloc_cycles_share": statistics.median(r["alloc_cycles"] / r["alloc_window_cycles"] for r in results),
            "heap_peak_kib": max(r.get("heap_peak_bytes", r["heap_in_use_bytes"]) for r in results) / 1024,
-           "heap_growth_bytes": results[0]["heap_growth_bytes"], "host_pystones_per_s": stones, "boards": {}}
+           "heap_growth_bytes": results[0]["heap_growth_bytes"], "host_pystones_per_s": statistics.median(stones),
+           "host_pystones_runs": stones, "cycle_median_pystones": in_pystones("us_median"),
+           "cycle_p99_pystones": in_pystones("us_p99"), "gc_cycle_pystones": in_pystones("us_gc_cycle_median"),
+           "cycle_p99_without_gc_pystones": in_pystones("us_p99_without_gc"), "boards": {}}
     if soak:
         out["soak_cycles"] = soak["soak_cycles"]
         out["soak_heap_in_use_kib"] = soak["soak_heap_in_use_bytes"] / 1024
         out["largest_free_block_kib"] = soak.get("max_free_blocks", 0) * soak["gc_block_bytes"] / 1024
     for name, (label, rate) in BOARDS.items():
-        ratio = stones / rate
-        out["boards"][name] = {"label": label, "pystones_per_s": rate, "cycle_median_ms": median * ratio / 1000,
-                               "cycle_p99_ms": p99 * ratio / 1000, "period_share": p99 * ratio / PERIOD_US,
-                               "cycle_p99_without_gc_ms": out["cycle_p99_without_gc_us"] * ratio / 1000,
-                               "gc_cycle_ms": collection * ratio / 1000}
+        p99_ms = out["cycle_p99_pystones"] / rate * 1000
+        out["boards"][name] = {"label": label, "pystones_per_s": rate,
+                               "cycle_median_ms": out["cycle_median_pystones"] / rate * 1000,
+                               "cycle_p99_ms": p99_ms, "period_share": p99_ms * 1000 / PERIOD_US,
+                               "cycle_p99_without_gc_ms": out["cycle_p99_without_gc_pystones"] / rate * 1000,
+                               "gc_cycle_ms": out["gc_cycle_pystones"] / rate * 1000}
     return out
 
 
@@ -253,8 +275,8 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
              f"{figures['gc_cycle_median_us']:.0f} us; the others' p99 {figures['cycle_p99_without_gc_us']:.0f} us; "
              f"the slowest cycle {figures['cycle_max_us']:.0f} us",
              f"allocated per cycle: {figures['alloc_bytes_per_cycle']:.0f} B; heap peak in use "
-             f"{figures['heap_peak_kib']:.0f} KiB; pystones on this machine, same run: "
-             f"{figures['host_pystones_per_s']:.0f}/s",
+             f"{figures['heap_peak_kib']:.0f} KiB; pystones on this machine, before and after each cycle run: "
+             f"{', '.join(f'{v / 1000:.0f}k' for v in figures['host_pystones_runs'])}/s",
              *([f"after {figures['soak_cycles'] / 360_000:.2f} h of swimming: heap in use "
                 f"{figures['soak_heap_in_use_kib']:.0f} KiB, largest free block "
                 f"{figures['largest_free_block_kib']:.0f} KiB (of a 512 KiB heap)"]

@@ -200,12 +200,22 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
     assert {"cycle_median_us", "cycle_p99_us", "alloc_bytes_per_cycle", "heap_peak_kib", "boards"} <= set(figures)
     assert set(figures["boards"]) == {"rp2040", "stm32h7"}
     assert 0 < figures["cycle_median_us"] <= figures["cycle_p99_us"] and figures["heap_peak_kib"] > 10
+    # the host's pystone rate before and after the one cycle run; the cycle in pystones is the run's figure at their
+    # mean (one run: no median to take)
+    before, after = figures["host_pystones_runs"]
+    rate = (before + after) / 2
+    assert figures["host_pystones_per_s"] == pytest.approx(rate)
+    for key, timed in (("cycle_p99_pystones", "cycle_p99_us"), ("cycle_median_pystones", "cycle_median_us"),
+                       ("gc_cycle_pystones", "gc_cycle_median_us"),
+                       ("cycle_p99_without_gc_pystones", "cycle_p99_without_gc_us")):
+        assert figures[key] == pytest.approx(figures[timed] * rate / 1e6)
     for board in figures["boards"].values():
-        ratio = figures["host_pystones_per_s"] / board["pystones_per_s"]
-        assert board["cycle_p99_ms"] == pytest.approx(figures["cycle_p99_us"] * ratio / 1000)
+        per_ms = 1000 / board["pystones_per_s"]
+        assert board["cycle_p99_ms"] == pytest.approx(figures["cycle_p99_pystones"] * per_ms)
+        assert board["cycle_median_ms"] == pytest.approx(figures["cycle_median_pystones"] * per_ms)
         assert board["period_share"] == pytest.approx(board["cycle_p99_ms"] / 10.0)
-        assert board["gc_cycle_ms"] == pytest.approx(figures["gc_cycle_median_us"] * ratio / 1000)
-        assert board["cycle_p99_without_gc_ms"] == pytest.approx(figures["cycle_p99_without_gc_us"] * ratio / 1000)
+        assert board["gc_cycle_ms"] == pytest.approx(figures["gc_cycle_pystones"] * per_ms)
+        assert board["cycle_p99_without_gc_ms"] == pytest.approx(figures["cycle_p99_without_gc_pystones"] * per_ms)
     # the cycles that end with the scheduled collection, apart from the others (3000 cycles: three of them)
     from firmware_py.app import GC_EVERY
 
