@@ -201,7 +201,9 @@ class ControlTable:
         LED 65, written in one 5-byte write)."""
         if not data or address + len(data) > TABLE_SIZE:
             return ACCESS_ERROR, []
-        if all(OWNER[address + k] is not None and "indirect_of" in OWNER[address + k] for k in range(len(data))):
+        first = OWNER[address]
+        if first is not None and "indirect_of" in first and all(  # (a direct write stops at its first byte)
+                OWNER[address + k] is not None and "indirect_of" in OWNER[address + k] for k in range(len(data))):
             targets = [self._resolve(address + k) for k in range(len(data))]
             runs: list[tuple[int, int]] = []  # (first target, first byte of data)
             for k, target in enumerate(targets):

@@ -71,12 +71,12 @@ def njit(func):
 
 def slot(array: str, index: int, doc: str = "", kind: type = float) -> property:
     """A named attribute that is one element of a float array the compiled code works on:
-    `x = slot("s", S_X, "head x (m)")` reads and writes self.s[S_X] (as `kind`: float, int or bool)."""
-
-    def get(self):
-        return kind(getattr(self, array)[index])
-
-    def put(self, value) -> None:
-        getattr(self, array)[index] = value
-
-    return property(get, put, doc=doc)
+    `x = slot("s", S_X, "head x (m)")` reads and writes self.s[S_X] (as `kind`: float, int or bool). Its two
+    functions are made for it, the way namedtuple makes its own (the array's name and the index in their code, no
+    getattr call): the servos' and the battery's slots are read a dozen times a simulated control cycle."""
+    if not array.isidentifier() or not isinstance(index, int):
+        raise ValueError(f"slot: {array!r}[{index!r}] is not an attribute name and an index")
+    scope = {"_kind": kind}
+    exec(f"def get(self):\n    return _kind(self.{array}[{index}])\n"  # noqa: S102
+         f"def put(self, value):\n    self.{array}[{index}] = value\n", scope)
+    return property(scope["get"], scope["put"], doc=doc)

@@ -73,6 +73,8 @@ class SimParams:
 
     def __init__(self, values: dict[str, float] | None = None):
         self._values = {p.name: p.default for p in PARAMS}
+        self.values = self._values  # the current values by name, to read in a hot path (one dict lookup, no call);
+        # never written through: set() checks a value and tells the observers
         self._lock = threading.Lock()
         self._observers: list[Callable[[str, float], None]] = []
         for name, value in (values or {}).items():

@@ -412,6 +412,7 @@ class ServoBus:
         self._bus_free_at = clock_start
         self.sim_time = clock_start
         self.rng = random.Random(int(self.params["SIM_DXL_SEED"]))
+        self._param_values = self.params.values  # read a few times a reply
         self.counters = {"packets": 0, "replies": 0, "dropped": 0, "corrupted": 0, "crc_errors": 0}
         self.physics: Physics | None = None  # the plant, when it drives the shafts
         # the bit rate the client's port is set to (a pty reports it; None: unknown, every servo hears it). A
@@ -428,7 +429,8 @@ class ServoBus:
 
     def servo(self, dxl_id: int) -> EmulatedServo | None:
         for servo in self.servos:
-            if servo.id == dxl_id:
+            servo.synced()  # (the `id` property, without its call)
+            if servo.dxl_id == dxl_id:
                 return servo
         return None
 
@@ -476,7 +478,7 @@ class ServoBus:
     def _hears(self, servo: EmulatedServo, now: float, protocol: int = 2) -> bool:
         """The servo is up, on the client's bit rate, and speaks this protocol (its Protocol Type)."""
         servo.synced()
-        if not servo.online(now) or servo.protocol_type != protocol:
+        if now < servo.offline_until or servo.protocol_type != protocol:  # (servo.online(now), without its call)
             return False
         baud = self._client_baud
         return baud is None or BAUD_RATES[servo.baud_index] == baud
@@ -553,7 +555,7 @@ class ServoBus:
     def _schedule1(self, servo: EmulatedServo, error: int, data: bytes, now: float) -> None:
         body = bytes([servo.id, len(data) + 2, error | _p1_hw_bits(servo.hw_error)]) + data
         packet = b"\xff\xff" + body + bytes([(~sum(body)) & 0xFF])
-        t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
+        t = max(now, self._bus_free_at) + self._param_values["SIM_DXL_DELAY_MS"] / 1000.0
         t += self._wire_s(len(packet), servo) + servo.return_delay_time * 2e-6
         self._push(t, packet)
         self._bus_free_at = t
@@ -573,15 +575,15 @@ class ServoBus:
     # -- replies -------------------------------------------------------------------------------------------
     def _wire_s(self, nbytes: int, servo: EmulatedServo) -> float:
         servo.synced()  # (a write this packet made may have changed its rate or Return Delay Time)
-        if not self.params["SIM_DXL_WIRE_TIME"]:
+        if not self._param_values["SIM_DXL_WIRE_TIME"]:
             return 0.0
         return nbytes * 10.0 / BAUD_RATES[servo.baud_index]
 
     def _push(self, due: float, packet: bytes) -> None:
-        if self.rng.random() < self.params["SIM_DXL_DROP"]:
+        if self.rng.random() < self._param_values["SIM_DXL_DROP"]:
             self.counters["dropped"] += 1
             return
-        if self.rng.random() < self.params["SIM_DXL_CORRUPT"]:
+        if self.rng.random() < self._param_values["SIM_DXL_CORRUPT"]:
             self.counters["corrupted"] += 1
             damaged = bytearray(packet)
             damaged[self.rng.randrange(4, len(damaged))] ^= 1 << self.rng.randrange(8)
@@ -590,13 +592,13 @@ class ServoBus:
         self.replies.push(due, packet)
 
     def _status(self, servo: EmulatedServo, error: int, data: bytes) -> bytes:
-        if servo.hw_error:
+        if servo.hw_error:  # (the property synced the servo: its dxl_id is current)
             error |= dxl.ALERT_BIT
-        return dxl.encode_status(servo.id, error, data)
+        return dxl.encode_status(servo.dxl_id, error, data)
 
     def _schedule(self, replies: list[tuple[EmulatedServo, int, bytes]], now: float) -> None:
         """One status per servo, one after another on the half-duplex line, each after its Return Delay Time."""
-        t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
+        t = max(now, self._bus_free_at) + self._param_values["SIM_DXL_DELAY_MS"] / 1000.0
         for servo, error, data in replies:
             packet = self._status(servo, error, data)
             t += self._wire_s(len(packet), servo) + servo.return_delay_time * 2e-6
@@ -606,7 +608,7 @@ class ServoBus:
     def _schedule_fast(self, blocks: list[tuple[EmulatedServo, int, bytes]], now: float) -> None:
         first = blocks[0][0]
         packet = dxl.encode_fast_status([(e | (dxl.ALERT_BIT if s.hw_error else 0), s.id, d) for s, e, d in blocks])
-        t = max(now, self._bus_free_at) + self.params["SIM_DXL_DELAY_MS"] / 1000.0
+        t = max(now, self._bus_free_at) + self._param_values["SIM_DXL_DELAY_MS"] / 1000.0
         t += self._wire_s(len(packet), first) + first.return_delay_time * 2e-6
         self._push(t, packet)
         self._bus_free_at = t
@@ -616,7 +618,8 @@ class ServoBus:
         if p.is_status:
             return  # another device's status on a shared line
         inst = p.instruction
-        targets = [s for s in self.servos if self._hears(s, now) and (p.id == dxl.BROADCAST_ID or s.id == p.id)]
+        # (_hears synced the servo first: its dxl_id is current, no `id` property call)
+        targets = [s for s in self.servos if self._hears(s, now) and (p.id == dxl.BROADCAST_ID or s.dxl_id == p.id)]
         for servo in targets:
             servo.last_comm_s = now
             servo.srl_at_rx = servo.status_return_level  # a write to it answers at the old level
