@@ -20,7 +20,7 @@ from hil_sim.plant import metrics
 from hil_sim.sil import LockstepSil
 from protocol import dxl, fishlink
 
-from .helpers import ROOT
+from .helpers import REALTIME_FIRMWARE_PARAMS, ROOT
 
 ACCEPTED, REJECTED, UNSUPPORTED = 0, 1, 2
 REASON = fishlink.ENUMS["REASON"]
@@ -358,25 +358,36 @@ def test_boot_waits_for_servos_that_come_up_late_and_fails_on_silent_ones(tmp_pa
 @pytest.mark.wall_clock
 def test_servos_stop_by_themselves_when_the_board_hangs(tmp_path):
     """The firmware arms each servo's Bus Watchdog (500 ms) once its cyclic traffic starts: if the board hangs
-    mid-swim, the servos stop on their own. In real time (the plant on wall time), the firmware frozen."""
+    mid-swim, the servos stop on their own. In real time (the plant on wall time), the firmware frozen. Each wait is
+    for a state of the simulation, bounded, not a fixed sleep: beside a CPU-bound process the start takes longer."""
     import os
     import signal
     import time
 
-    with LockstepSil(tmp_path, realtime=True) as sil:
-        deadline = time.monotonic() + 15
+    with LockstepSil(tmp_path, realtime=True, firmware_params=REALTIME_FIRMWARE_PARAMS) as sil:
+        deadline = time.monotonic() + 30
         while "crankfish firmware ready" not in [m.text for m in sil.messages("STATUS_TEXT")]:
             assert time.monotonic() < deadline, [m.text for m in sil.messages("STATUS_TEXT")]
             time.sleep(0.05)
         sil.command("SWIM", token=1, freq_mhz=1000)
-        time.sleep(2.0)
+        swim_s = sil.sim_us / 1e6
+        deadline = time.monotonic() + 30
+        while True:  # swimming: motor 1 near 2 pi rad/s over its last half second (its speed swings with the tail)
+            time.sleep(0.1)
+            truth = sil.plant.truth()
+            recent = truth["t"] > max(swim_s + 1.0, truth["t"][-1] - 0.5)
+            if recent.sum() > 100 and np.mean(truth["omega1"][recent]) > 5.0:
+                break
+            assert time.monotonic() < deadline, (sil.sim_us / 1e6, float(np.mean(truth["omega1"][recent])))
         assert acks(sil)[1].result == ACCEPTED
-        assert sil.bus.servos[0].vel_radps > 5.0  # swimming: motor 1 near 2 pi rad/s
         assert all(s.table.get("BUS_WATCHDOG") == 25 for s in sil.bus.servos)
         os.kill(sil.proc.pid, signal.SIGSTOP)
         try:
             frozen_at = sil.sim_us / 1e6
-            time.sleep(1.5)
+            deadline = time.monotonic() + 30
+            while sil.sim_us / 1e6 < frozen_at + 1.5:
+                assert time.monotonic() < deadline, sil.sim_us / 1e6
+                time.sleep(0.05)
             truth = sil.plant.truth()
             after = truth["t"] > frozen_at + 1.0  # 0.5 s of silence, then the servos brake
             assert after.sum() > 200 and np.max(np.abs(truth["omega1"][after])) < 0.5
