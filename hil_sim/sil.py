@@ -268,6 +268,12 @@ class BoardRun:
             self._cdc = None
 
 
+# the firmware's reply timeouts in real time, unless firmware_params say others: 4x and 3.3x a board's, and the
+# longest cycle they allow (two servo tries and an IMU read, 40 ms) still well inside the loop watchdog's 100 ms
+# (at their maximum, 50 ms each, a late cycle tripped it)
+REALTIME_REPLY_TIMEOUTS = {"IMU_TIMEOUT_US": 20000, "DXL_TIMEOUT_US": 10000}
+
+
 class LockstepSil:
     def __init__(self, workdir: str | os.PathLike[str], runtime: str = "micropython", faults: tuple[str, ...] = (),
                  params: SimParams | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -299,6 +305,13 @@ class LockstepSil:
                 link.settling = True  # every reply readable by the firmware before its clock answer goes
         self.lockstep_late = 0  # lockstep rounds where bytes were not through a pty within a second (run not exact)
         params_file = self.workdir / "params.json"
+        if realtime and not external_firmware and (firmware_params or not params_file.exists()):
+            # the emulated devices answer from a Python thread on a shared host: beside a CPU-bound process their
+            # acknowledgements at boot came later than a board's timeouts (IMU 5 ms, servos 3 ms) three times in a
+            # row, and the fish booted into FAILSAFE ("boot: IMU: write 7 failed"). Unless asked otherwise, the
+            # firmware waits for them longer (lockstep answers every request on time). A params file the firmware
+            # stored in this folder before is left as it is.
+            firmware_params = {**REALTIME_REPLY_TIMEOUTS, **(firmware_params or {})}
         if firmware_params:
             params_file.write_text(json.dumps(firmware_params))
         self.config = {

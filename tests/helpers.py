@@ -79,8 +79,3 @@ def run_cpython(*args: str, timeout: float = 120) -> subprocess.CompletedProcess
         [sys.executable, *args], capture_output=True, text=True, env=env, timeout=timeout, cwd=str(ROOT)
     )
 
-
-# The firmware's reply timeouts at their maximum for the SIL in real time: the defaults (IMU 5 ms, servos 3 ms) are a
-# board's; beside a CPU-bound process the emulated devices' answers at boot came later than that three times in a
-# row ("boot: IMU: write 63 failed", "boot: servo 1: operating mode failed: timeout"): a busy host's scheduling.
-REALTIME_FIRMWARE_PARAMS = {"IMU_TIMEOUT_US": 50000, "DXL_TIMEOUT_US": 50000}

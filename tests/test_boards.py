@@ -135,6 +135,9 @@ def test_a_direction_pin_wired_elsewhere_loses_every_request(tmp_path):
             time.sleep(0.2)
         texts = [m.text for m in sil.messages("STATUS_TEXT")]
         assert any(t.startswith("boot: ") for t in texts), texts
+        deadline = time.monotonic() + 10  # the first TELEMETRY comes after the boot's text (a busy machine: later)
+        while time.monotonic() < deadline and not sil.messages("TELEMETRY"):
+            time.sleep(0.1)
         assert sil.messages("TELEMETRY")[-1].mode == fishlink.ENUMS["MODE"]["FAILSAFE"]
         uart = str(config["ports"]["dxl"]["uart"])
         deadline = time.monotonic() + 10  # the shim writes its log at most every 200 ms: a busy machine, later

@@ -20,7 +20,7 @@ from hil_sim.plant import metrics
 from hil_sim.sil import LockstepSil
 from protocol import dxl, fishlink
 
-from .helpers import REALTIME_FIRMWARE_PARAMS, ROOT
+from .helpers import ROOT
 
 ACCEPTED, REJECTED, UNSUPPORTED = 0, 1, 2
 REASON = fishlink.ENUMS["REASON"]
@@ -364,7 +364,7 @@ def test_servos_stop_by_themselves_when_the_board_hangs(tmp_path):
     import signal
     import time
 
-    with LockstepSil(tmp_path, realtime=True, firmware_params=REALTIME_FIRMWARE_PARAMS) as sil:
+    with LockstepSil(tmp_path, realtime=True) as sil:
         deadline = time.monotonic() + 30
         while "crankfish firmware ready" not in [m.text for m in sil.messages("STATUS_TEXT")]:
             assert time.monotonic() < deadline, [m.text for m in sil.messages("STATUS_TEXT")]

@@ -22,7 +22,7 @@ from hil_sim.sil import LockstepSil
 from host_sdk import client
 from protocol import dxl, fishlink
 
-from .helpers import REALTIME_FIRMWARE_PARAMS, ROOT, run_micropython
+from .helpers import ROOT, run_micropython
 
 ACCEPTED, REJECTED = 0, 1
 REASON = fishlink.ENUMS["REASON"]
@@ -757,7 +757,7 @@ def test_a_sigstop_of_1_5_s_while_swimming_ends_swimming_again_or_in_a_reported_
     import signal
     import time
 
-    with LockstepSil(tmp_path, realtime=True, firmware_params=REALTIME_FIRMWARE_PARAMS) as sil:
+    with LockstepSil(tmp_path, realtime=True) as sil:
         deadline = time.monotonic() + 30
         while "crankfish firmware ready" not in [m.text for m in sil.messages("STATUS_TEXT")]:
             assert time.monotonic() < deadline, [m.text for m in sil.messages("STATUS_TEXT")]
