@@ -78,4 +78,3 @@ def run_cpython(*args: str, timeout: float = 120) -> subprocess.CompletedProcess
     return subprocess.run(
         [sys.executable, *args], capture_output=True, text=True, env=env, timeout=timeout, cwd=str(ROOT)
     )
-

@@ -356,6 +356,32 @@ def test_boot_waits_for_servos_that_come_up_late_and_fails_on_silent_ones(tmp_pa
 
 
 @pytest.mark.wall_clock
+def test_real_time_gives_the_firmware_longer_reply_timeouts_unless_told(tmp_path):
+    """In real time the SIL's firmware waits longer for the emulated devices than a board's (IMU 20 ms, servos
+    10 ms, sil.REALTIME_REPLY_TIMEOUTS); firmware_params given win; a params file already stored in the folder is
+    left as it is; lockstep keeps the firmware's own defaults."""
+    import json
+
+    from hil_sim import sil as silmod
+
+    def stored(folder):
+        path = folder / "params.json"
+        return json.loads(path.read_text()) if path.exists() else None
+
+    with LockstepSil(tmp_path / "a", realtime=True):
+        assert stored(tmp_path / "a") == {"IMU_TIMEOUT_US": 20000, "DXL_TIMEOUT_US": 10000}
+    with LockstepSil(tmp_path / "b", realtime=True, firmware_params={"DXL_TIMEOUT_US": 3000, "HDG_KP": 2.0}):
+        assert stored(tmp_path / "b") == {"IMU_TIMEOUT_US": 20000, "DXL_TIMEOUT_US": 3000, "HDG_KP": 2.0}
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "params.json").write_text(json.dumps({"HDG_KP": 1.5}))
+    with LockstepSil(tmp_path / "c", realtime=True):
+        assert stored(tmp_path / "c") == {"HDG_KP": 1.5}
+    with LockstepSil(tmp_path / "d"):
+        assert stored(tmp_path / "d") is None
+    assert silmod.REALTIME_REPLY_TIMEOUTS == {"IMU_TIMEOUT_US": 20000, "DXL_TIMEOUT_US": 10000}
+
+
+@pytest.mark.wall_clock
 def test_servos_stop_by_themselves_when_the_board_hangs(tmp_path):
     """The firmware arms each servo's Bus Watchdog (500 ms) once its cyclic traffic starts: if the board hangs
     mid-swim, the servos stop on their own. In real time (the plant on wall time), the firmware frozen. Each wait is
