@@ -96,6 +96,8 @@ def replayer(chunks: list[tuple[str, float]]):
 
 def instructions_per_cycle(path: Path, short: int = 200, long: int = 1200) -> float | None:
     """Callgrind's count of a replay of `long` cycles less one of `short`, per cycle; None without valgrind."""
+    from hil_sim.firmware_bench import callgrind_total
+
     if shutil.which("valgrind") is None:
         return None
     totals = []
@@ -104,8 +106,7 @@ def instructions_per_cycle(path: Path, short: int = 200, long: int = 1200) -> fl
         subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, __file__,
                         "--replay", str(path), str(cycles)], check=True, capture_output=True, timeout=900,
                        env=dict(os.environ, PYTHONHASHSEED="0"))  # its hash seed fixed: the same count every run
-        totals.append(next(int(line.split()[1]) for line in reversed(out.read_text().splitlines())
-                           if line.startswith("totals:")))
+        totals.append(callgrind_total(out))
     return (totals[1] - totals[0]) / (long - short)
 
 

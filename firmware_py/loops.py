@@ -148,6 +148,7 @@ def dxl_goals_patch(b, goal1, address2, goal2):
     b[27] = crc >> 8
     return 28
 
+
 def put_u8(b, o, v):
     """b[o] = v saturated to 0..255."""
     b[o] = 255 if v > 255 else 0 if v < 0 else v

@@ -150,7 +150,6 @@ class TelemetryPublisher:
     def flush(self):
         """Send what waits (a filled frame, a heading sample not filled yet) now: a new sample came before the last
         one's frame was out."""
-        f = self.fish
         if self._filled is not None:
             self._send_filled()
         if self._status_taken:
@@ -162,8 +161,7 @@ class TelemetryPublisher:
             self._fill_sample_time()
         if self._sample_stage == 2:
             self._fill_sample_rest()
-            f.outbox.send(self._filled)
-            self._filled = None
+            self._send_filled()
 
     def _fill_sample_time(self):
         """HEADING_SAMPLE's first job: its time (the interpolated crossing instant, stamped from this cycle's

@@ -72,22 +72,22 @@ class SimParams:
     """The current values; thread-safe; observers are told of every change."""
 
     def __init__(self, values: dict[str, float] | None = None):
-        self._values = {p.name: p.default for p in PARAMS}
-        self.values = self._values  # the current values by name, to read in a hot path (one dict lookup, no call);
-        # never written through: set() checks a value and tells the observers
+        # the current values by name: read them here in a hot path (one dict lookup, no call); never write them
+        # here: set() checks a value and tells the observers
+        self.values = {p.name: p.default for p in PARAMS}
         self._lock = threading.Lock()
         self._observers: list[Callable[[str, float], None]] = []
         for name, value in (values or {}).items():
             self.set(name, value)
 
     def get(self, name: str) -> float:
-        if name not in self._values:
+        if name not in self.values:
             raise ValueError(f"{name}: unknown SIM parameter")
-        return self._values[name]
+        return self.values[name]
 
     def __getitem__(self, name: str) -> float:
         try:  # the emulators ask a dozen times a millisecond: one lookup
-            return self._values[name]
+            return self.values[name]
         except KeyError:
             raise ValueError(f"{name}: unknown SIM parameter") from None
 
@@ -107,7 +107,7 @@ class SimParams:
         if not spec.min <= number <= spec.max:
             raise ValueError(f"{name}: {value!r} is outside [{spec.min:g}, {spec.max:g}] {spec.unit}".rstrip())
         with self._lock:
-            self._values[name] = number
+            self.values[name] = number
             observers = list(self._observers)
         for observer in observers:
             observer(name, number)
@@ -126,4 +126,4 @@ class SimParams:
 
     def as_dict(self) -> dict[str, float]:
         with self._lock:
-            return dict(self._values)
+            return dict(self.values)

@@ -150,7 +150,6 @@ _LAYOUT_BYTES = 128
 _FISHLINK_KEEP = {"SPEC_HASH", "VERSION_MAJOR", "VERSION_MINOR", "MESSAGE_CLASSES", "PAYLOAD_LEN", "CRC_EXTRA"}
 
 
-
 def _slots(msg: dict) -> tuple[list[str], bytes]:
     """The attribute names in wire order and one layout byte each (firmware_py.message)."""
     names: list[str] = []
