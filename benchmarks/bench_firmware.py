@@ -1,8 +1,8 @@
 """Firmware control cycle under the MicroPython unix port: CPU time per cycle (median, p99 over 10,000
 cycles, median of 3 runs), bytes allocated per cycle, heap peak, and what this means on an STM32H7, an ESP32 and
 an RP2040 by the pystone ratio measured in the same run, and the same projection from callgrind's instruction
-counts of a cycle and of a pystone, which the machine's load does not move (method and error bars:
-hil_sim/firmware_bench.py).
+counts of a cycle and of a pystone, which the machine's load does not move, with callgrind's cache and branch
+model of both, which says why the two projections differ (method and error bars: hil_sim/firmware_bench.py).
 
     python benchmarks/bench_firmware.py          # the same as `crankfish bench firmware`
 """
@@ -22,6 +22,7 @@ def main() -> int:
     counts = firmware_bench.measure_instructions()  # None without valgrind
     if counts is not None:
         firmware_bench.project_instructions(counts, figures)
+        figures["cache_model"] = firmware_bench.cache_model()
     for line in firmware_bench.table(figures):
         print(line)
     if counts is None:

@@ -11,6 +11,16 @@ a loop (callgrind on the unix port: 42.6k instructions a loop, misc_pystone's 42
 call-heavy like the cycle, but the cycle also does float math and memory traffic, which scale differently on a
 Cortex-M: treat a projection as +-30 %.
 
+The two projections below (by time, by instruction count) differ by the rate at which this host runs the cycle's
+instructions against pystone's: 0.65-0.71 in quiet hours (2026-12-20, -23), so the timed figure is ~1.4x the
+counted one. cache_model() shows where: in callgrind's model of this host's caches the cycle misses L1 data 1.6
+times per 1000 instructions, pystone 0.05 (its few objects stay in L1; the cycle walks some hundred objects, maps
+and bytecode); both miss L1 instructions ~0.8 times and mispredict ~20 branches per 1000 (callgrind's simple
+predictor: a real one learns pystone's short loop better than a cycle's path). An RP2040 (Cortex-M0+) or an
+ESP32 (Xtensa LX6) has neither cost: its heap is in SRAM without a data cache, it predicts no branches, and the
+cycle and pystone run the same VM code through the same flash cache. There the count is the closer estimate and the
+timed figure an upper bound. An STM32H7 (Cortex-M7: 16 KiB data cache, a branch predictor) may sit between them.
+
 The same ratio without the host's timing noise (with valgrind): the instructions the unix port executes for one
 cycle and for one pystone, counted by callgrind (the same count on every run, whatever else the machine is
 doing), give a board's cycle as (cycle instructions / pystone instructions) / the board's pystones per second.
@@ -167,6 +177,78 @@ def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: in
             **cycle_distribution(window)}
 
 
+def _events(args: list[str]) -> dict[str, int]:
+    """callgrind's totals of `micropython ARGS` with its cache and branch simulation (events Ir, Dr, Dw, I1mr,
+    D1mr, D1mw, ILmr, DLmr, DLmw, Bc, Bcm, Bi, Bim: instructions, data reads and writes, their L1 and last-level
+    misses, conditional and indirect branches and their mispredictions)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "cg.out"
+        firmware.run("micropython", args, 900, check=True, extra_env={"PYTHONHASHSEED": "0"},
+                     prefix=("valgrind", "--tool=callgrind", "--cache-sim=yes", "--branch-sim=yes",
+                             f"--callgrind-out-file={out}"))
+        names: list[str] = []
+        for line in out.read_text().splitlines():
+            if line.startswith("events:"):
+                names = line.split()[1:]
+            elif line.startswith("totals:"):
+                return dict(zip(names, map(int, line.split()[1:]), strict=True))
+    raise ValueError(f"callgrind: no event totals for {args}")
+
+
+def cache_model(cycles: tuple[int, int] = (300, 600), loops: tuple[int, int] = (300, 600)) -> dict | None:
+    """Why the timed projection and the counted one differ: for a steady cycle and for a pystone loop, callgrind's
+    model of this host's caches and branch predictor (its L1 sizes), per 1000 instructions: `i1_misses`,
+    `d1_misses` (reads and writes), `ll_misses` (last level) and `mispredicts` (conditional and indirect), each the
+    difference of two runs of different lengths (start-up cancels). A miss in L1 costs a superscalar host ~10
+    cycles of stall; an RP2040 or an STM32H7 running from SRAM has no data cache to miss. None without valgrind."""
+    import shutil
+    from concurrent.futures import ThreadPoolExecutor
+
+    if shutil.which("valgrind") is None:
+        return None
+    jobs = [["-m", "firmware_py.selftest_cycle", str(n), "run", "0"] for n in cycles] \
+        + [[str(PYSTONE), str(n)] for n in loops]
+    with ThreadPoolExecutor(2) as pool:
+        c0, c1, p0, p1 = pool.map(_events, jobs)
+
+    def rates(a: dict[str, int], b: dict[str, int]) -> dict[str, float]:
+        d = {k: b[k] - a[k] for k in a}
+        per_k = 1000 / d["Ir"]
+        return {"instructions": d["Ir"], "i1_misses": d["I1mr"] * per_k, "d1_misses": (d["D1mr"] + d["D1mw"]) * per_k,
+                "ll_misses": (d["ILmr"] + d["DLmr"] + d["DLmw"]) * per_k, "mispredicts": (d["Bcm"] + d["Bim"]) * per_k}
+
+    cycle, stone = rates(c0, c1), rates(p0, p1)
+    cycle["instructions"] /= cycles[1] - cycles[0]
+    stone["instructions"] /= 3 * (loops[1] - loops[0])  # mp_pystone: 3 runs of LOOPS
+    return {"cycle": cycle, "pystone": stone}
+
+
+def cache_lines(model: dict, figures: dict | None = None) -> list[str]:
+    """The cache model as lines of text; with timed figures, the rate (instructions a microsecond) at which this host
+    ran the cycle against the rate at which it ran pystone (median cycle: its counted instructions over its timed
+    microseconds)."""
+    c, p = model["cycle"], model["pystone"]
+    lines = ["callgrind's cache and branch model of this host, per 1000 instructions (cycle / pystone): L1 instruction "
+             f"misses {c['i1_misses']:.2f} / {p['i1_misses']:.2f}, L1 data misses {c['d1_misses']:.2f} / "
+             f"{p['d1_misses']:.2f}, last-level misses {c['ll_misses']:.3f} / {p['ll_misses']:.3f}, mispredicted "
+             f"branches {c['mispredicts']:.1f} / {p['mispredicts']:.1f}"]
+    counts = (figures or {}).get("instructions")
+    if counts and figures.get("cycle_median_pystones"):
+        ratio = host_rate_ratio(figures)
+        lines.append(f"this host ran the cycle at {ratio:.2f} of pystone's instructions per microsecond: a median "
+                     f"cycle projected by time is {1 / ratio:.2f}x the one projected by count")
+    return lines
+
+
+def host_rate_ratio(figures: dict) -> float:
+    """The host's instructions a microsecond in the median cycle over those in pystone: the median cycle in pystones
+    by count over the same in pystones by time (each run's cycle at the pystone rate measured around it)."""
+    counts = figures["instructions"]
+    return counts["cycle_median_instructions"] / counts["pystone_instructions"] / figures["cycle_median_pystones"]
+
+
 def cycle_distribution(window: int = 1000) -> dict:
     """Each of `window` steady cycles counted on its own (selftest_cycle's `marked` run: callgrind dumps its count
     at a marker call after each cycle), so the p99 is measured, not assumed: cycle_median_instructions,
@@ -316,4 +398,6 @@ def table(figures: dict, boards: list[str] | None = None) -> list[str]:
                          f"{b['cycle_p99_ms_by_instructions']:>9.2f} "
                          f"{100 * b['period_share_by_instructions']:>8.0f}% "
                          f"{b['gc_cycle_ms_by_instructions']:>12.2f}")
+    if figures.get("cache_model"):
+        lines.extend(cache_lines(figures["cache_model"], figures))
     return lines

@@ -170,6 +170,18 @@ def test_bench_firmware_projects_the_boards_from_instruction_counts_too(tmp_path
     assert board["gc_cycle_ms_by_instructions"] == pytest.approx(
         (counts["cycle_instructions"] + counts["gc_collect_instructions"]) / counts["pystone_instructions"] / 1.2)
     assert "by instruction count" in proc.stdout and "RP2040" in proc.stdout.split("by instruction count")[1]
+    # the cache and branch model counts the same work: its cycle and its pystone are the counts above (within 2 %;
+    # other run lengths), and each rate is a count per 1000 of those instructions
+    model = figures["cache_model"]
+    assert model["cycle"]["instructions"] == pytest.approx(counts["cycle_instructions"], rel=0.02)
+    assert model["pystone"]["instructions"] == pytest.approx(counts["pystone_instructions"], rel=0.02)
+    for part in ("cycle", "pystone"):
+        assert all(0 <= model[part][k] < 1000 for k in ("i1_misses", "d1_misses", "ll_misses", "mispredicts"))
+    ratio = firmware_bench.host_rate_ratio(figures)
+    timed_ms = board["cycle_median_ms"]  # the median cycle projected by time: the ratio is the two projections'
+    assert ratio == pytest.approx(counts["cycle_median_instructions"] / counts["pystone_instructions"] / 1.2
+                                  / timed_ms)
+    assert f"this host ran the cycle at {ratio:.2f} of pystone's instructions" in proc.stdout
     # the machine's load does not move a count: the same run beside a CPU-bound process counts within 0.5 % of
     # it alone (what varies from run to run is the program's own: addresses differ, ~0.1 %), where timings move
     # by tens of per cent

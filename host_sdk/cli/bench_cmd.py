@@ -28,7 +28,8 @@ def bench_group() -> None:
               help="also the heap each firmware module's code takes, and one Firmware object (JSON: imports)")
 @click.option("--instructions", "with_instructions", is_flag=True,
               help="also the boards' cycle from callgrind's instruction counts of a cycle and of a pystone, which "
-                   "the machine's load does not move (needs valgrind; JSON: instructions, boards' *_by_instructions)")
+                   "the machine's load does not move, and callgrind's cache and branch model of a cycle and of a "
+                   "pystone (needs valgrind; JSON: instructions, boards' *_by_instructions, cache_model)")
 def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, runs: int, soak_cycles: int,
                    with_imports: bool, with_instructions: bool) -> None:
     """The control cycle under the MicroPython unix port (median, p99, bytes allocated, heap peak) and its
@@ -47,6 +48,7 @@ def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int, 
             if counts is None:
                 raise CliError("bench firmware --instructions: valgrind is not installed")
             firmware_bench.project_instructions(counts, figures)
+            figures["cache_model"] = firmware_bench.cache_model()
     except (FileNotFoundError, ValueError, subprocess.CalledProcessError) as exc:
         raise CliError(f"bench firmware: {exc}") from None
     if boards:
