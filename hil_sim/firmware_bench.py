@@ -13,13 +13,14 @@ Cortex-M: treat a projection as +-30 %.
 
 The two projections below (by time, by instruction count) differ by the rate at which this host runs the cycle's
 instructions against pystone's: 0.65-0.71 in quiet hours (2026-12-20, -23), so the timed figure is ~1.4x the
-counted one. cache_model() shows where: in callgrind's model of this host's caches the cycle misses L1 data 1.6
-times per 1000 instructions, pystone 0.05 (its few objects stay in L1; the cycle walks some hundred objects, maps
-and bytecode); both miss L1 instructions ~0.8 times and mispredict ~20 branches per 1000 (callgrind's simple
-predictor: a real one learns pystone's short loop better than a cycle's path). An RP2040 (Cortex-M0+) or an
-ESP32 (Xtensa LX6) has neither cost: its heap is in SRAM without a data cache, it predicts no branches, and the
-cycle and pystone run the same VM code through the same flash cache. There the count is the closer estimate and the
-timed figure an upper bound. An STM32H7 (Cortex-M7: 16 KiB data cache, a branch predictor) may sit between them.
+counted one. cache_model() shows part of why: in callgrind's model of this host's caches the cycle misses L1 data
+1.6 times per 1000 instructions, pystone 0.05 (its few objects stay in L1; the cycle walks some hundred objects,
+maps and bytecode); both miss L1 instructions ~0.8 times and mispredict ~20 branches per 1000 (in callgrind's
+simple predictor; a real one, which learns from history, may well predict pystone's short loop better than a
+cycle's long path, which callgrind cannot show). An RP2040 (Cortex-M0+) or an ESP32 (Xtensa LX6) has neither
+cost: its heap is in SRAM without a data cache, it predicts no branches, and the cycle and pystone run the same VM
+code through the same flash cache. There the count is the closer estimate and the timed figure an upper bound. An
+STM32H7 (Cortex-M7: 16 KiB data cache, a branch predictor) may sit between them.
 
 The same ratio without the host's timing noise (with valgrind): the instructions the unix port executes for one
 cycle and for one pystone, counted by callgrind (the same count on every run, whatever else the machine is
