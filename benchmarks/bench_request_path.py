@@ -101,13 +101,15 @@ def instructions_per_cycle(path: Path, short: int = 200, long: int = 1200) -> fl
     if shutil.which("valgrind") is None:
         return None
     totals = []
-    for cycles in (short, long):
+    # a first replay of one cycle, not counted: numba keys its cache on the CPU, which valgrind presents as another,
+    # so the first run under valgrind after a change compiles the plant (a count of -18M a cycle came of that)
+    for cycles in (1, short, long):
         out = path.with_suffix(f".{cycles}.cg")
         subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, __file__,
                         "--replay", str(path), str(cycles)], check=True, capture_output=True, timeout=900,
                        env=dict(os.environ, PYTHONHASHSEED="0"))  # its hash seed fixed: the same count every run
         totals.append(callgrind_total(out))
-    return (totals[1] - totals[0]) / (long - short)
+    return (totals[2] - totals[1]) / (long - short)
 
 
 def main() -> int:

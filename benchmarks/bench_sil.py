@@ -22,8 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import host_sdk  # noqa: E402
 from hil_sim import firmware_bench  # noqa: E402
-from hil_sim.plant.swimmer import SwimmerParams, SwimmerTables  # noqa: E402
-from hil_sim.sil import LockstepSil  # noqa: E402
+from hil_sim.sil import LockstepSil, load_compiled  # noqa: E402
 
 # where the simulator's wall time goes while it swims (each part timed around its calls, after boot); the
 # firmware's part is the sim side waiting for its next request or handing the clock reply over (the woken
@@ -136,7 +135,7 @@ def command_latency() -> list[float]:
 
 
 def main() -> int:
-    SwimmerTables(SwimmerParams())  # warm-up: numba's compiled kernels loaded (or compiled once and cached)
+    load_compiled()  # numba's compiled plant and the tables, once a process, as `sim run` loads them before its clock
     runs = [lockstep_rtf() for _ in range(3)]
     swim = statistics.median(r[0] for r in runs)
     print(f"lockstep forward, firmware on MicroPython: {swim:.1f}x real time swimming (runs "

@@ -36,7 +36,7 @@ from hil_sim.params import SimParams
 from hil_sim.sil import load_plant
 
 KEYS = ("scenarios", "seeds", "faults", "firmware_params", "plant")
-WALL_CLOCK = ("wall_time_s", "realtime_factor")  # what differs between two runs of the same case
+WALL_CLOCK = ("wall_time_s", "realtime_factor", "load_s")  # what differs between two runs of the same case
 SCRATCH = ".scratch"  # under OUT: the local workers' per-case directories
 
 

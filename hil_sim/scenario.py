@@ -359,7 +359,10 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
     simulated fish's link: `host_sdk.Fish` (the scenario's steps are the SDK calls a user makes; hil_sim does
     not import the SDK, its caller hands it in). `board`: a board config, run as a board runs it (main.py, the
     board HAL, the machine shim) in real time."""
+    from hil_sim.sil import load_compiled
     from hil_sim.transport import SimLink  # here, not at import: the CLI starts without the simulator (before wall0)
+
+    load_s = load_compiled()  # once a process, like the imports: the compiled plant (numba's set-up) and its tables
 
     spec = ref if isinstance(ref, dict) else load(ref)
     if isinstance(ref, dict):
@@ -423,8 +426,8 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
             m.update(heading_figures(truth, cmd["at_s"], cmd["target_rad"], window))
     elif spec["kind"] == "fault" and "cause" in spec:
         m.update(fault_figures(result, spec))
-    m.update(sim_time_s=duration, wall_time_s=wall, realtime_factor=duration / wall, firmware_runtime=runtime,
-             lost_frames=lost, seed=seed, realtime=realtime, link=link_counters)
+    m.update(sim_time_s=duration, wall_time_s=wall, realtime_factor=duration / wall, load_s=load_s,
+             firmware_runtime=runtime, lost_frames=lost, seed=seed, realtime=realtime, link=link_counters)
     result.metrics = m
     if spec.get("expect"):
         m["expect"] = evaluate(result, spec)

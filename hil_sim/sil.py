@@ -90,6 +90,18 @@ def load_plant(source: str | os.PathLike[str] | dict | None) -> dict:
     return out
 
 
+def load_compiled() -> float:
+    """Load what every lockstep or real-time simulation in this process shares, once: numba's compiled plant (the
+    servos, the swimmer and the battery in one kernel: numba's first compiled call in a process sets up its typing,
+    ~0.1 s) and the default swimmer tables. Returns the seconds it took (0 once loaded). A scenario's clock starts
+    after it, as after the imports (scenario.run)."""
+    if _TABLES:
+        return 0.0
+    start = time.monotonic()
+    FishPlant(ServoBus([1, 2], SimParams()).servos, tables=_shared_tables()).warm_up()
+    return time.monotonic() - start
+
+
 def _shared_tables() -> SwimmerTables:
     """Swimmer tables are the same for every run with default parameters: made once per process, their rows from
     the cache folder (XDG_CACHE_HOME/crankfish/tables) where an earlier process saved them."""

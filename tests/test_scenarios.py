@@ -52,6 +52,17 @@ def test_sim_run_writes_the_metrics(tmp_path):
     for fig in paper.for_experiment("turn"):
         assert abs(metrics[fig.key] / fig.value - 1) <= fig.tolerance, fig.label
     assert metrics["firmware_runtime"] == "micropython"
+    # the run's clock starts after the process's one load of the compiled plant (numba's set-up, the tables), which
+    # is reported beside it: the first run of a process pays it, and says so
+    assert metrics["load_s"] > 0 and "the compiled plant loaded first in" in proc.stdout
+    assert metrics["realtime_factor"] == pytest.approx(metrics["sim_time_s"] / metrics["wall_time_s"])
+
+
+def test_the_compiled_plant_is_loaded_once_a_process():
+    from hil_sim.sil import load_compiled
+
+    load_compiled()
+    assert load_compiled() == 0.0
 
 
 def test_heading_pi_scenario_removes_the_steady_state_error(tmp_path):

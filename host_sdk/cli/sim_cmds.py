@@ -298,8 +298,7 @@ def sim_run(scenario: str, json_path: str | None, runtime: str, faults: tuple[st
     if result.comparison():
         print_comparison([result])
     else:
-        click.echo(f"  {name}: {m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.1f} s "
-                   f"({m['realtime_factor']:.1f}x real time), firmware on {m['firmware_runtime']}")
+        click.echo(f"  {name}: {_speed(m)}, firmware on {m['firmware_runtime']}")
     if "failsafe_after_s" in m:
         click.echo(f"  failsafe {m['cause']} {m['failsafe_after_s']:.2f} s after the fault; cause reported "
                    f"{m['cause_reported']}, propulsion stopped {m.get('propulsion_stopped')}, motor 2 neutral "
@@ -405,6 +404,14 @@ def run_with_progress(sc, name, work: Path, runtime: str, faults: tuple[str, ...
     return result
 
 
+def _speed(m: dict) -> str:
+    """A run's speed: sim time, wall time (from the firmware's start to the end), the real-time factor, and the
+    once-a-process load of the compiled plant before it where this run paid it."""
+    load = f"; the compiled plant loaded first in {m['load_s']:.2f} s" if m.get("load_s") else ""
+    return (f"{m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.1f} s ({m['realtime_factor']:.1f}x real "
+            f"time{load})")
+
+
 def print_comparison(results) -> bool:
     ok_all = True
     click.echo(f"{'experiment':<46} {'paper':>8} {'SIL':>8} {'diff':>7} {'tol':>5}  pass")
@@ -419,7 +426,6 @@ def print_comparison(results) -> bool:
                 mark, tol = "(reported)", "  -  "
             click.echo(f"{fig.label:<46} {fig.value:8.3f} {value:8.3f} {100 * diff:+6.1f}% {tol}  {mark}")
         m = r.metrics
-        click.echo(f"  {r.name}: {m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.1f} s "
-                   f"({m['realtime_factor']:.1f}x real time), firmware on {m['firmware_runtime']}, "
-                   f"{m['lost_frames']} telemetry frames lost")
+        click.echo(f"  {r.name}: {_speed(m)}, firmware on {m['firmware_runtime']}, {m['lost_frames']} telemetry "
+                   "frames lost")
     return ok_all
