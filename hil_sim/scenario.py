@@ -355,14 +355,14 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
         client: Callable[[SimLink], Any], plant: str | dict | None = None, heap_kib: int | None = None,
         board: str | None = None) -> Result:
     """Run a scenario (a name, a path, or the spec itself) and return its Result with metrics (the paper's
-    figures for its kind, the expect verdict, the timeline, speed). `client` makes the host's side from the
+    figures for its kind, the expect verdict, the timeline, speed: wall_time_s and realtime_factor from the
+    simulator's start, the firmware's boot included, and load_s before it, the process's one load of the compiled
+    plant, 0 after the first run). `client` makes the host's side from the
     simulated fish's link: `host_sdk.Fish` (the scenario's steps are the SDK calls a user makes; hil_sim does
     not import the SDK, its caller hands it in). `board`: a board config, run as a board runs it (main.py, the
     board HAL, the machine shim) in real time."""
     from hil_sim.sil import load_compiled
     from hil_sim.transport import SimLink  # here, not at import: the CLI starts without the simulator (before wall0)
-
-    load_s = load_compiled()  # once a process, like the imports: the compiled plant (numba's set-up) and its tables
 
     spec = ref if isinstance(ref, dict) else load(ref)
     if isinstance(ref, dict):
@@ -370,6 +370,7 @@ def run(ref: str | Path | dict, workdir: str | Path, runtime: str = "micropython
     name = spec["name"]
     workdir = Path(workdir)
     pose = tuple(spec.get("initial_pose", (0.0, 0.0, 0.0)))
+    load_s = load_compiled()  # once a process, like the imports: the compiled plant (numba's set-up) and its tables
     wall0 = time.monotonic()
     seeded = (f"SIM_DXL_SEED={seed}", f"SIM_IMU_SEED={seed}", f"SIM_LINK_SEED={seed}", *spec.get("faults", []), *faults)
     before = spec.get("clock_start_before_wrap_s")
