@@ -55,7 +55,12 @@ def _output(args: list[str], timeout_s: float = 600) -> str:
 
 def _run(args: list[str]) -> dict[str, float]:
     """`micropython ARGS` (as _output): the `key value` lines."""
-    out = _output(args)
+    return key_values(_output(args))
+
+
+def key_values(out: str) -> dict[str, float]:
+    """The `key value` lines of a self-test's output (selftest_cycle, mp_pystone) as numbers, and mem_info's largest
+    free block (max_free_blocks) where it printed one."""
     values = {}
     free = re.search(r"max free sz: (\d+)", out)
     if free:

@@ -54,3 +54,60 @@ def test_flash_errors_are_one_line(tmp_path):
     config.write_text("{}")
     proc = flash("--port", "/dev/ttyNOPE", "--config", str(config))
     assert proc.returncode == 1 and "mpremote" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def bench(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "host_sdk.cli", "bench", "firmware", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("mpy", [False, True], ids=["source", "mpy"])
+def test_bench_firmware_on_a_device_measures_the_board_itself(tmp_path, mpy):
+    """`crankfish bench firmware --device PORT`: the cycle self-test and pystone run on the board (here the virtual
+    board, the unix port behind a pty) from a mounted folder, nothing written to its filesystem; the figures are the
+    board's own, in the names of the host's report, with the board's pystone rate measured around the cycle run."""
+    out = tmp_path / "device.json"
+    root = tmp_path / "board"
+    with VirtualBoard(root) as board:
+        proc = bench("--device", board.path, "--resume", "--board", "rp2040", "--cycles", "1000", "--json", str(out),
+                     *(["--mpy", "--march", "x64"] if mpy else []))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert not any(root.iterdir())  # mounted, not copied: the board's flash is left alone
+    f = json.loads(out.read_text())
+    assert {"cycle_median_us", "cycle_p99_us", "alloc_bytes_per_cycle", "heap_peak_kib", "boards"} <= set(f)
+    assert 0 < f["cycle_median_us"] <= f["cycle_p99_us"] <= f["cycle_max_us"]
+    assert f["alloc_bytes_per_cycle"] == 0 and f["heap_peak_kib"] > 10  # the unix port's fish: no allocation
+    before, after = f["device_pystones_runs"]
+    assert before > 0 and after > 0
+    assert f["cycle_p99_pystones"] == pytest.approx(f["cycle_p99_us"] * (before + after) / 2 / 1e6)
+    board = f["boards"]["rp2040"]
+    assert board["assumed_pystones_per_s"] == 1200 and board["pystones_per_s"] == f["device_pystones_per_s"]
+    assert board["cycle_p99_ms"] == pytest.approx(f["cycle_p99_us"] / 1000)
+    assert board["period_share"] == pytest.approx(board["cycle_p99_ms"] / 10)
+    assert "RP2040" in proc.stdout and "pystones on the board" in proc.stdout
+
+
+def test_bench_firmware_device_runs_summarised_from_their_parts():
+    """Three runs on a board: medians over runs, each run's cycle in pystones at the mean of the rates around it."""
+    from host_sdk.board_bench import figures_from_device
+
+    run = {"us_median": 5000, "us_p99": 6000, "us_max": 9000, "us_p99_without_gc": 5900, "us_gc_cycle_median": 9000,
+           "gc_every_cycles": 1000, "alloc_bytes_per_cycle": 0, "heap_peak_bytes": 70 * 1024}
+    runs = [dict(run), dict(run, us_p99=7000), dict(run, us_p99=6500, heap_peak_bytes=80 * 1024)]
+    f = figures_from_device(runs, [1000.0, 1200.0, 1400.0, 1000.0], "/dev/ttyACM0")
+    assert f["cycle_p99_us"] == 6500 and f["heap_peak_kib"] == 80 and f["device_pystones_per_s"] == 1100
+    # run 1: 6000 us at 1100/s = 6.6; run 2: 7000 at 1300 = 9.1; run 3: 6500 at 1200 = 7.8 -> 7.8
+    assert f["cycle_p99_pystones"] == pytest.approx(7.8)
+    assert f["boards"]["device"]["period_share"] == pytest.approx(0.65)
+    assert f["boards"]["device"]["assumed_pystones_per_s"] is None
+
+
+@pytest.mark.parametrize("args,text", [
+    (["--device", "/dev/ttyNOPE"], "mpremote on /dev/ttyNOPE"),
+    (["--device", "/dev/ttyNOPE", "--instructions"], "not with --device"),
+    (["--device", "/dev/ttyNOPE", "--board", "rp2040", "--board", "esp32"], "--board at most once"),
+    (["--mpy"], "are for a --device"),
+])
+def test_bench_firmware_device_errors_are_one_line(args, text):
+    proc = bench(*args, timeout=120)
+    assert proc.returncode != 0 and text in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
