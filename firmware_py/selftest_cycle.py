@@ -33,29 +33,29 @@ PERIOD_US = 10000  # the control period the fake clock moves on by between two c
 
 def percentile(values, q):
     """q-quantile of the non-negative integers in values (negative ones are left out) by counting (no sorted copy:
-    the heap is small)."""
+    the heap is small), in at most 20,000 bins: 1 us each up to 20 ms, coarser beyond (a slow board's longest cycle
+    takes tens of ms), where the quantile is its bin's lower edge."""
     top = 0
     for v in values:
         if v > top:
             top = v
     from array import array
 
-    counts = array("H", bytearray(2 * (top + 1))) if top < 20000 else None
-    if counts is None:
-        return top
+    width = top // 20000 + 1
+    counts = array("H", bytearray(2 * (top // width + 1)))
     n = 0
     for v in values:
         if v >= 0:
-            counts[v] += 1
+            counts[v // width] += 1
             n += 1
     need = int(q * n)
     if need >= n:
         need = n - 1
     seen = 0
-    for v in range(top + 1):
-        seen += counts[v]
+    for b in range(len(counts)):
+        seen += counts[b]
         if seen > need:
-            return v
+            return b * width
     return top
 
 

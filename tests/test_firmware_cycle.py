@@ -745,3 +745,24 @@ def test_the_masters_goal_write_is_the_encoders_bulk_write():
         assert proc.returncode == 0, proc.stderr
         uses_viper, ok, stuffed = proc.stdout.split()
         assert uses_viper == viper and ok == "400" and int(stuffed) > 40, proc.stdout
+
+
+_PERCENTILE_SCRIPT = """
+from array import array
+from firmware_py.selftest_cycle import percentile
+fast = array("i", [5, 7, 9, 11, 1000, 3, -1])
+slow = array("i", [6000 + k for k in range(100)] + [27000, 35001])
+print(percentile(fast, 0.5), percentile(fast, 0.99), percentile(fast, 1.0), percentile(slow, 0.5),
+      percentile(slow, 0.99), percentile(slow, 1.0))
+"""
+
+
+def test_the_cycle_quantiles_hold_for_a_slow_boards_long_cycles():
+    """The self-test's quantiles count into at most 20,000 bins: 1 us each below 20 ms, 2 us up to 40 ms (an RP2040's
+    collection cycle is tens of ms); a negative time is left out. (Before, any cycle of 20 ms or more made every
+    quantile the slowest cycle: a board's median read as its collection.)"""
+    from .helpers import run_cpython
+
+    for proc in (run_micropython("-c", _PERCENTILE_SCRIPT), run_cpython("-c", _PERCENTILE_SCRIPT)):
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.split() == ["9", "1000", "1000", "6050", "27000", "35000"]
