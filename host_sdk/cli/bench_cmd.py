@@ -27,8 +27,9 @@ def bench_group() -> None:
               help="cycles swum before the fragmentation figure (360000: an hour at 100 Hz; 0: none) [default: "
                    "360000; 0 on a --device, where an hour of cycles takes most of an hour]")
 @click.option("--device", "device", metavar="PORT",
-              help="measure on the board at PORT instead (mpremote: the cycle self-test and pystone run from a "
-                   "folder of this host mounted on the board; nothing is written to its flash). --board names it")
+              help="measure on the board at PORT instead (mpremote interrupts what runs there, a fish's loop too, "
+                   "then runs the cycle self-test and pystone from a folder of this host mounted on the board; "
+                   "nothing is written to its flash). --board names it")
 @click.option("--resume", is_flag=True, help="--device: no soft reset on connect (needed for the unix port)")
 @click.option("--mpy", "compile_mpy", is_flag=True, help="--device: .mpy files compiled with mpy-cross (with --march)")
 @click.option("--march", type=click.Choice(["x64", "armv6m", "armv7m", "armv7emsp", "armv7emdp", "xtensawin"]),
