@@ -89,7 +89,7 @@ def test_bench_firmware_on_a_device_measures_the_board_itself(tmp_path, mpy):
 
 def test_bench_firmware_device_runs_summarised_from_their_parts():
     """Three runs on a board: medians over runs, each run's cycle in pystones at the mean of the rates around it."""
-    from host_sdk.board_bench import figures_from_device
+    from hil_sim.board_bench import figures_from_device
 
     run = {"us_median": 5000, "us_p99": 6000, "us_max": 9000, "us_p99_without_gc": 5900, "us_gc_cycle_median": 9000,
            "gc_every_cycles": 1000, "alloc_bytes_per_cycle": 0, "heap_peak_bytes": 70 * 1024}

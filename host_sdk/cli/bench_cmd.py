@@ -87,8 +87,8 @@ def bench_firmware(boards: tuple[str, ...], json_path: str | None, cycles: int |
 def _bench_device(device: str, boards: tuple[str, ...], json_path: str | None, cycles: int | None, runs: int | None,
                   soak_cycles: int | None, resume: bool, compile_mpy: bool, march: str | None,
                   host_only: bool) -> None:
-    """bench firmware --device: the board's own figures (host_sdk.board_bench)."""
-    from host_sdk import board_bench
+    """bench firmware --device: the board's own figures (hil_sim.board_bench)."""
+    from hil_sim import board_bench
 
     if host_only:
         raise click.UsageError("--imports and --instructions measure the unix port: not with --device")
