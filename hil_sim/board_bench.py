@@ -137,7 +137,7 @@ def figures_from_device(results: list[dict[str, float]], stones: list[float], po
 
 def device_table(figures: dict) -> list[str]:
     """The measured figures as lines of text."""
-    (name, b), = figures["boards"].items()
+    (_, b), = figures["boards"].items()
     lines = [f"on {b['label']} ({figures['device']}): control cycle median {figures['cycle_median_us']:.0f} us, p99 "
              f"{figures['cycle_p99_us']:.0f} us ({100 * b['period_share']:.1f} % of a 100 Hz period); without the "
              f"scheduled gc.collect() p99 {figures['cycle_p99_without_gc_us']:.0f} us, a cycle with it "

@@ -208,7 +208,8 @@ def cache_model(cycles: tuple[int, int] = (300, 600), loops: tuple[int, int] = (
     model of this host's caches and branch predictor (its L1 sizes), per 1000 instructions: `i1_misses`,
     `d1_misses` (reads and writes), `ll_misses` (last level) and `mispredicts` (conditional and indirect), each the
     difference of two runs of different lengths (start-up cancels). A miss in L1 costs a superscalar host ~10
-    cycles of stall; an RP2040 or an STM32H7 running from SRAM has no data cache to miss. None without valgrind."""
+    cycles of stall; an RP2040 or an ESP32, its heap in SRAM without a data cache, has none to miss. None without
+    valgrind."""
     import shutil
     from concurrent.futures import ThreadPoolExecutor
 
@@ -232,9 +233,9 @@ def cache_model(cycles: tuple[int, int] = (300, 600), loops: tuple[int, int] = (
 
 
 def cache_lines(model: dict, figures: dict | None = None) -> list[str]:
-    """The cache model as lines of text; with timed figures, the rate (instructions a microsecond) at which this host
-    ran the cycle against the rate at which it ran pystone (median cycle: its counted instructions over its timed
-    microseconds)."""
+    """The cache model as lines of text; with the timed and counted figures of the same run, the rate (instructions
+    a microsecond) at which this host ran the median cycle against the rate at which it ran pystone
+    (host_rate_ratio)."""
     c, p = model["cycle"], model["pystone"]
     lines = ["callgrind's cache and branch model of this host, per 1000 instructions (cycle / pystone): L1 instruction "
              f"misses {c['i1_misses']:.2f} / {p['i1_misses']:.2f}, L1 data misses {c['d1_misses']:.2f} / "
