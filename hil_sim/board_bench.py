@@ -16,7 +16,7 @@ from pathlib import Path
 
 import firmware_py
 from firmware_py.modes import MODE_SYMMETRIC
-from hil_sim.firmware_bench import BOARDS, PERIOD_US, PYSTONE, key_values
+from hil_sim.firmware_bench import BOARDS, PERIOD_US, PYSTONE, key_values, summarise
 from protocol.toolchain import StageError, find_tool, stage_firmware
 
 MARK = "crankfish-bench"  # the line the board prints before each part's output
@@ -109,24 +109,10 @@ def measure_on_device(port: str, runs: int = 1, cycles: int = DEVICE_CYCLES, soa
 
 def figures_from_device(results: list[dict[str, float]], stones: list[float], port: str,
                         board: str | None = None) -> dict:
-    """measure_on_device's figures from the parsed runs (each cycle run between two pystone runs)."""
-    rates = [(stones[k] + stones[k + 1]) / 2 for k in range(len(results))]
-
-    def median(key: str) -> float:
-        return statistics.median(r[key] for r in results)
-
-    out = {"device": port, "cycle_median_us": median("us_median"), "cycle_p99_us": median("us_p99"),
-           "cycle_max_us": median("us_max"), "runs_median_us": [r["us_median"] for r in results],
-           "cycle_p99_without_gc_us": median("us_p99_without_gc"), "gc_cycle_median_us": median("us_gc_cycle_median"),
-           "gc_every_cycles": results[0]["gc_every_cycles"], "alloc_bytes_per_cycle": median("alloc_bytes_per_cycle"),
-           "heap_peak_kib": max(r["heap_peak_bytes"] for r in results) / 1024,
-           "device_pystones_runs": stones, "device_pystones_per_s": statistics.median(stones),
-           "cycle_p99_pystones": statistics.median(r["us_p99"] * rate / 1e6 for r, rate in zip(results, rates,
-                                                                                                strict=True))}
-    if "soak_heap_in_use_bytes" in results[0]:
-        out["soak_cycles"] = results[0]["soak_cycles"]
-        out["soak_heap_in_use_kib"] = results[0]["soak_heap_in_use_bytes"] / 1024
-        out["largest_free_block_kib"] = results[0].get("max_free_blocks", 0) * results[0]["gc_block_bytes"] / 1024
+    """measure_on_device's figures from the parsed runs (each cycle run between two pystone runs; the first carries
+    the soak's figures where it had one): the host's summary (firmware_bench.summarise) and this board's entry."""
+    out = summarise(results, stones, results[0] if "soak_heap_in_use_bytes" in results[0] else {})
+    out.update(device=port, device_pystones_runs=stones, device_pystones_per_s=statistics.median(stones))
     label, assumed = BOARDS[board] if board else (f"the board at {port}", None)
     out["boards"] = {board or "device": {
         "label": label, "pystones_per_s": out["device_pystones_per_s"], "assumed_pystones_per_s": assumed,

@@ -97,30 +97,9 @@ def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES)
     for _ in range(runs):
         results.append(_run(["-m", "firmware_py.selftest_cycle", str(cycles)]))
         stones.append(_run([str(PYSTONE)])["pystones_per_s"])
-    rates = [(stones[k] + stones[k + 1]) / 2 for k in range(runs)]  # the host's speed around each cycle run
     soak = _run(["-m", "firmware_py.selftest_cycle", "1000", "plain", str(soak_cycles)]) if soak_cycles else {}
-
-    def in_pystones(key: str) -> float:
-        return statistics.median(r[key] * rate / 1e6 for r, rate in zip(results, rates, strict=True))
-
-    median = statistics.median(r["us_median"] for r in results)
-    p99 = statistics.median(r["us_p99"] for r in results)
-    collection = statistics.median(r["us_gc_cycle_median"] for r in results)
-    out = {"cycle_median_us": median, "cycle_p99_us": p99, "runs_median_us": [r["us_median"] for r in results],
-           "cycle_max_us": statistics.median(r["us_max"] for r in results),
-           "gc_every_cycles": results[0]["gc_every_cycles"], "gc_cycle_median_us": collection,
-           "cycle_p99_without_gc_us": statistics.median(r["us_p99_without_gc"] for r in results),
-           "alloc_bytes_per_cycle": statistics.median(r["alloc_bytes_per_cycle"] for r in results),
-           "alloc_cycles_share": statistics.median(r["alloc_cycles"] / r["alloc_window_cycles"] for r in results),
-           "heap_peak_kib": max(r.get("heap_peak_bytes", r["heap_in_use_bytes"]) for r in results) / 1024,
-           "heap_growth_bytes": results[0]["heap_growth_bytes"], "host_pystones_per_s": statistics.median(stones),
-           "host_pystones_runs": stones, "cycle_median_pystones": in_pystones("us_median"),
-           "cycle_p99_pystones": in_pystones("us_p99"), "gc_cycle_pystones": in_pystones("us_gc_cycle_median"),
-           "cycle_p99_without_gc_pystones": in_pystones("us_p99_without_gc"), "boards": {}}
-    if soak:
-        out["soak_cycles"] = soak["soak_cycles"]
-        out["soak_heap_in_use_kib"] = soak["soak_heap_in_use_bytes"] / 1024
-        out["largest_free_block_kib"] = soak.get("max_free_blocks", 0) * soak["gc_block_bytes"] / 1024
+    out = summarise(results, stones, soak)
+    out.update(host_pystones_per_s=statistics.median(stones), host_pystones_runs=stones, boards={})
     for name, (label, rate) in BOARDS.items():
         p99_ms = out["cycle_p99_pystones"] / rate * 1000
         out["boards"][name] = {"label": label, "pystones_per_s": rate,
@@ -128,6 +107,35 @@ def measure(runs: int = 3, cycles: int = 10_000, soak_cycles: int = SOAK_CYCLES)
                                "cycle_p99_ms": p99_ms, "period_share": p99_ms * 1000 / PERIOD_US,
                                "cycle_p99_without_gc_ms": out["cycle_p99_without_gc_pystones"] / rate * 1000,
                                "gc_cycle_ms": out["gc_cycle_pystones"] / rate * 1000}
+    return out
+
+
+def summarise(results: list[dict[str, float]], stones: list[float], soak: dict[str, float]) -> dict:
+    """The figures of cycle runs (selftest_cycle's `key value` lines, each run between two pystone runs in `stones`)
+    on whatever ran them, the host or a board (hil_sim.board_bench): medians over runs, the cycle in pystones at the
+    mean of the two rates around its run, and the fragmentation figures of a soak run's output (empty: none)."""
+    rates = [(stones[k] + stones[k + 1]) / 2 for k in range(len(results))]  # the speed around each cycle run
+
+    def median(key: str) -> float:
+        return statistics.median(r[key] for r in results)
+
+    def in_pystones(key: str) -> float:
+        return statistics.median(r[key] * rate / 1e6 for r, rate in zip(results, rates, strict=True))
+
+    out = {"cycle_median_us": median("us_median"), "cycle_p99_us": median("us_p99"),
+           "runs_median_us": [r["us_median"] for r in results], "cycle_max_us": median("us_max"),
+           "gc_every_cycles": results[0]["gc_every_cycles"], "gc_cycle_median_us": median("us_gc_cycle_median"),
+           "cycle_p99_without_gc_us": median("us_p99_without_gc"),
+           "alloc_bytes_per_cycle": median("alloc_bytes_per_cycle"),
+           "alloc_cycles_share": statistics.median(r["alloc_cycles"] / r["alloc_window_cycles"] for r in results),
+           "heap_peak_kib": max(r["heap_peak_bytes"] for r in results) / 1024,
+           "heap_growth_bytes": results[0]["heap_growth_bytes"], "cycle_median_pystones": in_pystones("us_median"),
+           "cycle_p99_pystones": in_pystones("us_p99"), "gc_cycle_pystones": in_pystones("us_gc_cycle_median"),
+           "cycle_p99_without_gc_pystones": in_pystones("us_p99_without_gc")}
+    if soak:
+        out["soak_cycles"] = soak["soak_cycles"]
+        out["soak_heap_in_use_kib"] = soak["soak_heap_in_use_bytes"] / 1024
+        out["largest_free_block_kib"] = soak.get("max_free_blocks", 0) * soak["gc_block_bytes"] / 1024
     return out
 
 

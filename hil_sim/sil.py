@@ -350,7 +350,8 @@ class LockstepSil:
         self._cpu = CpuClaim() if not realtime and not external_firmware else None
         if self._cpu is not None:
             # started before the plant is made: its start (MicroPython, the firmware's imports, ~30 ms) runs beside
-            # the plant's (numba's first compiled call, ~70 ms), and it then waits at its first clock request
+            # the plant's (numba's first compiled call, ~70 ms, where load_compiled() has not run already), and it
+            # then waits at its first clock request
             self._start_firmware(firmware_root, heap_kib)
         try:
             self.bus = ServoBus(servo_ids, self.params)

@@ -92,7 +92,8 @@ def test_bench_firmware_device_runs_summarised_from_their_parts():
     from hil_sim.board_bench import figures_from_device
 
     run = {"us_median": 5000, "us_p99": 6000, "us_max": 9000, "us_p99_without_gc": 5900, "us_gc_cycle_median": 9000,
-           "gc_every_cycles": 1000, "alloc_bytes_per_cycle": 0, "heap_peak_bytes": 70 * 1024}
+           "gc_every_cycles": 1000, "alloc_bytes_per_cycle": 0, "alloc_cycles": 0, "alloc_window_cycles": 200,
+           "heap_peak_bytes": 70 * 1024, "heap_growth_bytes": 0}
     runs = [dict(run), dict(run, us_p99=7000), dict(run, us_p99=6500, heap_peak_bytes=80 * 1024)]
     f = figures_from_device(runs, [1000.0, 1200.0, 1400.0, 1000.0], "/dev/ttyACM0")
     assert f["cycle_p99_us"] == 6500 and f["heap_peak_kib"] == 80 and f["device_pystones_per_s"] == 1100
