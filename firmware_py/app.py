@@ -17,6 +17,7 @@ deadline. The parts (each its own module) are made in __init__ and talk through 
 import gc
 
 from firmware_py.commands import CommandHandler
+from firmware_py.crash import CLEAN_MS
 from firmware_py.dxl_master import ServoMaster
 from firmware_py.failsafe import FailsafeMonitor
 from firmware_py.gen import fishlink_msgs as fl
@@ -44,7 +45,7 @@ GC_EVERY = 1000
 
 
 class Firmware:
-    def __init__(self, hal, config, master=None):
+    def __init__(self, hal, config, master=None, record=None):
         # every attribute first, while the heap has room: this object's table grows by steps (each needs the old
         # and the new table at once), here rather than at the end of the start, when the heap is fullest
         self.hal = self.clock = self.config = self.params = self.telemetry = self.master = self.imu = None
@@ -57,10 +58,15 @@ class Firmware:
         # telemetry's jobs wait for the next (TelemetryPublisher)
         self.slow_cycle = False
         self.gc_each_cycle = True
+        self.reboot_requested = False
+        # the crash record this boot reports (firmware_py.crash); safe mode: defaults, no state files, FAILSAFE
+        self.record = record
+        self.safe_mode = record is not None and record.safe_mode()
+        self.wdt = getattr(hal, "wdt", None)  # a board's machine.WDT, fed every cycle
         self.hal = hal
         self.clock = hal.clock
         self.config = config
-        self.params = ParamTable(hal.storage)
+        self.params = ParamTable(None if self.safe_mode else hal.storage)
         p = self.params
         # first, while the heap has room: TELEMETRY's 32 fields grow its object's table by steps (a step needs the
         # old table and the new one at once, ~1 KiB), the largest transient of the start (built last, the heading
@@ -79,7 +85,8 @@ class Firmware:
         self.commands = CommandHandler(self.outbox, self.scheduler, self.failsafe, self.supervisor,
                                        self.imu_monitor, master, p)
         self.param_server = ParamServer(self.outbox, p)
-        self.auth = LinkAuth(getattr(hal, "key_file", None), getattr(hal, "link_state", None), self.outbox)
+        self.auth = LinkAuth(getattr(hal, "key_file", None),
+                             None if self.safe_mode else getattr(hal, "link_state", None), self.outbox)
         self.auth.load()
         self.link = LinkServer(self.outbox.port, self.outbox, self.commands, self.param_server, self.auth)
         self.uptime = Uptime(self.clock, config.get("uptime_start_ms", 0))
@@ -96,7 +103,22 @@ class Firmware:
         self.period_us = 1000000 // p.get("LOOP_HZ")
 
     # -- boot ----------------------------------------------------------------------------------------------
+    def feed(self):
+        """Feed a board's watchdog (the boot's long steps call it too)."""
+        if self.wdt is not None:
+            self.wdt.feed()
+
     def boot(self):
+        self.feed()
+        cause = self.hal.reset_cause() if hasattr(self.hal, "reset_cause") else None
+        if cause is not None:
+            self.outbox.text(fl.SEVERITY_CRITICAL, "last reset: " + cause)
+        record = self.record
+        if record is not None:
+            for line in record.errors:
+                self.outbox.text(fl.SEVERITY_ERROR, line)
+            for line in record.boot_lines():
+                self.outbox.text(fl.SEVERITY_CRITICAL, line)
         for line in self.params.load_errors:
             self.outbox.text(fl.SEVERITY_ERROR, line)
         for line in self.auth.boot_errors:
@@ -116,6 +138,17 @@ class Firmware:
             fs.latched |= fl.FAULT_SERVO_HW if (self.master.hw_error[0] | self.master.hw_error[1]) & 0xFF \
                 else fl.FAULT_SERVO_COMM
         self.uptime.update()
+        if self.safe_mode:  # propulsion off until a REBOOT the host asks for (FAULT SAFE_MODE stays present)
+            fs.active |= fl.FAULT_SAFE_MODE
+            fs.latched |= fl.FAULT_SAFE_MODE
+            fs.cause = "safe mode: " + str(self.record.count) + " crashes"
+            self.scheduler.mode = MODE_FAILSAFE
+            self.outbox.text(fl.SEVERITY_CRITICAL, "safe mode: defaults, no propulsion; REBOOT ends it")
+            if error is None:
+                self.supervisor.enabled = True
+            else:
+                self.commands.boot_error = error
+            return
         if error is not None:
             self.commands.boot_error = error
             fs.cause = "boot: " + error
@@ -132,9 +165,11 @@ class Firmware:
         error = step()
         tries = 1
         while error is not None and tries < BOOT_TRIES:
+            self.feed()
             clock.sleep_until(clock.ticks_add(clock.ticks_us(), BOOT_RETRY_US))
             error = step()
             tries += 1
+        self.feed()
         return error
 
     # -- the cycle --------------------------------------------------------------------------------------------
@@ -145,7 +180,12 @@ class Firmware:
         deadline = clock.ticks_add(clock.ticks_us(), self.period_us)
         n = 0
         dt_s = self.period_us / 1e6
+        wdt = self.wdt
+        # a boot after a crash ends the row of crashes once it has run this many cycles (not in safe mode)
+        clean_at = CLEAN_MS * 1000 // self.period_us if self.record is not None and not self.safe_mode else -1
         while max_cycles < 0 or n < max_cycles:
+            if wdt is not None:
+                wdt.feed()
             period = self.period_us
             if period != self._dt_period_us:  # LOOP_HZ changed: one float per change, none per cycle
                 self._dt_period_us = period
@@ -156,6 +196,11 @@ class Firmware:
             n += 1
             long_work = self.commands.long_work or self.supervisor.recovered
             self.commands.long_work = False
+            if long_work and self.commands.reboot:
+                self.reboot_requested = True
+                return
+            if n == clean_at:
+                self.record.clear()
             if clock.ticks_diff(now, start) > WATCHDOG_PERIODS * period and not long_work:
                 self.failsafe.watchdog()
             if clock.ticks_diff(now, deadline) > 0:

@@ -7,6 +7,7 @@ with one line naming the key, before anything is opened.
 import json
 
 HALS = ("board", "unix", "lockstep")
+MAX_CONFIG_BYTES = 8192  # a board config is under 1 KiB: anything larger is not one
 
 # The firmware's modules, each after the firmware_py modules it imports (tests/test_layers.py checks the order
 # and that nothing is missing). preload() loads them one at a time with a collection after each: a nested import
@@ -18,7 +19,8 @@ MODULES = (
     "firmware_py.modes", "firmware_py.commands", "firmware_py.timebase", "firmware_py.failsafe", "firmware_py.imu",
     "firmware_py.imu_health", "firmware_py.signing", "firmware_py.link_auth", "firmware_py.fishlink",
     "firmware_py.link_server", "firmware_py.outbox", "firmware_py.param_server", "firmware_py.params",
-    "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.app", "firmware_py.hal.storage",
+    "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.crash", "firmware_py.app",
+    "firmware_py.hal.storage",
 )
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
@@ -34,8 +36,17 @@ def preload(hal="unix"):
 
 
 def load_config(path):
-    with open(path) as f:
-        return json.load(f)
+    """The board config: read as bytes, any damage one error (OSError or ValueError), never another exception."""
+    with open(path, "rb") as f:
+        data = f.read(MAX_CONFIG_BYTES + 1)
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ValueError("over " + str(MAX_CONFIG_BYTES) + " bytes")
+    why = None
+    try:
+        return json.loads(data.decode())
+    except Exception as exc:  # UnicodeError, a parser's RuntimeError on deep nesting...: one kind of error
+        why = type(exc).__name__
+    raise ValueError("not valid JSON (" + why + ")")
 
 
 def check_config(config):
@@ -62,7 +73,12 @@ def check_config(config):
     return None
 
 
-def run(config_path, max_cycles=-1):
+def run(config_path, max_cycles=-1, hal=None, boots=-1):
+    """Read and check the config, then run the fish inside one handler: no exception ends the firmware. One
+    that escapes the loop is recorded (firmware_py.crash) and the fish is reset (a board: machine.reset(); the
+    unix port: started again in this process); the next boot reports it, and after crash.SAFE_AFTER crashes in
+    a row boots into safe mode. A REBOOT command ends the loop the same way, without a crash. (`hal` and
+    `boots`, the most boots to run, are for tests.)"""
     try:
         config = load_config(config_path)
     except (OSError, ValueError) as exc:
@@ -72,13 +88,33 @@ def run(config_path, max_cycles=-1):
     if problem is not None:
         print("crankfish firmware: config " + str(config_path) + ": " + problem)
         return 2
-    start(config).run(max_cycles)
-    return 0
+    from firmware_py.crash import CrashRecord
+
+    if hal is None:
+        from firmware_py.hal import make_hal
+
+        hal = make_hal(config)
+    record = CrashRecord(hal.crash_store)
+    while boots != 0:
+        boots -= 1
+        try:
+            fish = start(config, hal, record)
+            fish.run(max_cycles)
+            if not fish.reboot_requested:
+                return 0
+            record.clear()
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # noqa: BLE001 (the one place that takes everything: the fish must go on)
+            record.crashed(exc)
+            print("crankfish firmware: crash " + str(record.count) + ": " + record.cause)
+        hal.reset()  # a board does not come back from here; the unix HAL returns and the fish boots again
+    return 1
 
 
-def start(config, hal=None):
+def start(config, hal=None, record=None):
     """The fish of a checked config, its code loaded and its boot sequence run; `hal` by default the one the
-    config names."""
+    config names; `record` the crash record its boot reports (safe mode after too many)."""
     import gc
 
     preload(config.get("hal", "unix"))
@@ -88,7 +124,7 @@ def start(config, hal=None):
         from firmware_py.hal import make_hal
 
         hal = make_hal(config)
-    fish = Firmware(hal, config)
+    fish = Firmware(hal, config, record=record)
     fish.boot()
     gc.collect()
     return fish

@@ -32,6 +32,7 @@ class CommandHandler:
         self.params = params
         self.boot_error = None  # set by the boot when the servos never came up
         self.long_work = False  # this cycle did slow work on purpose (a servo reboot): not a stuck loop
+        self.reboot = False  # a REBOOT was accepted: the loop ends after this cycle and the board resets
 
     def _ack(self, c, result, reason, detail):
         self.outbox.ack(c.token, _RID, c.command, result, reason, detail)
@@ -51,7 +52,12 @@ class CommandHandler:
             self._clear_fault(c)
             return
         if cmd == fl.CMD_REBOOT:
-            self._ack(c, fl.RESULT_UNSUPPORTED, fl.REASON_UNKNOWN_COMMAND, "reboot: not on this HAL")
+            if self.scheduler.mode in SWIMMING:
+                self._ack(c, fl.RESULT_REJECTED, fl.REASON_ILLEGAL_TRANSITION, "reboot: stop first")
+                return
+            self._ack(c, fl.RESULT_ACCEPTED, fl.REASON_NONE, "rebooting")
+            self.reboot = True
+            self.long_work = True  # (the loop reads it every cycle: the REBOOT costs it no other look)
             return
         target = CMD_TO_MODE.get(cmd, -1)
         if target < 0:

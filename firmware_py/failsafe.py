@@ -12,6 +12,7 @@ itself by a clock wrapping around.
 | SERVO_STOPPED  | a servo stopped obeying and could not be re-armed    | every mode                |
 | IMU_FROZEN     | identical IMU output while the tail beats            | HEADING (steers by it)    |
 | MAG_DISTURBED  | magnetic heading disagrees with the gyro             | HEADING                   |
+| SAFE_MODE      | this boot is a safe-mode boot (firmware_py.crash)    | every mode                |
 
 A trip latches its bit until CLEAR_FAULT, which is accepted only when nothing is present any more.
 """
@@ -21,10 +22,13 @@ from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.modes import MODE_HEADING, SWIMMING
 from firmware_py.timebase import age_add
 
-ANY_MODE = fl.FAULT_SERVO_COMM | fl.FAULT_SERVO_HW | fl.FAULT_LOW_BATTERY | fl.FAULT_WATCHDOG | fl.FAULT_SERVO_STOPPED
+ANY_MODE = (fl.FAULT_SERVO_COMM | fl.FAULT_SERVO_HW | fl.FAULT_LOW_BATTERY | fl.FAULT_WATCHDOG | fl.FAULT_SERVO_STOPPED
+            | fl.FAULT_SAFE_MODE)
+STICKY = fl.FAULT_WATCHDOG | fl.FAULT_SAFE_MODE  # set from outside the monitor (the loop, the boot): they stay
 SWIMMING_ONLY = fl.FAULT_LINK_LOSS | fl.FAULT_IMU_LOSS
 HEADING_ONLY = fl.FAULT_IMU_FROZEN | fl.FAULT_MAG_DISTURBED
-_ORDER = (fl.FAULT_SERVO_HW, fl.FAULT_SERVO_STOPPED, fl.FAULT_SERVO_COMM, fl.FAULT_LOW_BATTERY, fl.FAULT_IMU_LOSS,
+_ORDER = (fl.FAULT_SAFE_MODE,
+          fl.FAULT_SERVO_HW, fl.FAULT_SERVO_STOPPED, fl.FAULT_SERVO_COMM, fl.FAULT_LOW_BATTERY, fl.FAULT_IMU_LOSS,
           fl.FAULT_IMU_FROZEN, fl.FAULT_MAG_DISTURBED, fl.FAULT_LINK_LOSS, fl.FAULT_WATCHDOG)
 
 
@@ -65,7 +69,7 @@ class FailsafeMonitor:
             self.batt_low_ms = 0
         if mode in SWIMMING and host_silent_ms > self._values[self._link_ms_i]:
             active |= fl.FAULT_LINK_LOSS
-        active |= self.active & fl.FAULT_WATCHDOG  # the loop sets it; it stays until cleared
+        active |= self.active & STICKY  # set by the loop and the boot: WATCHDOG until cleared, SAFE_MODE all boot
         self.active = active
         return self._trip(active, mode)
 
@@ -117,4 +121,5 @@ _NAMES = {
     fl.FAULT_WATCHDOG: "loop watchdog",
     fl.FAULT_IMU_FROZEN: "IMU frozen",
     fl.FAULT_MAG_DISTURBED: "heading disturbed (magnetic)",
+    fl.FAULT_SAFE_MODE: "safe mode (crashes)",
 }

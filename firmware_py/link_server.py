@@ -27,6 +27,7 @@ class LinkServer:
         self.host_seen = False
         self.spec_ok = True
         self.bytes_in = 0
+        self.handler_errors = 0  # host frames whose handling raised (each dropped and reported)
         self.m_cmd = fl.Command()
         self.m_get = fl.ParamGet()
         self.m_set = fl.ParamSet()
@@ -55,6 +56,15 @@ class LinkServer:
             left -= n
 
     def _dispatch(self, mid):
+        """One host frame handled; an exception its handling raises (a bug a frame found) is counted, reported
+        and the frame dropped: no frame from outside takes the loop down."""
+        try:
+            self._handle(mid)
+        except Exception as exc:  # noqa: BLE001
+            self.handler_errors = (self.handler_errors + 1) & 0xFFFF
+            self.outbox.text(fl.SEVERITY_ERROR, "frame " + str(mid) + " dropped: " + type(exc).__name__)
+
+    def _handle(self, mid):
         rx = self.rx
         if not self.auth.admit(rx.buf, rx.frame_start, rx.frame_len, rx.signed, mid):
             return

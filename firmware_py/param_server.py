@@ -19,7 +19,8 @@ class ParamServer:
     def _index(self, index, name_field):
         if index >= 0:
             return index if index < len(self.params) else -1
-        return self.params.find(get_text(name_field))
+        name = get_text(name_field)
+        return -1 if name is None else self.params.find(name)
 
     def send_value(self, k, token):
         name, kind, value, lo, hi, default, unit = self.params.describe(k)

@@ -11,6 +11,8 @@ reported too.
 from firmware_py.gen.fishlink_msgs import FREQ_HZ_MAX, THETA2_RAD_MAX
 from firmware_py.units import from_milli, to_milli
 
+VALUE_LIMIT = 1000000  # no parameter's bound is beyond this: a value past it is out of range before any conversion
+
 # name, type ("i" integer, "f" float, "b" bool 0/1), default, min, max, unit; what each does is the comment (a
 # description string per row would be heap on the board)
 TABLE = (
@@ -75,7 +77,7 @@ class ParamTable:
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ValueError(key + ": not a number")
                 self.set(key, value)
-            except ValueError as exc:
+            except (ValueError, TypeError, OverflowError) as exc:
                 self.load_errors.append(name + ": " + str(exc) + ": default")
         self.loaded = True
 
@@ -122,6 +124,9 @@ class ParamTable:
             raise ValueError(name + " unknown")
         if value != value or value in (float("inf"), float("-inf")):
             raise ValueError(name + " not a finite number")
+        row = TABLE[k]
+        if not -VALUE_LIMIT <= value <= VALUE_LIMIT:  # before to_milli: 1e306 overflows its int()
+            raise ValueError(name + " outside [" + str(row[3]) + ", " + str(row[4]) + "]")
         return self.set_milli(k, to_milli(value))
 
     def save(self):

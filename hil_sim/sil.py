@@ -238,7 +238,8 @@ class BoardRun:
         self.workdir = workdir
         self.shim_log = workdir / "machine_log.json"
         config = {**board, "servo_ids": sil.config["servo_ids"], "params_file": "params.json",
-                  "key_file": "crankfish.key", "link_state_file": "crankfish_link.json"}
+                  "key_file": "crankfish.key", "link_state_file": "crankfish_link.json",
+                  "crash_file": "crankfish_crash.json"}
         (workdir / "board.json").write_text(json.dumps(config, indent=1))
         sil.config = config
         shutil.copy2(Path(firmware_root or ROOT) / "firmware_py" / "board_main.py", workdir / "main.py")
@@ -337,6 +338,7 @@ class LockstepSil:
             self.config["clock_fifos"] = self.clock_link.paths
         self.config["key_file"] = str(self.workdir / "crankfish.key")
         self.config["link_state_file"] = str(self.workdir / "crankfish_link.json")
+        self.config["crash_file"] = str(self.workdir / "crankfish_crash.json")
         if fish_key is not None:  # a keyed fish: its key file, as `crankfish flash --key` leaves it on a board
             Path(self.config["key_file"]).write_bytes(fishlink.check_key(fish_key))
         self.host_signer = host_signer  # the harness's host side signs with it, and checks the fish's frames

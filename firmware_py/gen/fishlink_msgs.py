@@ -15,10 +15,10 @@ from firmware_py.message import Message
 
 # framing
 VERSION_MAJOR = const(3)
-VERSION_MINOR = const(0)
-SPEC_HASH = 1263965296  # 0x4B569470; boxed on a 32-bit board: use the halves
-SPEC_HASH_HI = const(19286)
-SPEC_HASH_LO = const(38000)
+VERSION_MINOR = const(1)
+SPEC_HASH = 581376317  # 0x22A7193D; boxed on a 32-bit board: use the halves
+SPEC_HASH_HI = const(8871)
+SPEC_HASH_LO = const(6461)
 SYNC0 = const(165)
 SYNC1 = const(90)
 OVERHEAD = const(8)
@@ -58,6 +58,7 @@ FAULT_WATCHDOG = const(32)
 FAULT_SERVO_STOPPED = const(64)
 FAULT_IMU_FROZEN = const(128)
 FAULT_MAG_DISTURBED = const(256)
+FAULT_SAFE_MODE = const(512)
 FRAME_FLAG_FROM_FISH = const(1)
 FRAME_FLAG_SIGNED = const(2)
 IMU_HEALTH_OK = const(0)

@@ -260,6 +260,9 @@ class FakeStorage:
     def save(self, values):
         pass
 
+    def remove(self):
+        pass
+
 
 class FakeKeyFile:
     """A key "on the board" (None: no key file)."""
@@ -283,7 +286,16 @@ class FakeHal:
         self.storage = FakeStorage()
         self.key_file = FakeKeyFile(key)
         self.link_state = FakeStorage()
+        self.crash_store = FakeStorage()
+        self.wdt = None
+        self.resets = 0
         self.ports = {"dxl": FakeServos(self.clock), "imu": FakeImu(), "link": FakeLink()}
 
     def open_port(self, name):
         return self.ports[name]
+
+    def reset(self):
+        self.resets += 1
+
+    def reset_cause(self):
+        return None

@@ -18,23 +18,27 @@ class FileStorage:
 
     def load(self):
         """(values, None), (None, None) if there is no file, or (None, [error lines]) if it is unreadable (then
-        it has been moved aside)."""
+        it has been moved aside). The file is read as bytes and trusted in nothing: any byte string gives one of
+        these three, never an exception (a damaged file must not stop the boot)."""
         try:
-            f = open(self.path)
+            f = open(self.path, "rb")
         except OSError:
             return None, None
         try:
-            text = f.read(MAX_FILE_BYTES + 1)
+            data = f.read(MAX_FILE_BYTES + 1)
         except OSError as exc:
             f.close()
             return None, [self.describe() + ": unreadable (" + str(exc) + ")", self.describe() + ": defaults used"]
         f.close()
-        if len(text) > MAX_FILE_BYTES:
+        if len(data) > MAX_FILE_BYTES:
             return None, self._bad("over " + str(MAX_FILE_BYTES) + " bytes")
+        for b in data:  # JSON as we write it is printable ASCII: a byte outside is damage, not text
+            if b > 0x7E or (b < 0x20 and b not in (9, 10, 13)):
+                return None, self._bad("not text (byte " + str(b) + ")")
         try:
-            return json.loads(text), None
-        except ValueError as exc:
-            return None, self._bad("not valid JSON (" + str(exc) + ")")
+            return json.loads(data.decode()), None
+        except Exception as exc:  # ValueError, and whatever else a parser meets in hostile bytes (deep nesting)
+            return None, self._bad("not valid JSON (" + type(exc).__name__ + ")")
 
     def _bad(self, why):
         kept = self.set_aside()
@@ -51,10 +55,17 @@ class FileStorage:
         return bad
 
     def save(self, values):
+        """Written to <file>.tmp, then renamed over the file: a power cut leaves the old file or the new one."""
         tmp = self.path + ".tmp"
         with open(tmp, "w") as f:
             json.dump(values, f)
         os.rename(tmp, self.path)
+
+    def remove(self):
+        try:
+            os.remove(self.path)
+        except OSError:
+            pass
 
 
 class KeyFile:
