@@ -1,13 +1,6 @@
-"""Start the firmware from a board config (JSON): check it, then HAL, fish, boot sequence, loop.
-
-A config the fish cannot run with (not two distinct servo IDs, an unknown HAL, a port missing) is refused
-with one line naming the key, before anything is opened.
+"""Start the firmware from a board config (JSON): check it (firmware_py.board_config), then HAL, fish, boot
+sequence, loop, inside one handler (run).
 """
-
-import json
-
-HALS = ("board", "unix", "lockstep")
-MAX_CONFIG_BYTES = 8192  # a board config is under 1 KiB: anything larger is not one
 
 # The firmware's modules, each after the firmware_py modules it imports (tests/test_layers.py checks the order
 # and that nothing is missing). preload() loads them one at a time with a collection after each: a nested import
@@ -22,6 +15,8 @@ MODULES = (
     "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.crash", "firmware_py.app",
     "firmware_py.hal.storage",
 )
+# loaded when needed and not kept: the board config's checks (at the start), a crash's report (at a crash)
+ON_DEMAND = ("firmware_py.board_config", "firmware_py.crash_report")
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
 
@@ -36,41 +31,27 @@ def preload(hal="unix"):
 
 
 def load_config(path):
-    """The board config: read as bytes, any damage one error (OSError or ValueError), never another exception."""
-    with open(path, "rb") as f:
-        data = f.read(MAX_CONFIG_BYTES + 1)
-    if len(data) > MAX_CONFIG_BYTES:
-        raise ValueError("over " + str(MAX_CONFIG_BYTES) + " bytes")
-    why = None
-    try:
-        return json.loads(data.decode())
-    except Exception as exc:  # UnicodeError, a parser's RuntimeError on deep nesting...: one kind of error
-        why = type(exc).__name__
-    raise ValueError("not valid JSON (" + why + ")")
+    """The board config (firmware_py.board_config.load; loaded for the start only, not kept in the heap)."""
+    from firmware_py.board_config import load
+
+    return load(path)
 
 
 def check_config(config):
-    """None, or one line saying what is wrong with a board config."""
-    if not isinstance(config, dict):
-        return "the config is not a JSON object"
-    ids = config.get("servo_ids", [1, 2])
-    if not isinstance(ids, list) or len(ids) != 2:
-        return "servo_ids: the fish has two servos (motor 1, motor 2), got " + repr(ids)
-    for dxl_id in ids:
-        if not isinstance(dxl_id, int) or isinstance(dxl_id, bool) or not 0 <= dxl_id <= 252:
-            return "servo_ids: " + repr(dxl_id) + " is not a DYNAMIXEL ID (0..252)"
-    if ids[0] == ids[1]:
-        return "servo_ids: the two servos need distinct IDs, got " + repr(ids)
-    hal = config.get("hal", "unix")
-    if hal not in HALS:
-        return "hal: " + repr(hal) + " is not one of board, unix, lockstep"
-    ports = config.get("ports", {})
-    for name in ("dxl", "imu", "link"):
-        if not isinstance(ports, dict) or name not in ports:
-            return "ports: no " + repr(name) + " port"
-    if hal == "lockstep" and "clock_fifos" not in config:
-        return "clock_fifos: the lockstep HAL needs the simulator's clock FIFOs"
-    return None
+    """None, or one line saying what is wrong with a board config (firmware_py.board_config.check)."""
+    from firmware_py.board_config import check
+
+    return check(config)
+
+
+def _unload(name):
+    """Forget a module used once at the start, so that the collector takes its code."""
+    import sys
+
+    sys.modules.pop(name, None)
+    package, _, leaf = name.rpartition(".")
+    if package in sys.modules and hasattr(sys.modules[package], leaf):
+        delattr(sys.modules[package], leaf)
 
 
 def run(config_path, max_cycles=-1, hal=None, boots=-1):
@@ -88,6 +69,8 @@ def run(config_path, max_cycles=-1, hal=None, boots=-1):
     if problem is not None:
         print("crankfish firmware: config " + str(config_path) + ": " + problem)
         return 2
+    _unload("firmware_py.board_config")
+    preload(config.get("hal", "unix"))  # before the HAL: one module at a time (see MODULES)
     from firmware_py.crash import CrashRecord
 
     if hal is None:
@@ -97,8 +80,12 @@ def run(config_path, max_cycles=-1, hal=None, boots=-1):
     record = CrashRecord(hal.crash_store)
     while boots != 0:
         boots -= 1
+        safe = record.safe_mode()
+        booted = False
+        fish = None  # the last boot's fish is garbage before the next is made (the heap holds one)
         try:
             fish = start(config, hal, record)
+            booted = True
             fish.run(max_cycles)
             if not fish.reboot_requested:
                 return 0
@@ -108,6 +95,17 @@ def run(config_path, max_cycles=-1, hal=None, boots=-1):
         except Exception as exc:  # noqa: BLE001 (the one place that takes everything: the fish must go on)
             record.crashed(exc)
             print("crankfish firmware: crash " + str(record.count) + ": " + record.cause)
+            try:
+                from firmware_py.crash_report import print_traceback
+
+                print_traceback(exc)
+            except Exception:  # noqa: BLE001, S110 (no heap for it: the line above said what)
+                pass
+            if safe and not booted:
+                # not even safe mode boots (no heap for the code, a broken build): resetting would loop for ever;
+                # the firmware ends (a board: its REPL shows this, the servos' Bus Watchdog has stopped them)
+                print("crankfish firmware: safe mode cannot boot: giving up")
+                return 1
         hal.reset()  # a board does not come back from here; the unix HAL returns and the fish boots again
     return 1
 

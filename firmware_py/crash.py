@@ -13,51 +13,6 @@ CLEAN_MS = 30000  # a boot that runs this long without a crash ends the row
 TEXT_MAX = 96  # the cause kept (two STATUS_TEXTs)
 
 
-def describe(exc):
-    """'TypeName: message @ file.py:line', at most TEXT_MAX characters (allocates: once, at a crash)."""
-    text = type(exc).__name__
-    try:
-        message = str(exc)
-    except Exception:
-        message = ""
-    if message:
-        text = text + ": " + message
-    where = _where(exc)
-    if where:
-        text = text + " @ " + where
-    return text[:TEXT_MAX]
-
-
-def _where(exc):
-    """The innermost frame's 'file.py:line' of exc's traceback, or ''."""
-    try:
-        import io
-        import sys
-
-        tb = getattr(exc, "__traceback__", None)  # CPython: the innermost frame, no traceback module
-        if tb is not None:
-            while tb.tb_next is not None:
-                tb = tb.tb_next
-            return tb.tb_frame.f_code.co_filename.rsplit("/", 1)[-1] + ":" + str(tb.tb_lineno)
-        buf = io.StringIO()
-        sys.print_exception(exc, buf)  # MicroPython
-        last = ""
-        for line in buf.getvalue().split("\n"):
-            line = line.strip()
-            if line.startswith('File "'):
-                last = line
-        if not last:
-            return ""
-        name = last[6:last.index('"', 6)].rsplit("/", 1)[-1]
-        k = last.index("line ") + 5
-        j = k
-        while j < len(last) and "0" <= last[j] <= "9":
-            j += 1
-        return name + ":" + last[k:j]
-    except Exception:
-        return ""
-
-
 class CrashRecord:
     """The crash count and last cause in a FileStorage (or None: nothing kept). `count` crashes in a row,
     `cause` the last one's text; `errors` what was wrong with the file (reported at boot)."""
@@ -90,7 +45,12 @@ class CrashRecord:
     def crashed(self, exc):
         """Record one crash (count + 1, its cause); never raises (the fish is already going down)."""
         self.count += 1
-        self.cause = describe(exc)
+        try:  # the report's code loads only now (the heap of a running fish does not hold it)
+            from firmware_py.crash_report import describe
+
+            self.cause = describe(exc)
+        except Exception:  # noqa: BLE001 (no heap left for the module, even after the fish went: the type)
+            self.cause = type(exc).__name__
         self._save()
 
     def clear(self):

@@ -52,13 +52,11 @@ def set_text(dst, text):
 
 
 def get_text(src):
-    """The text of a char[N] field, up to the first NUL, or None if it is not printable ASCII (names and texts on
-    the link are: a byte from outside is never decoded as UTF-8, which raises on a bad sequence). Allocates: not
-    for the hot path."""
+    """The text of a char[N] field, up to the first NUL, or None if it is not ASCII (the spec's char[N]; a byte
+    from outside is never decoded as UTF-8, which raises on a bad sequence). Allocates: not for the hot path."""
     n = 0
     while n < len(src) and src[n]:
-        c = src[n]
-        if c < 0x20 or c > 0x7E:
+        if src[n] > 0x7F:
             return None
         n += 1
     return bytes(src[:n]).decode()

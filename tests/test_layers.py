@@ -114,7 +114,7 @@ def test_boot_preloads_every_firmware_module_after_what_it_imports(hal):
     other_hals = set(boot.HAL_MODULES.values()) - {boot.HAL_MODULES[hal]}  # make_hal imports only the one named
     for m in order:
         for dep in _firmware_imports(m):
-            if dep == m or dep in other_hals:
+            if dep == m or dep in other_hals or dep in boot.ON_DEMAND:
                 continue
             assert dep in position, f"{m} imports {dep}, which preload() does not load"
             assert position[dep] < position[m], f"preload() loads {m} before {dep}, which it imports"

@@ -9,7 +9,7 @@ import random
 
 import pytest
 
-from firmware_py import boot, crash
+from firmware_py import boot, crash, crash_report
 from firmware_py.app import Firmware
 from firmware_py.hal import fake
 from firmware_py.hal.storage import FileStorage
@@ -334,6 +334,6 @@ def test_a_crash_cause_names_the_exception_and_its_line():
     try:
         inner()
     except ValueError as exc:
-        text = crash.describe(exc)
+        text = crash_report.describe(exc)
     assert text.startswith("ValueError: bad value @ test_unkillable.py:")
     assert len(text) <= crash.TEXT_MAX
