@@ -78,8 +78,8 @@ class Firmware:
         self.master = master
         self.imu = Bno055(hal.open_port("imu"), self.clock, p.get("IMU_TIMEOUT_US"))
         self.outbox = Outbox(hal.open_port("link"))
-        self.scheduler = ModeScheduler(master, p)
         self.imu_monitor = ImuMonitor(p)
+        self.scheduler = ModeScheduler(master, p, self.imu, self.imu_monitor)
         self.supervisor = ServoSupervisor(master, self.outbox, p)
         self.failsafe = FailsafeMonitor(p, master, self.imu_monitor, self.supervisor)
         self.commands = CommandHandler(self.outbox, self.scheduler, self.failsafe, self.supervisor,

@@ -130,6 +130,7 @@ class ServoMaster:
         self._st[23] = self.ids[0]
         self._st[24] = self.ids[1]
         self.mode = [MODE_VELOCITY] * self.n  # the mode this master set
+        self.torque_wanted = bytearray(b"\x01\x01")  # the Torque Enable this master set (0: released on purpose)
         self.rebased = 0  # baselines taken again after REBASE_LATE late replies in a row
         self.late = 0  # state replies that answered an earlier read (too old), dropped
         self._ms_us = 0
@@ -353,6 +354,7 @@ class ServoMaster:
         if not self.write_checked(dxl_id, ADDR_TORQUE_ENABLE, 1, 1):
             return self._failure(k, "torque on")
         self.mode[k] = mode
+        self.torque_wanted[k] = 1
         return None
 
     def arm_watchdog(self, k=-1):
@@ -389,6 +391,12 @@ class ServoMaster:
                 self.fresh[k] = False
         clock.sleep_until(clock.ticks_add(clock.ticks_us(), 300000))
 
+    def set_torque(self, k, on):
+        """Torque Enable of servo k on (1) or off (0), and expected so (the supervisor compares what it reads back
+        with torque_wanted). False if the servo did not confirm."""
+        self.torque_wanted[k] = on
+        return self.write_checked(self.ids[k], ADDR_TORQUE_ENABLE, on, 1)
+
     def set_mode(self, k, mode):
         """Operating Mode is in EEPROM: torque off, write, torque on (the servo sets its goal position to the
         present one at torque-on, so nothing jumps). If the servo does not confirm (its replies are lost: the
@@ -403,6 +411,7 @@ class ServoMaster:
                 self._send(self.enc.write(dxl_id, address, value, 1))
                 self.port.wait(self.timeout_us)  # the status, if any, is flushed before the next write
         self.mode[k] = mode
+        self.torque_wanted[k] = 1
         return ok
 
     # -- cyclic ------------------------------------------------------------------------------------------------

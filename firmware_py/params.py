@@ -24,6 +24,10 @@ TABLE = (
     ("HDG_SLEW", "f", 3.0, 0.1, 20.0, "rad/s"),  # slew limit of the theta2 command
     ("THETA2_MAX", "f", THETA2_RAD_MAX, 0.1, THETA2_RAD_MAX, "rad"),  # theta2 saturation
     ("HDG_SOURCE", "i", 0, 0, 1, ""),  # heading used: 0 sample at theta1 = 0 (paper), 1 revolution average
+    ("COAST_S", "f", 20.0, 0.0, 60.0, "s"),  # after STOP: time the tail steers the coast to the heading swum (0 off)
+    ("COAST_KP", "f", 4.6, 0.0, 20.0, "rad/rad"),  # coast steering: crank angle off straight per rad of heading error
+    ("COAST_MAX", "f", 0.6, 0.0, 1.5, "rad"),  # coast steering: largest crank angle off straight
+    ("PARK_TORQUE", "b", 1, 0, 1, ""),  # the tail parked straight: 1 torque held, 0 released
     ("PHASE_KP", "f", 12.0, 0.0, 20.0, "1/s"),  # symmetric mode: motor-2 speed correction per rad of phase error
     ("FREQ_MAX", "f", 1.0, 0.1, FREQ_HZ_MAX, "Hz"),  # highest accepted beat (two XC430s follow 1.0 Hz under load)
     ("FS_LINK_MS", "i", 3000, 100, 60000, "ms"),  # host-link silence (while swimming) before the failsafe

@@ -39,7 +39,7 @@ class ServoSupervisor:
     def _problem(self, k, goal):
         """Why servo k is not doing what it was told, or None; `goal` is its goal register this cycle."""
         m = self.master
-        if m.torque[k] != 1:
+        if m.torque[k] != m.torque_wanted[k]:
             self.faults_seen |= 1 << k
             return "torque off (rebooted or browned out)"
         if m.watchdog[k] == WATCHDOG_TRIPPED:
@@ -72,6 +72,9 @@ class ServoSupervisor:
             k += 1
             self.since_rearm_ms[k] = age_add(self.since_rearm_ms[k], step_ms)
             if self.stopped & (1 << k) or not self.master.fresh[k] or self.master.hw_error[k] & 0xFF:
+                continue
+            if not self.master.torque_wanted[k]:  # released on purpose (the tail parked, PARK_TORQUE 0)
+                self.stall_ms[k] = 0
                 continue
             goal = goal1 if k == 0 else goal2
             if self._following(k, goal):
