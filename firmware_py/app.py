@@ -83,7 +83,7 @@ class Firmware:
         self.supervisor = ServoSupervisor(master, self.outbox, p)
         self.failsafe = FailsafeMonitor(p, master, self.imu_monitor, self.supervisor)
         self.commands = CommandHandler(self.outbox, self.scheduler, self.failsafe, self.supervisor,
-                                       self.imu_monitor, master, p)
+                                       self.imu_monitor, master, p, self.imu)
         self.param_server = ParamServer(self.outbox, p)
         self.auth = LinkAuth(getattr(hal, "key_file", None),
                              None if self.safe_mode else getattr(hal, "link_state", None), self.outbox)
@@ -101,6 +101,8 @@ class Firmware:
         self.master.retries = p.get("DXL_RETRIES")
         self.imu.timeout_us = p.get("IMU_TIMEOUT_US")
         self.period_us = 1000000 // p.get("LOOP_HZ")
+        if self.scheduler.limit():
+            self.outbox.text(fl.SEVERITY_WARNING, "command limited to FREQ_MAX / THETA2_MAX")
 
     # -- boot ----------------------------------------------------------------------------------------------
     def feed(self):

@@ -22,12 +22,13 @@ _RID = fl.Command.MSG_ID
 
 
 class CommandHandler:
-    def __init__(self, outbox, scheduler, failsafe, supervisor, imu_monitor, master, params):
+    def __init__(self, outbox, scheduler, failsafe, supervisor, imu_monitor, master, params, imu=None):
         self.outbox = outbox
         self.scheduler = scheduler
         self.failsafe = failsafe
         self.supervisor = supervisor
         self.imu_monitor = imu_monitor
+        self.imu = imu  # initialised again by a CLEAR_FAULT after a failed boot
         self.master = master
         self.params = params
         self.boot_error = None  # set by the boot when the servos never came up
@@ -103,10 +104,15 @@ class CommandHandler:
         if present:
             self._ack(c, fl.RESULT_REJECTED, fl.REASON_FAULT_PRESENT, "fault still present: " + fs.describe(present))
             return
-        if self.boot_error is not None:
-            self.long_work = True
-            if self.master.startup() is not None or self.master.arm_watchdog() is not None:
-                self._ack(c, fl.RESULT_FAILED, fl.REASON_FAULT_PRESENT, "servos still not answering")
+        if self.boot_error is not None:  # the boot sequence's steps again, the IMU's too (it never ran if the
+            self.long_work = True  # servos failed first; a chip back from silence is in CONFIG mode, no heading)
+            error = self.master.startup()
+            if error is None and (self.imu is None or not self.imu.ready):
+                error = self.imu.init() if self.imu is not None else None
+            if error is None:
+                error = self.master.arm_watchdog()
+            if error is not None:
+                self._ack(c, fl.RESULT_FAILED, fl.REASON_FAULT_PRESENT, "boot still failing: " + error)
                 return
             self.boot_error = None
             self.supervisor.enabled = True

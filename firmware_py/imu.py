@@ -30,6 +30,7 @@ class Bno055:
         self._read_cyclic = bytes((_START, _READ, _GYR_Z_AND_HEADING, 4))
         self.heading_mrad = 0  # wrapped compass heading converted to CCW yaw, -pi..pi
         self.yaw_mrad = 0  # unwrapped CCW yaw
+        self.ready = False  # init() succeeded (in NDOF): until then its registers are no heading
         self.yaw_rate_mradps = 0
         self.calib = 0  # CALIB_STAT: sys, gyro, accel, mag levels (2 bits each, 3 = calibrated)
         self.ok = False  # the last read gave data
@@ -87,6 +88,7 @@ class Bno055:
         The chip is silent for 650 ms after power-up or a reset: its id is polled until it answers, and each
         write is tried WRITE_TRIES times (a late or lost acknowledgement at boot is not a dead IMU)."""
         clock = self.clock
+        self.ready = False
         error = self._wait_for_chip(CHIP_WAIT_US)
         if error is not None:
             return error
@@ -104,6 +106,7 @@ class Bno055:
                 tries += 1
                 self._drain()
         clock.sleep_until(clock.ticks_add(clock.ticks_us(), 20000))
+        self.ready = True
         return None
 
     def _wait_for_chip(self, within_us):

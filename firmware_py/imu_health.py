@@ -2,12 +2,14 @@
 
 - silent: no good read for `silent_ms` (the failsafe monitor's IMU_LOSS uses it);
 - frozen: the fused heading and the gyro give the very same raw values for IMU_FREEZE_MS while the tail beats
-  (a swimming head always yaws, so a real sensor's output changes);
+  (a swimming head always yaws, so a real sensor's output changes); then frozen until the output changes;
 - magnetically disturbed: the change of the magnetic heading disagrees with the integrated gyro by more than
   IMU_DIST_MRAD. The residual r = heading - integral of the gyro is followed by a fast filter (0.1 s, it
   smooths the heading's noise) and a slow one (5 s, it absorbs a slow gyro bias); their difference is how far
   the magnetometer has moved away from the gyro lately. A disturbance switched on (a magnet, a steel hull) or a
-  hard-iron offset (the heading then swings less, or more, than the head really does) shows there. A constant
+  hard-iron offset (the heading then swings less, or more, than the head really does) shows there. While
+  disturbed the slow filter is held: the disturbance is present until the heading agrees with the gyro's
+  reckoning from before it (CLEAR_FAULT is refused till then; a read gap restarts the comparison). A constant
   offset present from power-on is indistinguishable from north and is not detected (no IMU can).
 
 All in integer micro- and milliradians: nothing here allocates.
@@ -69,8 +71,14 @@ class ImuMonitor:
         self._prev_heading = imu.heading_lsb
         self._prev_gyro = imu.gyro_lsb
         limit = self._values[self._freeze_ms_i]
-        self.frozen = self.same_ms >= limit and self.beat_ms >= limit
-        self._against_gyro(step_ms, imu, gap)
+        # frozen once the tail beat through it; then until the output changes (in FAILSAFE the tail is still)
+        self.frozen = self.same_ms >= limit and (self.beat_ms >= limit or self.frozen)
+        if self.frozen:  # a frozen output says nothing against the gyro: compared again once it moves
+            self._have = False
+            self._dist_ms = 0
+            self.disturbed = False
+        else:
+            self._against_gyro(step_ms, imu, gap)
         self._set_health()
 
     def _against_gyro(self, step_ms, imu, gap):
@@ -82,7 +90,8 @@ class ImuMonitor:
         else:
             self._r += (imu.yaw_mrad - self._prev_yaw_mrad) * 1000 - imu.yaw_rate_mradps * dt
             self._fast += (self._r - self._fast) * dt // TAU_FAST_MS
-            self._slow += (self._r - self._slow) * dt // TAU_SLOW_MS
+            if not self.disturbed:  # held while disturbed: the reference from before it (a disturbance that
+                self._slow += (self._r - self._slow) * dt // TAU_SLOW_MS  # stays is present until it is gone)
             if self._r > RECENTRE_URAD or self._r < -RECENTRE_URAD:  # keep every value a small int
                 self._recentre()
         self._prev_yaw_mrad = imu.yaw_mrad

@@ -133,6 +133,22 @@ class ModeScheduler:
         else:
             self.coast_hold_mrad = self.imu.yaw_mrad
 
+    def limit(self):
+        """FREQ_MAX or THETA2_MAX lowered: the command running is brought within them now, not at the next
+        command. True if it was."""
+        p = self.params
+        limited = False
+        fmax = p.get("FREQ_MAX")
+        if self.freq_hz > fmax:
+            self._set_freq(fmax)
+            limited = True
+        tmax = p.get("THETA2_MAX")
+        if self.theta2_target_rad > tmax or self.theta2_target_rad < -tmax:
+            self.theta2_target_rad = tmax if self.theta2_target_rad > 0 else -tmax
+            self.theta2_target_q8 = rad_to_q8(self.theta2_target_rad)
+            limited = True
+        return limited
+
     def _set_freq(self, freq_hz):
         self.freq_hz = freq_hz
         self.freq_mhz = to_milli(freq_hz)
@@ -208,7 +224,7 @@ class ModeScheduler:
     def park_goal1(self):
         """Motor 1's Goal Velocity towards the nearer straight-tail crank angle (a multiple of half a turn), off it
         by the coast steering while that lasts; 0 once there, `parked` when motor 2 is at theta2 = 0 too."""
-        if self.released:
+        if self.released or not self.master.fresh[0]:  # a position not read this cycle is no position to steer by
             return 0
         pos = self.master.pos[0]
         e = ((pos + HALF_PULSES) & (HALF_TURN_PULSES - 1)) - HALF_PULSES  # pulses from straight

@@ -30,7 +30,7 @@ TABLE = (
     ("PARK_TORQUE", "b", 1, 0, 1, ""),  # the tail parked straight: 1 torque held, 0 released
     ("PHASE_KP", "f", 12.0, 0.0, 20.0, "1/s"),  # symmetric mode: motor-2 speed correction per rad of phase error
     ("FREQ_MAX", "f", 1.0, 0.1, FREQ_HZ_MAX, "Hz"),  # highest accepted beat (two XC430s follow 1.0 Hz under load)
-    ("FS_LINK_MS", "i", 3000, 100, 60000, "ms"),  # host-link silence (while swimming) before the failsafe
+    ("FS_LINK_MS", "i", 3000, 2000, 60000, "ms"),  # host-link silence (swimming) before the failsafe (> 1 Hz HEARTBEAT)
     ("FS_SERVO_MISS", "i", 25, 1, 1000, ""),  # consecutive failed servo reads before the failsafe (> a reboot)
     ("FS_IMU_MS", "i", 500, 50, 10000, "ms"),  # IMU silence before the failsafe
     ("FS_BATT_MV", "i", 10500, 6000, 12600, "mV"),  # battery voltage below which the low-battery timer runs
@@ -38,7 +38,7 @@ TABLE = (
     ("FS_STALL_MS", "i", 300, 100, 5000, "ms"),  # a motor not following its goal this long has stopped obeying
     ("IMU_FREEZE_MS", "i", 300, 50, 5000, "ms"),  # identical IMU output this long while the tail beats: frozen
     ("IMU_DIST_MRAD", "i", 300, 50, 3142, "mrad"),  # magnetic heading vs integrated gyro beyond this: disturbed
-    ("DXL_TIMEOUT_US", "i", 3000, 300, 50000, "us"),  # servo reply timeout
+    ("DXL_TIMEOUT_US", "i", 3000, 1000, 50000, "us"),  # servo reply timeout (1 Mbit/s: the state read's wire ~0.8 ms)
     ("DXL_RETRIES", "i", 1, 0, 5, ""),  # retries of a failed servo read within a cycle
     ("IMU_TIMEOUT_US", "i", 5000, 500, 50000, "us"),  # IMU reply timeout
 )

@@ -106,7 +106,7 @@ def test_mode_switches_do_not_make_the_servos_jump(tmp_path):
         position = mode2 == 3
         # entering position mode, the goal starts where the motor is ...
         starts = np.nonzero(np.diff(position.astype(int)) == 1)[0] + 1
-        assert len(starts) == 1
+        assert len(starts) == 2  # TURN, and STOP's park (motor 2 to theta2 = 0)
         for k in starts:
             assert abs(goal_pos[k] - present[k]) <= 25
         # ... and then moves at most the slew limit (3 rad/s = 20 pulses per 10 ms cycle) per step
@@ -115,7 +115,9 @@ def test_mode_switches_do_not_make_the_servos_jump(tmp_path):
         truth = sil.plant.truth()
         assert np.max(np.abs(np.diff(truth["theta2"]))) < 0.02  # never more than 20 mrad in one ms
         end = metrics.window(truth, 17.5, 18.5)
-        assert np.max(np.abs(end["omega1"])) < 0.3  # stopped
+        # stopped: no beat (a beat turns the crank 6.3 rad a second); what moves is the coast steering, the crank
+        # a few tenths of a radian off straight (tests/test_safe_state.py)
+        assert np.ptp(end["theta1"]) < 0.5 and np.max(np.abs(end["omega1"])) < 1.0
 
 
 def test_illegal_commands_are_rejected_with_a_reason(swim):
