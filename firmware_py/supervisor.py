@@ -15,6 +15,12 @@ REARM_WINDOW_MS = 10000  # a second stop within this long after a re-arm is a fa
 MIN_GOAL_LSB = 20  # below this Goal Velocity (0.08 Hz) a motor standing still is not disobeying
 FOLLOW_FRACTION = 4  # turning at less than a quarter of the goal velocity is not following it
 POSITION_SLACK = 300  # pulses (0.46 rad) a position-mode servo may lag its goal
+# ... and off it by more than STILL_SLACK (0.08 rad) it must be moving towards it at STILL_LSB (0.7 rpm) at least: a
+# servo that follows lags 2 pulses (median) to 125 (a mode switch's slew) and is then moving; a jammed one stands
+# still off its goal (a jam in heading hold, the goal within the slack, was caught by the servo's OVERLOAD after
+# 12-25 s or never)
+STILL_SLACK = 30
+STILL_LSB = 3
 
 
 class ServoSupervisor:
@@ -58,7 +64,13 @@ class ServoSupervisor:
             return (v > 0) == (goal > 0) and FOLLOW_FRACTION * (v if v > 0 else -v) >= (goal if goal > 0 else -goal)
         if m.mode[k] == MODE_POSITION:
             d = m.pos[k] - goal
-            return -POSITION_SLACK <= d <= POSITION_SLACK
+            if d > POSITION_SLACK or d < -POSITION_SLACK:
+                return False
+            if d > STILL_SLACK:
+                return m.vel[k] <= -STILL_LSB
+            if d < -STILL_SLACK:
+                return m.vel[k] >= STILL_LSB
+            return True
         return True
 
     def check(self, step_ms, goal1, goal2):
