@@ -403,7 +403,8 @@ class LockstepSil:
         self._garbage_t_us = 0
         # dropped: garbage or echoes the fish's full input did not take; host_dropped: host bytes lost when the
         # adapter's buffer (HOST_TX_BUFFER bytes waiting for the fish to read) overflowed
-        self.link_counters = {"garbage": 0, "echoed": 0, "dropped": 0, "host_dropped": 0, "stalls": 0}
+        self.link_counters = {"garbage": 0, "echoed": 0, "dropped": 0, "host_dropped": 0, "stalls": 0,
+                              "bridge_lost": 0}
         self._host_tx = bytearray()  # host bytes the fish's input has not taken yet (a USB adapter's buffer)
         self.host_heartbeat = host_heartbeat  # the harness plays a host that sends HEARTBEAT at 1 Hz
         self._next_heartbeat_us = 0
@@ -682,8 +683,9 @@ class LockstepSil:
             incoming = self.bridge.read()
             if incoming or self._host_tx:
                 self._to_fish_from_host(incoming)
-            if data:
-                self.bridge.write(data)
+            if data:  # as a radio or a UART with no reader: what the host side does not take is lost, counted
+                sent = self.bridge.write_some(data)  # (a blocking write stalled the simulation: sim serve, issue 36)
+                self.link_counters["bridge_lost"] += len(data) - sent
         if data:
             self.link_bytes_from_fish += len(data)
             if self.params["SIM_LINK_ECHO"]:

@@ -337,3 +337,40 @@ def test_a_crash_cause_names_the_exception_and_its_line():
         text = crash_report.describe(exc)
     assert text.startswith("ValueError: bad value @ test_unkillable.py:")
     assert len(text) <= crash.TEXT_MAX
+
+
+def test_a_bridged_link_nobody_reads_never_stalls_the_simulation(tmp_path):
+    """`crankfish sim serve` blocked in the link's write once the pty's buffer was full (nobody connected): the
+    emulated devices stopped answering, and a host connecting 40 s after start found FAILSAFE SERVO_COMM + IMU_LOSS
+    + WATCHDOG. What nobody reads is lost and counted, as on a radio; a host connecting late finds the fish idle,
+    fault-free."""
+    from hil_sim.sil import LockstepSil
+
+    bridge = tmp_path / "fish0"
+    with LockstepSil(tmp_path / "sim", bridge=bridge, host_heartbeat=False) as sil:
+        sil.run_until(40.0)  # 40 s of telemetry, heartbeats and texts: far beyond a pty's buffer
+        assert sil.link_counters["bridge_lost"] > 3000  # (the fish sends ~280 bytes a second idle)
+        fd = os.open(str(bridge), os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            while True:  # what the buffer held from before: the host drops it, as a host opening a port does
+                try:
+                    if not os.read(fd, 4096):
+                        break
+                except BlockingIOError:
+                    break
+            sil.run_until(43.0)
+            stream = fishlink.LinkStream()
+            data = b""
+            while True:
+                try:
+                    chunk = os.read(fd, 4096)
+                except BlockingIOError:
+                    break
+                if not chunk:
+                    break
+                data += chunk
+        finally:
+            os.close(fd)
+    heard = [m for m in stream.feed(data) if m.name == "TELEMETRY"]
+    assert len(heard) >= 20
+    assert all(m.mode == fishlink.ENUMS["MODE"]["IDLE"] and m.fault_flags == 0 for m in heard)
