@@ -17,6 +17,10 @@ from firmware_py.signing import TS_HALF_MASK, FrameMac, newer, read_hi, read_lo,
 
 MAX_LINKS = 8  # link ids remembered; a new one replaces the one heard from longest ago
 VERIFY_PER_CYCLE = 16
+# and as many more for frames shaped as a STOP (a COMMAND whose command byte says STOP: looked at before the
+# signature, only to pick the budget): 16 bad frames ahead of the key holder's STOP in one cycle dropped it
+STOP_VERIFY_PER_CYCLE = 16
+STOP_BYTE_AT = fl.HEADER_LEN + 2  # COMMAND: token u16, then command u8 (tests/test_signing.py checks it)
 PERSIST_EVERY_MS = 10000
 TEXT_EVERY_MS = 5000
 # verdicts
@@ -26,6 +30,7 @@ BAD_SIGNATURE = 2
 REPLAYED = 3
 BUSY = 4
 LOCKED = 5
+FUTURE = 6
 _ACTS = (fl.Command.MSG_ID, fl.ParamSet.MSG_ID, fl.ParamStore.MSG_ID, fl.KeySet.MSG_ID)
 _SPAN = TS_HALF_MASK + 1
 
@@ -46,11 +51,15 @@ class LinkAuth:
         self.link_hi = [0] * MAX_LINKS
         self.link_lo = [0] * MAX_LINKS
         self.link_seen = [0] * MAX_LINKS  # admission order, for replacing the stalest
+        self.evicted_hi = 0  # the newest timestamp of a link id forgotten to make room (a floor for new ones)
+        self.evicted_lo = 0
+        self.synced = False  # a frame was admitted this boot: the clock is the hosts' (FUTURE applies)
         self._order = 0
         self.rejected = 0  # every refused frame (TELEMETRY.auth_rejected, wraps at 2**16)
-        self.counts = [0, 0, 0, 0, 0, 0]  # by verdict, since the last report
+        self.counts = [0, 0, 0, 0, 0, 0, 0]  # by verdict, since the last report
         self.block = bytearray(7)  # LINK_ID and TIMESTAMP of the last admitted frame (the key wrap needs them)
         self.verifies_left = VERIFY_PER_CYCLE
+        self.stop_verifies_left = STOP_VERIFY_PER_CYCLE
         self.dirty = False
         self.persist_failed = False
         self._persist_ms = 0
@@ -78,6 +87,8 @@ class LinkAuth:
             return
         try:
             self.clock_hi, self.clock_lo = _halves(saved["clock"])
+            if "evicted" in saved:
+                self.evicted_hi, self.evicted_lo = _halves(saved["evicted"])
             links = saved["links"]
             for k in range(min(len(links), MAX_LINKS)):
                 link_id = links[k][0]
@@ -105,6 +116,7 @@ class LinkAuth:
             self.clock_hi += 1
         self.clock_lo = lo
         self.verifies_left = VERIFY_PER_CYCLE
+        self.stop_verifies_left = STOP_VERIFY_PER_CYCLE
         self._persist_ms += step_ms
         if self.dirty and self._persist_ms >= PERSIST_EVERY_MS:
             self.persist()
@@ -115,12 +127,14 @@ class LinkAuth:
 
     def _report(self):
         c = self.counts
-        total = c[1] + c[2] + c[3] + c[4] + c[5]
+        total = c[1] + c[2] + c[3] + c[4] + c[5] + c[6]
         if not total:
             return
         self.outbox.text(fl.SEVERITY_WARNING, "refused " + str(total) + ": " + str(c[1]) + " unsigned, " + str(c[2])
                          + " bad sig, " + str(c[3]) + " replayed")
-        for k in range(6):
+        if c[6]:  # a host whose clock is ahead of the link's: it should know why nothing it sends acts
+            self.outbox.text(fl.SEVERITY_WARNING, str(c[6]) + " timestamped over 60 s ahead of the fish")
+        for k in range(7):
             c[k] = 0
 
     # -- host frames -----------------------------------------------------------------------------------------
@@ -132,9 +146,13 @@ class LinkAuth:
             return self._refuse(LOCKED)
         if not signed:
             return self._refuse(UNSIGNED)
-        if self.verifies_left <= 0:
+        if self.verifies_left > 0:
+            self.verifies_left -= 1
+        elif self.stop_verifies_left > 0 and mid == fl.Command.MSG_ID and n > STOP_BYTE_AT \
+                and buf[i + STOP_BYTE_AT] == fl.CMD_STOP:
+            self.stop_verifies_left -= 1  # STOP's own budget: a flood of other frames never drowns it
+        else:
             return self._refuse(BUSY)
-        self.verifies_left -= 1
         if not self.mac.check(buf, i, n):
             return self._refuse(BAD_SIGNATURE)
         at = i + n - fl.SIG_LEN
@@ -145,15 +163,13 @@ class LinkAuth:
         if k >= 0:
             if not newer(hi, lo, self.link_hi[k], self.link_lo[k]):
                 return self._refuse(REPLAYED)
-        else:
-            floor_lo = self.clock_lo - fl.NEW_LINK_WINDOW
-            floor_hi = self.clock_hi
-            if floor_lo < 0:
-                floor_lo += _SPAN
-                floor_hi -= 1
-            if not newer(hi, lo, floor_hi, floor_lo):
-                return self._refuse(REPLAYED)
+        elif not self._new_link_fresh(hi, lo):
+            return self._refuse(REPLAYED)
+        if self.synced and self._ahead(hi, lo):
+            return self._refuse(FUTURE)
+        if k < 0:
             k = self._slot(link_id)
+        self.synced = True
         self.link_hi[k] = hi
         self.link_lo[k] = lo
         self._order += 1
@@ -167,6 +183,26 @@ class LinkAuth:
         if mid in _ACTS:
             self.persist()  # before it acts: after a power cut it cannot be replayed
         return True
+
+    def _new_link_fresh(self, hi, lo):
+        """A link id not remembered: newer than the fish's clock less NEW_LINK_WINDOW, and than every link id
+        forgotten (an evicted id's captured frames are not new)."""
+        floor_lo = self.clock_lo - fl.NEW_LINK_WINDOW
+        floor_hi = self.clock_hi
+        if floor_lo < 0:
+            floor_lo += _SPAN
+            floor_hi -= 1
+        return newer(hi, lo, floor_hi, floor_lo) and newer(hi, lo, self.evicted_hi, self.evicted_lo)
+
+    def _ahead(self, hi, lo):
+        """More than NEW_LINK_WINDOW ahead of the fish's clock (once a frame set it this boot): a key holder's
+        clock gone wrong would otherwise drag the fish's clock along and lock every other host out, for good."""
+        ceil_lo = self.clock_lo + fl.NEW_LINK_WINDOW
+        ceil_hi = self.clock_hi
+        if ceil_lo >= _SPAN:
+            ceil_lo -= _SPAN
+            ceil_hi += 1
+        return newer(hi, lo, ceil_hi, ceil_lo)
 
     def _refuse(self, verdict):
         self.rejected = (self.rejected + 1) & 0xFFFF
@@ -188,6 +224,9 @@ class LinkAuth:
             for j in range(1, MAX_LINKS):
                 if self.link_seen[j] < self.link_seen[k]:
                     k = j
+            if newer(self.link_hi[k], self.link_lo[k], self.evicted_hi, self.evicted_lo):
+                self.evicted_hi = self.link_hi[k]  # the floor of every link id from now on
+                self.evicted_lo = self.link_lo[k]
         self.link_ids[k] = link_id
         return k
 
@@ -201,7 +240,8 @@ class LinkAuth:
         for k in range(self.n_links):
             links.append([self.link_ids[k], self.link_hi[k], self.link_lo[k]])
         try:
-            self.store.save({"clock": [self.clock_hi, self.clock_lo], "links": links})
+            self.store.save({"clock": [self.clock_hi, self.clock_lo], "links": links,
+                             "evicted": [self.evicted_hi, self.evicted_lo]})
             self.dirty = False
             if self.persist_failed:
                 self.persist_failed = False

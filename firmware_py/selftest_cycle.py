@@ -5,6 +5,11 @@ only the firmware's own work is timed.
     micropython -X heapsize=512K -m firmware_py.selftest_cycle [CYCLES [plain|keyed [SOAK_CYCLES]]]
     micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES run [COLLECTIONS]
     micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES marked
+    micropython -X heapsize=512K -m firmware_py.selftest_cycle CYCLES flood FRAMES
+`flood`: a keyed fish whose link brings FRAMES bad-signature COMMANDs every cycle (40: 4,000 frames/s; 68, 2,040
+bytes, fill the link server's read budget: a 921,600 baud line at full rate), and every 10th cycle the key
+holder's STOP after them: prints the cycle's figures as below, and flood_frames, flood_refused, stops_sent,
+stops_acked.
 `run` only runs CYCLES cycles after the warm-up, as the loop does, then COLLECTIONS more gc.collect() calls: what an
 instruction counter (callgrind) is wrapped around; two counts apart give the instructions of one cycle, or of one
 collection. `marked` calls gc.isenabled() after each cycle, a C function the cycle never calls, where callgrind
@@ -25,6 +30,7 @@ try:
 except ImportError:  # CPython
     micropython = None
 
+from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.hal.fake import FakeHal
 
 ALLOC_CYCLES = 200  # two tail beats of the fakes (a heading sample each, ~100 cycles apart)
@@ -232,7 +238,86 @@ def main(cycles, keyed=False, soak_cycles=0):
     return 0
 
 
+class _Signer:
+    """A host's signing for the flood: link id 1, a timestamp that counts up, `key`'s MAC."""
+
+    def __init__(self, key):
+        from firmware_py.signing import FrameMac
+
+        self.mac = FrameMac(key)
+        self.ts = 1 << 20
+
+    def sign_into(self, b, n):
+        from firmware_py.signing import TS_HALF_MASK, write_ts
+
+        self.ts += 1
+        b[n] = 1
+        write_ts(b, n + 1, (self.ts >> 24) + 400000, self.ts & TS_HALF_MASK)  # ahead of the fish's clock
+        self.mac.sign(b, 0, n + fl.SIG_LEN)
+
+
+def flood(cycles, frames):
+    """Cycle time of a keyed fish under a bad-signature flood, and whether the key holder's STOPs get through."""
+    from firmware_py.fishlink import LinkEncoder
+
+    fish, hal = swimming_fish(True)
+    clock = hal.clock
+    forged = LinkEncoder(from_fish=False)
+    forged.signer = _Signer(bytes(range(100, 132)))  # another key: every signature bad
+    holder = LinkEncoder(from_fish=False)
+    holder.signer = _Signer(bytes(range(32)))  # the fish's key (FakeHal's)
+    cmd = fl.Command()
+    cmd.command = fl.CMD_SWIM
+    cmd.freq_mhz = 1000
+    bad = bytearray()
+    for k in range(frames):
+        cmd.token = k
+        bad += forged.encode(cmd)
+    stop = fl.Command()
+    stop.command = fl.CMD_STOP
+    times = array_of(cycles)
+    stops = 0
+    acked = 0
+    port = hal.ports["link"]
+    refused = 0
+    for k in range(cycles):
+        next_period(clock)
+        fish.link.host_silent_ms = 0
+        data = bad
+        if k % 10 == 9:
+            stop.token = 60000 + stops
+            stops += 1
+            data = bad + holder.encode(stop)
+        data = bytes(port.cur[port.pos:port.n]) + data  # what the last cycle left unread stays, as in a UART
+        port._load(data, len(data))
+        r0 = fish.auth.rejected
+        t0 = clock.cpu_us()
+        fish.step(0.01)
+        times[k] = clock.ticks_diff(clock.cpu_us(), t0)
+        refused += (fish.auth.rejected - r0) & 0xFFFF
+        if fish.scheduler.mode == 0:  # a STOP acted (IDLE), perhaps a cycle late; swim again for the next one
+            acked += 1
+            fish.scheduler.command(1, 1.0, 0.0, 0.0)
+    print("cycles", cycles)
+    print("us_median", percentile(times, 0.5))
+    print("us_p99", percentile(times, 0.99))
+    print("us_max", percentile(times, 1.0))
+    print("flood_frames", frames * cycles)
+    print("flood_refused", refused)
+    print("stops_sent", stops)
+    print("stops_acked", acked)
+    return 0
+
+
+def array_of(n):
+    from array import array
+
+    return array("i", bytearray(4 * n))
+
+
 if __name__ == "__main__":
+    if len(sys.argv) > 3 and sys.argv[2] == "flood":
+        sys.exit(flood(int(sys.argv[1]), int(sys.argv[3])))
     if len(sys.argv) > 2 and sys.argv[2] == "marked":
         sys.exit(run_marked(int(sys.argv[1])))
     if len(sys.argv) > 2 and sys.argv[2] == "run":

@@ -119,6 +119,7 @@ class Fish:
         self.last_telemetry_s: float | None = None  # when the last one came (the link's clock)
         self._freq_max_hz: float | None = None  # the fish's FREQ_MAX parameter, read at the first command
         self._removing_key: int | None = None  # the token of a KEY_SET REMOVE waiting for its ACK
+        self.fish_timestamp = -1  # the newest signing timestamp of the fish's frames (10 us units), -1 none
         self._wait_heartbeat()
 
     # -- plumbing ----------------------------------------------------------------------------------------
@@ -144,6 +145,8 @@ class Fish:
                     bad = msg
             msgs = kept
         for msg in msgs:
+            if msg.timestamp is not None and msg.timestamp > self.fish_timestamp:
+                self.fish_timestamp = msg.timestamp
             if msg.name == "TELEMETRY":
                 self.last_telemetry = msg
                 self.telemetry_count += 1
@@ -208,12 +211,30 @@ class Fish:
                                     f"{self.timeout_s} s: a recording, not a live fish (or the fish refuses this "
                                     "host's timestamps: is its clock behind the one last used with this link id?)")
 
+    def _clock_hint(self) -> str:
+        """Why a keyed fish may refuse this host's frames in silence: its signing clock and this host's more than
+        the new-link window (60 s) apart (it takes frames from behind its clock for replays, and refuses ones far
+        ahead of it). '' when they agree or nothing tells."""
+        signer = getattr(self.link, "signer", None)
+        if signer is None or self.fish_timestamp < 0 or signer.last_timestamp < 0:
+            return ""
+        gap_s = (self.fish_timestamp - signer.last_timestamp) * fishlink.TS_UNIT_S
+        window_s = fishlink.NEW_LINK_WINDOW * fishlink.TS_UNIT_S
+        if gap_s > window_s:
+            return (f" (the fish's signing clock is {gap_s:.0f} s ahead of this host's: it takes this host's frames "
+                    "for replays; set this host's clock right, NTP)")
+        if -gap_s > window_s:
+            return (f" (this host's clock is {-gap_s:.0f} s ahead of the fish's signing clock, which refuses frames "
+                    "over 60 s ahead of it: set this host's clock right, or the other host's the fish took its clock "
+                    "from)")
+        return ""
+
     def _await_ack(self, token: int, what: str) -> fishlink.Message:
         end = self.link.now_s() + self.timeout_s
         while token not in self._acks:
             self._pump(0.05)
             if self.link.now_s() > end:
-                raise FishTimeoutError(f"{what}: no acknowledgement within {self.timeout_s} s")
+                raise FishTimeoutError(f"{what}: no acknowledgement within {self.timeout_s} s{self._clock_hint()}")
         ack = self._acks.pop(token)
         if ack.result != 0:
             raise CommandRejectedError(what, RESULTS.get(ack.result, str(ack.result)),

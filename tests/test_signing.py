@@ -386,3 +386,83 @@ def test_the_unsigned_frames_after_a_key_removal_ack_in_its_read_are_taken():
         stop.set()
         player.join(timeout=2)
         fish_end.close()
+
+
+# -- issue 36 item 8: a key holder's clock, evicted link ids, a flood ahead of STOP ------------------------------
+YEAR_TS = 365 * 24 * 3600 * 100_000  # a year in timestamp units (10 us)
+
+
+def test_a_key_holder_a_year_ahead_is_refused_and_locks_nobody_out(tmp_path):
+    """One key holder's timestamp a year ahead dragged the fish's clock along: every new link id was refused
+    after it, across reboots, and the SDK said only "no acknowledgement"."""
+    with LockstepSil(tmp_path, fish_key=KEY, host_signer=fishlink.Signer(KEY, link_id=1)) as sil:
+        sil.run_until(1.2)
+        sil.send(sil.host_frame("COMMAND", token=1, command="SWIM", freq_mhz=1000))  # the fish's clock set
+        sil.run_until(2.0)
+        ahead = fishlink.Signer(KEY, link_id=2, clock=lambda: fishlink.wall_timestamp() + YEAR_TS)
+        sil.send(fishlink.encode("COMMAND", seq=1, signer=ahead, token=2, command="STOP"))
+        sil.run_until(3.0)
+        assert 2 not in _acks(sil) and _last_telemetry(sil).mode == 1  # refused: still swimming
+        later = fishlink.Signer(KEY, link_id=3)  # a second laptop with a good clock
+        sil.send(fishlink.encode("COMMAND", seq=1, signer=later, token=3, command="STOP"))
+        sil.run_until(7.5)
+        assert _acks(sil)[3].result == 0
+        texts = [m.text for m in sil.messages("STATUS_TEXT")]
+        assert any("over 60 s ahead of the fish" in t for t in texts), texts
+
+
+def test_a_frame_of_an_evicted_link_id_is_not_new(tmp_path):
+    """After 8 newer link ids the fish forgot link 9, and its recorded SWIM (younger than the clock less 60 s)
+    was taken as a new link's and acted on."""
+    with LockstepSil(tmp_path, fish_key=KEY, host_signer=fishlink.Signer(KEY, link_id=1)) as sil:
+        sil.run_until(1.2)
+        nine = fishlink.Signer(KEY, link_id=9)
+        recorded = fishlink.encode("COMMAND", seq=1, signer=nine, token=9, command="SWIM", freq_mhz=1000)
+        sil.send(recorded)
+        sil.run_until(2.0)
+        sil.send(fishlink.encode("COMMAND", seq=2, signer=nine, token=10, command="STOP"))
+        sil.run_until(2.5)
+        for link_id in range(10, 18):  # eight more hosts: link 9 is forgotten
+            sil.send(fishlink.encode("HEARTBEAT", seq=1, signer=fishlink.Signer(KEY, link_id=link_id),
+                                     spec_version_major=fishlink.VERSION[0], spec_version_minor=fishlink.VERSION[1],
+                                     spec_hash=fishlink.SPEC_HASH, sender="HOST"))
+            sil.run_until(sil.sim_us / 1e6 + 0.05)
+        sil.send(recorded)
+        sil.run_until(4.0)
+        assert [a.token for a in sil.messages("COMMAND_ACK")].count(9) == 1 and _last_telemetry(sil).mode == 0
+
+
+@pytest.mark.parametrize("flood", [16, 40])
+def test_a_bad_signature_flood_ahead_of_stop_does_not_drop_it(tmp_path, flood):
+    """16 bad-signature frames ahead of the key holder's STOP in one cycle used the cycle's verifications up and
+    the STOP was refused (at 4,000 bad frames/s no STOP of 6 was answered). STOP-shaped frames have a budget
+    of their own."""
+    with LockstepSil(tmp_path, fish_key=KEY, host_signer=fishlink.Signer(KEY, link_id=1)) as sil:
+        sil.run_until(1.2)
+        sil.send(sil.host_frame("COMMAND", token=1, command="SWIM", freq_mhz=1000))
+        sil.run_until(2.0)
+        forger = fishlink.Signer(OTHER, link_id=1)
+        for k in range(flood):  # all delivered now: the fish reads them in one cycle
+            sil.send(fishlink.encode("COMMAND", seq=k & 0xFF, signer=forger, token=100 + k, command="SWIM",
+                                     freq_mhz=1000))
+        sil.send(sil.host_frame("COMMAND", token=2, command="STOP"))
+        sil.run_until(2.5)
+        assert _acks(sil)[2].result == 0 and _last_telemetry(sil).mode == 0
+
+
+def test_the_stop_byte_the_budget_looks_at_is_the_command_field():
+    from firmware_py.link_auth import STOP_BYTE_AT
+
+    frame = fishlink.encode("COMMAND", seq=1, token=0xFFFF, command="STOP", freq_mhz=0xFFFF)
+    assert frame[STOP_BYTE_AT] == fishlink.ENUMS["CMD"]["STOP"]
+
+
+def test_a_host_whose_clock_is_an_hour_behind_is_told_why_nothing_acts(tmp_path):
+    """A host clock 1 h behind passed the liveness check, then every command timed out with no hint."""
+    with host_sdk.connect("sim://", key=KEY, allow_unsigned=True) as fish:
+        fish.install_key(KEY)
+        fish.swim(1.0)  # the fish's clock is this host's (wall time)
+        fish.link.sim.host_signer = fishlink.Signer(KEY, link_id=2,
+                                           clock=lambda: fishlink.wall_timestamp() - 3600 * 100_000)
+        with pytest.raises(host_sdk.FishTimeoutError, match=r"the fish's signing clock is 36\d\d s ahead of this"):
+            fish.stop()

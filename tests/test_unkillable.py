@@ -374,3 +374,15 @@ def test_a_bridged_link_nobody_reads_never_stalls_the_simulation(tmp_path):
     heard = [m for m in stream.feed(data) if m.name == "TELEMETRY"]
     assert len(heard) >= 20
     assert all(m.mode == fishlink.ENUMS["MODE"]["IDLE"] and m.fault_flags == 0 for m in heard)
+
+
+def test_under_a_bad_signature_flood_at_the_read_budget_every_stop_acts_and_the_cycle_stays_in_budget():
+    """68 bad-signature frames every cycle (2,040 bytes: what the link server reads a cycle, 2.2 times a 921,600
+    baud line) and the key holder's STOP after them every 10th cycle, under MicroPython: every STOP acts (the
+    last may still be in the backlog), every forged frame is refused, the cycle stays under the 100 Hz period."""
+    proc = run_micropython("-m", "firmware_py.selftest_cycle", "2000", "flood", "68", heapsize="512K", timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    got = {k: int(v) for k, v in (line.split() for line in proc.stdout.splitlines())}
+    assert got["stops_acked"] >= got["stops_sent"] - 1 and got["stops_sent"] == 200
+    assert got["flood_refused"] == got["flood_frames"] == 68 * 2000
+    assert got["us_p99"] < 10_000

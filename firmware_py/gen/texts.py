@@ -180,6 +180,7 @@ TEXTS = (
     'unknown key action',
     'an all-zero key',
     ': link locked, flash a key',
+    ' timestamped over 60 s ahead of the fish',
     'signing state saved again',
     'no key installed',
     'key file not written',
