@@ -82,8 +82,10 @@ class LinkAuth:
         saved, errors = self.store.load()
         if errors is not None:
             self.boot_errors.extend(errors)
-            return
-        if saved is None:
+        if (errors is not None or saved is None) and self.state == fl.AUTH_KEYED:
+            # the clock starts again at 2015: a frame recorded before may act once (flash --key sets it now)
+            self.boot_errors.append("signing clock lost: replay possible; flash the key")
+        if errors is not None or saved is None:
             return
         try:
             self.clock_hi, self.clock_lo = _halves(saved["clock"])

@@ -3,11 +3,13 @@ with mpy-cross), a board config as /board.json and firmware_py/board_main.py as 
 
 from __future__ import annotations
 
+import json
 import subprocess
 import tempfile
 from pathlib import Path
 
 import firmware_py
+from protocol import fishlink
 from protocol.toolchain import FLASH_SKIP, StageError, find_tool, stage_firmware
 
 
@@ -31,6 +33,21 @@ def _tool(name: str) -> str:
     return found
 
 
+def link_state_now() -> dict:
+    """The fish's signing state (firmware_py.link_auth) with its clock at this host's time and no link ids."""
+    ts = fishlink.wall_timestamp()
+    return {"clock": [ts >> 24, ts & 0xFFFFFF], "links": []}
+
+
+def board_state_path(config: Path) -> str:
+    """Where the board config keeps the signing state (its link_state_file, or the firmware's default)."""
+    try:
+        path = json.loads(config.read_text()).get("link_state_file", "crankfish_link.json")
+    except (OSError, ValueError, AttributeError):
+        path = "crankfish_link.json"
+    return path if isinstance(path, str) and path else "crankfish_link.json"
+
+
 def flash(port: str, config: Path, compile_mpy: bool = False, march: str | None = None, resume: bool = False,
           reset: bool = True, timeout_s: float = 300, key: bytes | None = None) -> list[str]:
     """Copy the firmware and config (and a signing key, to :crankfish.key) to the board at `port`; returns what
@@ -49,6 +66,11 @@ def flash(port: str, config: Path, compile_mpy: bool = False, march: str | None 
             key_file.write_bytes(key)
             key_file.chmod(0o600)
             cmd += ["+", "fs", "cp", str(key_file), ":crankfish.key"]
+            # and the signing state, its clock now: a board flashed with a key in use takes no frame recorded
+            # more than 60 s before (without it its clock would start at 2015 and take any recording)
+            state_file = Path(tmp) / "crankfish_link.json"
+            state_file.write_text(json.dumps(link_state_now()))
+            cmd += ["+", "fs", "cp", str(state_file), ":" + board_state_path(config)]
         if reset:
             cmd += ["+", "reset"]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
@@ -58,5 +80,6 @@ def flash(port: str, config: Path, compile_mpy: bool = False, march: str | None 
         files = sum(1 for p in staged.rglob("*") if p.is_file())
     kind = "compiled (.mpy)" if compile_mpy else "source (.py)"
     return [f"copied {files} firmware files, {kind}, to :lib/firmware_py", f"copied {config} to :board.json",
-            "copied firmware_py/board_main.py to :main.py"] + (["copied the signing key to :crankfish.key"] if key
-                                                                else []) + (["reset the board"] if reset else [])
+            "copied firmware_py/board_main.py to :main.py"] + (
+        ["copied the signing key to :crankfish.key", f"set the signing clock to now in :{board_state_path(config)}"]
+        if key else []) + (["reset the board"] if reset else [])

@@ -31,6 +31,9 @@ def test_flash_to_a_virtual_board_then_run_the_flashed_copy(tmp_path, mpy):
                      *(["--mpy", "--march", "x64"] if mpy else []))
         assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (root / "crankfish.key").read_bytes() == key.read_bytes()  # the board's key file (/crankfish.key)
+    state = json.loads((root / "crankfish_link.json").read_text())  # its signing clock: now
+    clock = (state["clock"][0] << 24) | state["clock"][1]
+    assert state["links"] == [] and abs(clock - fishlink.wall_timestamp()) < 300 * 100_000
     lib = root / "lib" / "firmware_py"
     assert (root / "main.py").exists() and json.loads((root / "board.json").read_text())["hal"] == "board"
     suffix = ".mpy" if mpy else ".py"
@@ -112,3 +115,25 @@ def test_bench_firmware_device_runs_summarised_from_their_parts():
 def test_bench_firmware_device_errors_are_one_line(args, text):
     proc = bench(*args, timeout=120)
     assert proc.returncode != 0 and text in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_a_board_flashed_with_a_key_in_use_takes_no_frame_recorded_before(tmp_path):
+    """A new board flashed with an existing key started its signing clock at 2015: a SWIM recorded an hour
+    before was accepted and acted on. flash --key sets the clock to now (host_sdk.flash.link_state_now)."""
+    from host_sdk.flash import link_state_now
+
+    key = bytes(range(32))
+    hour_ago = fishlink.Signer(key, 1, clock=lambda: fishlink.wall_timestamp() - 3600 * 100_000)
+    recorded = fishlink.encode("COMMAND", seq=1, signer=hour_ago, token=7, command="SWIM", freq_mhz=1000)
+    work = tmp_path / "board"
+    work.mkdir()
+    (work / "crankfish_link.json").write_text(json.dumps(link_state_now()))  # what flash --key leaves
+    with LockstepSil(work, fish_key=key, host_signer=fishlink.Signer(key, 2)) as sil:
+        sil.run_until(1.0)
+        sil.send(recorded)
+        sil.run_until(2.0)
+        acks = {m.token: m for m in sil.messages("COMMAND_ACK")}
+        assert 7 not in acks and sil.messages("TELEMETRY")[-1].mode == 0
+        sil.command("SWIM", token=8, freq_mhz=1000)  # the key holder now
+        sil.run_until(2.5)
+        assert {m.token: m for m in sil.messages("COMMAND_ACK")}[8].result == 0

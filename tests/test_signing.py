@@ -466,3 +466,22 @@ def test_a_host_whose_clock_is_an_hour_behind_is_told_why_nothing_acts(tmp_path)
                                            clock=lambda: fishlink.wall_timestamp() - 3600 * 100_000)
         with pytest.raises(host_sdk.FishTimeoutError, match=r"the fish's signing clock is 36\d\d s ahead of this"):
             fish.stop()
+
+
+def test_a_keyed_fish_that_lost_its_signing_state_says_so(tmp_path):
+    """crankfish_link.json deleted or truncated: the fish's clock starts again at 2015 and a recorded frame may
+    act once; it gave no warning at all."""
+    for name, content in (("deleted", None), ("truncated", b'{"clock": [1, 2')):
+        work = tmp_path / name
+        work.mkdir()
+        if content is not None:
+            (work / "crankfish_link.json").write_bytes(content)
+        with LockstepSil(work, fish_key=KEY, host_signer=fishlink.Signer(KEY, 1)) as sil:
+            sil.run_until(1.2)
+            texts = [m.text for m in sil.messages("STATUS_TEXT")]
+            sil.command("STOP", token=1)  # admitted, it acts: the state is saved before
+            sil.run_until(1.5)
+        assert "signing clock lost: replay possible; flash the key" in texts, (name, texts)
+    with LockstepSil(tmp_path / "deleted", host_signer=fishlink.Signer(KEY, 1)) as sil:  # saved since: quiet
+        sil.run_until(1.2)
+        assert not any("signing clock lost" in m.text for m in sil.messages("STATUS_TEXT"))

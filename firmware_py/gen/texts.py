@@ -175,6 +175,7 @@ TEXTS = (
     'IMU_DIST_MRAD',
     'key: must be ',
     'key installed: link signed',
+    'signing clock lost: replay possible; flash the key',
     'host speaks another spec',
     'key removed: link unsigned',
     'unknown key action',
