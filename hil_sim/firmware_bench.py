@@ -181,14 +181,21 @@ def measure_instructions(cycles: tuple[int, int] = (1000, 2000), collections: in
     # which moves the rest (the cycle's heap frames then scan other holes: "2000 run" and "2000 run 0" were
     # 2.8M instructions apart)
     width = len(str(collections))
-    runs = [_instructions(["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width]) for n in cycles]
-    collected = _instructions(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections)])
-    stones = [_instructions([str(PYSTONE), str(n)]) for n in loops]
+    jobs = [["-m", "firmware_py.selftest_cycle", str(n), "run", "0" * width] for n in cycles]
+    jobs.append(["-m", "firmware_py.selftest_cycle", str(long), "run", str(collections)])
+    jobs += [[str(PYSTONE), str(n)] for n in loops]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as pool:  # counts, not times: two at once change none of them
+        distribution = pool.submit(cycle_distribution, window)  # the longest first
+        counted = list(pool.map(_instructions, jobs))
+        distributed = distribution.result()
+    runs, collected, stones = counted[:2], counted[2], counted[3:]
     collect = (collected - runs[1]) / collections
     cycle = (runs[1] - runs[0]) / (long - short) - collect / GC_EVERY
     return {"cycle_instructions": cycle, "gc_collect_instructions": collect,
             "pystone_instructions": (stones[1] - stones[0]) / (3 * (loops[1] - loops[0])),  # 3 runs of LOOPS
-            **cycle_distribution(window)}
+            **distributed}
 
 
 def _events(args: list[str]) -> dict[str, int]:

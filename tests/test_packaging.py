@@ -126,6 +126,7 @@ def test_the_micropython_codec_benchmark_still_runs():
 
 
 @pytest.mark.wall_clock  # it runs a CPU-bound process beside itself
+@pytest.mark.timeout(400)  # six runs under callgrind, the window of 1000 single cycles: 60-110 s, its own bound
 def test_bench_firmware_projects_the_boards_from_instruction_counts_too(tmp_path):
     """`crankfish bench firmware --instructions`: callgrind's counts of a cycle, of a collection and of a pystone
     on the unix port, and each board's cycle from their ratio (no timing in it: the same figures on a busy
