@@ -111,6 +111,15 @@ class _Heartbeat:
         self._thread.join(timeout=2)
 
 
+def _why(exc: BaseException) -> str:
+    """The reason an open failed, once: pyserial wraps the OSError ("could not open port X: [Errno 2] No such
+    file or directory: 'X'", the port named twice and the errno too)."""
+    text = getattr(exc, "strerror", None) or str(exc)
+    if "[Errno" in text and "] " in text:
+        text = text.split("] ", 1)[1].split(": '", 1)[0]
+    return text
+
+
 def check_socket_url(url: str) -> None:
     """A socket:// URL names a host and a port, and the host resolves: ValueError (no port) or LinkError (no
     such host) naming it, instead of what pyserial says (a TypeError's text for a missing port)."""
@@ -145,7 +154,7 @@ class SerialLink:
         try:
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.02)
         except (serial.SerialException, ValueError, OSError) as exc:
-            raise LinkError(f"cannot open {url}: {exc}") from None
+            raise LinkError(f"cannot open {url}: {_why(exc)}") from None
         self.stream = fishlink.LinkStream(sender="FISH", key=signer.key if signer is not None else None)
         self.signer = signer
         self.seq = 0

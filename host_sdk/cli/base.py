@@ -32,7 +32,15 @@ class Finite(click.FloatRange):
 
 # the spec's limits as the options' ranges (one definition: protocol/fishlink.json "limits"); the fish's own
 # FREQ_MAX (its parameter, what its servos can turn) is checked by the SDK against the fish itself
-FREQ_HZ = Finite(units.LIMITS["freq_hz"]["min"], units.LIMITS["freq_hz"]["max"], min_open=True)
+class FreqHz(Finite):
+    """A tail-beat frequency: the help and the errors name the fish's FREQ_MAX, what it takes (1 Hz by default),
+    not only the protocol's ceiling, which no fish of ours reaches."""
+
+    def _describe_range(self) -> str:
+        return f"0<x<=FREQ_MAX (the fish's parameter: 1 Hz by default, {self.max:g} Hz at most)"
+
+
+FREQ_HZ = FreqHz(units.LIMITS["freq_hz"]["min"], units.LIMITS["freq_hz"]["max"], min_open=True)
 _THETA2_DEG = math.degrees(units.LIMITS["theta2_rad"]["max"])
 THETA2_DEG = Finite(-round(_THETA2_DEG, 3), round(_THETA2_DEG, 3))
 
@@ -184,14 +192,22 @@ def status_line(fish: client.Fish) -> str:
     if mode == "HEADING" and fish.heading_samples:
         parts[-1] += f" (target {math.degrees(fish.heading_samples[-1].si('target_mrad')):+6.1f})"
     parts += [f"theta2 {math.degrees(t.si('theta2_mrad')):+6.1f} deg",
-              f"loads {100 * t.si('load1_permille'):3.0f}/{100 * t.si('load2_permille'):3.0f} %",
+              f"loads {_percent(t.si('load1_permille')):3d}/{_percent(t.si('load2_permille')):3d} %",
               f"battery {t.si('voltage_mv'):5.2f} V"]
     faults = t.enum_flags("fault_flags")
     parts.append("faults " + (",".join(faults) if faults else "none"))
     q = fish.link_quality()
-    parts.append(f"link {100 * q['received_share']:.0f} %" + (f" ({q['lost']} lost, {q['crc_errors']} bad)"
-                                                              if q["lost"] or q["crc_errors"] else ""))
+    heard = f"{100 * q['received_share']:.0f} %" + (f" ({q['lost']} lost, {q['crc_errors']} bad)"
+                                                     if q["lost"] or q["crc_errors"] else "")
+    # the share is of the fish's frames heard here; LINK_LOSS is the fish not hearing its host: both are the link
+    parts.append(f"link LOST (the fish's LINK_LOSS; {heard} of its frames heard here)" if "LINK_LOSS" in faults
+                 else f"link {heard}")
     return "  ".join(parts)
+
+
+def _percent(fraction: float) -> int:
+    """A share as a whole percent (an int: a load of -0.001 is 0 %, never "-0 %")."""
+    return int(round(100 * fraction))
 
 
 def print_status(fish: client.Fish) -> None:

@@ -20,7 +20,7 @@ from pathlib import Path
 import click
 
 from host_sdk import client
-from host_sdk.cli.base import cli, connect, foxglove_option, port_options, start_foxglove, status_line
+from host_sdk.cli.base import THETA2_DEG, cli, connect, foxglove_option, port_options, start_foxglove, status_line
 from host_sdk.cli.drive_cmds import params_table
 
 HELP = """commands (angles in degrees, frequencies in Hz):
@@ -76,6 +76,8 @@ def parse(line: str) -> tuple[str, Callable[[client.Fish], str]] | None:
     if verb == "turn":
         arity(1, 2)
         deg = _number(args[0], "theta2")
+        if abs(deg) > THETA2_DEG.max:  # said in the degrees it was typed in (the SDK's error is in radians)
+            raise ConsoleError(f"theta2: {deg:g} deg is beyond +-{THETA2_DEG.max:g} deg")
         f = _number(args[1], "frequency") if len(args) > 1 else 1.0
         return verb, lambda fish: (fish.turn(math.radians(deg), f), f"turning, theta2 {deg:g} deg at {f:g} Hz")[1]
     if verb == "heading":
