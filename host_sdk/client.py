@@ -18,18 +18,31 @@ Signing (protocol/README.md 3.1): `connect(url, key=PATH_or_bytes, link_id=N)` s
 every frame of the fish; one with a bad signature or a replayed timestamp raises `FishAuthError`, and so does a
 fish without a key, at connect, unless `allow_unsigned=True`. Without a key a keyed fish can be watched, not
 commanded (commands raise `FishAuthError` at once: the fish would refuse them silently).
+
+A link that fails (a board reset re-enumerates its USB serial, a bridge restarts) raises `LinkError`; with
+`connect(url, reconnect=True)` (or a number of seconds) the waits open it again and wait for the fish instead,
+`fish.on_link(callback)` hears "lost" and "back"; `fish.reconnect()` does it by hand. A command sent while the
+link is down still raises: the fish did not get it.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from host_sdk import transports
-from host_sdk.errors import CommandRejectedError, FishAuthError, FishError, FishTimeoutError, SpecMismatchError
+from host_sdk.errors import (
+    CommandRejectedError,
+    FishAuthError,
+    FishError,
+    FishTimeoutError,
+    LinkError,
+    SpecMismatchError,
+)
 from protocol import fishlink, units
 
 __all__ = ["CommandRejectedError", "Fish", "FishAuthError", "FishError", "FishParams", "FishTimeoutError",
@@ -39,6 +52,8 @@ REASONS = {v: k for k, v in fishlink.ENUMS["REASON"].items()}
 RESULTS = {v: k for k, v in fishlink.ENUMS["RESULT"].items()}
 _TIME_RESOLUTION_S = 1e-6  # what is left of a wait below this is no time at all (sim time is in whole us)
 _STEP_S = 0.1  # a wait lets the fish's time pass in steps of this, handling its messages in between
+RECONNECT_S = 60.0  # connect(reconnect=True): how long a lost link is tried again before it is given up
+RETRY_S = 0.5  # a port that is not back is tried again this often
 
 
 class FishParams:
@@ -100,8 +115,14 @@ class Fish:
     """A connected fish. Use as a context manager; `close()` stops a simulated one."""
 
     def __init__(self, link: transports.Link, timeout_s: float = 5.0, key: bytes | None = None,
-                 allow_unsigned: bool = False):
+                 allow_unsigned: bool = False, reconnect: bool | float = False):
+        """`reconnect`: when the link fails (the port vanished), reopen it and wait for the fish, up to
+        RECONNECT_S seconds (or this many), instead of raising LinkError; on_link() callbacks hear of it."""
         self.link = link
+        self.reconnect_s = (RECONNECT_S if reconnect is True else float(reconnect)) if reconnect else None
+        self._reconnecting = False
+        self._link_callbacks: list[Callable[[str, str], None]] = []
+        self.reconnects = 0
         self.key = key
         self.allow_unsigned = allow_unsigned
         self.auth_refused = 0  # frames from the fish dropped by signing
@@ -127,8 +148,66 @@ class Fish:
         self._token = (self._token + 1) & 0xFFFF
         return self._token
 
+    # -- a link that comes back -------------------------------------------------------------------------
+    def on_link(self, callback: Callable[[str, str], None]) -> None:
+        """callback(event, detail) when the link is lost ("lost", why) and back ("back", the fish's state)."""
+        self._link_callbacks.append(callback)
+
+    def _emit(self, event: str, detail: str) -> None:
+        for callback in self._link_callbacks:
+            callback(event, detail)
+
+    def reconnect(self, timeout_s: float = RECONNECT_S) -> None:
+        """Open the link again and wait for the fish's heartbeat (a board reset re-enumerates its USB serial; the
+        fish comes back from its boot): tried every RETRY_S; FishTimeoutError if it is not back in timeout_s."""
+        reopen = getattr(self.link, "reopen", None)
+        if reopen is None:
+            raise LinkError("this link cannot be opened again")
+        _seconds("timeout_s", timeout_s)
+        end = time.monotonic() + timeout_s
+        was, self._reconnecting = self._reconnecting, True
+        try:
+            while True:
+                try:
+                    reopen()
+                    self.heartbeat = None
+                    self._wait_heartbeat()
+                    break
+                except (LinkError, FishTimeoutError) as exc:
+                    if time.monotonic() > end:
+                        raise FishTimeoutError(f"the link did not come back within {timeout_s:g} s: {exc}") from None
+                time.sleep(RETRY_S)
+        finally:
+            self._reconnecting = was
+        self.reconnects += 1
+        self.last_telemetry_s = self.link.now_s()  # silence is counted from the link's return
+        hb = self.heartbeat
+        self._emit("back", f"{hb.enum_name('mode')}, up {hb.uptime_ms / 1000:.1f} s"
+                   + (" (it rebooted)" if hb.uptime_ms < 60_000 else ""))
+
+    def _recover(self, exc: LinkError) -> bool:
+        """A failed link while reconnect is on: reconnect (True), else False (the caller raises)."""
+        if self.reconnect_s is None or self._reconnecting:
+            return False
+        self._emit("lost", str(exc))
+        self.reconnect(self.reconnect_s)
+        return True
+
+    def _advance(self, seconds: float) -> None:
+        """The link's time passes (reading meanwhile); a failed link is reconnected when reconnect is on."""
+        try:
+            self.link.advance(seconds)
+        except LinkError as exc:
+            if not self._recover(exc):
+                raise
+
     def _pump(self, timeout_s: float) -> list[fishlink.Message]:
-        msgs = self.link.poll(timeout_s)
+        try:
+            msgs = self.link.poll(timeout_s)
+        except LinkError as exc:
+            if not self._recover(exc):
+                raise
+            return []
         bad = None
         if self.key is not None:
             kept = []
@@ -388,7 +467,7 @@ class Fish:
         _seconds("seconds", seconds)
         end = self.link.now_s() + seconds
         while end - self.link.now_s() > _TIME_RESOLUTION_S:  # sim time moves in whole microseconds
-            self.link.advance(min(_STEP_S, end - self.link.now_s()))
+            self._advance(min(_STEP_S, end - self.link.now_s()))
             self._drain()
 
     def wait_until(self, predicate: Callable[[Fish], bool], timeout_s: float) -> None:
@@ -397,7 +476,7 @@ class Fish:
         while not predicate(self):
             if self.link.now_s() > end:
                 raise FishTimeoutError(f"condition not met within {timeout_s} s")
-            self.link.advance(0.05)
+            self._advance(0.05)
             self._drain()
 
     def telemetry(self, timeout_s: float | None = None) -> Iterator[fishlink.Message]:
@@ -473,7 +552,7 @@ def load_key(key: str | os.PathLike[str] | bytes) -> bytes:
 
 
 def connect(url: str, timeout_s: float = 5.0, key: str | os.PathLike[str] | bytes | None = None, link_id: int = 1,
-            allow_unsigned: bool = False, **options: Any) -> Fish:
+            allow_unsigned: bool = False, reconnect: bool | float = False, **options: Any) -> Fish:
     """Connect to a fish at `url` (see the module docstring); with `key` (bytes or a key file) every frame is
     signed under `link_id` and the fish's frames must be signed with it. Other options go to the transport
     (`baudrate=` for a serial port). ValueError for a bad URL or key, FishError if it cannot be opened or does
@@ -482,7 +561,8 @@ def connect(url: str, timeout_s: float = 5.0, key: str | os.PathLike[str] | byte
     signer = fishlink.Signer(load_key(key), link_id) if key is not None else None
     link = transports.open_link(url, **options, **({"signer": signer} if signer is not None else {}))
     try:
-        return Fish(link, timeout_s, key=signer.key if signer is not None else None, allow_unsigned=allow_unsigned)
+        return Fish(link, timeout_s, key=signer.key if signer is not None else None, allow_unsigned=allow_unsigned,
+                    reconnect=reconnect)
     except BaseException:
         link.close()
         raise

@@ -22,6 +22,7 @@ the fish on one end with `side="FISH"`).
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -103,8 +104,8 @@ class _Heartbeat:
             try:
                 self._link.send("HEARTBEAT", spec_version_major=fishlink.VERSION[0],
                                 spec_version_minor=fishlink.VERSION[1], spec_hash=fishlink.SPEC_HASH)
-            except Exception:  # noqa: BLE001 - the port went away; the next call reports it
-                return
+            except Exception:  # noqa: BLE001 - the port went away: the next read reports it; beats go on once
+                continue  # it is open again (Fish.reconnect)
 
     def stop(self) -> None:
         self._stop.set()
@@ -148,13 +149,10 @@ class SerialLink:
 
     def __init__(self, url: str, baudrate: int = 921600, heartbeat: bool = True,
                  signer: fishlink.Signer | None = None):
-        import serial
-
         check_socket_url(url)
-        try:
-            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.02)
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise LinkError(f"cannot open {url}: {_why(exc)}") from None
+        self.url = url
+        self.baudrate = baudrate
+        self.port = self._open()
         self.stream = fishlink.LinkStream(sender="FISH", key=signer.key if signer is not None else None)
         self.signer = signer
         self.seq = 0
@@ -162,21 +160,47 @@ class SerialLink:
         self._held: list[fishlink.Message] = []  # read while advancing, handed out by the next poll
         self._beat = _Heartbeat(self) if heartbeat else None
 
+    def _open(self) -> Any:
+        import serial
+
+        try:
+            return serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0.02)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise LinkError(f"cannot open {self.url}: {_why(exc)}") from None
+
+    def reopen(self) -> None:
+        """Close the port and open it again (a board reset re-enumerates its USB serial, a bridge restarts):
+        LinkError while it is not back. The frames half read are the old link's: the stream starts afresh."""
+        with self.lock:
+            with contextlib.suppress(OSError, ValueError):
+                self.port.close()
+            self.port = self._open()
+            self.stream = fishlink.LinkStream(sender="FISH", key=self.stream.key)
+            self._held = []
+
     def send(self, message: str, /, **fields: Any) -> None:
         with self.lock:
             frame = fishlink.encode(message, seq=self.seq, sender=self.sender, signer=self.signer, **fields)
             self.seq = (self.seq + 1) & 0xFF
-            self.port.write(frame)
+            self._write(frame)
 
     def send_bytes(self, data: bytes) -> None:
         """Raw bytes to the fish (a frame built by hand)."""
         with self.lock:
+            self._write(data)
+
+    def _write(self, data: bytes) -> None:
+        try:
             self.port.write(data)
+        except (OSError, ValueError) as exc:  # serial.SerialException is an OSError; a closed port ValueError...
+            raise LinkError(f"the link failed: {exc}") from None
+        except Exception as exc:  # noqa: BLE001 - ...or pyserial's PortNotOpenError
+            raise LinkError(f"the link failed: {exc}") from None
 
     def _read(self) -> list[fishlink.Message]:
         try:
             data = self.port.read(4096)
-        except (OSError, ValueError) as exc:  # serial.SerialException is an OSError
+        except Exception as exc:  # noqa: BLE001 - SerialException (an OSError), a closed port's, any: the link
             raise LinkError(f"the link failed: {exc}") from None
         return self.stream.feed(data) if data else []
 

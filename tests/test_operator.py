@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import termios
+import threading
 import time
 from pathlib import Path
 
@@ -560,3 +561,64 @@ def test_every_crankfish_command_in_the_readme_exists_with_its_options():
                     assert word.split("=")[0] in options, f"README: {line!r}: no option {word}"
             checked += 1
     assert checked >= 25, checked
+
+
+# -- a link that comes back (issue 36 item 12) -----------------------------------------------------------------
+def _restart_later(tmp_path: Path, delay_s: float, into: list) -> threading.Thread:
+    """A new `sim serve` on the same link path after delay_s (a board reset re-enumerating its USB serial)."""
+    def start() -> None:
+        time.sleep(delay_s)
+        into.append(Served(tmp_path))
+
+    thread = threading.Thread(target=start, daemon=True)
+    thread.start()
+    return thread
+
+
+@pytest.mark.wall_clock
+def test_the_sdk_reconnects_when_the_port_vanishes_and_comes_back(tmp_path):
+    """The port went away and came back: the SDK raised LinkError ("device reports readiness to read but
+    returned no data") and stayed dead. connect(..., reconnect=True) opens it again and waits for the fish."""
+    first = Served(tmp_path)
+    again: list = []
+    events: list = []
+    try:
+        with host_sdk.connect(str(first.link), reconnect=30) as fish:
+            fish.on_link(lambda event, detail: events.append((event, detail)))
+            fish.wait(1.0)
+            first.close()  # the port vanishes
+            thread = _restart_later(tmp_path, 1.0, again)
+            fish.wait_until(lambda f: f.reconnects >= 1, timeout_s=40)
+            thread.join(timeout=30)
+            count = fish.telemetry_count
+            fish.wait(1.0)
+            assert fish.telemetry_count > count + 5  # telemetry flows again
+    finally:
+        for s in again:
+            s.close()
+    assert [e for e, _ in events] == ["lost", "back"], events
+    assert "rebooted" in events[1][1] and "IDLE" in events[1][1]
+
+
+@pytest.mark.wall_clock
+def test_an_attached_swim_says_link_lost_reconnecting_and_comes_back(tmp_path):
+    """`crankfish swim --for` died with "internal error: LinkError" when the port vanished."""
+    first = Served(tmp_path)
+    again: list = []
+    try:
+        proc = subprocess.Popen([*CLI, "swim", "--port", str(first.link), "--freq-hz", "1", "--for", "12"],
+                                cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(3.0)
+        first.close()
+        thread = _restart_later(tmp_path, 1.0, again)
+        out, err = proc.communicate(timeout=90)
+        thread.join(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for s in again:
+            s.close()
+    text = out + err
+    assert "link lost: " in text and "reconnecting" in text and "link back: IDLE" in text, text
+    assert "internal error" not in text and proc.returncode == 0, text
+    assert "stopped after 12 s" in text, text

@@ -24,6 +24,7 @@ from host_sdk.cli import (  # noqa: F401
     sim_cmds,
 )
 from host_sdk.cli.base import CliError, cli
+from host_sdk.errors import FishError
 
 __all__ = ["CliError", "cli", "main"]
 
@@ -48,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except click.ClickException as exc:
         click.echo(f"crankfish: error: {exc.format_message()}", err=True)
+        return 1
+    except FishError as exc:  # a link lost where nobody caught it: the reason, one line, never "internal"
+        click.echo(f"crankfish: error: {exc}", err=True)
         return 1
     except subprocess.TimeoutExpired as exc:
         click.echo(f"crankfish: error: {exc.cmd[0]} timed out after {exc.timeout} s", err=True)

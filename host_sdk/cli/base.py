@@ -128,8 +128,9 @@ def port_options(f):
 
 
 def connect(port: str, timeout_s: float, key: str | bytes | None = None, allow_unsigned: bool | None = None,
-            link_id: int | None = None) -> client.Fish:
-    """The fish at --port, signing as --key / --link-id say (the keyword arguments override them)."""
+            link_id: int | None = None, reconnect: bool = False) -> client.Fish:
+    """The fish at --port, signing as --key / --link-id say (the keyword arguments override them); `reconnect`:
+    a lost link is opened again (commands that stay attached: the console, swim/turn/heading)."""
     ctx_key, ctx_link_id, ctx_allow = click.get_current_context().meta.get(_SIGNING, (None, 1, False))
     key = key if key is not None else ctx_key
     allow = ctx_allow if allow_unsigned is None else allow_unsigned
@@ -139,7 +140,8 @@ def connect(port: str, timeout_s: float, key: str | bytes | None = None, allow_u
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--key") from None
     try:
-        return client.connect(port, timeout_s=timeout_s, key=secret, link_id=link_id, allow_unsigned=allow)
+        return client.connect(port, timeout_s=timeout_s, key=secret, link_id=link_id, allow_unsigned=allow,
+                              reconnect=reconnect)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--port") from None
     except client.FishError as exc:

@@ -252,11 +252,13 @@ def console_cmd(port: str, timeout_s: float, foxglove: str | None, history_file:
     fish's messages as they arrive. Ctrl-C stops the fish; Ctrl-D or `quit` stops it and exits."""
     live = start_foxglove(foxglove)
     try:
-        with connect(_realtime(port), timeout_s) as fish:
+        with connect(_realtime(port), timeout_s, reconnect=True) as fish:
             if live is not None:
                 live.attach(fish)
             interactive = sys.stdin.isatty() and sys.stdout.isatty()
             echo = print if interactive else click.echo
+            fish.on_link(lambda event, detail: echo(f"link lost: {detail}; reconnecting" if event == "lost"
+                                                    else f"link back: {detail}"))
             worker = FishWorker(fish, echo)
             click.echo(f"connected to {port}: {worker.status}")
             click.echo("type help for the commands; Ctrl-C stops the fish, Ctrl-D leaves")

@@ -68,6 +68,11 @@ class StatusDisplay:
                 click.echo(line)
                 self._last_line_s = now
 
+    def link_event(self, event: str, detail: str) -> None:
+        """The link lost ("link lost: why, reconnecting") or back ("link back: the fish's state")."""
+        self._clear()
+        click.echo(f"link lost: {detail}; reconnecting" if event == "lost" else f"link back: {detail}")
+
     def _clear(self) -> None:
         if self.tty and self._drawn:
             click.echo("\r\x1b[2K", nl=False)
@@ -85,7 +90,7 @@ def attached(port: str, timeout_s: float, action: Callable[[client.Fish], None],
     SIGTERM or `for_s` of the fish's time; then STOP, and the state after it. With `detach`, return at once."""
     live = start_foxglove(foxglove)
     try:
-        with connect(port, timeout_s) as fish:
+        with connect(port, timeout_s, reconnect=not detach) as fish:
             if live is not None:
                 live.attach(fish)
             try:
@@ -108,6 +113,7 @@ def attached(port: str, timeout_s: float, action: Callable[[client.Fish], None],
 
 def _hold(fish: client.Fish, for_s: float | None, timeout_s: float) -> None:
     display = StatusDisplay(fish)
+    fish.on_link(display.link_event)
     end = None if for_s is None else fish.link.now_s() + for_s
     why_stop = "Ctrl-C"
     with interrupted() as done:
