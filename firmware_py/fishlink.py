@@ -191,6 +191,11 @@ class LinkReceiver(FrameReceiver):
             self.msg_id = b[i + 5]
             return self.msg_id
 
+    def unread_signature(self):
+        """The last frame's signature block failed: its bytes are scanned again as the stream (a frame cut inside
+        its signature took the next frame's first bytes as the rest of it, and swallowed that frame)."""
+        self.r = self.frame_start + self.frame_len - SIG_LEN
+
     def decode_into(self, msg):
         """Unpack the last message's payload into msg (of the class whose MSG_ID poll_message returned)."""
         if msg.MSG_ID != self.msg_id:

@@ -3,11 +3,13 @@ timestamp accepted per link id, and the verdict on every host frame.
 
 With a key (state KEYED) a host frame is admitted only if it is signed, its signature is good and its timestamp
 is newer than the last accepted from its link id (a link id not seen yet: newer than the fish's clock less 60
-s); anything else is refused (never acted on, never keeping the link alive), counted, and reported by one
-STATUS_TEXT at most every TEXT_EVERY_MS. At most VERIFY_PER_CYCLE signatures are checked a cycle, so a flood of
-signed-looking frames costs bounded time. The fish's clock runs with its uptime and jumps to any newer
-timestamp it accepts; with the per-link timestamps it is saved at once when a command, parameter write or key
-change is admitted (before it acts) and otherwise at most every PERSIST_EVERY_MS, so after a reboot only newer
+s, and than any link id forgotten to make room), and, once a frame set the clock this boot, not more than 60 s
+ahead of it; anything else is refused (never acted on, never keeping the link alive), counted, and reported by
+one STATUS_TEXT at most every TEXT_EVERY_MS. At most VERIFY_PER_CYCLE signatures are checked a cycle (and
+STOP_VERIFY_PER_CYCLE more for STOP-shaped frames), so a flood of signed-looking frames costs bounded time and
+never drowns a STOP. The fish's clock runs with its uptime and jumps to any newer timestamp it accepts; with the
+per-link timestamps it is saved when a command, parameter write or key change is admitted (before it acts; not
+more often than PERSIST_MIN_MS) and otherwise at most every PERSIST_EVERY_MS, so after a reboot only newer
 frames are admitted. A key file that cannot be read locks the link (LOCKED: everything refused) until a key is
 flashed. Without a key (NONE) the fish takes every frame, as fishlink 2 did.
 """
@@ -22,6 +24,10 @@ VERIFY_PER_CYCLE = 16
 STOP_VERIFY_PER_CYCLE = 16
 STOP_BYTE_AT = fl.HEADER_LEN + 2  # COMMAND: token u16, then command u8 (tests/test_signing.py checks it)
 PERSIST_EVERY_MS = 10000
+# an acting frame (command, parameter write) is saved before it acts, but not more often than this: every SWIM of
+# a UI sending ten a second was a flash write in the cycle (wear); the ones admitted within it are saved at its
+# end, so a power cut inside it leaves them (the host's latest commands) replayable once. KEY_SET: always at once.
+PERSIST_MIN_MS = 1000
 TEXT_EVERY_MS = 5000
 # verdicts
 OK = 0
@@ -60,9 +66,11 @@ class LinkAuth:
         self.block = bytearray(7)  # LINK_ID and TIMESTAMP of the last admitted frame (the key wrap needs them)
         self.verifies_left = VERIFY_PER_CYCLE
         self.stop_verifies_left = STOP_VERIFY_PER_CYCLE
+        self.last_refused = OK  # the verdict of the last refusal
         self.dirty = False
+        self.act_pending = False  # an acting frame admitted, not saved yet (PERSIST_MIN_MS)
         self.persist_failed = False
-        self._persist_ms = 0
+        self._persist_ms = PERSIST_MIN_MS  # the first acting frame is saved at once
         self._text_ms = 0
         self.boot_errors = []
 
@@ -120,7 +128,8 @@ class LinkAuth:
         self.verifies_left = VERIFY_PER_CYCLE
         self.stop_verifies_left = STOP_VERIFY_PER_CYCLE
         self._persist_ms += step_ms
-        if self.dirty and self._persist_ms >= PERSIST_EVERY_MS:
+        if self.dirty and (self._persist_ms >= PERSIST_EVERY_MS or (self.act_pending
+                                                                   and self._persist_ms >= PERSIST_MIN_MS)):
             self.persist()
         self._text_ms += step_ms
         if self._text_ms >= TEXT_EVERY_MS:
@@ -183,7 +192,10 @@ class LinkAuth:
             self.block[j] = buf[at + j]
         self.dirty = True
         if mid in _ACTS:
-            self.persist()  # before it acts: after a power cut it cannot be replayed
+            if mid == fl.KeySet.MSG_ID or self._persist_ms >= PERSIST_MIN_MS:
+                self.persist()  # before it acts: after a power cut it cannot be replayed
+            else:
+                self.act_pending = True  # saved at PERSIST_MIN_MS (tick)
         return True
 
     def _new_link_fresh(self, hi, lo):
@@ -207,6 +219,7 @@ class LinkAuth:
         return newer(hi, lo, ceil_hi, ceil_lo)
 
     def _refuse(self, verdict):
+        self.last_refused = verdict
         self.rejected = (self.rejected + 1) & 0xFFFF
         self.counts[verdict] += 1
         return False
@@ -234,8 +247,9 @@ class LinkAuth:
 
     def persist(self):
         """Save the clock and the per-link timestamps (allocates: at most once per PERSIST_EVERY_MS, and on
-        commands)."""
+        commands: at most once per PERSIST_MIN_MS)."""
         self._persist_ms = 0
+        self.act_pending = False
         if self.store is None:
             return
         links = []

@@ -10,6 +10,7 @@ and fresh, are acted on or keep the link alive."""
 
 from firmware_py.fishlink import LinkReceiver
 from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.link_auth import BAD_SIGNATURE
 from firmware_py.timebase import age_add
 
 RX_BUDGET = 2048  # bytes a cycle: 205 kB/s at 100 Hz, more than a 921600 baud UART carries
@@ -67,6 +68,8 @@ class LinkServer:
     def _handle(self, mid):
         rx = self.rx
         if not self.auth.admit(rx.buf, rx.frame_start, rx.frame_len, rx.signed, mid):
+            if rx.signed and self.auth.last_refused == BAD_SIGNATURE:
+                rx.unread_signature()
             return
         if mid == fl.Heartbeat.MSG_ID:
             hb = rx.decode_into(self.m_hb)

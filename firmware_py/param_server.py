@@ -6,6 +6,7 @@ from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.units import to_milli
 
 PER_CYCLE = 2  # PARAM_VALUE frames sent per cycle while a list is streaming
+LISTS_QUEUED = 4  # PARAM_LISTs that wait for the one streaming (a second one cut the first short: 6 of 21 values)
 
 
 class ParamServer:
@@ -15,6 +16,8 @@ class ParamServer:
         self.m_val = fl.ParamValue()
         self._queue = -1  # next index to send for PARAM_LIST, or -1
         self._token = 0
+        self._waiting = [0] * LISTS_QUEUED  # the tokens of the lists that wait, in order
+        self._n_waiting = 0
 
     def _index(self, index, name_field):
         if index >= 0:
@@ -61,8 +64,18 @@ class ParamServer:
         self.send_value(k, s.token)
 
     def on_list(self, m):
-        self._token = m.token
-        self._queue = 0
+        """Stream the table under m.token; while another list streams, after it (LISTS_QUEUED at most: a host
+        asking more often than that is answered for its latest ones)."""
+        if self._queue < 0:
+            self._token = m.token
+            self._queue = 0
+            return
+        if self._n_waiting == LISTS_QUEUED:
+            for k in range(LISTS_QUEUED - 1):
+                self._waiting[k] = self._waiting[k + 1]
+            self._n_waiting -= 1
+        self._waiting[self._n_waiting] = m.token
+        self._n_waiting += 1
 
     def on_store(self, s, writable):
         rid = fl.ParamStore.MSG_ID
@@ -96,4 +109,10 @@ class ParamServer:
             self._queue += 1
             if self._queue >= len(self.params):
                 self._queue = -1
+                if self._n_waiting:
+                    self._token = self._waiting[0]
+                    self._queue = 0
+                    for k in range(self._n_waiting - 1):
+                        self._waiting[k] = self._waiting[k + 1]
+                    self._n_waiting -= 1
                 return

@@ -6,12 +6,18 @@ that fails, or it stops obeying again within REARM_WINDOW_MS, it is reported sto
 fish goes to FAILSAFE) with the cause. Hardware errors are not its business: the failsafe monitor trips on them
 (a servo with a hardware error needs a reboot and CLEAR_FAULT)."""
 
-from firmware_py.dxl_master import WATCHDOG_TRIPPED
+from firmware_py.dxl_master import BUS_WATCHDOG_20MS, WATCHDOG_TRIPPED
 from firmware_py.gen import fishlink_msgs as fl
 from firmware_py.gen.dxl_consts import MODE_POSITION, MODE_VELOCITY
 from firmware_py.timebase import AGE_MAX_MS, age_add
 
 REARM_WINDOW_MS = 10000  # a second stop within this long after a re-arm is a fault, not a hiccup
+# ... except a Bus Watchdog that ran out while the board itself stalled (the cycle came after more than the
+# watchdog's time): the servos did what they must, the re-arm is not counted against them (two 1.5 s stalls of
+# the board 5 s apart ended in SERVO_STOPPED); STALL_GRACE cycles after such a gap
+BUS_WATCHDOG_MS = BUS_WATCHDOG_20MS * 20
+STALL_GRACE = 3
+WATCHDOG_WHY = "bus watchdog ran out"
 MIN_GOAL_LSB = 20  # below this Goal Velocity (0.08 Hz) a motor standing still is not disobeying
 FOLLOW_FRACTION = 4  # turning at less than a quarter of the goal velocity is not following it
 POSITION_SLACK = 300  # pulses (0.46 rad) a position-mode servo may lag its goal
@@ -41,6 +47,7 @@ class ServoSupervisor:
         # what was read since the last TELEMETRY took it, in SERVO_STATE's places: bit k servo k's torque read off,
         # bit 2 + k its Bus Watchdog read tripped (a servo re-armed in the cycle that saw it is still reported)
         self.faults_seen = 0
+        self.stall_grace = 0  # cycles left after a stall of the board itself (a watchdog trip then is excused)
 
     def _problem(self, k, goal):
         """Why servo k is not doing what it was told, or None; `goal` is its goal register this cycle."""
@@ -50,7 +57,7 @@ class ServoSupervisor:
             return "torque off (rebooted or browned out)"
         if m.watchdog[k] == WATCHDOG_TRIPPED:
             self.faults_seen |= 4 << k
-            return "bus watchdog ran out"
+            return WATCHDOG_WHY
         if self.stall_ms[k] >= self._values[self._stall_ms_i]:
             return "not following its goal " + str(goal) + " (jammed?)"
         return None
@@ -77,6 +84,10 @@ class ServoSupervisor:
         """After this cycle's state read, with the goals of the last write. Returns FAULT_SERVO_STOPPED if a
         servo is (newly or still) stopped, else 0."""
         self.recovered = False
+        if step_ms >= BUS_WATCHDOG_MS:
+            self.stall_grace = STALL_GRACE
+        elif self.stall_grace:
+            self.stall_grace -= 1
         if not self.enabled:
             return self.stopped and fl.FAULT_SERVO_STOPPED
         k = -1
@@ -101,11 +112,14 @@ class ServoSupervisor:
     def _stopped(self, k, why):
         m = self.master
         name = "servo " + str(m.ids[k])
-        if self.since_rearm_ms[k] >= REARM_WINDOW_MS:
-            self.outbox.text(fl.SEVERITY_WARNING, name + ": " + why + ": re-arming")
+        excused = self.stall_grace > 0 and why == WATCHDOG_WHY  # the board stalled, not the servo
+        if self.since_rearm_ms[k] >= REARM_WINDOW_MS or excused:
+            self.outbox.text(fl.SEVERITY_WARNING, name + ": " + why + (" (the board stalled)" if excused else "")
+                             + ": re-arming")
             self.recovered = True
             self.rearms += 1
-            self.since_rearm_ms[k] = 0
+            if not excused:
+                self.since_rearm_ms[k] = 0
             self.stall_ms[k] = 0
             error = m.recover(k)
             if error is None:

@@ -37,6 +37,7 @@ KEYS = {"name", "doc", "kind", "duration_s", "window_s", "freq_hz", "steps", "fi
         "initial_pose", "host_heartbeat", "cause", "clock_start_before_wrap_s", "expect"}
 EXPECT_KEYS = {"mode", "cause", "within_s", "from_s", "keeps_swimming", "heading_error_rad", "flags"}
 RESULTS = ("ACCEPTED", "REJECTED", "UNSUPPORTED", "FAILED")
+STILL_RADPS = 0.5  # motor 1 slower than this (ground truth) stands still (a 1 Hz beat turns it at 6.3 rad/s)
 
 
 class ScenarioError(ValueError):
@@ -305,17 +306,18 @@ def evaluate(result: Result, spec: dict) -> dict:
     for bit in expect.get("flags", []):
         if not final_flags & fishlink.ENUMS["FAULT"][bit]:
             failures.append(f"{bit} not reported")
-    # telemetry never says swimming while motor 1 has stood still for a second
+    # telemetry never says swimming while motor 1 has stood still for a second and stands still still (a motor
+    # turning again at the frame, after a stall of the board that its Bus Watchdog stopped it for, is swimming)
     swimming = {modes["SYMMETRIC"], modes["ASYMMETRIC"], modes["HEADING"]}
     entered = None
-    t_truth, th1 = truth["t"], truth["theta1"]
+    t_truth, th1, omega1 = truth["t"], truth["theta1"], truth["omega1"]
     lies = 0
     for t, m in tel:
         if m.mode in swimming and m.freq_mhz > 0:
             entered = t if entered is None else entered
             if t - entered >= 1.0:
                 a, b = np.searchsorted(t_truth, [t - 1.0, t])
-                if b > a and np.ptp(th1[a:b]) < 0.3:
+                if b > a and np.ptp(th1[a:b]) < 0.3 and abs(omega1[b - 1]) < STILL_RADPS:
                     lies += 1
         else:
             entered = None

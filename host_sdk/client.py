@@ -98,6 +98,7 @@ class FishParams:
                                                "unit": msg.unit}
             if self._fish.link.now_s() > end:
                 raise FishTimeoutError(f"parameter list: {len(out)} of {count} after {self._fish.timeout_s} s")
+        self._fish._replies = [m for m in self._fish._replies if m.token != token]  # taken: not left behind
         return out
 
     def save(self) -> None:
