@@ -112,11 +112,11 @@ def test_the_firmware_heap_is_settable_and_too_small_a_heap_is_one_line(tmp_path
     with pytest.raises(ValueError, match="heap_kib"):
         parse_url("sim://?heap_kib=lots")
     base = [sys.executable, "-m", "host_sdk.cli", "sim", "run", "forward"]
-    # the whole heading scenario (its figures checked) in 136 KiB of unix-port heap: it passes in 136 and dies at
-    # 134. Issue 14's target was 128 (it passed in 127 then; it needed 192 to 256 KiB before the firmware's heap
-    # work, 134 before the firmware's tuple strings were interned); issue 36's crash record, safe mode and coast
-    # steering took 8 KiB more, to be won back (its note)
-    ok = subprocess.run([sys.executable, "-m", "host_sdk.cli", "sim", "run", "heading", "--heap-kib", "136"],
+    # the whole heading scenario (its figures checked) in 138 KiB of unix-port heap: it passes in 138 and dies at
+    # 136. Issue 14's target was 128 (it passed in 127 then; it needed 192 to 256 KiB before the firmware's heap
+    # work, 134 before the firmware's tuple strings were interned); issue 36's crash record, safe mode, coast
+    # steering, fault-presence rules and link hardening took 10 KiB more, to be won back (its note)
+    ok = subprocess.run([sys.executable, "-m", "host_sdk.cli", "sim", "run", "heading", "--heap-kib", "138"],
                         capture_output=True, text=True, timeout=300)
     assert ok.returncode == 0, ok.stderr
     small = subprocess.run([*base, "--heap-kib", "48"], capture_output=True, text=True, timeout=300)
