@@ -184,7 +184,7 @@ def test_console_on_a_terminal_drives_the_fish(served, tmp_path):
         term.expect("fish>")
         t0 = time.monotonic()
         for typed, answer in [("swim 1.0", "swimming at 1 Hz"), ("param HDG_KP 2.5", r"HDG_KP = 2\.5"),
-                              ("turn 500", r"error: theta2_rad: [-\d.]+ is not in"),  # refused with the reason
+                              ("turn 500", r"error: theta2: 500 deg is beyond \+-90 deg"),  # in the degrees typed
                               ("backflip", "unknown command 'backflip'")]:
             term.type(typed + "\r")  # typed ahead is kept by the terminal until the prompt reads it
             term.expect(answer)  # (printed by the fish's thread: the next prompt may be drawn before or after it)
