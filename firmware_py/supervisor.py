@@ -114,8 +114,8 @@ class ServoSupervisor:
         name = "servo " + str(m.ids[k])
         excused = self.stall_grace > 0 and why == WATCHDOG_WHY  # the board stalled, not the servo
         if self.since_rearm_ms[k] >= REARM_WINDOW_MS or excused:
-            self.outbox.text(fl.SEVERITY_WARNING, name + ": " + why + (" (the board stalled)" if excused else "")
-                             + ": re-arming")
+            # (a STATUS_TEXT is cut at 50 characters: "servo 1: bus watchdog ran out: re-arming (stall)" is 48)
+            self.outbox.text(fl.SEVERITY_WARNING, name + ": " + why + ": re-arming" + (" (stall)" if excused else ""))
             self.recovered = True
             self.rearms += 1
             if not excused:

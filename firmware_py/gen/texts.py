@@ -265,7 +265,6 @@ TEXTS = (
     'torque off (rebooted or browned out)',
     'not following its goal ',
     ': re-arming',
-    ' (the board stalled)',
     'last reset: crash ',
     ' crashes in a row',
     'SAFE MODE: ',
