@@ -271,9 +271,19 @@ class BoardRun:
         """What the half-duplex model dropped, per UART id (the shim writes it as losses happen, at most every
         200 ms; {} while there were none)."""
         try:
-            return json.loads(self.shim_log.read_text())
+            logged = json.loads(self.shim_log.read_text())
         except (OSError, ValueError):
             return {}
+        logged.pop("wdt", None)
+        return logged
+
+    def watchdog(self) -> dict | None:
+        """The board's machine.WDT as the shim saw it: timeout_ms, feeds, late_feeds (a board would have reset
+        there), longest_gap_ms; None if the firmware made none."""
+        try:
+            return json.loads(self.shim_log.read_text()).get("wdt")
+        except (OSError, ValueError, AttributeError):
+            return None
 
     def close(self) -> None:
         if self._cdc is not None:

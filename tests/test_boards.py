@@ -117,9 +117,12 @@ def test_a_paper_scenario_passes_through_board_main_and_the_board_hal(tmp_path, 
     diffs = {fig.label: value / fig.value - 1 for fig, value in result.comparison() if fig.tolerance}
     assert diffs and all(abs(d) <= 0.15 for d in diffs.values()), diffs
     assert not any(m.text.startswith("failsafe") for _, m in result.status), result.status
-    losses = json.loads((tmp_path / name / "machine_log.json").read_text()) if (
-        tmp_path / name / "machine_log.json").exists() else {}
-    assert all(v["lost_tx"] == 0 for v in losses.values()), losses
+    logged = json.loads((tmp_path / name / "machine_log.json").read_text())
+    wdt = logged.pop("wdt", None)
+    assert all(v["lost_tx"] == 0 for v in logged.values()), logged
+    # the board's machine.WDT was made and fed every cycle, never later than its timeout (a board would reset)
+    assert wdt is not None and wdt["timeout_ms"] == 5000 and wdt["late_feeds"] == 0, wdt
+    assert wdt["feeds"] > 100 * result.metrics["sim_time_s"] * 0.5, wdt
 
 
 def test_a_direction_pin_wired_elsewhere_loses_every_request(tmp_path):

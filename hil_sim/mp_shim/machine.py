@@ -63,14 +63,57 @@ def _runqueue_ns():
 
 
 def _report():
-    """The losses so far into the config's "log" (at most every 200 ms: the firmware is killed, not exited)."""
+    """The losses so far into the config's "log" (at most every 200 ms: the firmware is killed, not exited), and
+    the watchdog's figures under "wdt"."""
     path = _CONFIG.get("log")
     now = time.ticks_ms()
     if not path or time.ticks_diff(now, _logged[0]) < 200:
         return
     _logged[0] = now
+    out = {str(u.id): {"lost_tx": u.lost_tx, "lost_rx": u.lost_rx} for u in _UARTS}
+    if _WDTS:
+        w = _WDTS[0]
+        out["wdt"] = {"timeout_ms": w.timeout_ms, "feeds": w.feeds, "late_feeds": w.late_feeds,
+                      "longest_gap_ms": w.longest_gap_ms}
     with open(path, "w") as f:
-        f.write(json.dumps({str(u.id): {"lost_tx": u.lost_tx, "lost_rx": u.lost_rx} for u in _UARTS}))
+        f.write(json.dumps(out))
+
+
+PWRON_RESET, HARD_RESET, WDT_RESET, DEEPSLEEP_RESET, SOFT_RESET = 1, 2, 3, 4, 5
+_WDTS = []
+
+
+def reset_cause():
+    """Power-on, as a board that was just flashed (CRANKFISH_RESET_CAUSE sets another, as a number)."""
+    try:
+        return int(os.getenv("CRANKFISH_RESET_CAUSE") or PWRON_RESET)
+    except ValueError:
+        return PWRON_RESET
+
+
+class WDT:
+    """machine.WDT: it cannot reset the process it runs in, so it counts instead: every feed, and each that came
+    later than `timeout` ms after the one before (a board would have reset there), in the log's "wdt"."""
+
+    def __init__(self, id=0, timeout=5000):
+        self.timeout_ms = timeout
+        self.feeds = 0
+        self.late_feeds = 0
+        self.longest_gap_ms = 0
+        self._last = time.ticks_ms()
+        _WDTS.append(self)
+        _report()
+
+    def feed(self):
+        now = time.ticks_ms()
+        gap = time.ticks_diff(now, self._last)
+        self._last = now
+        self.feeds += 1
+        if gap > self.longest_gap_ms:
+            self.longest_gap_ms = gap
+        if gap > self.timeout_ms:
+            self.late_feeds += 1
+        _report()
 
 
 class Pin:
