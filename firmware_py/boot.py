@@ -15,8 +15,9 @@ MODULES = (
     "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.crash", "firmware_py.app",
     "firmware_py.hal.storage",
 )
-# loaded when needed and not kept: the board config's checks (at the start), a crash's report (at a crash)
-ON_DEMAND = ("firmware_py.board_config", "firmware_py.crash_report")
+# loaded when needed and not kept: the board config's checks (at the start), a crash's report (at a crash), the
+# signing state's reading and KEY_SET (firmware_py.link_auth._rare)
+ON_DEMAND = ("firmware_py.board_config", "firmware_py.crash_report", "firmware_py.link_setup")
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
 

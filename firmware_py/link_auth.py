@@ -84,36 +84,11 @@ class LinkAuth:
             self.state = fl.AUTH_LOCKED
             self.boot_errors.append(error + ": link locked, flash a key")
         elif key is not None:
-            self._use_key(key)
-        if self.store is None:
-            return
-        saved, errors = self.store.load()
-        if errors is not None:
-            self.boot_errors.extend(errors)
-        if (errors is not None or saved is None) and self.state == fl.AUTH_KEYED:
-            # the clock starts again at 2015: a frame recorded before may act once (flash --key sets it now)
-            self.boot_errors.append("signing clock lost: replay possible; flash the key")
-        if errors is not None or saved is None:
-            return
-        try:
-            self.clock_hi, self.clock_lo = _halves(saved["clock"])
-            if "evicted" in saved:
-                self.evicted_hi, self.evicted_lo = _halves(saved["evicted"])
-            links = saved["links"]
-            for k in range(min(len(links), MAX_LINKS)):
-                link_id = links[k][0]
-                if not 0 <= link_id <= 255:
-                    raise ValueError("link id")
-                self.link_ids[k] = link_id
-                self.link_hi[k], self.link_lo[k] = _halves(links[k][1:])
-                self.n_links = k + 1
-        except (KeyError, IndexError, TypeError, ValueError):
-            self.n_links = 0
-            kept = self.store.set_aside()
-            self.boot_errors.append(self.store.describe() + ": not signing state" + (", kept as .bad" if kept else ""))
-        self.sent_hi, self.sent_lo = self.clock_hi, self.clock_lo
+            self.use_key(key)
+        if self.store is not None:
+            _rare("load_state")(self)
 
-    def _use_key(self, key):
+    def use_key(self, key):
         self.mac = FrameMac(key)
         self.state = fl.AUTH_KEYED
         self.outbox.enc.signer = self
@@ -284,52 +259,19 @@ class LinkAuth:
 
     # -- KEY_SET --------------------------------------------------------------------------------------------------
     def key_set(self, msg, spec_ok):
-        """Answer a KEY_SET (already admitted): the ACK goes out under the key in force, then the new one
-        takes over."""
-        out = self.outbox
-        rid = fl.KeySet.MSG_ID
-        if not spec_ok:
-            out.ack(msg.token, rid, 0, fl.RESULT_REJECTED, fl.REASON_SPEC_MISMATCH, "host speaks another spec")
-            return
-        if msg.action == fl.KEY_ACTION_REMOVE:
-            if self.state != fl.AUTH_KEYED:
-                out.ack(msg.token, rid, 0, fl.RESULT_REJECTED, fl.REASON_NO_KEY, "no key installed")
-                return
-            try:
-                self.key_file.remove()
-            except OSError:
-                out.ack(msg.token, rid, 0, fl.RESULT_FAILED, fl.REASON_STORAGE_ERROR, "key file not removed")
-                return
-            out.ack(msg.token, rid, 0, fl.RESULT_ACCEPTED, fl.REASON_NONE, "key removed: link unsigned")
-            self.mac = None
-            self.state = fl.AUTH_NONE
-            out.enc.signer = None
-            return
-        if msg.action != fl.KEY_ACTION_INSTALL:
-            out.ack(msg.token, rid, 0, fl.RESULT_UNSUPPORTED, fl.REASON_UNKNOWN_COMMAND, "unknown key action")
-            return
-        key = bytearray(msg.key)
-        if self.mac is not None:  # unwrap: new key XOR HMAC(old key, label + LINK_ID + TIMESTAMP)
-            pad = self.mac.hmac.digest(fl.KEY_WRAP_LABEL + bytes(self.block))
-            for j in range(fl.KEY_BYTES):
-                key[j] ^= pad[j]
-        blank = 0
-        for b in key:
-            blank |= b
-        if not blank:
-            out.ack(msg.token, rid, 0, fl.RESULT_REJECTED, fl.REASON_OUT_OF_RANGE, "an all-zero key")
-            return
-        try:
-            self.key_file.save(bytes(key))
-        except OSError:
-            out.ack(msg.token, rid, 0, fl.RESULT_FAILED, fl.REASON_STORAGE_ERROR, "key file not written")
-            return
-        out.ack(msg.token, rid, 0, fl.RESULT_ACCEPTED, fl.REASON_NONE, "key installed: link signed")
-        self._use_key(bytes(key))
+        """Answer a KEY_SET (already admitted): firmware_py.link_setup.key_set."""
+        _rare("key_set")(self, msg, spec_ok)
 
 
-def _halves(pair):
-    hi, lo = pair[0], pair[1]
-    if not (isinstance(hi, int) and isinstance(lo, int) and 0 <= hi <= TS_HALF_MASK and 0 <= lo <= TS_HALF_MASK):
-        raise ValueError("timestamp")
-    return hi, lo
+def _rare(name):
+    """A function of firmware_py.link_setup, the module loaded for LinkAuth's rare work (reading its state at
+    boot, a KEY_SET) and forgotten again: the heap of a running fish does not hold its code."""
+    import sys
+
+    import firmware_py.link_setup as setup
+
+    sys.modules.pop("firmware_py.link_setup", None)
+    pkg = sys.modules.get("firmware_py")
+    if pkg is not None and hasattr(pkg, "link_setup"):
+        delattr(pkg, "link_setup")
+    return getattr(setup, name)

@@ -485,3 +485,32 @@ def test_a_keyed_fish_that_lost_its_signing_state_says_so(tmp_path):
     with LockstepSil(tmp_path / "deleted", host_signer=fishlink.Signer(KEY, 1)) as sil:  # saved since: quiet
         sil.run_until(1.2)
         assert not any("signing clock lost" in m.text for m in sil.messages("STATUS_TEXT"))
+
+
+def test_the_signing_state_is_kept_twice_so_one_lost_file_loses_nothing(tmp_path):
+    """crankfish_link.json deleted or truncated turned replay protection off (a recorded SWIM acted after the
+    reboot). Both copies are written at every save; the one left serves."""
+    for damage in ("deleted", "truncated"):
+        work = tmp_path / damage
+        with LockstepSil(work, fish_key=KEY, host_signer=fishlink.Signer(KEY, link_id=1)) as sil:
+            sil.run_until(1.2)
+            recorded = sil.host_frame("COMMAND", token=1, command="SWIM", freq_mhz=1000)
+            sil.send(recorded)
+            sil.run_until(2.5)
+            sil.command("STOP", token=2)
+            sil.run_until(3.0)
+            assert _acks(sil)[1].result == 0 and _acks(sil)[2].result == 0
+        assert (work / "crankfish_link.json.b").exists()
+        if damage == "deleted":
+            (work / "crankfish_link.json").unlink()
+        else:
+            (work / "crankfish_link.json").write_bytes(b'{"clock": [1, 2')
+        with LockstepSil(work, host_signer=fishlink.Signer(KEY, link_id=1)) as sil:
+            sil.run_until(1.2)
+            sil.send(recorded)  # the recording: refused, the copy knew its timestamp
+            sil.run_until(2.0)
+            texts = [m.text for m in sil.messages("STATUS_TEXT")]
+            assert 1 not in _acks(sil) and _last_telemetry(sil).mode == 0, damage
+        assert not any("signing clock lost" in t for t in texts), texts
+        if damage == "truncated":
+            assert any(t.startswith("crankfish_link.json: not valid JSON") for t in texts), texts

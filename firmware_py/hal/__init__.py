@@ -64,7 +64,7 @@ class BoardHal(Hal):
 
 
 def make_hal(config):
-    from firmware_py.hal.storage import FileStorage, KeyFile
+    from firmware_py.hal.storage import FileStorage, KeyFile, MirroredStorage
 
     kind = config.get("hal", "unix")
     ports = config.get("ports", {})
@@ -74,7 +74,8 @@ def make_hal(config):
         clock = board.BoardClock()
         storage = FileStorage(config, "crankfish_params.json")
         return BoardHal(clock, lambda name: board.open_port(ports[name], clock), storage,
-                        KeyFile(config, "crankfish.key"), FileStorage(config, "crankfish_link.json", "link_state_file"),
+                        KeyFile(config, "crankfish.key"),
+                        MirroredStorage(FileStorage(config, "crankfish_link.json", "link_state_file")),
                         FileStorage(config, "crankfish_crash.json", "crash_file"),
                         config.get("watchdog_ms", WATCHDOG_MS))
     from firmware_py.hal import unix
@@ -93,5 +94,5 @@ def make_hal(config):
         return port
 
     return Hal(clock, open_port, FileStorage(config), KeyFile(config),
-               FileStorage(config, "crankfish_link.json", "link_state_file"),
+               MirroredStorage(FileStorage(config, "crankfish_link.json", "link_state_file")),
                FileStorage(config, "crankfish_crash.json", "crash_file"))

@@ -68,6 +68,65 @@ class FileStorage:
             pass
 
 
+class MirroredStorage:
+    """Two FileStorages of the same values, both written at every save, so one file deleted or damaged loses
+    nothing: load(rank) takes the copy with the highest rank(values) (None: not valid), and says in `notes` what
+    was wrong with the other. The signing state's (firmware_py.link_auth): one lost file turned replay
+    protection off."""
+
+    mirrored = True
+
+    def __init__(self, first):
+        self.first = first
+        self.second = FileStorage({"p": first.path + ".b"}, config_key="p")
+        self.notes = []
+
+    def describe(self):
+        return self.first.describe()
+
+    def load(self, rank=None):
+        """(values, None) of the best copy, (None, None) if neither exists, (None, errors) if neither serves."""
+        best = None
+        best_rank = None
+        errors = []
+        for store in (self.first, self.second):
+            values, bad = store.load()
+            if bad is not None:
+                errors.extend(bad)
+                continue
+            if values is None:
+                continue
+            r = rank(values) if rank is not None else 0
+            if r is None:
+                errors.append(store.describe() + ": not valid")
+                continue
+            if best is None or r > best_rank:
+                best, best_rank = values, r
+        if best is None:
+            return None, (errors or None)
+        self.notes = errors
+        return best, None
+
+    def set_aside(self):
+        self.second.set_aside()
+        return self.first.set_aside()
+
+    def save(self, values):
+        """Both copies, each atomically; an OSError of either is raised once both were tried."""
+        failed = None
+        for store in (self.first, self.second):
+            try:
+                store.save(values)
+            except OSError as exc:
+                failed = exc
+        if failed is not None:
+            raise failed
+
+    def remove(self):
+        self.first.remove()
+        self.second.remove()
+
+
 class KeyFile:
     """The fish's signing key: a file of exactly KEY_BYTES raw bytes. Never read back over the link."""
 
