@@ -78,3 +78,13 @@ def run_cpython(*args: str, timeout: float = 120) -> subprocess.CompletedProcess
     return subprocess.run(
         [sys.executable, *args], capture_output=True, text=True, env=env, timeout=timeout, cwd=str(ROOT)
     )
+
+
+def acks(sil) -> dict:
+    """A SIL run's COMMAND_ACKs by token."""
+    return {m.token: m for m in sil.messages("COMMAND_ACK")}
+
+
+def telemetry_between(sil, t0: float, t1: float) -> list:
+    """A SIL run's TELEMETRY that arrived between t0 and t1 (sim seconds)."""
+    return [m for t, m in sil.timed("TELEMETRY") if t0 <= t <= t1]

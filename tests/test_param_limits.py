@@ -12,17 +12,12 @@ import pytest
 from hil_sim.sil import LockstepSil
 from protocol import fishlink
 
+from .helpers import acks as _acks
+from .helpers import telemetry_between as _telemetry
+
 ACCEPTED, REJECTED = 0, 1
 REASON = fishlink.ENUMS["REASON"]
 MODE = fishlink.ENUMS["MODE"]
-
-
-def _acks(sil):
-    return {m.token: m for m in sil.messages("COMMAND_ACK")}
-
-
-def _telemetry(sil, t0, t1):
-    return [m for t, m in sil.timed("TELEMETRY") if t0 <= t <= t1]
 
 
 def _set(sil, token, name, value):

@@ -22,7 +22,7 @@ from hil_sim.sil import LockstepSil
 from host_sdk import client
 from protocol import dxl, fishlink
 
-from .helpers import ROOT, run_micropython
+from .helpers import ROOT, acks, run_micropython, telemetry_between
 
 ACCEPTED, REJECTED = 0, 1
 REASON = fishlink.ENUMS["REASON"]
@@ -30,14 +30,6 @@ FAULT = fishlink.ENUMS["FAULT"]
 MODE = fishlink.ENUMS["MODE"]
 SERVO_STATE = fishlink.ENUMS["SERVO_STATE"]
 IMU_HEALTH = fishlink.ENUMS["IMU_HEALTH"]
-
-
-def acks(sil):
-    return {m.token: m for m in sil.messages("COMMAND_ACK")}
-
-
-def telemetry_between(sil, t0, t1):
-    return [m for t, m in sil.timed("TELEMETRY") if t0 <= t <= t1]
 
 
 # -- truthful state ------------------------------------------------------------------------------------------
