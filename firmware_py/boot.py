@@ -7,16 +7,16 @@ sequence, loop, inside one handler (run).
 # keeps every outer module's half-run top level alive until it returns: on the unix port importing app in one
 # chain failed in a 136 KiB heap, preloaded the same modules load in 128 KiB.
 MODULES = (
-    "firmware_py.message", "firmware_py.gen.fishlink_msgs", "firmware_py.gen.dxl_consts", "firmware_py.units",
-    "firmware_py.control", "firmware_py.framing", "firmware_py.dxl2", "firmware_py.dxl_master",
+    "firmware_py.ondemand", "firmware_py.message", "firmware_py.gen.fishlink_msgs", "firmware_py.gen.dxl_consts",
+    "firmware_py.units",    "firmware_py.control", "firmware_py.framing", "firmware_py.dxl2", "firmware_py.dxl_master",
     "firmware_py.modes", "firmware_py.commands", "firmware_py.timebase", "firmware_py.failsafe", "firmware_py.imu",
     "firmware_py.imu_health", "firmware_py.signing", "firmware_py.link_auth", "firmware_py.fishlink",
     "firmware_py.link_server", "firmware_py.outbox", "firmware_py.param_server", "firmware_py.params",
     "firmware_py.supervisor", "firmware_py.telemetry", "firmware_py.crash", "firmware_py.app",
     "firmware_py.hal.storage",
 )
-# loaded when needed and not kept: the board config's checks (at the start), a crash's report (at a crash), the
-# signing state's reading and KEY_SET (firmware_py.link_auth._rare)
+# loaded when needed and not kept (firmware_py.ondemand): the board config's checks (at the start), a crash's
+# report (at a crash), the signing state's reading and KEY_SET (firmware_py.link_auth._rare)
 ON_DEMAND = ("firmware_py.board_config", "firmware_py.crash_report", "firmware_py.link_setup")
 HAL_MODULES = {"board": "firmware_py.hal.board", "unix": "firmware_py.hal.unix", "lockstep": "firmware_py.hal.unix"}
 
@@ -32,27 +32,17 @@ def preload(hal="unix"):
 
 
 def load_config(path):
-    """The board config (firmware_py.board_config.load; loaded for the start only, not kept in the heap)."""
-    from firmware_py.board_config import load
+    """The board config (firmware_py.board_config.load, loaded for the start only: firmware_py.ondemand)."""
+    from firmware_py.ondemand import load_once
 
-    return load(path)
+    return load_once("firmware_py.board_config").load(path)
 
 
 def check_config(config):
     """None, or one line saying what is wrong with a board config (firmware_py.board_config.check)."""
-    from firmware_py.board_config import check
+    from firmware_py.ondemand import load_once
 
-    return check(config)
-
-
-def _unload(name):
-    """Forget a module used once at the start, so that the collector takes its code."""
-    import sys
-
-    sys.modules.pop(name, None)
-    package, _, leaf = name.rpartition(".")
-    if package in sys.modules and hasattr(sys.modules[package], leaf):
-        delattr(sys.modules[package], leaf)
+    return load_once("firmware_py.board_config").check(config)
 
 
 def run(config_path, max_cycles=-1, hal=None, boots=-1):
@@ -70,7 +60,6 @@ def run(config_path, max_cycles=-1, hal=None, boots=-1):
     if problem is not None:
         print("crankfish firmware: config " + str(config_path) + ": " + problem)
         return 2
-    _unload("firmware_py.board_config")
     preload(config.get("hal", "unix"))  # before the HAL: one module at a time (see MODULES)
     from firmware_py.crash import CrashRecord
 

@@ -107,8 +107,8 @@ class CommandHandler:
         if self.boot_error is not None:  # the boot sequence's steps again, the IMU's too (it never ran if the
             self.long_work = True  # servos failed first; a chip back from silence is in CONFIG mode, no heading)
             error = self.master.startup()
-            if error is None and (self.imu is None or not self.imu.ready):
-                error = self.imu.init() if self.imu is not None else None
+            if error is None and self.imu is not None and not self.imu.ready:
+                error = self.imu.init()
             if error is None:
                 error = self.master.arm_watchdog()
             if error is not None:

@@ -15,6 +15,7 @@ flashed. Without a key (NONE) the fish takes every frame, as fishlink 2 did.
 """
 
 from firmware_py.gen import fishlink_msgs as fl
+from firmware_py.ondemand import load_once
 from firmware_py.signing import TS_HALF_MASK, FrameMac, newer, read_hi, read_lo, write_ts
 
 MAX_LINKS = 8  # link ids remembered; a new one replaces the one heard from longest ago
@@ -264,14 +265,6 @@ class LinkAuth:
 
 
 def _rare(name):
-    """A function of firmware_py.link_setup, the module loaded for LinkAuth's rare work (reading its state at
-    boot, a KEY_SET) and forgotten again: the heap of a running fish does not hold its code."""
-    import sys
-
-    import firmware_py.link_setup as setup
-
-    sys.modules.pop("firmware_py.link_setup", None)
-    pkg = sys.modules.get("firmware_py")
-    if pkg is not None and hasattr(pkg, "link_setup"):
-        delattr(pkg, "link_setup")
-    return getattr(setup, name)
+    """A function of firmware_py.link_setup, the module for LinkAuth's rare work (reading its state at boot, a
+    KEY_SET), loaded for it and forgotten after: the heap of a running fish does not hold its code."""
+    return getattr(load_once("firmware_py.link_setup"), name)

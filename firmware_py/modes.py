@@ -43,10 +43,10 @@ VELOCITY_LIMIT_LSB = DEFAULT_VELOCITY_LIMIT  # the servos' Velocity Limit (left 
 # tail left at its stroke's end is a rudder: the fish swung round 108-157 degrees while it coasted. Straight is not
 # enough (the coasting body is unstable in yaw: 40-100 degrees from the yaw rate a STOP leaves), so for COAST_S
 # after a STOP, with the IMU trusted, motor 1 steers: the crank off straight by COAST_KP times the error from the
-# heading the fish swam (its last revolution's mean), at most COAST_MAX, its sign by the half turn (the tail angle's
-# slope in theta1 is opposite at 0 and pi); then straight. Once parked, PARK_TORQUE 0 releases both servos' torque.
+# course swum (_start_coast), at most COAST_MAX, its sign by the half turn (the tail angle's slope in theta1 is
+# opposite at 0 and pi); then straight. Once parked, PARK_TORQUE 0 releases both servos' torque.
 HALF_TURN_PULSES = 2048
-HALF_PULSES = 1024
+HALF_PULSES = 1024  # half of that: the rounding to the nearer half turn
 PARK_LSB = 200  # 46 rpm: the park and the coast steering take a quarter of a beat at most
 PARK_DEADBAND = 12  # pulses (1 degree of crank): parked
 PARK_GAIN_NUM, PARK_GAIN_SHIFT = 5, 4  # Goal Velocity per pulse of error, 5/16: about 0.2 s to close the error

@@ -16,8 +16,7 @@ class ParamServer:
         self.m_val = fl.ParamValue()
         self._queue = -1  # next index to send for PARAM_LIST, or -1
         self._token = 0
-        self._waiting = [0] * LISTS_QUEUED  # the tokens of the lists that wait, in order
-        self._n_waiting = 0
+        self._waiting = []  # the tokens of the lists that wait, in order
 
     def _index(self, index, name_field):
         if index >= 0:
@@ -70,12 +69,9 @@ class ParamServer:
             self._token = m.token
             self._queue = 0
             return
-        if self._n_waiting == LISTS_QUEUED:
-            for k in range(LISTS_QUEUED - 1):
-                self._waiting[k] = self._waiting[k + 1]
-            self._n_waiting -= 1
-        self._waiting[self._n_waiting] = m.token
-        self._n_waiting += 1
+        if len(self._waiting) == LISTS_QUEUED:
+            self._waiting.pop(0)
+        self._waiting.append(m.token)
 
     def on_store(self, s, writable):
         rid = fl.ParamStore.MSG_ID
@@ -109,10 +105,7 @@ class ParamServer:
             self._queue += 1
             if self._queue >= len(self.params):
                 self._queue = -1
-                if self._n_waiting:
-                    self._token = self._waiting[0]
+                if self._waiting:
+                    self._token = self._waiting.pop(0)
                     self._queue = 0
-                    for k in range(self._n_waiting - 1):
-                        self._waiting[k] = self._waiting[k + 1]
-                    self._n_waiting -= 1
                 return

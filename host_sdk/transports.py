@@ -192,9 +192,7 @@ class SerialLink:
     def _write(self, data: bytes) -> None:
         try:
             self.port.write(data)
-        except (OSError, ValueError) as exc:  # serial.SerialException is an OSError; a closed port ValueError...
-            raise LinkError(f"the link failed: {exc}") from None
-        except Exception as exc:  # noqa: BLE001 - ...or pyserial's PortNotOpenError
+        except Exception as exc:  # noqa: BLE001 - SerialException (an OSError), a closed port's, any: the link
             raise LinkError(f"the link failed: {exc}") from None
 
     def _read(self) -> list[fishlink.Message]:

@@ -78,7 +78,7 @@ class MirroredStorage:
 
     def __init__(self, first):
         self.first = first
-        self.second = FileStorage({"p": first.path + ".b"}, config_key="p")
+        self.second = FileStorage({}, first.path + ".b")
         self.notes = []
 
     def describe(self):
