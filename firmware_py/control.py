@@ -1,4 +1,4 @@
-"""Heading sampler and heading controller (the paper's §IV-B, and DESIGN.md §3 erratum 5).
+"""Heading sampler and heading controller (the paper's §IV-B, and docs/design.md §3 erratum 5).
 
 Sampler: each time motor 1 crosses theta1 = 0 (mod one turn, either direction) the heading is interpolated
 at the crossing instant and published; a revolution-averaged heading (the mean yaw over the last motor-1

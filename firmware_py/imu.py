@@ -1,4 +1,4 @@
-"""BNO055 over UART (reference/micropython.md §4): reset, NDOF fusion, heading and yaw rate in one 8-byte
+"""BNO055 over UART (docs/micropython.md §4): reset, NDOF fusion, heading and yaw rate in one 8-byte
 read (gyro 0x14..0x19 + Euler heading 0x1A..0x1B), calibration status, heading unwrap.
 
 Convention: the BNO055 heading is a compass heading (clockwise, degrees x 16); the firmware's yaw psi is

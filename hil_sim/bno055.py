@@ -1,4 +1,4 @@
-"""Bosch BNO055 in UART mode (datasheet BST-BNO055-DS000-14 §4.7; reference/micropython.md §4). No I/O:
+"""Bosch BNO055 in UART mode (datasheet BST-BNO055-DS000-14 §4.7; docs/micropython.md §4). No I/O:
 bytes in with `feed()`, replies out of `poll()` at their time, `advance()` for the 100 Hz fusion output.
 
 Protocol: write `AA 00 reg len data..` -> `EE 01` (or `EE status`); read `AA 01 reg len` -> `BB len data..`

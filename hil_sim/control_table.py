@@ -1,7 +1,7 @@
 """The XC430-T150BB-T control table as a servo keeps it: bytes, items from protocol/dynamixel2.json, and the
 access rules that decide a status packet's error number.
 
-Rules (e-Manual; reference/dynamixel.md §2, §6): EEPROM items (address < 64) only with torque off; read-only
+Rules (e-Manual; docs/dynamixel.md §2, §6): EEPROM items (address < 64) only with torque off; read-only
 items, undefined addresses and addresses past the table give Access Error (7); a write that covers part of
 an item gives Data Length Error (5); a value outside the item's range gives Data Range Error (4), outside a
 configured limit (velocity, PWM, position limits) Data Limit Error (6).

@@ -4,7 +4,7 @@ use at its peak) and projected onto boards by the pystone ratio measured in the 
 
 Method and its error bars: a board's cycle = the host's cycle x (host pystones/s / the board's pystones/s), the
 host's rate measured just before and just after each cycle run (a shared host's speed drifts).
-The boards' rates are published MicroPython pystone figures (reference/micropython.md section 5: STM32H743 at
+The boards' rates are published MicroPython pystone figures (docs/micropython.md section 5: STM32H743 at
 400 MHz about 6,500/s, ESP32 at 240 MHz about 1,600/s, RP2040 at 125 MHz about 1,200/s, in the units of
 MicroPython's tests/perf_bench/misc_pystone.py); the host's is measured with mp_pystone.py, which does the same work
 a loop (callgrind on the unix port: 42.6k instructions a loop, misc_pystone's 42.7k). Pystone is integer- and

@@ -299,7 +299,7 @@ PAPER_SCENARIOS = (("forward", "SYMMETRIC"), ("turn", "ASYMMETRIC"))  # stretch 
 
 
 def fit_paper(names: tuple[str, ...] = DEFAULT_FIT, **kwargs: Any) -> dict[str, Any]:
-    """Fit the plant to the paper's table (DESIGN.md section 4) through the very runs `crankfish sim run
+    """Fit the plant to the paper's table (docs/design.md section 4) through the very runs `crankfish sim run
     forward` and `turn` make (their steps, their windows): their figures against the paper's."""
     targets = {key: fig.value for fig in paper.FIGURES for (exp, name), key in PAPER_KEYS.items()
                if fig.experiment == exp and fig.key == name}

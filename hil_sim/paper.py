@@ -1,4 +1,4 @@
-"""The paper's figures and DESIGN.md §4 tolerances: one table for the calibration, the demo and the tests."""
+"""The paper's figures and docs/design.md §4 tolerances: one table for the calibration, the demo and the tests."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Emulated XC430-T150BB-T servos on one DYNAMIXEL 2.0 bus. No I/O: bytes in with `feed()`, replies out of
 `poll()` when their time has come, physics moved on with `advance()`; `hil_sim.server` puts it on a pty.
 
-Behaves as a real servo where a client can tell (reference/dynamixel.md §1.3-1.6, §4.4, §6): Status Return
+Behaves as a real servo where a client can tell (docs/dynamixel.md §1.3-1.6, §4.4, §6): Status Return
 Level and the broadcast rules (never a late or unasked-for status), Return Delay Time, the error byte and
 the alert bit, EEPROM writes only with torque off, REG_WRITE/ACTION, REBOOT/FACTORY_RESET (silent while
 booting), CLEAR, CONTROL_TABLE_BACKUP, (fast) sync and bulk reads with one status per servo in order or one

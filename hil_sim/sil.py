@@ -1,5 +1,5 @@
 """Lockstep software-in-the-loop: the firmware (MicroPython unix port, or CPython) in its own process, the
-plant and the device emulators here, time owned by the plant (DESIGN.md §1; ArduPilot's lockstep SITL).
+plant and the device emulators here, time owned by the plant (docs/design.md §1; ArduPilot's lockstep SITL).
 
 The firmware's clock HAL sends b'T' + u64 target_us on the clock FIFO and blocks. This side then reads the
 device requests the firmware wrote before (they are already in the pty buffers), advances the physics in
@@ -601,7 +601,7 @@ class LockstepSil:
                 self._cond.notify_all()
 
     def _serve_realtime(self) -> None:
-        """Real time (DESIGN.md §1): the plant steps on wall time, the firmware runs on its own system clock;
+        """Real time (docs/design.md §1): the plant steps on wall time, the firmware runs on its own system clock;
         requests are answered when their reply falls due, input is taken as it comes."""
         realtime_thread()  # the devices' side of the bus answers on time beside busy processes (where allowed)
         bus, imu = self.bus, self.imu

@@ -199,7 +199,7 @@ class DeadReckoning:
     """Where a real fish probably is, from its telemetry alone (no position sensor): heading from the IMU, speed
     from the measured tail-beat frequency times a stride (metres per beat). For the live view only."""
 
-    STRIDE_M = 0.32  # m per tail beat: the paper's 0.32 m/s at 1 Hz (DESIGN.md)
+    STRIDE_M = 0.32  # m per tail beat: the paper's 0.32 m/s at 1 Hz (docs/design.md)
 
     def __init__(self) -> None:
         self.x_m = self.y_m = 0.0

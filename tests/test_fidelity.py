@@ -112,7 +112,7 @@ def test_a_synthetic_real_fish_is_fitted_back_within_5_percent(tmp_path):
 def test_the_default_plant_puts_every_toleranced_figure_within_15_percent(tmp_path):
     """The default plant (params.json: `crankfish model fit --paper` over nine parameters the paper does not
     state; its own figures are untouched): forward, turn and heading through the whole stack, every paper figure
-    with a tolerance within 15 % (DESIGN.md's tolerances are 15-30 %), and straight swimming straight."""
+    with a tolerance within 15 % (docs/design.md's tolerances are 15-30 %), and straight swimming straight."""
     from hil_sim import scenario
 
     diffs = {}

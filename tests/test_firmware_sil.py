@@ -150,7 +150,7 @@ def test_heading_p_control_converges_both_ways(tmp_path, target):
     w = metrics.window(truth, 31.5, 41.5)
     error = target - float(np.mean(w["psi"]))
     # the paper's P loop settles off the target because the theta1 = 0 sample is biased by head recoil
-    # (DESIGN.md §3, erratum 5); the bias has one sign whatever the turn, so the error keeps its sign too
+    # (docs/design.md §3, erratum 5); the bias has one sign whatever the turn, so the error keeps its sign too
     assert 0.01 < abs(error) < 0.2
     if target == -1.71:
         assert error < 0  # as in the paper: mean -1.56 against the target -1.71

@@ -250,3 +250,22 @@ def test_bench_firmware_reports_the_board_budget_as_json(tmp_path):
     assert imports["total_kib"] == pytest.approx(imports["imports_kib"] + imports["firmware_object_kib"], abs=0.01)
     assert 500 < imports["qstr_count"] < 5000 and imports["qstr_kib"] > 5
     assert "firmware_py.gen.fishlink_msgs" in proc.stdout and "interned names" in proc.stdout
+
+
+def test_every_document_the_code_cites_is_in_the_repository():
+    """A clone has only itself: what the code cites (the design, the DYNAMIXEL, MicroPython and plant-model
+    references) lives in docs/, and every docs/*.md named in the tree exists."""
+    import re
+    import subprocess
+
+    files = subprocess.run(["git", "ls-files"], capture_output=True, text=True, cwd=str(ROOT),
+                           check=True).stdout.split()
+    outside = re.compile(r"\.\./" + "shared" + r"|(?<!docs/)\bDESIGN\.md|(?<![\w/])reference/\w+\.md")
+    cited = set()
+    for name in files:
+        if not name.endswith((".py", ".md", ".json", ".toml")) or name.startswith("docs/"):
+            continue
+        text = (ROOT / name).read_text(errors="replace")
+        assert not outside.search(text), f"{name} cites a file outside the repository"
+        cited |= set(re.findall(r"docs/\w+\.md", text))
+    assert cited and all((ROOT / c).is_file() for c in cited), sorted(cited)

@@ -131,7 +131,7 @@ def test_tail_arc_jacobian_and_small_angle_series():
 def test_torque_estimate_figures_and_variants():
     """The paper's model at 1 Hz (its Fig. 'required motor torque'). The paper says 1.6 N m is twice the
     estimate (~0.8 N m); the printed model with geometry consistent with a 0.25 m tail amplitude gives less
-    (reference/plant_model.md §5, §7.5): these are the independent prototype's numbers, to 5 %, for its
+    (docs/plant_model.md §5, §7.5): these are the independent prototype's numbers, to 5 %, for its
     geometry (the Mechanism defaults: L1 18 mm, L2 72 mm, d 9 mm)."""
     expected = {"paper": (0.32, 0.17), "paper_literal": (0.25, 0.14), "extended": (0.54, 0.31)}
     for variant, (t1, t2) in expected.items():

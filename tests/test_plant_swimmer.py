@@ -1,4 +1,4 @@
-"""The planar swimmer: open loop against the paper (DESIGN.md §4 tolerances), physical limits, two-way
+"""The planar swimmer: open loop against the paper (docs/design.md §4 tolerances), physical limits, two-way
 coupling with the servos, convergence in the time step."""
 
 from __future__ import annotations

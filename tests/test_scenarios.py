@@ -1,6 +1,6 @@
 """The paper's experiments through the whole stack as a user runs them: `crankfish sim run` and `crankfish
 demo` drive the fish with the host SDK's calls (Fish.swim/turn/hold_heading, params.set) on sim://, the
-firmware under MicroPython, the emulators and the plant; figures against DESIGN.md §4 tolerances."""
+firmware under MicroPython, the emulators and the plant; figures against docs/design.md §4 tolerances."""
 
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ def test_logs_are_mcap_and_log_plot_redraws_them(demo, tmp_path):
 @pytest.mark.wall_clock
 def test_forward_in_real_time_gives_the_paper_figures(tmp_path):
     """Real time (the firmware on its own clock, the plant on wall time) is the same physics: `forward` run
-    with realtime=True meets the paper's figures within DESIGN.md's tolerances, and takes wall time."""
+    with realtime=True meets the paper's figures within docs/design.md's tolerances, and takes wall time."""
     from hil_sim import scenario
 
     result = scenario.run("forward", tmp_path, realtime=True, client=Fish)

@@ -1,5 +1,5 @@
 """HAL for a MicroPython board: machine.UART with a half-duplex direction pin for the DYNAMIXEL bus
-(reference/micropython.md §3), the USB CDC serial (the REPL's) for a host link on a board whose UARTs are
+(docs/micropython.md §3), the USB CDC serial (the REPL's) for a host link on a board whose UARTs are
 taken (RP2040, ESP32), time.ticks_* and the board's flash filesystem. Imported only on a board, or on the
 unix port under the SIL's machine shim (hil_sim/mp_shim): `machine` on the unix port has no UART."""
 

@@ -75,7 +75,7 @@ class SystemClock:
 class LockstepClock:
     """Sim time, owned by the plant. `sleep_until(t)` sends b'T' + u64 t (us) to the simulator and blocks
     until it answers b't' + u64 now; meanwhile it has advanced the physics to t and answered every device
-    request made before. Nothing here ever sleeps on wall time (DESIGN.md §1).
+    request made before. Nothing here ever sleeps on wall time (docs/design.md §1).
 
     The channel is a pair of FIFOs (requests to the simulator, replies from it; the simulator holds both
     open, so these opens do not block): a pipe write costs a microsecond, a pty write fifteen.

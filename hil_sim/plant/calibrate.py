@@ -1,8 +1,8 @@
 """Open-loop runs of the plant (the servos commanded directly, no firmware) and their comparison with the
 paper's figures: the calibration procedure behind `crankfish model calibrate`.
 
-Procedure (reproducible): start from the prototype values of reference/plant_model.md §4; run symmetric 1 Hz
-and asymmetric theta2 = -90 deg at 1 Hz; compare every figure with DESIGN.md §4 at its tolerance; adjust
+Procedure (reproducible): start from the prototype values of docs/plant_model.md §4; run symmetric 1 Hz
+and asymmetric theta2 = -90 deg at 1 Hz; compare every figure with docs/design.md §4 at its tolerance; adjust
 the parameters whose provenance is 'calibrated' in params.json (L1/L2 trade turning radius against rate,
 d sets the tail bend, beta_head the head's lateral added mass) over a small grid (`--sweep`), keeping the
 set whose worst figure uses the smallest share of its tolerance.
@@ -116,7 +116,7 @@ def turning_figures(truth: dict[str, np.ndarray]) -> dict[str, float]:
 
 
 def paper_comparison(**plant_kw) -> tuple[list[Figure], dict, dict]:
-    """Every paper figure the open-loop plant can be compared with (DESIGN.md §4 tolerances)."""
+    """Every paper figure the open-loop plant can be compared with (docs/design.md §4 tolerances)."""
     sym = symmetric_figures(run("symmetric", 11.0, **plant_kw))
     turn = turning_figures(run("asymmetric", 22.0, **plant_kw))
     measured = {"forward": sym, "turn": turn}

@@ -3,7 +3,7 @@
 Frame: wheel 2 at (0, 0), reel at (L2, 0), wheel 1 at (L1 + L2, 0); pins P1 = (Ra cos t1 + L1 + L2,
 Ra sin t1), P2 = (Ra cos t2, Ra sin t2); the reel pin P3 lies on the rod P1P2 at radius Rb from the reel.
 
-Paper errata handled here (reference/plant_model.md §2, §7):
+Paper errata handled here (docs/plant_model.md §2, §7):
 1. The printed closed form theta3 = asin(C/R) - atan2(B, A) solves A sin t3 + B cos t3 = +C, which is the
    collinearity condition for P3 = (L2 - Rb cos t3, -Rb sin t3): the pin on the wheel-2 side with theta3 from
    the -x axis (branch 'paper', the default). Branch 'plusx' takes the pin exactly as in eq. (line),

@@ -1,6 +1,6 @@
 """The paper's measured quantities, computed from ground truth (FishPlant.truth() columns).
 
-Definitions (reference/plant_model.md §7.7, where the paper is silent): speed is the head's path length over
+Definitions (docs/plant_model.md §7.7, where the paper is silent): speed is the head's path length over
 time in a window of whole tail beats; the tail amplitude is the peak-to-peak lateral excursion of the
 trailing edge in the world frame, across the mean path; St = f A / U; the oscillatory yaw rate is the peak
 |r - mean r|; the turning radius comes from a least-squares circle through the head's path; the turning

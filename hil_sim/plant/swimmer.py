@@ -1,4 +1,4 @@
-"""The planar swimmer (reference/plant_model.md §3): rigid head (x, y, psi) plus the arc tail and caudal
+"""The planar swimmer (docs/plant_model.md §3): rigid head (x, y, psi) plus the arc tail and caudal
 fin, Lighthill's large-amplitude reactive force at the trailing edge, resistive strip drag, head form drag,
 added mass; the two servos coupled both ways through the mechanism Jacobian.
 

@@ -4,7 +4,7 @@
     T = 1/2 qd^2 [ int m_a(s) |J|^2 ds + sum m_i |J_i|^2 ],  U = 1/2 K_eq q^2,   q = theta_a
     M_wire = I qdd + 1/2 I' qd^2 + K_eq q + C_damp qd + 1/2 rho C_d qd|qd| [ int D |J|^3 ds + A_fin |J(L)|^3 ]
 
-Variants (reference/plant_model.md §3.5): 'paper' uses the added mass rho pi D^2/4 per length (the printed
+Variants (docs/plant_model.md §3.5): 'paper' uses the added mass rho pi D^2/4 per length (the printed
 rho D(s) is dimensionally wrong, erratum 4) and lumps the fin at J(L) as printed; 'paper_literal' keeps rho D;
 'extended' adds the fin as strips beyond L with added mass rho pi span^2/4 and its own drag.
 """
